@@ -1,0 +1,1 @@
+"""Where demonstrations come from: scripted demonstrators, operator profiles, dataset recipes."""

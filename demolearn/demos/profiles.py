@@ -1,0 +1,134 @@
+"""Operator profiles: what makes human demonstrations hard (paper section 2, C1-C2), as data.
+
+A profile is applied in two places. Task demonstrators read the task-level fields (`speed`,
+`miss_grasp_prob`, `hesitation_prob`, `strategy_spread`, `precision`) to shape *what* they do;
+`OperatorFilter` applies the action-level, non-Markovian fields (`action_noise`, `lag_steps`,
+`persistence`, pauses) to *how* the commands reach the robot, identically for every task.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+
+class Tier(str, Enum):
+    """Operator skill tier, named as robomimic's filter keys name them."""
+
+    BETTER = "better"
+    OKAY = "okay"
+    WORSE = "worse"
+
+
+@dataclass(frozen=True)
+class OperatorProfile:
+    """One simulated teleoperator."""
+
+    operator_id: str
+    """Stable id recorded with every demo (e.g. `better_1`)."""
+    tier: Tier
+    """Skill tier."""
+    speed: float = 1.0
+    """Fraction of the demonstrator's full translation speed (worse operators are slower)."""
+    action_noise: float = 0.0
+    """Std of Gaussian noise added to the arm part of each action (action units)."""
+    lag_steps: int = 0
+    """Reaction lag: the robot receives the command issued this many steps earlier."""
+    persistence: float = 0.0
+    """Probability of repeating the previous command instead of the new one (sticky input)."""
+    pause_prob: float = 0.0
+    """Per-step probability of starting a pause (zero arm motion, gripper held)."""
+    pause_steps: tuple[int, int] = (0, 0)
+    """Inclusive range of a pause's length in steps."""
+    hesitation_prob: float = 0.0
+    """Per-phase probability that the demonstrator backs off and re-approaches a waypoint."""
+    miss_grasp_prob: float = 0.0
+    """Probability that a grasp is attempted off-target, fails, and is retried (re-grasp)."""
+    strategy_spread: float = 0.0
+    """0: always the same strategy; 1: approach direction, grasp point and sub-task order vary."""
+    precision: float = 1.0
+    """Scales the demonstrator's alignment tolerances (>1: sloppier, more corrections)."""
+
+    def __post_init__(self) -> None:
+        if not 0.05 <= self.speed <= 1.5:
+            raise ValueError(f"OperatorProfile.speed={self.speed}: use a value in [0.05, 1.5]")
+        for name in ("persistence", "pause_prob", "hesitation_prob", "miss_grasp_prob", "strategy_spread"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"OperatorProfile.{name}={value}: use a probability in [0, 1]")
+        if self.lag_steps < 0 or self.pause_steps[0] > self.pause_steps[1]:
+            raise ValueError("OperatorProfile: lag_steps must be >= 0 and pause_steps a (low, high) range")
+
+
+PROFICIENT = OperatorProfile("proficient", Tier.BETTER, speed=1.0, action_noise=0.02, persistence=0.05)
+"""The single experienced operator of the PH datasets."""
+
+MULTI_HUMAN: tuple[OperatorProfile, ...] = (
+    OperatorProfile("better_1", Tier.BETTER, speed=0.85, action_noise=0.03, lag_steps=0,
+                    persistence=0.10, pause_prob=0.005, pause_steps=(2, 6),
+                    hesitation_prob=0.10, miss_grasp_prob=0.05, strategy_spread=0.3, precision=1.0),
+    OperatorProfile("better_2", Tier.BETTER, speed=0.80, action_noise=0.04, lag_steps=1,
+                    persistence=0.10, pause_prob=0.008, pause_steps=(2, 8),
+                    hesitation_prob=0.15, miss_grasp_prob=0.08, strategy_spread=0.4, precision=1.1),
+    OperatorProfile("okay_1", Tier.OKAY, speed=0.65, action_noise=0.06, lag_steps=1,
+                    persistence=0.20, pause_prob=0.012, pause_steps=(3, 10),
+                    hesitation_prob=0.25, miss_grasp_prob=0.15, strategy_spread=0.6, precision=1.3),
+    OperatorProfile("okay_2", Tier.OKAY, speed=0.60, action_noise=0.07, lag_steps=2,
+                    persistence=0.25, pause_prob=0.015, pause_steps=(3, 12),
+                    hesitation_prob=0.30, miss_grasp_prob=0.18, strategy_spread=0.7, precision=1.4),
+    OperatorProfile("worse_1", Tier.WORSE, speed=0.42, action_noise=0.10, lag_steps=2,
+                    persistence=0.35, pause_prob=0.025, pause_steps=(4, 18),
+                    hesitation_prob=0.45, miss_grasp_prob=0.30, strategy_spread=1.0, precision=1.7),
+    OperatorProfile("worse_2", Tier.WORSE, speed=0.38, action_noise=0.12, lag_steps=3,
+                    persistence=0.40, pause_prob=0.030, pause_steps=(4, 20),
+                    hesitation_prob=0.50, miss_grasp_prob=0.35, strategy_spread=1.0, precision=1.8),
+)
+"""The six MH operators, two per tier (paper section 3.2)."""
+
+PROFILES: dict[str, OperatorProfile] = {p.operator_id: p for p in (PROFICIENT, *MULTI_HUMAN)}
+
+
+class OperatorFilter:
+    """Applies a profile's action-level effects: noise, reaction lag, sticky input, pauses.
+
+    The arm part of the action (all but the gripper entries) is perturbed; the gripper command
+    is only delayed and held, never noised, as a human's button press is binary.
+    """
+
+    def __init__(self, profile: OperatorProfile, rng: np.random.Generator, gripper_dims: tuple[int, ...]):
+        self.profile = profile
+        self.rng = rng
+        self.gripper_dims = gripper_dims
+        self._queue: deque[np.ndarray] = deque()
+        self._last: np.ndarray | None = None
+        self._pause_left = 0
+
+    def __call__(self, command: np.ndarray) -> np.ndarray:
+        p = self.profile
+        grip = list(self.gripper_dims)
+        self._queue.append(np.array(command, dtype=np.float64))
+        if len(self._queue) > p.lag_steps:
+            action = self._queue.popleft()
+        else:  # not reacting yet: arm still, gripper as commanded
+            action = np.zeros_like(self._queue[0])
+            action[grip] = command[grip]
+        if self._last is not None and self.rng.random() < p.persistence:
+            action = self._last.copy()
+        if self._pause_left == 0 and self.rng.random() < p.pause_prob:
+            self._pause_left = int(self.rng.integers(p.pause_steps[0], p.pause_steps[1] + 1))
+        if self._pause_left > 0:
+            self._pause_left -= 1
+            held = np.zeros_like(action)
+            held[grip] = (self._last if self._last is not None else action)[grip]
+            action = held
+        elif p.action_noise > 0:
+            arm = np.ones(action.shape[0], dtype=bool)
+            arm[grip] = False
+            action = action.copy()
+            action[arm] += self.rng.normal(0.0, p.action_noise, size=int(arm.sum()))
+        action = np.clip(action, -1.0, 1.0)
+        self._last = action
+        return action

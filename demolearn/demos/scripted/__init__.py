@@ -1,0 +1,1 @@
+"""Privileged-state scripted demonstrators, one module per task."""

@@ -1,0 +1,204 @@
+"""The simulator boundary: a robosuite env described by robomimic's `env_args` JSON.
+
+`RobosuiteEnv` is the only place that touches robosuite. It returns observations under
+robomimic's names (`object` for robosuite's `object-state`, images as uint8 HWC, upright),
+restores exact simulator states (the xml protocol: reset, `reset_from_xml_string`, set the
+flattened state), and reports task success.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+from typing import Any
+
+import numpy as np
+
+from demolearn.envs.tasks import TaskSpec, get_task
+from demolearn.errors import DemolearnError
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+if os.environ["MUJOCO_GL"] == "egl":
+    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+ROBOSUITE_ENV_TYPE = 1
+"""robomimic's `EnvType.ROBOSUITE_TYPE`, stored under `type` in `env_args`."""
+
+Obs = dict[str, np.ndarray]
+
+
+def make_env_args(
+    task: TaskSpec | str,
+    *,
+    cameras: tuple[str, ...] | None = None,
+    image_size: int | None = None,
+) -> dict[str, Any]:
+    """robomimic-style `env_args` for a task; `cameras` empty or None means low-dim only."""
+    spec = get_task(task) if isinstance(task, str) else task
+    from robosuite.controllers import load_composite_controller_config
+
+    controller = load_composite_controller_config(controller="BASIC", robot="Panda")
+    size = image_size or spec.image_size
+    cams = list(cameras or ())
+    env_kwargs: dict[str, Any] = {
+        "robots": ["Panda"] * spec.num_arms,
+        "controller_configs": controller,
+        "has_renderer": False,
+        "has_offscreen_renderer": bool(cams),
+        "ignore_done": True,
+        "use_object_obs": True,
+        "use_camera_obs": bool(cams),
+        "control_freq": 20,
+        "reward_shaping": False,
+        "camera_names": cams or ["agentview"],
+        "camera_heights": size,
+        "camera_widths": size,
+        "camera_depths": False,
+        **spec.env_kwargs,
+    }
+    import robosuite
+
+    return {
+        "env_name": spec.env_name,
+        "type": ROBOSUITE_ENV_TYPE,
+        "env_version": robosuite.__version__,
+        "env_kwargs": env_kwargs,
+    }
+
+
+def _upgrade_controller_config(env_kwargs: dict[str, Any]) -> None:
+    """Files written with robosuite < 1.5 store a part controller (`type: OSC_POSE`); wrap it."""
+    cfg = env_kwargs.get("controller_configs")
+    if isinstance(cfg, dict) and cfg.get("type") not in (None, "BASIC", "WHOLE_BODY_IK", "HYBRID_MOBILE_BASE"):
+        from robosuite.controllers.composite.composite_controller_factory import (
+            refactor_composite_controller_config,
+        )
+
+        robots = env_kwargs.get("robots", ["Panda"])
+        robot = robots[0] if isinstance(robots, list) else robots
+        env_kwargs["controller_configs"] = refactor_composite_controller_config(
+            cfg, robot, ["right"]
+        )
+
+
+class RobosuiteEnv:
+    """A robosuite task with robomimic's observation names and exact state restore."""
+
+    def __init__(
+        self,
+        env_args: dict[str, Any],
+        *,
+        render_size: int | None = None,
+        source: str = "env_args",
+    ) -> None:
+        if "env_name" not in env_args:
+            raise DemolearnError("env metadata has no 'env_name'", "regenerate the dataset", path=source, key="env_args")
+        env_type = env_args.get("type", env_args.get("env_type", ROBOSUITE_ENV_TYPE))
+        if env_type != ROBOSUITE_ENV_TYPE:
+            raise DemolearnError(
+                f"env type {env_type} is not a robosuite env", "train with rollouts off", path=source, key="env_args"
+            )
+        self.env_args = copy.deepcopy(env_args)
+        self.env_name: str = env_args["env_name"]
+        kwargs = copy.deepcopy(env_args.get("env_kwargs", {}))
+        _upgrade_controller_config(kwargs)
+        kwargs.pop("env_name", None)
+        self.cameras: tuple[str, ...] = tuple(kwargs["camera_names"]) if kwargs.get("use_camera_obs") else ()
+        if isinstance(kwargs.get("camera_names"), str):
+            self.cameras = (kwargs["camera_names"],) if kwargs.get("use_camera_obs") else ()
+        self.render_size = render_size
+        if render_size:
+            kwargs["has_offscreen_renderer"] = True
+        kwargs["ignore_done"] = True
+        import robosuite
+
+        if self.env_name not in robosuite.ALL_ENVIRONMENTS:
+            raise DemolearnError(
+                f"unknown robosuite env '{self.env_name}'",
+                "use one of Lift, PickPlaceCan, NutAssemblySquare, TwoArmTransport, ToolHang",
+                path=source,
+                key="env_args/env_name",
+            )
+        self.env = robosuite.make(self.env_name, **kwargs)
+        self.action_dim: int = int(self.env.action_spec[0].shape[0])
+        self._obs: Obs | None = None
+
+    # ------------------------------------------------------------------ construction helpers
+    @classmethod
+    def for_task(cls, task: str, *, cameras: tuple[str, ...] | None = None, image_size: int | None = None,
+                 render_size: int | None = None) -> RobosuiteEnv:
+        return cls(make_env_args(task, cameras=cameras, image_size=image_size), render_size=render_size)
+
+    @property
+    def sim(self) -> Any:
+        return self.env.sim
+
+    @property
+    def task(self) -> TaskSpec:
+        return get_task(self.env_name)
+
+    # ------------------------------------------------------------------ observations
+    def _convert(self, raw: dict[str, Any]) -> Obs:
+        obs: Obs = {}
+        for key, value in raw.items():
+            if key.endswith("_image"):
+                obs[key] = np.ascontiguousarray(np.asarray(value)[::-1])  # OpenGL origin is bottom-left
+            elif key == "object-state":
+                obs["object"] = np.asarray(value, dtype=np.float64)
+            else:
+                obs[key] = np.asarray(value, dtype=np.float64)
+        return obs
+
+    def get_observation(self) -> Obs:
+        return self._convert(self.env._get_observations(force_update=True))
+
+    # ------------------------------------------------------------------ episode
+    def reset(self) -> Obs:
+        raw = self.env.reset()
+        self._obs = self._convert(raw)
+        return self._obs
+
+    def reset_to(self, state: np.ndarray, model_xml: str | None = None) -> Obs:
+        """Restore a recorded state exactly (robosuite's xml protocol when `model_xml` is given)."""
+        if model_xml is not None:
+            self.env.reset()
+            self.env.reset_from_xml_string(model_xml)
+            self.env.sim.reset()
+        self.env.sim.set_state_from_flattened(np.asarray(state, dtype=np.float64))
+        self.env.sim.forward()
+        self._obs = self.get_observation()
+        return self._obs
+
+    def step(self, action: np.ndarray) -> tuple[Obs, float, bool, dict[str, Any]]:
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (self.action_dim,):
+            raise DemolearnError(
+                f"action has shape {action.shape}, the env '{self.env_name}' takes ({self.action_dim},)",
+                "train on a dataset of this task",
+            )
+        raw, _, _, info = self.env.step(action)
+        self._obs = self._convert(raw)
+        success = self.is_success()
+        return self._obs, float(success), success, info
+
+    def is_success(self) -> bool:
+        return bool(self.env._check_success())
+
+    def get_state(self) -> np.ndarray:
+        return np.asarray(self.env.sim.get_state().flatten(), dtype=np.float64)
+
+    def model_xml(self) -> str:
+        return str(self.env.sim.model.get_xml())
+
+    def render(self, camera: str = "agentview", size: int | None = None) -> np.ndarray:
+        """An offscreen frame, uint8 HWC, upright."""
+        side = size or self.render_size or 256
+        frame = self.env.sim.render(camera_name=camera, height=side, width=side)
+        return np.ascontiguousarray(frame[::-1])
+
+    def close(self) -> None:
+        self.env.close()
+
+    def serialize(self) -> str:
+        return json.dumps(self.env_args)
