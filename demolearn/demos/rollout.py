@@ -23,6 +23,9 @@ class Episode:
     success_flags: np.ndarray
     """success_flags[t]: task solved in the state reached by actions[t]."""
     success: bool
+    """The task was solved at some step."""
+    achieved: bool
+    """The episode shows what was asked of it (success, or e.g. a toss for Can-Paired)."""
     operator_id: str
     tier: str
     variant: str = "success"
@@ -77,7 +80,7 @@ def record_episode(
         if fixed_length is None:
             if solved_at is not None and t - solved_at >= extra_steps_after_success:
                 break
-            if demo.gave_up():
+            if demo.gave_up() or demo.finished():
                 break
     all_obs = _stack(frames)
     return Episode(
@@ -87,7 +90,8 @@ def record_episode(
         obs={k: v[:-1] for k, v in all_obs.items()},
         next_obs={k: v[1:] for k, v in all_obs.items()},
         success_flags=np.asarray(flags, dtype=bool),
-        success=solved_at is not None if variant == "success" else bool(flags[-1]),
+        success=solved_at is not None,
+        achieved=demo.achieved(solved_at is not None),
         operator_id=profile.operator_id,
         tier=profile.tier.value,
         variant=variant,

@@ -51,6 +51,14 @@ class ScriptedDemonstrator(ABC):
         """True once the demonstrator knows the episode cannot succeed (stalled, object lost)."""
         return False
 
+    def finished(self) -> bool:
+        """True when a non-success variant has done what it was asked (e.g. the can is tossed)."""
+        return False
+
+    def achieved(self, task_solved: bool) -> bool:
+        """Whether the episode shows the requested variant; for `success` that is task success."""
+        return task_solved if self.variant == "success" else self.finished()
+
     # --------------------------------------------------------------- helpers for subclasses
     @property
     def num_arms(self) -> int:
