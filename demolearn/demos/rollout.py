@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -37,6 +38,34 @@ class Episode:
         return int(self.actions.shape[0])
 
 
+class Exploration:
+    """Degrades a competent controller into a policy of lower skill (for MG datasets).
+
+    With `skill` s < 1, each step starts, with probability (1 - s) / 4, a burst of 2-10 steps of
+    a uniformly random action, and Gaussian noise of std 0.3 (1 - s) is added to the rest: a
+    stand-in for the paper's SAC checkpoints of increasing skill. s = 1 leaves actions unchanged.
+    """
+
+    def __init__(self, skill: float, rng: np.random.Generator, action_dim: int) -> None:
+        if not 0.0 <= skill <= 1.0:
+            raise ValueError(f"skill={skill}: use a value in [0, 1]")
+        self.skill, self.rng, self.dim = skill, rng, action_dim
+        self._burst = 0
+        self._random = np.zeros(action_dim)
+
+    def __call__(self, action: np.ndarray) -> np.ndarray:
+        if self.skill >= 1.0:
+            return action
+        if self._burst == 0 and self.rng.random() < (1.0 - self.skill) / 4:
+            self._burst = int(self.rng.integers(2, 11))
+            self._random = self.rng.uniform(-1.0, 1.0, self.dim)
+        if self._burst > 0:
+            self._burst -= 1
+            return self._random.copy()
+        noisy = action + self.rng.normal(0.0, 0.3 * (1.0 - self.skill), self.dim)
+        return np.clip(noisy, -1.0, 1.0)
+
+
 def _stack(frames: list[Obs]) -> dict[str, np.ndarray]:
     return {k: np.stack([f[k] for f in frames]) for k in frames[0]}
 
@@ -52,6 +81,8 @@ def record_episode(
     extra_steps_after_success: int = 0,
     fixed_length: int | None = None,
     obs_keys: tuple[str, ...] | None = None,
+    demo_kwargs: dict[str, Any] | None = None,
+    skill: float = 1.0,
 ) -> Episode:
     """Reset, run the demonstrator through the operator filter, record every transition.
 
@@ -62,18 +93,22 @@ def record_episode(
     model_xml = env.model_xml()
     # Record from the canonical restored state so that the stored first state replays exactly.
     obs = env.reset_to(env.get_state(), model_xml)
-    demo = demonstrator_cls(env, profile, rng, variant)
+    demo = demonstrator_cls(env, profile, rng, variant, **(demo_kwargs or {}))
     operator = OperatorFilter(profile, rng, gripper_dims(env.action_dim // 7))
+    explore = Exploration(skill, rng, env.action_dim)
     keep = obs_keys or tuple(obs)
     states, actions, flags, frames = [], [], [], [{k: obs[k] for k in keep}]
+    dense: list[float] = []
     solved_at: int | None = None
     limit = fixed_length or max_steps
     for t in range(limit):
         states.append(env.get_state())
-        action = operator(demo.act(obs))
+        action = explore(operator(demo.act(obs)))
         obs, _, success, _ = env.step(action)
         actions.append(action)
         flags.append(success)
+        if fixed_length is not None:
+            dense.append(env.dense_reward())
         frames.append({k: obs[k] for k in keep})
         if success and solved_at is None:
             solved_at = t
@@ -95,4 +130,5 @@ def record_episode(
         operator_id=profile.operator_id,
         tier=profile.tier.value,
         variant=variant,
+        extra={"dense_rewards": np.asarray(dense)} if fixed_length is not None else {},
     )

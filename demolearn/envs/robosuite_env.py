@@ -148,12 +148,19 @@ class RobosuiteEnv:
                 obs["object"] = np.asarray(value, dtype=np.float64)
             else:
                 obs[key] = np.asarray(value, dtype=np.float64)
+        for i, robot in enumerate(self.env.robots):  # for the paper's "+EEF vel" observation study
+            obs[f"robot{i}_eef_vel_lin"] = np.asarray(robot._hand_vel["right"], dtype=np.float64)
+            obs[f"robot{i}_eef_vel_ang"] = np.asarray(robot._hand_ang_vel["right"], dtype=np.float64)
         return obs
 
     def get_observation(self) -> Obs:
         return self._convert(self.env._get_observations(force_update=True))
 
     # ------------------------------------------------------------------ episode
+    def seed(self, seed: int) -> None:
+        """Reseed the initial-state sampler in place (robosuite's placement samplers share it)."""
+        self.env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+
     def reset(self) -> Obs:
         raw = self.env.reset()
         self._obs = self._convert(raw)
@@ -181,6 +188,15 @@ class RobosuiteEnv:
         self._obs = self._convert(raw)
         success = self.is_success()
         return self._obs, float(success), success, info
+
+    def dense_reward(self) -> float:
+        """robosuite's shaped reward for the current state (kept beside MG's sparse reward)."""
+        shaping = self.env.reward_shaping
+        self.env.reward_shaping = True
+        try:
+            return float(self.env.reward(None))
+        finally:
+            self.env.reward_shaping = shaping
 
     def is_success(self) -> bool:
         return bool(self.env._check_success())

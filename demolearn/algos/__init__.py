@@ -1,0 +1,1 @@
+"""Algorithms: the base contract, the registry, and one module per algorithm."""

@@ -1,0 +1,141 @@
+"""The algorithm contract and registry (robomimic's Algo lifecycle, typed).
+
+An algorithm is one file holding its config dataclass, its paper presets (data, not code paths)
+and its class, registered by name with `@register_algo`. The training loop only calls:
+`train_step(batch)`, `validation_losses(batch)`, `reset(num_envs)`, `act(obs)`, and
+`state_dict()` / `load_state_dict()`; sampling needs are declared by `seq_length`,
+`goal_offset` and `needs_next_obs`.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar, TypeVar
+
+import torch
+from torch import nn
+
+from demolearn.data.arrays import ObsKeySpec
+from demolearn.data.sampler import Batch
+from demolearn.errors import DemolearnError
+from demolearn.models.encoders import ObsEncoder
+
+Stats = Mapping[str, tuple[Sequence[float], Sequence[float]]]
+Presets = dict[tuple[str, str], dict[str, Any]]
+"""(observation space `low_dim` | `image`, dataset type `ph` | `mh` | `mg`) -> config overrides."""
+
+
+class Algo(ABC):
+    """Base class: owns its networks (`self.nets`) and optimizers (`self.optimizers`)."""
+
+    name: ClassVar[str]
+    config_cls: ClassVar[type]
+    presets: ClassVar[Presets] = {}
+    needs_next_obs: ClassVar[bool] = False
+    """Batches carry `next_obs` (value-based algorithms)."""
+
+    def __init__(self, config: Any, obs_specs: Sequence[ObsKeySpec], action_dim: int, obs_stats: Stats,
+                 device: torch.device | str = "cpu", image_encoder_factory: object = None,
+                 bf16: bool = False) -> None:
+        self.config = config
+        self.bf16 = bf16
+        self.obs_specs = list(obs_specs)
+        self.action_dim = action_dim
+        self.obs_stats = dict(obs_stats)
+        self.device = torch.device(device)
+        self.image_encoder_factory = image_encoder_factory
+        self.nets = nn.ModuleDict()
+        self.optimizers: dict[str, torch.optim.Optimizer] = {}
+        self.build()
+        self.nets.to(self.device)
+
+    # ----------------------------------------------------------------- what the sampler must give
+    @property
+    def seq_length(self) -> int:
+        return 1
+
+    @property
+    def goal_offset(self) -> int | None:
+        return None
+
+    # ----------------------------------------------------------------- lifecycle
+    @abstractmethod
+    def build(self) -> None:
+        """Create networks in `self.nets` and optimizers in `self.optimizers`."""
+
+    @abstractmethod
+    def compute_losses(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """Losses of one batch; the key `loss` is the one reported as train / validation loss."""
+
+    def train_step(self, batch: Batch) -> dict[str, float]:
+        """One gradient step (single-optimizer default; multi-network algos override)."""
+        self.nets.train()
+        losses = self.compute_losses(batch)
+        opt = next(iter(self.optimizers.values()))
+        opt.zero_grad(set_to_none=True)
+        losses["loss"].backward()
+        opt.step()
+        return {k: float(v.detach()) for k, v in losses.items()}
+
+    @torch.no_grad()
+    def validation_losses(self, batch: Batch) -> dict[str, float]:
+        self.nets.eval()
+        return {k: float(v) for k, v in self.compute_losses(batch).items()}
+
+    @abstractmethod
+    def reset(self, num_envs: int) -> None:
+        """Start new episodes in `num_envs` parallel envs (clears recurrent state)."""
+
+    def reset_env(self, index: int) -> None:
+        """Env `index` starts a new episode while the others go on (clear only its state)."""
+
+    @abstractmethod
+    def act(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """Actions (N, A) for a batch of current observations (N, ...), one per env."""
+
+    # ----------------------------------------------------------------- helpers and persistence
+    def make_encoder(self) -> ObsEncoder:
+        return ObsEncoder(self.obs_specs, self.obs_stats, self.image_encoder_factory)
+
+    def to_device(self, obs: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return {k: v.to(self.device) for k, v in obs.items()}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"nets": self.nets.state_dict(), "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()}}
+
+    def load_state_dict(self, state: Mapping[str, Any], *, with_optimizers: bool = True) -> None:
+        self.nets.load_state_dict(state["nets"])
+        if with_optimizers and "optimizers" in state:
+            for k, o in self.optimizers.items():
+                o.load_state_dict(state["optimizers"][k])
+
+
+A = TypeVar("A", bound=type[Algo])
+ALGOS: dict[str, type[Algo]] = {}
+ALGO_MODULES = ("bc", "bc_rnn", "hbc", "bcq", "cql", "iris")
+
+
+def register_algo(cls: A) -> A:
+    """Class decorator: make an algorithm selectable with `--algo NAME`."""
+    ALGOS[cls.name] = cls
+    return cls
+
+
+def get_algo(name: str) -> type[Algo]:
+    import importlib
+
+    for mod in ALGO_MODULES:
+        try:
+            importlib.import_module(f"demolearn.algos.{mod}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"demolearn.algos.{mod}":
+                raise
+    if name not in ALGOS:
+        raise DemolearnError(f"unknown algorithm '{name}'", f"use one of {', '.join(sorted(ALGOS))}", key="algo")
+    return ALGOS[name]
+
+
+def squeeze_time(obs: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """(B, 1, ...) -> (B, ...) for algorithms that train on single steps."""
+    return {k: v[:, 0] for k, v in obs.items()}

@@ -1,0 +1,141 @@
+"""The `demolearn` command."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from demolearn.errors import DemolearnError
+
+
+def _add_generate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("generate", help="make a dataset with scripted demonstrators")
+    p.add_argument("--task", required=True, help="lift, can, square, transport, tool_hang")
+    p.add_argument("--recipe", default="ph", help="ph, mh, mg or paired (default ph)")
+    p.add_argument("--num-demos", type=int, default=None, help="default: the recipe's paper size")
+    p.add_argument("--out", required=True, type=Path, help="output .hdf5")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    p.add_argument("--cameras", default="", help="comma-separated cameras to record images from (default none)")
+    p.add_argument("--image-size", type=int, default=None, help="image side (default: the task's)")
+    p.set_defaults(func=cmd_generate)
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    from demolearn.demos.dataset_build import build_dataset
+
+    path, stats = build_dataset(task=args.task, recipe=args.recipe, num_demos=args.num_demos, out=args.out,
+                                seed=args.seed, workers=args.workers,
+                                cameras=tuple(c for c in args.cameras.split(",") if c), image_size=args.image_size)
+    print(f"wrote {path}: {stats['kept']} demos ({stats['attempts']} attempts, {stats['wall_s']:.0f} s)")
+    return 0
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train a policy")
+    p.add_argument("--algo", default="bc_rnn", help="bc, bc_rnn, hbc, bcq, cql, iris")
+    p.add_argument("--dataset", type=Path, help="robomimic-layout .hdf5")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<algo>_<dataset>_s<seed>)")
+    p.add_argument("--preset", default=None, help="ph, mh or mg hyperparameters (default: the dataset's type)")
+    p.add_argument("--obs", default="low_dim", help="low_dim or image")
+    p.add_argument("--profile", default="quick", help="quick or paper")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
+    p.add_argument("--config", type=Path, default=None, help="rerun from RUN_DIR/config.json")
+    p.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR", help="continue a run")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=cmd_train)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from demolearn.train.setup import config_from_args
+    from demolearn.train.loop import train
+
+    config, resume = config_from_args(args)
+    result = train(config, resume=resume, show_progress=not args.quiet)
+    s = result.summary
+    print(json.dumps({k: s[k] for k in ("best_success_rate", "best_epoch", "last_success_rate",
+                                         "lowest_valid_loss_success_rate", "lowest_valid_loss_epoch")}))
+    print(f"run folder: {result.run_dir}")
+    print(f"best checkpoint: {result.best_checkpoint}")
+    return 0
+
+
+def _add_eval(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="evaluate a checkpoint (or a run folder's best) with rollouts")
+    p.add_argument("checkpoint", type=Path)
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--horizon", type=int, default=None, help="default: the run's eval.horizon")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--video", type=Path, default=None, help="write the first episodes to this mp4")
+    p.add_argument("--video-episodes", type=int, default=2)
+    p.set_defaults(func=cmd_eval)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from demolearn.train.evaluate_checkpoint import evaluate_checkpoint
+
+    result = evaluate_checkpoint(args.checkpoint, episodes=args.episodes, horizon=args.horizon,
+                                 workers=args.workers, seed=args.seed, video=args.video,
+                                 video_episodes=args.video_episodes if args.video else 0)
+    print(json.dumps({"success_rate": result.success_rate, "episodes": result.episodes,
+                      "crashes": result.crashes, "wall_s": round(result.wall_s, 1), "videos": result.videos}))
+    return 0
+
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="generate Lift demos, train BC-RNN, evaluate 50 rollouts")
+    p.add_argument("--workdir", type=Path, default=Path("runs/demo"))
+    p.add_argument("--num-demos", type=int, default=200)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.set_defaults(func=cmd_demo)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from demolearn.demo import run_demo
+
+    return run_demo(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="demolearn", description=__doc__)
+    parser.add_argument("-v", "--verbose", action="store_true")
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_generate(sub)
+    _add_train(sub)
+    _add_eval(sub)
+    _add_demo(sub)
+    try:
+        from demolearn.data.tools import add_dataset_commands
+
+        add_dataset_commands(sub)
+    except ImportError:
+        pass
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except DemolearnError as exc:
+        print(f"demolearn: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("demolearn: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,150 @@
+"""Typed dataclass configs: JSON round trip and `--set key=value` overrides, for any config.
+
+Values given as strings on the command line are parsed by the field's declared type (int,
+float, bool, str, Enum, tuples, Optional, nested dataclasses), so `--set train.lr=3e-4` and
+`--set algo.head.kind=gaussian` are checked the same way a config file is.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import types
+import typing
+from enum import Enum
+from typing import Any, TypeVar, Union
+
+from demolearn.errors import DemolearnError
+
+C = TypeVar("C")
+
+
+def to_dict(obj: Any) -> Any:
+    """A JSON-ready copy of a (nested) dataclass."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, Enum):
+        return obj.value
+    if isinstance(obj, (list, tuple)):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {str(k): to_dict(v) for k, v in obj.items()}
+    return obj
+
+
+def _coerce(tp: Any, value: Any, where: str) -> Any:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if tp is Any:
+        return value
+    if origin in (Union, types.UnionType):
+        if value is None or (isinstance(value, str) and value.lower() in ("none", "null")):
+            if type(None) in args:
+                return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(arg, value, where)
+            except (ValueError, TypeError, DemolearnError) as exc:
+                errors.append(str(exc))
+        raise DemolearnError(f"cannot read {value!r} as {tp}", "give a value of the field's type", key=where)
+    if dataclasses.is_dataclass(tp):
+        if isinstance(value, tp):
+            return value
+        if not isinstance(value, dict):
+            raise DemolearnError(f"expected a mapping for {tp.__name__}", "give a JSON object", key=where)
+        return from_dict(tp, value, where)
+    if isinstance(tp, type) and issubclass(tp, Enum):
+        try:
+            return tp(value)
+        except ValueError:
+            raise DemolearnError(f"{value!r} is not one of {[e.value for e in tp]}", "pick one of those",
+                                 key=where) from None
+    if origin in (tuple, list):
+        if isinstance(value, str):
+            text = value.strip()
+            value = json.loads(text) if text.startswith("[") else [v for v in text.split(",") if v.strip()]
+        item = args[0] if args else Any
+        seq = [_coerce(item, v, where) for v in value]
+        return tuple(seq) if origin is tuple else seq
+    if origin is dict:
+        if isinstance(value, str):
+            value = json.loads(value)
+        return dict(value)
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "1", "yes", "on", "false", "0", "no", "off"):
+            return value.lower() in ("true", "1", "yes", "on")
+        raise DemolearnError(f"cannot read {value!r} as a bool", "use true or false", key=where)
+    if tp is int:
+        if isinstance(value, bool):
+            raise DemolearnError("expected an int, got a bool", "give an integer", key=where)
+        try:
+            f = float(value)
+        except (TypeError, ValueError):
+            raise DemolearnError(f"cannot read {value!r} as an int", "give an integer", key=where) from None
+        if f != int(f):
+            raise DemolearnError(f"{value!r} is not an integer", "give an integer", key=where)
+        return int(f)
+    if tp is float:
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise DemolearnError(f"cannot read {value!r} as a number", "give a number", key=where) from None
+    if tp is str:
+        return str(value)
+    return value
+
+
+def from_dict(cls: type[C], data: dict[str, Any], where: str = "") -> C:
+    """Build a dataclass from a dict, checking every key and value type."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise DemolearnError(f"unknown config key '{unknown[0]}' in {cls.__name__}",
+                             f"use one of {sorted(names)}", key=f"{where}{unknown[0]}")
+    kwargs = {k: _coerce(hints[k], v, f"{where}{k}") for k, v in data.items()}
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:
+        raise DemolearnError(str(exc), "change that value", key=where.rstrip(".") or cls.__name__) from exc
+
+
+def apply_override(obj: Any, dotted: str, value: Any) -> Any:
+    """A copy of `obj` with the field at `dotted` (e.g. `train.num_epochs`) set from `value`."""
+    head, _, rest = dotted.partition(".")
+    if not dataclasses.is_dataclass(obj):
+        raise DemolearnError(f"'{dotted}' goes below a plain value", "check the key", key=dotted)
+    names = {f.name for f in dataclasses.fields(obj)}
+    if head not in names:
+        raise DemolearnError(f"unknown config key '{head}' in {type(obj).__name__}",
+                             f"use one of {sorted(names)}", key=dotted)
+    hints = typing.get_type_hints(type(obj))
+    current = getattr(obj, head)
+    new = apply_override(current, rest, value) if rest else _coerce(hints[head], value, dotted)
+    try:
+        return dataclasses.replace(obj, **{head: new})
+    except ValueError as exc:
+        raise DemolearnError(str(exc), "change that value", key=dotted) from exc
+
+
+def parse_overrides(pairs: list[str] | None) -> list[tuple[str, str]]:
+    out = []
+    for pair in pairs or []:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise DemolearnError(f"--set '{pair}' is not key=value", "write e.g. --set train.num_epochs=2")
+        out.append((key.strip(), value.strip()))
+    return out
+
+
+def merge_dict(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
+    """Recursive dict merge (presets are partial nested dicts)."""
+    out = dict(base)
+    for k, v in update.items():
+        out[k] = merge_dict(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out

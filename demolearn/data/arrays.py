@@ -1,0 +1,186 @@
+"""Load a dataset into contiguous in-memory arrays, validating everything on the way in.
+
+Each observation key becomes one array over all selected demos (episode boundaries kept in
+`starts` / `lengths`), so batches are gathered with a single vectorized index per key.
+Images stay uint8 HWC; they are converted to float inside the model, batch by batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from demolearn.data.hdf5_io import compute_dones, list_demos, open_dataset, read_env_args
+from demolearn.errors import DemolearnError
+
+
+class Modality(str, Enum):
+    """Observation modality of one key."""
+
+    LOW_DIM = "low_dim"
+    RGB = "rgb"
+
+
+@dataclass(frozen=True)
+class ObsKeySpec:
+    """Shape, dtype and modality of one observation key (per step)."""
+
+    key: str
+    shape: tuple[int, ...]
+    modality: Modality
+
+    def to_json(self) -> dict[str, Any]:
+        return {"key": self.key, "shape": list(self.shape), "modality": self.modality.value}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> ObsKeySpec:
+        return cls(d["key"], tuple(d["shape"]), Modality(d["modality"]))
+
+
+def modality_of(key: str, shape: tuple[int, ...]) -> Modality:
+    return Modality.RGB if key.endswith("_image") or len(shape) == 3 else Modality.LOW_DIM
+
+
+@dataclass
+class DemoArrays:
+    """All selected demos of a dataset, concatenated along time."""
+
+    path: Path
+    demo_names: list[str]
+    starts: np.ndarray
+    lengths: np.ndarray
+    obs: dict[str, np.ndarray]
+    actions: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
+    env_args: dict[str, Any] | None
+    next_obs: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def num_samples(self) -> int:
+        return int(self.actions.shape[0])
+
+    @property
+    def action_dim(self) -> int:
+        return int(self.actions.shape[1])
+
+    def obs_specs(self) -> list[ObsKeySpec]:
+        return [ObsKeySpec(k, tuple(v.shape[1:]), modality_of(k, tuple(v.shape[1:]))) for k, v in self.obs.items()]
+
+    @property
+    def nbytes(self) -> int:
+        arrays = [*self.obs.values(), *self.next_obs.values(), self.actions, self.rewards, self.dones]
+        return int(sum(a.nbytes for a in arrays))
+
+
+def _check_finite(arr: np.ndarray, path: Path, key: str) -> None:
+    if arr.dtype != np.uint8 and not np.isfinite(arr).all():
+        raise DemolearnError("contains NaN or inf", "regenerate this demo or drop it with `demolearn dataset subset`",
+                             path=path, key=key)
+
+
+def _read(grp: h5py.Group, name: str, path: Path, where: str) -> np.ndarray:
+    if name not in grp:
+        raise DemolearnError("is missing", "regenerate the dataset or extract it with `demolearn dataset extract-obs`",
+                             path=path, key=f"{where}/{name}")
+    return np.asarray(grp[name][()])
+
+
+def load_demo_arrays(
+    path: str | Path,
+    obs_keys: tuple[str, ...] | list[str],
+    *,
+    filter_key: str | None = None,
+    next_obs: bool = False,
+    done_mode: int | None = None,
+    action_dim: int | None = None,
+) -> DemoArrays:
+    """Read the selected demos; every inconsistency becomes one `DemolearnError` line.
+
+    `done_mode` recomputes dones from rewards (robomimic's modes 0/1/2) instead of reading them.
+    `action_dim`, when given, is checked against the stored actions.
+    """
+    p = Path(path)
+    with open_dataset(p) as f:
+        env_args = read_env_args(f)
+        names = list_demos(f, filter_key)
+        obs_parts: dict[str, list[np.ndarray]] = {k: [] for k in obs_keys}
+        next_parts: dict[str, list[np.ndarray]] = {k: [] for k in obs_keys} if next_obs else {}
+        acts, rews, dns, lengths = [], [], [], []
+        for name in names:
+            demo = f["data"][name]
+            where = f"data/{name}"
+            actions = _read(demo, "actions", p, where)
+            if actions.ndim != 2:
+                raise DemolearnError(f"has shape {actions.shape}, expected (T, action_dim)", "regenerate the dataset",
+                                     path=p, key=f"{where}/actions")
+            n = actions.shape[0]
+            if action_dim is not None and actions.shape[1] != action_dim:
+                raise DemolearnError(f"actions are {actions.shape[1]}-dim but the env takes {action_dim}",
+                                     "use a dataset recorded on this task", path=p, key=f"{where}/actions")
+            if "num_samples" in demo.attrs and int(demo.attrs["num_samples"]) != n:
+                raise DemolearnError(f"num_samples={int(demo.attrs['num_samples'])} but actions has {n} rows",
+                                     "fix the attribute or regenerate the demo", path=p, key=f"{where}/num_samples")
+            _check_finite(actions, p, f"{where}/actions")
+            rewards = _read(demo, "rewards", p, where).astype(np.float32) if "rewards" in demo else np.zeros(n, np.float32)
+            if rewards.shape[0] != n:
+                raise DemolearnError(f"has {rewards.shape[0]} rows, actions has {n}", "regenerate the dataset",
+                                     path=p, key=f"{where}/rewards")
+            if done_mode is not None or "dones" not in demo:
+                dones = compute_dones(rewards > 0, 2 if done_mode is None else done_mode)
+            else:
+                dones = _read(demo, "dones", p, where)
+            for group_name, parts in (("obs", obs_parts), ("next_obs", next_parts)):
+                if not parts:
+                    continue
+                if group_name not in demo:
+                    raise DemolearnError("is missing", "extract observations with `demolearn dataset extract-obs`",
+                                         path=p, key=f"{where}/{group_name}")
+                g = demo[group_name]
+                for key in obs_keys:
+                    if key not in g:
+                        raise DemolearnError(f"observation key missing (has {sorted(g.keys())})",
+                                             "choose keys the dataset has, or re-extract with `demolearn dataset extract-obs`",
+                                             path=p, key=f"{where}/{group_name}/{key}")
+                    arr = np.asarray(g[key][()])
+                    if arr.shape[0] != n:
+                        raise DemolearnError(f"has {arr.shape[0]} steps but actions has {n}",
+                                             "regenerate the demo", path=p, key=f"{where}/{group_name}/{key}")
+                    if key.endswith("_image") and (arr.dtype != np.uint8 or arr.ndim != 4 or arr.shape[-1] != 3):
+                        raise DemolearnError(f"images must be uint8 HWC, got {arr.dtype} {arr.shape[1:]}",
+                                             "re-extract images with `demolearn dataset extract-obs`",
+                                             path=p, key=f"{where}/{group_name}/{key}")
+                    _check_finite(arr, p, f"{where}/{group_name}/{key}")
+                    parts[key].append(arr if arr.dtype == np.uint8 else arr.astype(np.float32).reshape(n, -1))
+            acts.append(actions.astype(np.float32))
+            rews.append(rewards)
+            dns.append(np.asarray(dones, dtype=np.float32))
+            lengths.append(n)
+    lengths_arr = np.asarray(lengths, dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(lengths_arr)[:-1]]).astype(np.int64)
+
+    def cat(parts: dict[str, list[np.ndarray]]) -> dict[str, np.ndarray]:
+        return {k: np.ascontiguousarray(np.concatenate(v)) for k, v in parts.items()}
+
+    return DemoArrays(
+        path=p, demo_names=names, starts=starts, lengths=lengths_arr, obs=cat(obs_parts),
+        actions=np.concatenate(acts), rewards=np.concatenate(rews), dones=np.concatenate(dns),
+        env_args=env_args, next_obs=cat(next_parts),
+    )
+
+
+def low_dim_stats(arrays: DemoArrays) -> dict[str, tuple[list[float], list[float]]]:
+    """Per-key mean and std (floored at 1e-3) of the low-dim observations, for normalization."""
+    stats = {}
+    for key, value in arrays.obs.items():
+        if value.dtype == np.uint8:
+            continue
+        mean = value.mean(axis=0)
+        std = np.maximum(value.std(axis=0), 1e-3)
+        stats[key] = (mean.astype(float).tolist(), std.astype(float).tolist())
+    return stats

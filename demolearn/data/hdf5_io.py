@@ -1,0 +1,212 @@
+"""Read and write robomimic's HDF5 layout exactly.
+
+Layout::
+
+    data/                      attrs: total (samples), env_args (JSON string)
+      demo_<i>/                attrs: num_samples, model_file (MuJoCo xml)
+        actions (T, A)  rewards (T,)  dones (T,)  states (T, S)
+        obs/<key> (T, ...)     next_obs/<key> (T, ...)
+    mask/<filter_key>          array of demo names (bytes)
+
+Files are written to a temporary sibling and renamed into place on success, so an interrupted
+write never leaves a half-written dataset behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from demolearn.errors import DemolearnError
+
+DONE_MODES = (0, 1, 2)
+"""robomimic's done modes: 0 = task success, 1 = end of trajectory, 2 = either (the paper's)."""
+
+
+def demo_sort_key(name: str) -> tuple[int, str]:
+    m = re.search(r"(\d+)$", name)
+    return (int(m.group(1)) if m else 1 << 30, name)
+
+
+def compute_dones(success: np.ndarray, mode: int = 2) -> np.ndarray:
+    """Dones as in the paper's appendix: success in s' (mode 0), last step (1), or both (2)."""
+    if mode not in DONE_MODES:
+        raise DemolearnError(f"done mode {mode} is not one of {DONE_MODES}", "use 0, 1 or 2")
+    dones = np.zeros(len(success), dtype=np.int64)
+    if mode in (0, 2):
+        dones |= np.asarray(success, dtype=np.int64)
+    if mode in (1, 2) and len(dones):
+        dones[-1] = 1
+    return dones
+
+
+class DatasetWriter:
+    """Writes demos one at a time into a temp file; `commit` renames it into place."""
+
+    def __init__(self, path: str | os.PathLike[str], env_args: Mapping[str, Any],
+                 attrs: Mapping[str, Any] | None = None) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
+        self.file = h5py.File(self.tmp, "w")
+        self.data = self.file.create_group("data")
+        self.data.attrs["env_args"] = json.dumps(env_args)
+        for key, value in (attrs or {}).items():
+            self.data.attrs[key] = value
+        self.total = 0
+        self.names: list[str] = []
+        self.masks: dict[str, list[str]] = {}
+
+    def add(self, *, actions: np.ndarray, states: np.ndarray, obs: Mapping[str, np.ndarray],
+            next_obs: Mapping[str, np.ndarray], rewards: np.ndarray, dones: np.ndarray,
+            model_xml: str, attrs: Mapping[str, Any] | None = None,
+            extra: Mapping[str, np.ndarray] | None = None) -> str:
+        name = f"demo_{len(self.names)}"
+        grp = self.data.create_group(name)
+        n = int(actions.shape[0])
+        grp.attrs["num_samples"] = n
+        grp.attrs["model_file"] = model_xml
+        for key, value in (attrs or {}).items():
+            grp.attrs[key] = value
+        grp.create_dataset("actions", data=np.asarray(actions, dtype=np.float64))
+        grp.create_dataset("states", data=np.asarray(states, dtype=np.float64))
+        grp.create_dataset("rewards", data=np.asarray(rewards, dtype=np.float64))
+        grp.create_dataset("dones", data=np.asarray(dones, dtype=np.int64))
+        for key, value in (extra or {}).items():
+            grp.create_dataset(key, data=value)
+        for group_name, arrays in (("obs", obs), ("next_obs", next_obs)):
+            g = grp.create_group(group_name)
+            for key, value in arrays.items():
+                value = np.asarray(value)
+                if value.dtype == np.uint8 and value.ndim == 4:
+                    g.create_dataset(key, data=value, chunks=(1, *value.shape[1:]), compression="gzip",
+                                     compression_opts=1)
+                else:
+                    g.create_dataset(key, data=value)
+        self.total += n
+        self.names.append(name)
+        return name
+
+    def set_mask(self, key: str, demos: Iterable[str]) -> None:
+        self.masks[key] = sorted(demos, key=demo_sort_key)
+
+    def commit(self) -> Path:
+        self.data.attrs["total"] = self.total
+        if self.masks:
+            mask = self.file.create_group("mask")
+            for key, demos in self.masks.items():
+                mask.create_dataset(key, data=np.array(demos, dtype="S"))
+        self.file.close()
+        os.replace(self.tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        try:
+            self.file.close()
+        finally:
+            self.tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> DatasetWriter:
+        return self
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if exc_type is not None:
+            self.abort()
+        elif self.file.id.valid:
+            self.commit()
+
+
+def write_masks(path: str | os.PathLike[str], masks: Mapping[str, Iterable[str]]) -> None:
+    """Add or replace filter keys in an existing file (rewritten atomically through a copy)."""
+    import shutil
+
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    shutil.copyfile(path, tmp)
+    try:
+        with h5py.File(tmp, "a") as f:
+            demos = set(f["data"].keys())
+            grp = f.require_group("mask")
+            for key, names in masks.items():
+                names = sorted(names, key=demo_sort_key)
+                missing = [n for n in names if n not in demos]
+                if missing:
+                    raise DemolearnError(f"filter key names missing demo '{missing[0]}'",
+                                         "only name demos under data/", path=path, key=f"mask/{key}")
+                if key in grp:
+                    del grp[key]
+                grp.create_dataset(key, data=np.array(names, dtype="S"))
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def open_dataset(path: str | os.PathLike[str]) -> h5py.File:
+    """Open a dataset read-only, turning every way it can be unreadable into one clear error."""
+    p = Path(path)
+    if not p.exists():
+        raise DemolearnError("dataset file not found", "check the path or run `demolearn generate`", path=p)
+    if p.is_dir():
+        raise DemolearnError("is a directory, not an HDF5 file", "pass the .hdf5 file", path=p)
+    if not h5py.is_hdf5(p):
+        raise DemolearnError("not an HDF5 file (or truncated)", "regenerate or re-download it", path=p)
+    try:
+        f = h5py.File(p, "r")
+    except OSError as exc:
+        raise DemolearnError(f"cannot be opened as HDF5 ({exc})", "regenerate or re-download it", path=p) from exc
+    if "data" not in f:
+        f.close()
+        raise DemolearnError("has no 'data' group: not a robomimic-layout dataset",
+                             "convert it with `demolearn dataset extract-obs`", path=p, key="data")
+    return f
+
+
+def read_env_args(f: h5py.File) -> dict[str, Any] | None:
+    """The env metadata, or None when the dataset has none (e.g. a real-robot dataset)."""
+    raw = f["data"].attrs.get("env_args")
+    if raw is None:
+        return None
+    if isinstance(raw, bytes):
+        raw = raw.decode()
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError as exc:
+        raise DemolearnError(f"env_args is not valid JSON ({exc})", "rewrite data.attrs['env_args']",
+                             path=f.filename, key="data/env_args") from exc
+    if not isinstance(value, dict):
+        raise DemolearnError("env_args is not a JSON object", "rewrite data.attrs['env_args']",
+                             path=f.filename, key="data/env_args")
+    return value
+
+
+def list_demos(f: h5py.File, filter_key: str | None = None) -> list[str]:
+    """Demo names in order, optionally restricted to a filter key."""
+    demos = sorted(f["data"].keys(), key=demo_sort_key)
+    if filter_key is None:
+        if not demos:
+            raise DemolearnError("has no demos under data/", "regenerate the dataset", path=f.filename, key="data")
+        return demos
+    masks = f["mask"] if "mask" in f else {}
+    if filter_key not in masks:
+        raise DemolearnError(f"no filter key '{filter_key}'",
+                             f"use one of {sorted(masks) or '(none)'} or `demolearn dataset split`",
+                             path=f.filename, key=f"mask/{filter_key}")
+    names = [n.decode() if isinstance(n, bytes) else str(n) for n in masks[filter_key][()]]
+    present = set(demos)
+    for n in names:
+        if n not in present:
+            raise DemolearnError(f"filter key names missing demo '{n}'", "rebuild the filter keys",
+                                 path=f.filename, key=f"mask/{filter_key}")
+    return sorted(names, key=demo_sort_key)
+
+
+def list_filter_keys(f: h5py.File) -> list[str]:
+    return sorted(f["mask"].keys()) if "mask" in f else []

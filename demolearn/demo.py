@@ -1,0 +1,63 @@
+"""`make demo` / `demolearn demo`: generate Lift demos, train BC-RNN, evaluate 50 rollouts.
+
+The embedded default: 200 scripted proficient Lift demos, BC-RNN with the paper's PH low-dim
+hyperparameters, a training schedule sized for a 2-core CPU, then 50 evaluation rollouts of the
+selected checkpoint. The last line printed is machine-readable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from demolearn.configs import parse_overrides
+
+DEMO_OVERRIDES = [
+    ("train.num_epochs", "40"),
+    ("train.steps_per_epoch", "100"),
+    ("eval.every_epochs", "20"),
+    ("eval.episodes", "20"),
+    ("eval.workers", "2"),
+]
+"""The demo's schedule on top of the quick profile (8000 steps would be 4 min at 33 steps/s)."""
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    from demolearn.demos.dataset_build import build_dataset
+    from demolearn.train.config import ObsSpace, resolve_config
+    from demolearn.train.evaluate_checkpoint import evaluate_checkpoint
+    from demolearn.train.loop import train
+    from demolearn.train.setup import default_obs
+    from demolearn.envs.tasks import get_task
+
+    t0 = time.time()
+    work = Path(args.workdir)
+    dataset = work / "lift_ph.hdf5"
+    if not dataset.exists():
+        print(f"[1/3] generating {args.num_demos} scripted Lift demos -> {dataset}")
+        build_dataset(task="lift", recipe="ph", num_demos=args.num_demos, out=dataset, seed=args.seed,
+                      workers=args.workers)
+    else:
+        print(f"[1/3] using existing dataset {dataset}")
+    t_gen = time.time() - t0
+    print("[2/3] training BC-RNN (paper PH low-dim hyperparameters)")
+    overrides = DEMO_OVERRIDES + parse_overrides(args.set)
+    cfg = resolve_config(algo="bc_rnn", dataset=str(dataset), seed=args.seed, out_dir=str(work / "run"),
+                         preset="ph", obs_space="low_dim", profile="quick", horizon=get_task("lift").horizon("ph"),
+                         obs=default_obs("lift", ObsSpace.LOW_DIM),
+                         overrides=overrides)
+    result = train(cfg)
+    t_train = time.time() - t0 - t_gen
+    print(f"[3/3] evaluating the best checkpoint with 50 rollouts")
+    video = work / "rollout.mp4"
+    ev = evaluate_checkpoint(result.best_checkpoint, episodes=50, workers=args.workers, seed=10_000,
+                             video=video, video_episodes=2)
+    wall = time.time() - t0
+    print(f"dataset:    {dataset}")
+    print(f"run folder: {result.run_dir}")
+    print(f"checkpoint: {result.best_checkpoint}")
+    print(f"video:      {video}")
+    print(f"timings:    generate {t_gen:.0f} s, train {t_train:.0f} s, eval {ev.wall_s:.0f} s")
+    print(f"demo: task=lift algo=bc_rnn success_rate={ev.success_rate:.2f} episodes={ev.episodes} wall_s={wall:.0f}")
+    return 0

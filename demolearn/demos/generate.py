@@ -1,0 +1,143 @@
+"""Generate a dataset: jobs from a recipe, run by worker processes, written in index order.
+
+Each demo `i` is made from its own seed (derived from the run seed and `i`), so a dataset is
+reproducible from its seed whatever the number of workers. Failed attempts are retried with the
+next attempt seed; only demos that show what was asked (usually: success) are kept. The file is
+written to a temp sibling and renamed at the end, so an interrupted run leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from demolearn.data.hdf5_io import DatasetWriter, compute_dones
+from demolearn.demos.profiles import PROFILES
+from demolearn.demos.rollout import Episode
+from demolearn.errors import DemolearnError
+from demolearn.progress import progress
+
+MAX_ATTEMPTS = 20
+"""Attempts per demo before generation gives up on it."""
+
+
+@dataclass(frozen=True)
+class DemoJob:
+    """One demo to make."""
+
+    index: int
+    operator_id: str
+    variant: str = "success"
+    partner_id: str | None = None
+    """Second operator (two-arm tasks)."""
+    init_seed: int | None = None
+    """Seed of the initial state (paired demos share one); default: the demo's own seed."""
+    fixed_length: int | None = None
+    """Record exactly this many steps (MG rollouts)."""
+    skill: float = 1.0
+    """Fraction of the demonstrator's competence (MG policies of increasing skill)."""
+
+
+def stored_obs_keys(obs: dict[str, np.ndarray]) -> tuple[str, ...]:
+    """robomimic's stored keys: per-robot proprioception, `object`, and camera images."""
+    return tuple(k for k in obs if (k.startswith("robot") and not k.endswith("proprio-state"))
+                 or k == "object" or k.endswith("_image"))
+
+
+def demo_seed(seed: int, index: int, attempt: int) -> int:
+    return int(np.random.SeedSequence([seed, index, attempt]).generate_state(1)[0])
+
+
+_ENV: Any = None
+
+
+def _init_worker(env_args: dict[str, Any]) -> None:
+    global _ENV
+    import torch
+
+    from demolearn.envs.robosuite_env import RobosuiteEnv
+
+    torch.set_num_threads(1)
+    _ENV = RobosuiteEnv(env_args)
+
+
+def _run_job(args: tuple[DemoJob, str, int, int]) -> tuple[DemoJob, Episode | None, int]:
+    job, task, seed, max_steps = args
+    from demolearn.demos.rollout import record_episode
+    from demolearn.demos.scripted.base import get_demonstrator
+
+    cls = get_demonstrator(task)
+    profile = PROFILES[job.operator_id]
+    for attempt in range(MAX_ATTEMPTS):
+        s = demo_seed(seed, job.index, attempt)
+        _ENV.seed(job.init_seed if job.init_seed is not None else s)
+        rng = np.random.default_rng(s)
+        kwargs = {}
+        if job.partner_id is not None:
+            kwargs["partner"] = PROFILES[job.partner_id]
+        ep = record_episode(_ENV, cls, profile, rng, max_steps=max_steps, variant=job.variant,
+                            fixed_length=job.fixed_length, demo_kwargs=kwargs, skill=job.skill)
+        if job.fixed_length is not None or ep.achieved:
+            return job, ep, attempt + 1
+    return job, None, MAX_ATTEMPTS
+
+
+def run_jobs(jobs: list[DemoJob], *, task: str, env_args: dict[str, Any], seed: int, max_steps: int,
+             workers: int) -> Iterator[tuple[DemoJob, Episode | None, int]]:
+    """Yield (job, episode or None, attempts) in job order."""
+    payload = [(j, task, seed, max_steps) for j in jobs]
+    if workers <= 1:
+        _init_worker(env_args)
+        for item in payload:
+            yield _run_job(item)
+        return
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers, initializer=_init_worker, initargs=(env_args,)) as pool:
+        yield from pool.imap(_run_job, payload, chunksize=1)
+
+
+def write_episode(writer: DatasetWriter, ep: Episode, job: DemoJob, keys: tuple[str, ...]) -> str:
+    rewards = ep.success_flags.astype(np.float64)
+    attrs: dict[str, Any] = {"operator_id": ep.operator_id, "tier": ep.tier, "variant": ep.variant,
+                             "success": bool(ep.success)}
+    if job.partner_id is not None:
+        attrs["partner_id"] = job.partner_id
+    if job.fixed_length is not None:
+        attrs["skill"] = job.skill
+    return writer.add(actions=ep.actions, states=ep.states, obs={k: ep.obs[k] for k in keys},
+                      next_obs={k: ep.next_obs[k] for k in keys}, rewards=rewards,
+                      dones=compute_dones(ep.success_flags, 2), model_xml=ep.model_xml, attrs=attrs,
+                      extra=ep.extra)
+
+
+def generate(*, task: str, jobs: list[DemoJob], out: Path, env_args: dict[str, Any], seed: int,
+             max_steps: int, workers: int, attrs: dict[str, Any], show_progress: bool = True
+             ) -> tuple[DatasetWriter, list[tuple[DemoJob, str]], dict[str, Any]]:
+    """Run all jobs and write the demos; returns the open writer (masks still to set) and stats."""
+    writer = DatasetWriter(out, env_args, attrs=attrs)
+    written: list[tuple[DemoJob, str]] = []
+    attempts = 0
+    keys: tuple[str, ...] | None = None
+    bar = progress(total=len(jobs), desc=f"generate {task}", enabled=show_progress)
+    try:
+        for job, ep, n in run_jobs(jobs, task=task, env_args=env_args, seed=seed, max_steps=max_steps,
+                                   workers=workers):
+            attempts += n
+            if ep is None:
+                raise DemolearnError(f"demo {job.index} ({job.operator_id}, {job.variant}) failed "
+                                     f"{MAX_ATTEMPTS} attempts", "check the demonstrator for this task", path=out)
+            keys = keys or stored_obs_keys(ep.obs)
+            written.append((job, write_episode(writer, ep, job, keys)))
+            bar.update(1)
+            bar.set_postfix(kept=f"{len(written)}/{attempts}")
+    except BaseException:
+        bar.close()
+        writer.abort()
+        raise
+    bar.close()
+    return writer, written, {"attempts": attempts, "kept": len(written)}

@@ -1,0 +1,299 @@
+"""Scripted Lift demonstrator, and the pick machinery it shares with Can.
+
+`PickDemonstrator` is a small phase machine over privileged object poses: approach a pre-grasp
+pose above the object, descend, close, verify the grasp (finger gap and object height), then
+hand over to the task's `carry` phase. A miss (deliberate, from the profile's
+`miss_grasp_prob`, or accidental) is detected and followed by a re-open and a re-grasp.
+Hesitations back off from a reached waypoint and approach it again. The profile's
+`strategy_spread` varies approach height and direction, grasp point and grasp yaw branch.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from demolearn.demos.scripted.base import ScriptedDemonstrator, register_demonstrator
+from demolearn.envs.robosuite_env import Obs
+
+GRIP_OPEN = -1.0
+GRIP_CLOSE = 1.0
+GRIP_SITE = "gripper0_right_grip_site"
+
+
+def rot_z(angle: float) -> np.ndarray:
+    """Rotation matrix about the world z-axis."""
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def wrap(angle: float, period: float = 2 * math.pi) -> float:
+    """Wrap an angle into [-period/2, period/2)."""
+    return (angle + period / 2) % period - period / 2
+
+
+class PickDemonstrator(ScriptedDemonstrator):
+    """Shared approach / descend / grasp / verify machinery of single-object pick tasks.
+
+    Subclasses give the object pose (`object_pos`, `object_yaw`), its grasp geometry (class
+    constants) and the phase after a verified grasp (`carry`).
+    """
+
+    yaw_symmetry: float = math.pi / 2
+    """Period of the object's grasp-yaw symmetry (cube: pi/2; a cylinder uses 2 pi, yaw-free)."""
+    grasp_z_offset: float = 0.0
+    """Height of the grasp point above the object's reference point (metres)."""
+    half_width: float = 0.021
+    """Half-width of the object across the fingers (for miss offsets and grasp detection)."""
+    approach_height: float = 0.07
+    """Nominal height of the pre-grasp pose above the grasp point."""
+    retry_height: float = 0.03
+    """Height of the pre-grasp pose of a re-grasp."""
+    cruise_speed: float = 0.75
+    """Fraction of the profile's speed used between waypoints (the demonstrator's pace)."""
+    descend_speed: float = 0.55
+    """Fraction of the profile's speed used for the final descent."""
+    close_steps: int = 9
+    """Steps the gripper is held closed before the grasp is checked."""
+    time_budget: int = 300
+    """Steps (at profile speed 1) after which the demonstrator gives up."""
+    max_attempts: int = 5
+    """Grasp attempts before giving up."""
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self.t = 0
+        self.phase = "approach"
+        self.phase_t = 0
+        self.attempts = 0
+        self.resume_phase = "approach"
+        self.backoff_target: np.ndarray | None = None
+        self.down_mat: np.ndarray | None = None
+        self.closing_yaw0 = 0.0
+        self.grasp_mat: np.ndarray | None = None
+        self.lift_ref: tuple[float, float] = (0.0, 0.0)
+        self._last_eef: np.ndarray | None = None
+        self.eef_speed = 1.0
+        self._new_attempt()
+
+    # ------------------------------------------------------------------ subclass hooks
+    def object_pos(self) -> np.ndarray:
+        """World position of the object's reference point."""
+        raise NotImplementedError
+
+    def object_yaw(self) -> float:
+        """World yaw of the object's grasp axis (ignored when `yaw_symmetry` is 2 pi)."""
+        return 0.0
+
+    def carry(self, obs: Obs) -> np.ndarray:
+        """Action once the object is held and verified; subclasses implement the task."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ planning
+    def _spread(self) -> float:
+        return self.profile.strategy_spread
+
+    def _new_attempt(self) -> None:
+        """Draw this grasp attempt's strategy: approach offset/height, grasp offset, miss.
+
+        The first attempt approaches from a spread-dependent direction and height; a re-grasp
+        starts just above the object and keeps the grasp yaw.
+        """
+        s, rng = self._spread(), self.rng
+        retry = self.attempts > 0
+        angle = rng.uniform(0, 2 * math.pi)
+        reach = 0.0 if retry else rng.uniform(0, 0.06) * s
+        self.approach_offset = np.array([math.cos(angle), math.sin(angle), 0.0]) * reach
+        self.approach_offset[2] = self.retry_height if retry else \
+            self.approach_height + rng.uniform(-0.02, 0.05) * s
+        self.grasp_shift = rng.uniform(-0.008, 0.008) * s  # along the fingers' width (harmless)
+        self.grasp_dz = rng.uniform(-0.004, 0.006) * s
+        self.miss = bool(rng.random() < self.profile.miss_grasp_prob) and self.attempts < 2
+        self.miss_kind = int(rng.integers(2))  # 0: beside the object, 1: above it
+        # at most one hesitation per attempt, at a waypoint drawn now
+        self.hesitate_at = str(rng.choice(["approach", "descend"])) \
+            if rng.random() < self.profile.hesitation_prob else ""
+        self.attempts += 1
+
+    def _choose_grasp_mat(self, obs: Obs) -> np.ndarray:
+        """Downward gripper orientation whose closing axis matches the object's grasp yaw.
+
+        The branch closest to the current yaw is used, or with probability ~ spread/2 a
+        neighbouring symmetric branch (multimodal grasps), kept within joint 7's comfort range.
+        """
+        if self.down_mat is None:
+            cur = self.eef_mat(obs)
+            z_down = np.array([0.0, 0.0, -1.0])
+            x = cur[:, 0] - z_down * float(cur[:, 0] @ z_down)
+            x /= np.linalg.norm(x)
+            self.down_mat = np.column_stack([x, np.cross(z_down, x), z_down])
+            axis = self.site_mat(GRIP_SITE)[:, 0]
+            closing_body = cur.T @ axis
+            closing = self.down_mat @ closing_body
+            self.closing_yaw0 = math.atan2(closing[1], closing[0])
+        period = self.yaw_symmetry
+        if period >= 2 * math.pi - 1e-6:  # yaw-free object: keep current yaw, maybe vary it
+            delta = float(self.rng.uniform(-0.6, 0.6)) * self._spread()
+        else:
+            delta = wrap(self.object_yaw() - self.closing_yaw0, period)
+            if self.rng.random() < 0.5 * self._spread():
+                alt = delta + period * (1 if self.rng.random() < 0.5 else -1)
+                if abs(alt) < 1.7:
+                    delta = alt
+        return rot_z(delta) @ self.down_mat
+
+    def _closing_axis(self) -> np.ndarray:
+        axis = self.site_mat(GRIP_SITE)[:, 0].copy()
+        axis[2] = 0.0
+        return axis / max(float(np.linalg.norm(axis)), 1e-9)
+
+    def grasp_point(self) -> np.ndarray:
+        """Where the grip site closes this attempt (off-target when a miss was drawn)."""
+        width_dir = np.cross([0.0, 0.0, 1.0], self._closing_axis())
+        point = self.object_pos() + np.array([0.0, 0.0, self.grasp_z_offset + self.grasp_dz])
+        point = point + width_dir * self.grasp_shift
+        if self.miss and self.miss_kind == 0:
+            point = point + width_dir * (self.half_width + 0.035)
+        elif self.miss:
+            point = point + np.array([0.0, 0.0, self.half_width + 0.03])
+        return point
+
+    # ------------------------------------------------------------------ step machinery
+    def _set_phase(self, phase: str) -> None:
+        self.phase, self.phase_t = phase, 0
+
+    def _tol(self, base: float) -> float:
+        return base * self.profile.precision
+
+    def goto(self, obs: Obs, target: np.ndarray, grip: float, speed: float = 1.0,
+             mat: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+        """Action toward `target` (grasp orientation unless `mat`), and the remaining distance."""
+        action = self.arm_action(obs, target, mat if mat is not None else self.grasp_mat, grip, speed=speed)
+        return action, float(np.linalg.norm(target - self.eef_pos(obs)))
+
+    def reached(self, phase: str, obs: Obs, dist: float, tol: float) -> bool:
+        """True when a waypoint is reached; sometimes (hesitation) back off and come again."""
+        if dist > self._tol(tol):
+            return False
+        if phase == self.hesitate_at:
+            self.hesitate_at = ""
+            lateral = self.rng.normal(0, 1, 2)
+            lateral = lateral / max(float(np.linalg.norm(lateral)), 1e-9) * self.rng.uniform(0.0, 0.02)
+            self.backoff_target = self.eef_pos(obs) + np.r_[lateral, self.rng.uniform(0.02, 0.04)]
+            self.resume_phase = phase
+            self._set_phase("backoff")
+            return False
+        return True
+
+    def finger_gap(self, obs: Obs) -> float:
+        q = obs["robot0_gripper_qpos"]
+        return float(q[0] - q[1])
+
+    def act(self, obs: Obs) -> np.ndarray:
+        self.t += 1
+        self.phase_t += 1
+        if self.grasp_mat is None:
+            self.grasp_mat = self._choose_grasp_mat(obs)
+        eef = self.eef_pos(obs)
+        self.eef_speed = float(np.linalg.norm(eef - self._last_eef)) if self._last_eef is not None else 1.0
+        self._last_eef = eef
+        return getattr(self, f"_phase_{self.phase}")(obs)
+
+    def _phase_backoff(self, obs: Obs) -> np.ndarray:
+        assert self.backoff_target is not None
+        grip = GRIP_CLOSE if self.resume_phase in ("carry", "place") else GRIP_OPEN
+        action, dist = self.goto(obs, self.backoff_target, grip, speed=0.6)
+        if dist < 0.01 or self.phase_t > 8:
+            self._set_phase(self.resume_phase)
+        return action
+
+    def _phase_approach(self, obs: Obs) -> np.ndarray:
+        target = self.grasp_point() + self.approach_offset
+        action, dist = self.goto(obs, target, GRIP_OPEN, speed=self.cruise_speed)
+        rot_err = np.linalg.norm(action[3:6])
+        if self.reached("approach", obs, dist, 0.03) and rot_err < 0.3:
+            self._set_phase("descend")
+        return action
+
+    def _phase_descend(self, obs: Obs) -> np.ndarray:
+        target = self.grasp_point()
+        eef = self.eef_pos(obs)
+        xy_err = float(np.linalg.norm((target - eef)[:2]))
+        if xy_err > self._tol(0.012):  # slanted approach from the offset, vertical at the end
+            target = target.copy()
+            target[2] = max(target[2], min(eef[2], target[2] + 0.03))
+        action, dist = self.goto(obs, target, GRIP_OPEN, speed=self.descend_speed)
+        settled = self.eef_speed < 0.003
+        if (settled and self.reached("descend", obs, dist, 0.008)) or (self.phase_t > 40 and dist < 0.02):
+            self._set_phase("close")
+        return action
+
+    def _phase_close(self, obs: Obs) -> np.ndarray:
+        action, _ = self.goto(obs, self.grasp_point(), GRIP_CLOSE, speed=0.3)
+        if self.phase_t >= self.close_steps:
+            if self.finger_gap(obs) < 0.3 * self.half_width:  # closed on nothing
+                self._set_phase("release")
+            else:
+                self.lift_ref = (float(self.eef_pos(obs)[2]), float(self.object_pos()[2]))
+                self._set_phase("check")
+        return action
+
+    def _phase_check(self, obs: Obs) -> np.ndarray:
+        """Raise the object a little and confirm it follows the gripper."""
+        target = np.r_[self.eef_pos(obs)[:2], self.lift_ref[0] + 0.06]
+        action, _ = self.goto(obs, target, GRIP_CLOSE, speed=0.8)
+        raised = float(self.eef_pos(obs)[2]) - self.lift_ref[0]
+        followed = float(self.object_pos()[2]) - self.lift_ref[1]
+        if self.finger_gap(obs) < 0.3 * self.half_width or (raised > 0.03 and followed < 0.5 * raised):
+            self._set_phase("release")
+        elif raised > 0.02 and followed > 0.6 * raised:
+            self._set_phase("carry")
+        return action
+
+    def _phase_release(self, obs: Obs) -> np.ndarray:
+        """Re-open after a miss, rise, and draw a new attempt."""
+        target = self.eef_pos(obs) + np.array([0.0, 0.0, 0.02])
+        action, _ = self.goto(obs, target, GRIP_OPEN, speed=0.6)
+        if self.phase_t >= 4:
+            self._new_attempt()
+            self._set_phase("approach")
+        return action
+
+    def _phase_carry(self, obs: Obs) -> np.ndarray:
+        return self.carry(obs)
+
+    # ------------------------------------------------------------------ episode end
+    def gave_up(self) -> bool:
+        """Out of time or attempts, or the object has left the table."""
+        budget = self.time_budget / max(self.profile.speed, 0.05)
+        return self.t > budget or self.attempts > self.max_attempts or self.object_lost()
+
+    def object_lost(self) -> bool:
+        """The object fell off the table (override for task geometry)."""
+        return bool(self.object_pos()[2] < self.env.env.table_offset[2] - 0.05)
+
+
+@register_demonstrator
+class LiftDemonstrator(PickDemonstrator):
+    """Lift: grasp the cube with the closing axis across two faces and raise it."""
+
+    task = "lift"
+    yaw_symmetry = math.pi / 2
+    half_width = 0.021
+    grasp_z_offset = 0.0
+
+    def _cube_body(self) -> int:
+        return int(self.env.sim.model.body_name2id(self.env.env.cube.root_body))
+
+    def object_pos(self) -> np.ndarray:
+        return np.array(self.env.sim.data.body_xpos[self._cube_body()])
+
+    def object_yaw(self) -> float:
+        mat = np.array(self.env.sim.data.body_xmat[self._cube_body()]).reshape(3, 3)
+        return math.atan2(mat[1, 0], mat[0, 0])
+
+    def carry(self, obs: Obs) -> np.ndarray:
+        target = np.r_[self.eef_pos(obs)[:2], self.lift_ref[0] + 0.15]
+        action, _ = self.goto(obs, target, GRIP_CLOSE)
+        return action

@@ -1,0 +1,404 @@
+"""Scripted demonstrator for Square (robosuite NutAssemblySquare): put the square nut on peg1.
+
+The plan: hover over a grasp point on the handle, descend and close; lift the nut clear of the
+peg top while turning it so that the handle points back toward the robot (peg1 is near the edge
+of the arm's reach); bring the nut centre over the peg, lower it and let go. Every target closes
+the loop on the nut's privileged pose, and an integral term removes OSC's ~1 cm steady-state
+error near the goal.
+
+The operator profile shapes the plan, never the action-level noise (`OperatorFilter` adds that):
+`strategy_spread` varies the grasp point along the handle, the hover and carry heights, an
+approach via point, the handle heading at insertion and the wrist-yaw branch; `hesitation_prob`
+backs off from a waypoint and re-approaches it; `miss_grasp_prob` grasps beyond the handle tip or
+above it, detects the empty fingers and re-grasps; `precision` scales the tolerances and makes
+the operator first aim off the target and then correct, so sloppy operators need extra moves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from demolearn.demos.scripted.base import ScriptedDemonstrator, register_demonstrator
+from demolearn.envs.robosuite_env import Obs
+
+GRASP_X = 0.064
+"""Grasp point along the nut's local x (handle centre site at 0.054, wall ends at 0.044, tip 0.079)."""
+GRASP_DZ = 0.005
+"""Grip site above the nut centre at the grasp: pads on the handle, fingertips clear of the table."""
+MISS_X = 0.100
+"""A grasp this far out closes beyond the handle tip: a miss."""
+NUT_HALF_HEIGHT = 0.01
+PEG_HALF_HEIGHT = 0.10
+J7_LIMIT = 2.9 - 0.3
+"""Joint-7 range kept clear of its +-2.9 rad limit when choosing a yaw branch."""
+J7_HARD = 2.9 - 0.12
+"""Joint 7 is never turned beyond this (the plan's prediction of it is only approximate)."""
+HEADING_WINDOW = 1.1
+"""Handle headings within this of the peg-to-robot direction keep peg1 inside the arm's reach."""
+KI = 0.1
+"""Integral gain (per step) on the position error near a goal."""
+I_MAX = 0.02
+YAW_STEP = 0.35
+"""Largest wrist-yaw lead (rad): more saturates the joint torques and stalls the translation."""
+KD = 2.0
+"""Velocity feedback (steps) near a goal."""
+STALL_STEPS = 30
+"""Steps without 2 mm of progress toward a waypoint that count as a stall."""
+MAX_REPLANS = 4
+MAX_GRASPS = 6
+
+
+class Phase(str, Enum):
+    """Stages of the demonstration."""
+
+    APPROACH = "approach"    # hover above the grasp point, wrist turned to the grasp yaw
+    DESCEND = "descend"      # lower the open fingers around the handle
+    CLOSE = "close"          # close, then check the fingers hold something
+    REOPEN = "reopen"        # missed or dropped: open, rise, re-approach
+    LIFT = "lift"            # raise the nut off the table
+    TRANSPORT = "transport"  # nut over peg1 at carry height, handle toward the robot
+    INSERT = "insert"        # lower the nut around the peg
+    RELEASE = "release"      # open and rise
+    BACKOFF = "backoff"      # hesitation or re-plan: back off, then resume a phase
+
+
+@dataclass(frozen=True)
+class _Strategy:
+    """Per-episode choices, drawn once from the profile's spread."""
+
+    grasp_x: float
+    """Grasp point along the handle (nut local x)."""
+    hover: float
+    """Height of the approach hover above the grasp point."""
+    clearance: float
+    """Height of the nut's bottom above the peg top while carrying."""
+    heading_offset: float
+    """Handle heading at insertion relative to the peg-to-robot direction (rad)."""
+    via: np.ndarray
+    """xy offset of an approach via point (zeros: straight approach)."""
+
+
+def _wrap(angle: float) -> float:
+    return float((angle + np.pi) % (2 * np.pi) - np.pi)
+
+
+def _down(yaw: float) -> np.ndarray:
+    """World rotation of the eef pointing down with its y (finger-closing) axis at `yaw`."""
+    y = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    z = np.array([0.0, 0.0, -1.0])
+    return np.column_stack([np.cross(y, z), y, z])
+
+
+@register_demonstrator
+class SquareDemonstrator(ScriptedDemonstrator):
+    """Grasp the square nut by its handle and place it on the square peg."""
+
+    task = "square"
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        p, spread = self.profile, self.profile.strategy_spread
+        u = lambda lo, hi: float(self.rng.uniform(lo, hi)) * spread  # noqa: E731
+        via = np.zeros(2)
+        if self.rng.random() < 0.5 * spread:
+            via = self.rng.uniform(-0.08, 0.08, size=2)
+        self._plan = _Strategy(grasp_x=GRASP_X + u(-0.005, 0.008), hover=0.05 + u(0.0, 0.06),
+                               clearance=0.012 + u(0.0, 0.05), heading_offset=u(-0.6, 0.6), via=via)
+        self._table_z = float(self.env.env.table_offset[2])
+        self._peg = self.body_pos("peg1")
+        self._peg_top = self._peg[2] + PEG_HALF_HEIGHT
+        base = self.body_pos(self.env.env.robots[0].robot_model.root_body)
+        self._heading = float(np.arctan2(*(base - self._peg)[1::-1]))  # peg -> robot base
+        self._budget = int(240 + 360 / max(p.speed, 0.2))
+        self._t = self._phase_t = self._replans = self._misses = self._grasps = 0
+        self._phase, self._resume = Phase.APPROACH, Phase.APPROACH
+        self._yaw = self._nut_yaw = 0.0
+        self._raw_yaw: float | None = None
+        self._raw_nut_yaw: float | None = None
+        self._integral = np.zeros(3)
+        self._vel = np.zeros(3)
+        self._prev_pos: np.ndarray | None = None
+        self._best, self._progress_t = np.inf, 0
+        self._grasp_yaw = self._insert_nut_yaw = 0.0
+        self._grasp_x, self._grasp_dz = GRASP_X, GRASP_DZ
+        self._aim = np.zeros(3)
+        self._via_left = bool(np.any(via))
+        self._backoff = np.zeros(3)
+        self._hold_dist = 0.0
+        self._hesitated = False
+        self._need_plan = True
+
+    # ------------------------------------------------------------------ state
+    def _nut(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.body_pos("SquareNut_main"), self.body_mat("SquareNut_main")
+
+    def _track_yaws(self, obs: Obs) -> None:
+        """Unwrapped eef and nut yaw (axis-angle commands alone would take the short way)."""
+        mat = self.eef_mat(obs)
+        raw = float(np.arctan2(mat[1, 1], mat[0, 1]))
+        nut_mat = self._nut()[1]
+        raw_nut = float(np.arctan2(nut_mat[1, 0], nut_mat[0, 0]))
+        if self._raw_yaw is None or self._raw_nut_yaw is None:
+            self._yaw, self._nut_yaw = raw, raw_nut
+        else:
+            self._yaw += _wrap(raw - self._raw_yaw)
+            self._nut_yaw += _wrap(raw_nut - self._raw_nut_yaw)
+        self._raw_yaw, self._raw_nut_yaw = raw, raw_nut
+
+    def _enter(self, phase: Phase) -> None:
+        self._phase, self._phase_t = phase, 0
+        self._integral[:] = 0.0
+        self._best, self._progress_t = np.inf, self._t
+        self._ok_steps = 0
+
+    def _steady(self, ok: bool, steps: int = 3) -> bool:
+        """`ok` has held for `steps` consecutive calls (the motion has settled, not overshot)."""
+        self._ok_steps = self._ok_steps + 1 if ok else 0
+        return self._ok_steps >= steps
+
+    def _stalled(self) -> bool:
+        return self._t - self._progress_t > STALL_STEPS
+
+    def _opening(self, obs: Obs) -> float:
+        qpos = obs["robot0_gripper_qpos"]
+        return float(qpos[0] - qpos[1])
+
+    def _held(self, obs: Obs) -> bool:
+        """The nut still hangs from the fingers (it may pivot about the grasp, but not slip off)."""
+        dist = float(np.linalg.norm(self.eef_pos(obs) - self._nut()[0]))
+        return abs(dist - self._hold_dist) < 0.02 and self._opening(obs) > 0.008
+
+    # ------------------------------------------------------------------ motion
+    def _goto(self, obs: Obs, target: np.ndarray, yaw: float, grip: float, *, speed: float = 1.0,
+              integrate: bool = False) -> np.ndarray:
+        """Drive the eef toward `target` (world) with the wrist at unwrapped `yaw`."""
+        err = target - self.eef_pos(obs)
+        dist = float(np.linalg.norm(err))
+        if dist < self._best - 0.002:
+            self._best, self._progress_t = dist, self._t
+        if integrate and dist < 0.02 and float(np.linalg.norm(self._vel)) < 0.002:  # no windup
+            self._integral = np.clip(self._integral + KI * err, -I_MAX, I_MAX)
+        damping = KD * self._vel if dist < 0.05 else 0.0  # brake early: a held nut overshoots
+        mat = _down(self._yaw + float(np.clip(yaw - self._yaw, -YAW_STEP, YAW_STEP)))
+        return self.arm_action(obs, target + self._integral - damping, mat, grip, speed=speed)
+
+    def _move_nut(self, obs: Obs, nut_goal: np.ndarray, yaw: float, *, speed: float = 1.0,
+                  integrate: bool = False) -> np.ndarray:
+        """Drive the held nut's centre toward `nut_goal`."""
+        target = self.eef_pos(obs) + nut_goal - self._nut()[0]
+        return self._goto(obs, target, yaw, 1.0, speed=speed, integrate=integrate)
+
+    def _over_handle(self, obs: Obs, target: np.ndarray, z_tol: float) -> bool:
+        """The eef is at `target` within the grasp tolerance: tighter along the handle than across it."""
+        err = self._nut()[1].T @ (target - self.eef_pos(obs))
+        tol = 0.006 * self.profile.precision
+        return abs(err[0]) < tol and abs(err[1]) < 1.5 * tol and abs(err[2]) < z_tol
+
+    def _grasp_point(self) -> np.ndarray:
+        pos, mat = self._nut()
+        return pos + mat[:, 0] * self._grasp_x + np.array([0.0, 0.0, self._grasp_dz])
+
+    def _wrist_turn(self, turn: float, obs: Obs) -> float:
+        """`turn` (rad of eef yaw) cut short where it would drive joint 7 into its limit."""
+        j7 = float(obs["robot0_joint_pos"][6])  # eef yaw up -> joint 7 down
+        return float(np.clip(turn, j7 - J7_HARD, j7 + J7_HARD))
+
+    def _carry_turn(self, obs: Obs) -> float:
+        """Wrist yaw still to turn for the held nut to reach its insertion heading."""
+        return self._wrist_turn(self._insert_nut_yaw - self._nut_yaw, obs)
+
+    def _back_off(self, resume: Phase, obs: Obs) -> None:
+        """Hesitate: retreat up and aside, then return to `resume`."""
+        offset = np.append(self.rng.uniform(-0.03, 0.03, size=2), self.rng.uniform(0.03, 0.07))
+        self._backoff, self._resume = self.eef_pos(obs) + offset, resume
+        self._enter(Phase.BACKOFF)
+
+    def _aim_error(self) -> np.ndarray:
+        """A sloppy operator's first aim misses by a few mm and needs a correction move."""
+        std = 0.008 * max(0.0, self.profile.precision - 1.0)
+        return np.append(np.clip(self.rng.normal(0.0, std, size=2), -0.02, 0.02), 0.0)
+
+    def _plan_grasp(self, obs: Obs) -> None:
+        """Pick the grasp point, the wrist-yaw branch and the insertion heading for this try."""
+        nut = self._nut()[0]
+        self._grasps += 1
+        self._misses += int(miss := self.rng.random() < self.profile.miss_grasp_prob and self._misses < 2)
+        self._grasp_x, self._grasp_dz = self._plan.grasp_x, GRASP_DZ
+        if miss and self.rng.random() < 0.5:
+            self._grasp_x = MISS_X
+        elif miss:
+            self._grasp_dz = GRASP_DZ + 0.03
+        self._aim, self._hesitated = self._aim_error(), False
+        j7 = float(obs["robot0_joint_pos"][6])
+        # j7 ~ j1 - yaw + c: the arm's turn about its base (j1) shifts joint 7 too.
+        base = self.body_pos(self.env.env.robots[0].robot_model.root_body)
+        angle = lambda p: float(np.arctan2(p[1] - base[1], p[0] - base[0]))  # noqa: E731
+        reach = angle(nut) - angle(self.eef_pos(obs))
+        carry = angle(self._peg) - angle(nut)
+        # Handle heading at insertion: inside the window around the peg-to-robot direction,
+        # as near the nut's present heading as the strategy allows.
+        nearest = float(np.clip(_wrap(self._nut_yaw - self._heading), -HEADING_WINDOW, HEADING_WINDOW))
+        offset = np.clip(nearest + self._plan.heading_offset, -HEADING_WINDOW, HEADING_WINDOW)
+        d1 = _wrap(self._nut_yaw + np.pi / 2 - self._yaw)
+        c1 = _wrap(self._heading + offset - self._nut_yaw)
+        options = []
+        for grasp_turn in (d1, d1 - np.pi * np.sign(d1)):
+            for carry_turn in (c1, c1 - 2 * np.pi * np.sign(c1)):
+                j7_grasp = j7 - grasp_turn + reach
+                j7_insert = j7_grasp - carry_turn + carry
+                worst = max(abs(j7_grasp), abs(j7_insert))
+                cost = abs(grasp_turn) + abs(carry_turn) + 10.0 * max(0.0, worst - J7_LIMIT)
+                options.append((cost, grasp_turn, carry_turn))
+        options.sort(key=lambda o: o[0])
+        valid = [o for o in options if o[0] < 10.0] or options[:1]
+        pick = valid[0]
+        if len(valid) > 1 and self.rng.random() < 0.5 * self.profile.strategy_spread:
+            pick = valid[int(self.rng.integers(1, len(valid)))]
+        self.pred = (j7 - pick[1] + reach, j7 - pick[1] + reach - pick[2] + carry)
+        self._grasp_yaw = self._yaw + pick[1]
+        self._insert_nut_yaw = self._nut_yaw + pick[2]
+
+    # ------------------------------------------------------------------ phases
+    def act(self, obs: Obs) -> np.ndarray:
+        self._t += 1
+        self._phase_t += 1
+        self._track_yaws(obs)
+        pos = self.eef_pos(obs)
+        self._vel, self._prev_pos = pos - (pos if self._prev_pos is None else self._prev_pos), pos
+        if self._need_plan:
+            self._need_plan = False
+            self._plan_grasp(obs)
+        return getattr(self, f"_do_{self._phase.value}")(obs)
+
+    def _replan(self, obs: Obs, resume: Phase) -> None:
+        """No progress (a joint limit, a collision): back off and plan this stage afresh."""
+        self._replans += 1
+        self._need_plan = resume is Phase.APPROACH
+        self._back_off(resume, obs)
+
+    def _do_approach(self, obs: Obs) -> np.ndarray:
+        target = self._grasp_point() + self._aim + np.array([0.0, 0.0, self._plan.hover])
+        if self._via_left:
+            via = target + np.append(self._plan.via, 0.04)
+            if np.linalg.norm(via - self.eef_pos(obs)) < 0.03:
+                self._via_left = False
+            return self._goto(obs, via, self._grasp_yaw, -1.0)
+        if self._over_handle(obs, target, 0.02) and abs(self._grasp_yaw - self._yaw) < 0.15:
+            if np.any(self._aim):
+                self._aim = np.zeros(3)  # correction move onto the real target
+            elif not self._hesitated and self.rng.random() < self.profile.hesitation_prob:
+                self._hesitated = True
+                self._back_off(Phase.APPROACH, obs)
+            else:
+                self._enter(Phase.DESCEND)
+        elif self._stalled():
+            self._replan(obs, Phase.APPROACH)
+        return self._goto(obs, target, self._grasp_yaw, -1.0)
+
+    def _do_descend(self, obs: Obs) -> np.ndarray:
+        target = self._grasp_point()
+        if self._over_handle(obs, target, 0.006):
+            self._enter(Phase.CLOSE)
+        elif self._stalled():
+            self._enter(Phase.CLOSE if self._over_handle(obs, target, 0.012) else Phase.REOPEN)
+        return self._goto(obs, target, self._grasp_yaw, -1.0, speed=0.6, integrate=True)
+
+    def _do_close(self, obs: Obs) -> np.ndarray:
+        action = self._goto(obs, self.eef_pos(obs), self._grasp_yaw, 1.0)
+        settled = np.all(np.abs(obs["robot0_gripper_qvel"]) < 0.01)
+        if self._phase_t > 8 + self.profile.lag_steps and (settled or self._phase_t > 20):
+            if self._opening(obs) < 0.008:
+                self._enter(Phase.REOPEN)
+            else:
+                self._hold_dist = float(np.linalg.norm(self.eef_pos(obs) - self._nut()[0]))
+                self._enter(Phase.LIFT)
+        return action
+
+    def _do_reopen(self, obs: Obs) -> np.ndarray:
+        if self._phase_t == 1:
+            self._backoff = self.eef_pos(obs) + np.array([0.0, 0.0, 0.05])
+        if self._opening(obs) > 0.06 and self.eef_pos(obs)[2] > self._backoff[2] - 0.02:
+            self._need_plan = True
+            self._enter(Phase.APPROACH)
+        return self._goto(obs, self._backoff, self._yaw, -1.0)
+
+    def _do_lift(self, obs: Obs) -> np.ndarray:
+        nut = self._nut()[0]
+        if not self._held(obs):
+            self._enter(Phase.REOPEN)
+        elif nut[2] > self._table_z + 0.05:
+            self._enter(Phase.TRANSPORT)
+            self._aim, self._hesitated = self._aim_error(), False
+        return self._move_nut(obs, np.append(nut[:2], self._table_z + 0.08), self._yaw + self._carry_turn(obs))
+
+    def _do_transport(self, obs: Obs) -> np.ndarray:
+        nut = self._nut()[0]
+        carry_z = self._peg_top + NUT_HALF_HEIGHT + self._plan.clearance
+        goal = np.append(self._peg[:2], carry_z) + self._aim
+        err = goal - nut
+        far = float(np.linalg.norm(err[:2]))
+        if nut[2] - NUT_HALF_HEIGHT < self._peg_top + 0.01 and far > 1e-6:
+            # still low: stop 10 cm short of the peg until the nut clears its top
+            goal[:2] = nut[:2] + err[:2] * max(0.0, far - 0.10) / far
+        heading_err = abs(self._carry_turn(obs))
+        if not self._held(obs):
+            self._enter(Phase.REOPEN)
+        elif self._steady(np.linalg.norm(err[:2]) < 0.0025 * self.profile.precision
+                          and abs(err[2]) < 0.01 and heading_err < 0.3):
+            if np.any(self._aim):
+                self._aim = np.zeros(3)
+            elif not self._hesitated and self.rng.random() < self.profile.hesitation_prob:
+                self._hesitated = True
+                self._back_off(Phase.TRANSPORT, obs)
+            else:
+                self._enter(Phase.INSERT)
+        elif self._stalled():
+            self._replan(obs, Phase.TRANSPORT)
+        return self._move_nut(obs, goal, self._yaw + self._carry_turn(obs), integrate=True)
+
+    def _do_insert(self, obs: Obs) -> np.ndarray:
+        nut = self._nut()[0]
+        xy_err = float(np.linalg.norm(self._peg[:2] - nut[:2]))
+        above = nut[2] - NUT_HALF_HEIGHT > self._peg_top - 0.004
+        if self._phase_t == 1:
+            self._nut_z, self._low = float(nut[2]), (float(nut[2]), self._t)
+        if nut[2] < self._low[0] - 0.002:
+            self._low = (float(nut[2]), self._t)
+        if not above or xy_err < 0.004 * self.profile.precision:  # lower only when centred
+            self._nut_z = max(self._nut_z - 0.012 * self.profile.speed, nut[2] - 0.03, self._table_z)
+        if nut[2] < self._table_z + 0.045:
+            self._enter(Phase.RELEASE)
+        elif not self._held(obs):
+            self._enter(Phase.REOPEN)
+        elif above and self._t - self._low[1] > 10:
+            self._enter(Phase.TRANSPORT)  # jammed on the peg top: lift, re-align, retry
+        goal = np.append(self._peg[:2], self._nut_z)
+        return self._move_nut(obs, goal, self._yaw + self._carry_turn(obs), integrate=True)
+
+    def _do_release(self, obs: Obs) -> np.ndarray:
+        if self._phase_t == 1:
+            self._backoff = self.eef_pos(obs) + np.array([0.0, 0.0, 0.08])
+        grip_open = self._opening(obs) > 0.06
+        target = self._backoff if grip_open else self.eef_pos(obs)
+        return self._goto(obs, target, self._yaw, -1.0)
+
+    def _do_backoff(self, obs: Obs) -> np.ndarray:
+        grip = 1.0 if self._resume in (Phase.TRANSPORT, Phase.INSERT) else -1.0
+        if np.linalg.norm(self._backoff - self.eef_pos(obs)) < 0.01 or self._phase_t > 40:
+            self._enter(self._resume)
+        return self._goto(obs, self._backoff, self._yaw, grip)
+
+    # ------------------------------------------------------------------ give up
+    def gave_up(self) -> bool:
+        """Out of time, too many stalls, or the nut lies where no re-grasp can reach it."""
+        if self._t > self._budget or self._replans > MAX_REPLANS or self._grasps > MAX_GRASPS:
+            return True
+        nut, mat = self._nut()
+        on_table = nut[2] < self._table_z + 0.03
+        tilted = mat[2, 2] < 0.8 and nut[2] < self._peg_top - 0.02
+        near_peg2 = np.linalg.norm(nut[:2] - self.body_pos("peg2")[:2]) < 0.05 and on_table
+        out_of_reach = abs(nut[1]) > 0.4 or not -0.3 < nut[0] < 0.35 or nut[2] < self._table_z - 0.05
+        return bool(tilted or near_peg2 or out_of_reach)

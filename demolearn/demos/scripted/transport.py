@@ -1,0 +1,409 @@
+"""Scripted two-arm Transport demonstrator (robosuite `TwoArmTransport`, opposed Pandas).
+
+Scene (env_configuration "opposed"): robot0 stands at y = -0.81 facing +y, in front of the
+start bin (x = +0.2) that holds the hammer under a lid; robot1 stands at y = +0.81 facing -y,
+in front of the target bin (x = -0.2, holding the trash cube) and the trash bin (x = +0.2).
+Neither arm can reach the other table, so the demonstration is the paper's handover:
+
+* arm 0 lifts the lid off by its handle, sets it on the free half of its table, grasps the
+  hammer handle on the part nearest to itself and presents the hammer between the tables,
+  handle along the y axis;
+* arm 1 meanwhile drops the trash cube into the trash bin, then grasps the presented handle on
+  its own side; arm 0 lets go and retracts; arm 1 lowers the hammer into the target bin.
+
+The operator profile (arm 0) and an optional `partner` profile (arm 1, for the paired MH
+operators) shape speeds, approach heights, grasp points, the hand-over point, the order of the
+sub-tasks (parallel, lid first or trash first), hesitations and missed grasps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import ClassVar
+
+import numpy as np
+from robosuite.utils import transform_utils as T
+
+from demolearn.demos.profiles import OperatorProfile
+from demolearn.demos.scripted.base import ScriptedDemonstrator, register_demonstrator
+from demolearn.demos.scripted.transport_plan import (
+    ArmScript, Pose, PoseFn, Step, down_mat, horizontal, nearest_sign, rotz, wrap, yaw_of,
+)
+from demolearn.envs.robosuite_env import Obs, RobosuiteEnv
+
+TABLE_Z = 0.80
+"""Height of both table tops."""
+BIN_BASE_Z = 0.811
+"""Height of the inner floor of the bins."""
+CARRY_Z = 1.07
+"""Eef height for moving held objects over the bin walls (top at 0.95)."""
+MAX_RETRIES = 3
+"""Grasp attempts per object after the first before giving up."""
+MAX_STALLS = 5
+"""Stall recoveries per arm before giving up."""
+
+
+def _gap(obs: Obs, arm: int) -> float:
+    q = np.asarray(obs[f"robot{arm}_gripper_qpos"])
+    return float(q[0] - q[1])
+
+
+@register_demonstrator
+class TransportDemonstrator(ScriptedDemonstrator):
+    """Lid off, hammer out (arm 0); trash out (arm 1); handover; hammer into the target bin."""
+
+    task = "transport"
+    partner: ClassVar[OperatorProfile | None] = None
+    """Profile of the arm-1 operator when the class is used without the `partner` keyword."""
+    pace: ClassVar[float] = 0.8
+    """Cruise speed (fraction of the controller's 0.05 m/step) of a speed-1.0 operator."""
+
+    def __init__(self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator,
+                 variant: str = "success", partner: OperatorProfile | None = None) -> None:
+        super().__init__(env, profile, rng, variant)
+        self.partner_profile = partner or type(self).partner or profile
+        self.profiles = (profile, self.partner_profile)
+        self.flags: dict[str, bool] = {}
+        self.attempts: dict[str, int] = {}
+        self._failed = False
+        sim = env.sim
+        self.handle_half = float(sim.model.geom_size[sim.model.geom_name2id("payload_handle")][2])
+        self.head_half = float(sim.model.geom_size[sim.model.geom_name2id("payload_head")][1])
+        self.neutral = [-self.base_mat(arm)[:, 1] for arm in range(2)]
+        """Closing axis of each hand at its neutral wrist angle (joint 7 mid-range)."""
+        self.scripts = [ArmScript(self, arm, self._cruise(arm), self._recover) for arm in range(2)]
+        self._choose_strategy()
+        self._planned = False
+
+    # ------------------------------------------------------------------ strategy
+    def _cruise(self, arm: int) -> float:
+        return self.pace * self.profiles[arm].speed / self.profile.speed
+
+    def _u(self, low: float, high: float, arm: int | None = None) -> float:
+        """A uniform draw scaled by the strategy spread (0 for a fixed strategy)."""
+        spread = (self.profiles[arm].strategy_spread if arm is not None
+                  else 0.5 * (self.profiles[0].strategy_spread + self.profiles[1].strategy_spread))
+        return float(self.rng.uniform(low, high)) * spread
+
+    def _choose_strategy(self) -> None:
+        spread = 0.5 * (self.profiles[0].strategy_spread + self.profiles[1].strategy_spread)
+        self.order = "parallel"
+        if self.rng.random() < 0.5 * spread:
+            self.order = str(self.rng.choice(["lid_first", "trash_first"]))
+        self.approach_h = [0.08 + self._u(-0.02, 0.05, arm) for arm in range(2)]
+        self.via = [self.rng.random() < 0.5 * self.profiles[arm].strategy_spread for arm in range(2)]
+        self.lid_offset = self._u(-0.025, 0.025, 0)
+        self.lid_place = np.array([-0.2 + self._u(-0.06, 0.06, 0), -0.45 + self._u(-0.04, 0.04, 0)])
+        self.grip0 = 0.06 + self._u(-0.012, 0.012, 0)
+        self.grip1 = 0.06 + self._u(-0.012, 0.012, 1)
+        self.handover = np.array([0.02 + self._u(-0.08, 0.08), -0.06 + self._u(-0.02, 0.02),
+                                  1.05 + self._u(-0.05, 0.05)])
+        self.trash_alt_face = self.rng.random() < 0.3 * self.profiles[1].strategy_spread
+
+    # ------------------------------------------------------------------ object geometry
+    def hammer_axis(self, obs: Obs) -> np.ndarray:
+        """Unit handle axis, pointing from the handle toward the head."""
+        return T.quat2mat(np.asarray(obs["payload_quat"]))[:, 2]
+
+    def hammer_center(self, obs: Obs) -> np.ndarray:
+        """Middle of the hammer's full length (handle plus head)."""
+        return np.asarray(obs["payload_pos"]) + self.head_half * self.hammer_axis(obs)
+
+    def handle_point(self, obs: Obs, toward_y: float, offset: float) -> np.ndarray:
+        """The handle point `offset` from its centre on the side facing world y sign `toward_y`."""
+        u = self.hammer_axis(obs)
+        sign = 1.0 if u[1] * toward_y >= 0 else -1.0
+        return np.asarray(obs["payload_pos"]) + sign * offset * u
+
+    def closing_for(self, arm: int, axis: np.ndarray) -> np.ndarray:
+        """Down-pointing orientation closing along `axis`, on the wrist branch nearest neutral."""
+        return down_mat(nearest_sign(horizontal(axis), self.neutral[arm]))
+
+    def held(self, obs: Obs, arm: int) -> bool:
+        return _gap(obs, arm) > 0.01
+
+    # ------------------------------------------------------------------ generic skills
+    def _fixed(self, arm: int, gripper: float, name: str, steps: int,
+               on_done: Callable[[Obs], None] | None = None, lift: float = 0.0) -> Step:
+        """Stay at (or `lift` above) the pose held when the step starts, for `steps` steps."""
+        anchor: dict[str, Pose] = {}
+
+        def enter(obs: Obs) -> None:
+            anchor["p"] = (self.eef_pos(obs, arm) + [0.0, 0.0, lift], self.eef_mat(obs, arm))
+
+        return Step(name, lambda o: anchor["p"], gripper, tol=None if lift == 0 else 0.015,
+                    min_steps=steps, max_steps=steps + 60, on_enter=enter, on_done=on_done,
+                    timeout_ok=True, speed=0.6)
+
+    def _wait(self, arm: int, name: str, cond: Callable[[], bool], gripper: float,
+              pose: PoseFn | None = None) -> Step:
+        """Hold (or move to `pose`) until `cond()` holds."""
+        anchor: dict[str, Pose] = {}
+
+        def enter(obs: Obs) -> None:
+            anchor["p"] = (self.eef_pos(obs, arm), self.eef_mat(obs, arm))
+
+        return Step(name, pose or (lambda o: anchor["p"]), gripper, tol=None,
+                    until=lambda o: cond(), max_steps=2000, on_enter=enter, timeout_ok=True)
+
+    def _pick(self, arm: int, name: str, grasp: PoseFn, lift_to: float | None,
+              lifted: Callable[[Obs], bool], on_held: Callable[[Obs], None] | None = None,
+              speed: float = 1.0, min_z: float = 0.0) -> list[Step]:
+        """Approach above, descend, close, lift; re-grasp on a miss (closed-loop on `grasp`).
+
+        Without `lift_to` the object stays where it is grasped (taking the handed-over hammer).
+        `on_held` runs once the grasp (and lift) is verified. The pre-grasp pose is at least at
+        `min_z` (above bin walls), so the hand enters a bin from above.
+        """
+        retry = (arm, name, grasp, lift_to, lifted, on_held, speed, min_z)
+        prof = self.profiles[arm]
+        attempt = self.attempts.get(name, 0)
+        tol = 0.012 * prof.precision
+        h = self.approach_h[arm]
+
+        def above(dz: float, floor: float = 0.0) -> PoseFn:
+            def pose(o: Obs) -> Pose:
+                p, m = grasp(o)
+                return np.r_[p[:2], max(p[2] + dz, floor)], m
+            return pose
+
+        steps: list[Step] = []
+        if self.via[arm] and attempt == 0:
+            steps.append(Step(f"{name}_via", above(h + 0.1, min_z), -1, tol=0.05, speed=speed))
+        steps.append(Step(f"{name}_approach", above(h, min_z), -1, tol=tol, rot_tol=0.15 * prof.precision,
+                          speed=speed, max_steps=250))
+        if self.rng.random() < prof.hesitation_prob:
+            back = np.array([self.rng.uniform(-0.03, 0.03), self.rng.uniform(-0.03, 0.03),
+                             self.rng.uniform(0.04, 0.09)])
+            steps.append(Step(f"{name}_hesitate", lambda o: (above(h, min_z)(o)[0] + back, None),
+                              -1, tol=0.02, speed=0.5, max_steps=60, timeout_ok=True))
+            steps.append(Step(f"{name}_reapproach", above(h, min_z), -1, tol=tol, rot_tol=0.15, speed=0.6))
+        miss = attempt == 0 and self.rng.random() < prof.miss_grasp_prob
+        dz = float(self.rng.uniform(0.03, 0.045)) if miss else 0.0
+        steps.append(Step(f"{name}_descend", above(dz), -1, tol=0.005, rot_tol=0.1, speed=0.6,
+                          max_steps=60, timeout_ok=True))
+
+        def check_closed(obs: Obs) -> None:
+            if not self.held(obs, arm):
+                self._regrasp(*retry)
+            elif lift_to is None and on_held is not None:
+                on_held(obs)
+
+        def check_lifted(obs: Obs) -> None:
+            if not (self.held(obs, arm) and lifted(obs)):
+                self._regrasp(*retry)
+            elif on_held is not None:
+                on_held(obs)
+
+        steps.append(self._fixed(arm, 1.0, f"{name}_close", 10, on_done=check_closed))
+        if lift_to is None:
+            return steps
+        anchor: dict[str, np.ndarray] = {}
+
+        def enter(obs: Obs) -> None:
+            anchor["p"] = self.eef_pos(obs, arm)
+            anchor["m"] = self.eef_mat(obs, arm)
+
+        steps.append(Step(f"{name}_lift", lambda o: (np.r_[anchor["p"][:2], lift_to], anchor["m"]),
+                          1.0, tol=0.02, speed=0.6 * speed, on_enter=enter, on_done=check_lifted))
+        return steps
+
+    def _regrasp(self, arm: int, name: str, grasp: PoseFn, lift_to: float | None,
+                 lifted: Callable[[Obs], bool], on_held: Callable[[Obs], None] | None,
+                 speed: float, min_z: float) -> None:
+        self.attempts[name] = self.attempts.get(name, 0) + 1
+        if self.attempts[name] > MAX_RETRIES:
+            self._failed = True
+            return
+        retry = [self._fixed(arm, -1.0, f"{name}_reopen", 6)]
+        self.scripts[arm].interrupt(retry + self._pick(arm, name, grasp, lift_to, lifted, on_held, speed, min_z))
+
+    def _recover(self, script: ArmScript, obs: Obs, step: Step) -> None:
+        """Stall handler: back off up and toward the arm's base, then retry the step."""
+        if script.stalls > MAX_STALLS:
+            self._failed = True
+            return
+        arm = script.arm
+        base = self.body_pos(self.env.env.robots[arm].robot_model.root_body)
+        pos = self.eef_pos(obs, arm)
+        back = pos + 0.08 * horizontal(base - pos)
+        back[2] = max(pos[2] + 0.06, CARRY_Z)
+        retreat = Step(f"recover_{step.name}", lambda o: (back, None), step.gripper, tol=0.03,
+                       max_steps=60, timeout_ok=True)
+        script.interrupt([retreat], retry_current=True)
+
+    # ------------------------------------------------------------------ arm 0: lid and hammer
+    def _plan_arm0(self) -> list[Step]:
+        a = 0
+        steps: list[Step] = []
+        if self.order == "trash_first":
+            steps.append(self._wait(a, "wait_trash", lambda: self.flags.get("trash_lifted", False), -1))
+
+        def lid_grasp(o: Obs) -> Pose:
+            m = T.quat2mat(np.asarray(o["lid_handle_quat"]))
+            return np.asarray(o["lid_handle_pos"]) + self.lid_offset * m[:, 1], self.closing_for(a, m[:, 0])
+
+        def lid_up(o: Obs) -> bool:
+            return float(o["lid_handle_pos"][2]) > 1.02
+
+        steps += self._pick(a, "lid", lid_grasp, CARRY_Z + 0.02, lid_up)
+        place = self.lid_place
+        lid_mat = self.closing_for(a, np.array([1.0, 0.0, 0.0]))
+        steps.append(Step("lid_carry", lambda o: (np.r_[place, CARRY_Z + 0.02], lid_mat), 1,
+                          tol=0.02, rot_tol=0.2))
+        steps.append(Step("lid_lower", lambda o: (np.r_[place, TABLE_Z + 0.05], lid_mat), 1,
+                          tol=0.012, speed=0.7, max_steps=80, timeout_ok=True))
+
+        def lid_off(o: Obs) -> None:
+            self.flags["lid_removed"] = True
+
+        steps.append(self._fixed(a, -1.0, "lid_release", 6, on_done=lid_off))
+        steps.append(Step("lid_retreat", lambda o: (np.r_[place, 1.0], None), -1, tol=0.03,
+                          max_steps=60, timeout_ok=True))
+
+        def hammer_grasp(o: Obs) -> Pose:
+            u = self.hammer_axis(o)
+            grip = self.handle_point(o, -1.0, self.grip0) + [0.0, 0.0, 0.008]  # fingertips off the floor
+            return grip, self.closing_for(a, np.cross(u, [0, 0, 1.0]))
+
+        def hammer_up(o: Obs) -> bool:
+            return float(o["payload_pos"][2]) > 0.95
+
+        steps += self._pick(a, "hammer", hammer_grasp, CARRY_Z, hammer_up, min_z=1.0)
+        present: dict[str, np.ndarray] = {}
+
+        def aim(o: Obs) -> None:
+            v = horizontal(self.hammer_center(o) - self.eef_pos(o, a))
+            turn = wrap(np.pi / 2 - yaw_of(v))
+            present["m"] = down_mat(rotz(turn) @ horizontal(self.eef_mat(o, a)[:, 1]))
+
+        hand = self.handover
+        steps.append(Step("hammer_present", lambda o: (hand, present["m"]), 1, tol=0.012,
+                          rot_tol=0.08, on_enter=aim))
+
+        def presented(o: Obs) -> None:
+            self.flags["presented"] = True
+
+        steps.append(self._fixed(a, 1.0, "hammer_settle", 6, on_done=presented))
+        steps.append(self._wait(a, "wait_receiver", lambda: self.flags.get("received", False), 1,
+                                pose=lambda o: (hand, present["m"])))
+
+        def released(o: Obs) -> None:
+            self.flags["released"] = True
+
+        steps.append(self._fixed(a, -1.0, "hammer_release", 8))
+        steps.append(self._fixed(a, -1.0, "retract_up", 0, lift=0.07, on_done=released))
+        steps.append(Step("retract", lambda o: (hand + [0.0, -0.18, 0.09], None), -1, tol=0.03,
+                          max_steps=80, timeout_ok=True))
+        return steps
+
+    # ------------------------------------------------------------------ arm 1: trash, receive, place
+    def _plan_arm1(self) -> list[Step]:
+        a = 1
+        steps: list[Step] = []
+        if self.order == "lid_first":
+            steps.append(self._wait(a, "wait_lid", lambda: self.flags.get("lid_removed", False), -1))
+        steps += self._trash_steps()
+
+        hand = self.handover
+        recv_mat = self.closing_for(a, np.array([1.0, 0.0, 0.0]))
+        wait_pos = hand + [0.0, 0.12 + self.grip0 + self.grip1, 0.12]
+        steps.append(Step("to_handover", lambda o: (wait_pos, recv_mat), -1, tol=0.03, rot_tol=0.2,
+                          max_steps=200, timeout_ok=True))
+        steps.append(self._wait(a, "wait_present", lambda: self.flags.get("presented", False), -1,
+                                pose=lambda o: (wait_pos, recv_mat)))
+        steps += self._receive_steps()
+        return steps
+
+    def _trash_steps(self) -> list[Step]:
+        a = 1
+
+        def trash_grasp(o: Obs) -> Pose:
+            m = T.quat2mat(np.asarray(o["trash_quat"]))
+            faces = sorted((m[:, 0], m[:, 1]), key=lambda ax: -abs(float(np.dot(ax, self.neutral[a]))))
+            axis = faces[1] if self.trash_alt_face else faces[0]
+            return np.asarray(o["trash_pos"]) + [0, 0, 0.008], self.closing_for(a, axis)
+
+        def trash_up(o: Obs) -> bool:
+            return float(o["trash_pos"][2]) > 0.95
+
+        def lifted(o: Obs) -> None:
+            self.flags["trash_lifted"] = True
+
+        steps = self._pick(a, "trash", trash_grasp, CARRY_Z, trash_up, on_held=lifted)
+        drop = np.r_[np.asarray(self.env.env.transport.trash_bin_pos)[:2] + [self._u(-0.05, 0.05, a), 0],
+                     CARRY_Z]
+        steps.append(Step("trash_carry", lambda o: (drop, None), 1, tol=0.02))
+        steps.append(Step("trash_lower", lambda o: (drop - [0, 0, 0.12], None), 1, tol=0.015,
+                          speed=0.5, max_steps=60, timeout_ok=True))
+        steps.append(self._fixed(a, -1.0, "trash_release", 6))
+
+        def check(o: Obs) -> None:
+            if bool(o["trash_in_trash_bin"]):
+                self.flags["trash_done"] = True
+                return
+            self.attempts["trash"] = self.attempts.get("trash", 0) + 1
+            if self.attempts["trash"] > MAX_RETRIES:
+                self._failed = True
+            else:  # the cube bounced out: pick it up again from where it lies
+                self.scripts[a].interrupt(self._trash_steps())
+
+        steps.append(Step("trash_check", lambda o: (drop, None), -1, tol=None, min_steps=6,
+                          until=lambda o: bool(o["trash_in_trash_bin"]), max_steps=25,
+                          timeout_ok=True, on_done=check))
+        return steps
+
+    def _receive_steps(self) -> list[Step]:
+        a = 1
+
+        def recv_grasp(o: Obs) -> Pose:
+            u = self.hammer_axis(o)
+            return self.handle_point(o, 1.0, self.grip1), self.closing_for(a, np.cross(u, [0, 0, 1.0]))
+
+        def received(o: Obs) -> None:
+            self.flags["received"] = True
+
+        # no lift: the giver still holds the hammer
+        steps = self._pick(a, "receive", recv_grasp, None, lambda o: True, on_held=received)
+        steps.append(self._wait(a, "wait_release", lambda: self.flags.get("released", False), 1))
+        steps.append(self._fixed(a, 1.0, "hammer_lift", 0, lift=0.05))
+        keep: dict[str, np.ndarray] = {}
+
+        def enter(o: Obs) -> None:
+            keep["m"] = self.eef_mat(o, a)
+
+        bin_xy = np.asarray(self.env.env.transport.target_bin_pos)[:2]
+
+        def over_bin(z: float | None) -> PoseFn:
+            def pose(o: Obs) -> Pose:
+                eef = self.eef_pos(o, a)
+                xy = bin_xy + (eef - self.hammer_center(o))[:2]
+                zz = z if z is not None else eef[2] - (float(o["payload_pos"][2]) - (BIN_BASE_Z + 0.04))
+                return np.r_[xy, zz], keep["m"]
+            return pose
+
+        steps.append(Step("hammer_carry", over_bin(CARRY_Z), 1, tol=0.015, on_enter=enter))
+        steps.append(Step("hammer_lower", over_bin(None), 1, tol=0.01, speed=0.5, max_steps=80,
+                          timeout_ok=True))
+        steps.append(self._fixed(a, -1.0, "hammer_drop", 10))
+        steps.append(self._fixed(a, -1.0, "final_retreat", 0, lift=0.1))
+        return steps
+
+    # ------------------------------------------------------------------ demonstrator API
+    def act(self, obs: Obs) -> np.ndarray:
+        if not self._planned:
+            self.scripts[0].plan(self._plan_arm0())
+            self.scripts[1].plan(self._plan_arm1())
+            self._planned = True
+        for key in ("payload_pos", "trash_pos"):
+            if float(obs[key][2]) < TABLE_Z - 0.1:  # fell to the floor: unrecoverable
+                self._failed = True
+        return np.concatenate([self.scripts[0].act(obs), self.scripts[1].act(obs)])
+
+    def gave_up(self) -> bool:
+        return self._failed
+
+    def phase(self) -> tuple[str, str]:
+        """Names of the steps the two arms are executing (for debugging and logs)."""
+        return self.scripts[0].name, self.scripts[1].name
+

@@ -1,0 +1,1 @@
+"""Networks: observation encoders, MLPs, action heads (deterministic, Gaussian, GMM)."""

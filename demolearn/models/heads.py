@@ -1,0 +1,104 @@
+"""Action heads: map features to actions (deterministic) or to an action distribution.
+
+All means pass through tanh so actions live in [-1, 1] (paper appendix). The GMM head follows
+the paper's appendix: softplus std with a floor, and at evaluation the "low-noise" trick, which
+replaces every mode's std by 1e-4 and so amounts to picking a mode and returning its mean.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import torch
+import torch.nn.functional as F
+from torch import distributions as D
+from torch import nn
+
+
+class HeadKind(str, Enum):
+    """Closed set of action-head types."""
+
+    DETERMINISTIC = "deterministic"
+    GAUSSIAN = "gaussian"
+    GMM = "gmm"
+
+
+@dataclass
+class HeadConfig:
+    """Action head settings."""
+
+    kind: HeadKind = HeadKind.GMM
+    """deterministic (L2 loss), gaussian or gmm (negative log-likelihood)."""
+    num_modes: int = 5
+    """GMM mixture components."""
+    min_std: float = 1e-4
+    """Floor added to the softplus std."""
+    low_noise_eval: bool = True
+    """At evaluation, use std 1e-4 for every mode (the paper's default)."""
+    eval_std: float = 1e-4
+    """The std used by low-noise evaluation."""
+
+    def __post_init__(self) -> None:
+        self.kind = HeadKind(self.kind)
+        if self.kind is HeadKind.GMM and self.num_modes < 1:
+            raise ValueError(f"head.num_modes={self.num_modes}: a GMM needs at least 1 mode")
+        if self.min_std < 0:
+            raise ValueError(f"head.min_std={self.min_std}: must be >= 0")
+
+
+class ActionHead(nn.Module):
+    """Features (..., F) to actions (..., A)."""
+
+    def __init__(self, in_dim: int, action_dim: int, cfg: HeadConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.action_dim = action_dim
+        k = cfg.num_modes if cfg.kind is HeadKind.GMM else 1
+        self.k = k
+        if cfg.kind is HeadKind.DETERMINISTIC:
+            self.out = nn.Linear(in_dim, action_dim)
+        elif cfg.kind is HeadKind.GAUSSIAN:
+            self.out = nn.Linear(in_dim, 2 * action_dim)
+        else:
+            self.out = nn.Linear(in_dim, k * (2 * action_dim + 1))
+
+    def distribution(self, features: torch.Tensor, *, low_noise: bool = False) -> D.Distribution:
+        """The action distribution (GMM or Gaussian); not defined for the deterministic head."""
+        cfg, a = self.cfg, self.action_dim
+        raw = self.out(features)
+        if cfg.kind is HeadKind.DETERMINISTIC:
+            raise TypeError("a deterministic head has no distribution")
+        if cfg.kind is HeadKind.GAUSSIAN:
+            mean, std_raw = raw.split(a, dim=-1)
+            std = F.softplus(std_raw) + cfg.min_std
+            if low_noise:
+                std = torch.full_like(std, cfg.eval_std)
+            return D.Independent(D.Normal(torch.tanh(mean), std), 1)
+        shape = raw.shape[:-1]
+        means, std_raw, logits = raw.split([self.k * a, self.k * a, self.k], dim=-1)
+        means = torch.tanh(means.reshape(*shape, self.k, a))
+        std = F.softplus(std_raw.reshape(*shape, self.k, a)) + cfg.min_std
+        if low_noise:
+            std = torch.full_like(std, cfg.eval_std)
+        comp = D.Independent(D.Normal(means, std), 1)
+        return D.MixtureSameFamily(D.Categorical(logits=logits), comp)
+
+    def loss(self, features: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """Mean negative log-likelihood (L2 for the deterministic head) over all leading dims."""
+        if self.cfg.kind is HeadKind.DETERMINISTIC:
+            per = ((torch.tanh(self.out(features)) - actions) ** 2).sum(-1)
+        else:
+            per = -self.distribution(features).log_prob(actions)
+        if mask is None:
+            return per.mean()
+        return (per * mask).sum() / mask.sum().clamp_min(1.0)
+
+    @torch.no_grad()
+    def act(self, features: torch.Tensor, *, sample: bool = True) -> torch.Tensor:
+        if self.cfg.kind is HeadKind.DETERMINISTIC:
+            return torch.tanh(self.out(features))
+        dist = self.distribution(features, low_noise=self.cfg.low_noise_eval)
+        if not sample:
+            return dist.mean
+        return dist.sample()

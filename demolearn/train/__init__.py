@@ -1,0 +1,1 @@
+"""Training: run configs, the loop, evaluation rollouts, checkpoints, policy selection, logs."""

@@ -1,0 +1,99 @@
+"""Self-describing checkpoints: tensors + JSON metadata, loaded with `weights_only=True`.
+
+One `.pt` file rebuilds the policy and its env: it holds the algorithm's weights (and optionally
+optimizer and trainer state for resuming) and a JSON string with the run config, observation
+spec, normalization stats, action dimension and robomimic `env_args`. Nothing is pickled.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from demolearn.algos.base import Algo, get_algo
+from demolearn.data.arrays import ObsKeySpec
+from demolearn.errors import DemolearnError
+from demolearn.fileio import atomic_save
+
+FORMAT = "demolearn.checkpoint"
+VERSION = 1
+
+
+@dataclass
+class Checkpoint:
+    """A loaded checkpoint."""
+
+    path: Path
+    metadata: dict[str, Any]
+    algo_state: dict[str, Any]
+    trainer_state: dict[str, Any] | None
+
+    @property
+    def env_args(self) -> dict[str, Any] | None:
+        return self.metadata.get("env_args")
+
+    @property
+    def epoch(self) -> int:
+        return int(self.metadata["epoch"])
+
+
+def save_checkpoint(path: Path, algo: Algo, *, config: dict[str, Any], env_args: dict[str, Any] | None,
+                    epoch: int, with_optimizers: bool = True, trainer_state: dict[str, Any] | None = None,
+                    extra: dict[str, Any] | None = None) -> Path:
+    state = algo.state_dict()
+    if not with_optimizers:
+        state = {"nets": state["nets"]}
+    metadata = {
+        "algo": algo.name,
+        "config": config,
+        "obs_specs": [s.to_json() for s in algo.obs_specs],
+        "obs_stats": algo.obs_stats,
+        "action_dim": algo.action_dim,
+        "env_args": env_args,
+        "epoch": epoch,
+        **(extra or {}),
+    }
+    payload: dict[str, Any] = {"format": FORMAT, "version": VERSION, "metadata": json.dumps(metadata),
+                               "algo_state": state}
+    if trainer_state is not None:
+        payload["trainer_state"] = trainer_state
+    return atomic_save(path, lambda tmp: torch.save(payload, tmp))
+
+
+def load_checkpoint(path: str | Path) -> Checkpoint:
+    p = Path(path)
+    if p.is_dir():
+        p = p / "checkpoints" / "best.pt" if (p / "checkpoints" / "best.pt").exists() else p / "checkpoints" / "last.pt"
+    if not p.is_file():
+        raise DemolearnError("checkpoint not found", "pass a .pt file or a run folder with checkpoints/", path=p)
+    try:
+        payload = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is one clear error
+        raise DemolearnError(f"cannot be read as a checkpoint ({type(exc).__name__}: {exc})",
+                             "pass a checkpoint written by demolearn", path=p) from exc
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise DemolearnError("is not a demolearn checkpoint", "pass a checkpoint written by demolearn", path=p)
+    if int(payload.get("version", 0)) > VERSION:
+        raise DemolearnError(f"checkpoint version {payload['version']} is newer than this demolearn ({VERSION})",
+                             "upgrade demolearn", path=p, key="version")
+    return Checkpoint(p, json.loads(payload["metadata"]), payload["algo_state"], payload.get("trainer_state"))
+
+
+def build_algo(ckpt: Checkpoint, device: str = "cpu", *, with_optimizers: bool = False) -> Algo:
+    """Rebuild the algorithm (and its policy) from a checkpoint alone."""
+    from demolearn.train.config import Precision, RunConfig
+    from demolearn.train.loop import image_encoder_factory
+
+    meta = ckpt.metadata
+    cfg = RunConfig.from_json(meta["config"])
+    algo_cls = get_algo(meta["algo"])
+    specs = [ObsKeySpec.from_json(s) for s in meta["obs_specs"]]
+    stats = {k: (v[0], v[1]) for k, v in meta["obs_stats"].items()}
+    algo = algo_cls(cfg.algo_config, specs, int(meta["action_dim"]), stats, device,
+                    image_encoder_factory=image_encoder_factory(cfg), bf16=cfg.train.precision is Precision.BF16)
+    algo.load_state_dict(ckpt.algo_state, with_optimizers=with_optimizers)
+    return algo

@@ -1,0 +1,212 @@
+"""The run config: what one training run is, fully resolved and saved in its run folder.
+
+Resolution order (later wins): algorithm defaults, the paper preset for (observation space,
+dataset type), the training profile (`paper` or `quick`), then `--set key=value` overrides.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+from demolearn.algos.base import get_algo
+from demolearn.configs import apply_override, from_dict, merge_dict, to_dict
+from demolearn.envs.tasks import DatasetType
+from demolearn.errors import DemolearnError
+
+
+class ObsSpace(str, Enum):
+    """The paper's two observation spaces."""
+
+    LOW_DIM = "low_dim"
+    IMAGE = "image"
+
+
+class Precision(str, Enum):
+    """Arithmetic of the network trunks (heads and losses always run in fp32)."""
+
+    FP32 = "fp32"
+    BF16 = "bf16"
+
+
+class Profile(str, Enum):
+    """Training length profiles."""
+
+    PAPER = "paper"
+    QUICK = "quick"
+
+
+@dataclass
+class TrainConfig:
+    """Optimization schedule and data selection."""
+
+    num_epochs: int = 2000
+    """N: number of epochs."""
+    steps_per_epoch: int = 100
+    """M: gradient steps per epoch."""
+    batch_size: int = 100
+    """Sequences per gradient step."""
+    lr: float | None = None
+    """If set, overrides the algorithm's main learning rate (`algo_config.lr`)."""
+    filter_key: str | None = "train"
+    """Demos to train on (None: all; falls back to all when the file has no such key)."""
+    valid_filter_key: str | None = "valid"
+    """Demos for the validation loss (None or absent: no validation)."""
+    valid_batches: int = 10
+    """Batches per validation-loss estimate."""
+    num_threads: int = 2
+    """torch CPU threads."""
+    device: str = "cpu"
+    """torch device (`cpu`, `cuda`)."""
+    save_every_epochs: int = 0
+    """Also keep a checkpoint every this many epochs (0: only best, last and evaluated ones)."""
+    deterministic: bool = False
+    """torch deterministic algorithms (bit-exact resume on CPU)."""
+    precision: Precision = Precision.FP32
+    """bf16 autocast of encoders, MLP and LSTM trunks (CPUs with AMX, GPUs); heads stay fp32."""
+
+    def __post_init__(self) -> None:
+        if self.num_epochs < 1 or self.steps_per_epoch < 1 or self.batch_size < 1:
+            raise ValueError("train.num_epochs, train.steps_per_epoch and train.batch_size must be >= 1")
+
+
+@dataclass
+class EvalConfig:
+    """Rollout evaluation during training."""
+
+    every_epochs: int = 50
+    """E: evaluate every this many epochs (and at the last epoch). 0 disables rollouts."""
+    episodes: int = 50
+    """Rollouts per evaluation."""
+    horizon: int = 400
+    """Maximum steps per rollout (paper appendix table)."""
+    workers: int = 1
+    """Parallel rollout worker processes."""
+    video_episodes: int = 1
+    """Episodes recorded into a video at each evaluation (0: none)."""
+    video_camera: str = "agentview"
+    """Camera for rollout videos."""
+    video_size: int = 256
+    """Video frame side in pixels."""
+
+    def __post_init__(self) -> None:
+        if self.every_epochs < 0 or self.episodes < 0 or self.horizon < 1 or self.workers < 1:
+            raise ValueError("eval.every_epochs/episodes must be >= 0, eval.horizon and eval.workers >= 1")
+
+
+@dataclass
+class ObsConfig:
+    """Which observation keys the policy sees."""
+
+    low_dim: tuple[str, ...] = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")
+    """Low-dim keys (concatenated after normalization)."""
+    rgb: tuple[str, ...] = ()
+    """Image keys (one encoder each)."""
+    normalize: bool = True
+    """Normalize low-dim keys with training-set mean / std."""
+
+
+@dataclass
+class RunConfig:
+    """One training run: (config, dataset, seed) determine it."""
+
+    algo: str = "bc_rnn"
+    """Registered algorithm name."""
+    dataset: str = ""
+    """Path of the HDF5 dataset."""
+    seed: int = 0
+    """Seed of model init, sampling and rollouts."""
+    out_dir: str = ""
+    """Run folder."""
+    preset: DatasetType = DatasetType.PH
+    """Paper hyperparameter preset (dataset type)."""
+    obs_space: ObsSpace = ObsSpace.LOW_DIM
+    """Observation space of the preset."""
+    profile: Profile = Profile.QUICK
+    """Training length profile that was applied."""
+    train: TrainConfig = field(default_factory=TrainConfig)
+    """Optimization."""
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    """Rollouts."""
+    obs: ObsConfig = field(default_factory=ObsConfig)
+    """Observation keys."""
+    algo_config: Any = None
+    """The algorithm's own typed config (resolved from the registry)."""
+
+    def to_json(self) -> dict[str, Any]:
+        return to_dict(self)
+
+    def save(self, path: Path) -> None:
+        from demolearn.fileio import atomic_write_text
+
+        atomic_write_text(path, json.dumps(self.to_json(), indent=2))
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any], source: str = "config") -> RunConfig:
+        data = dict(data)
+        algo_data = data.pop("algo_config", None) or {}
+        cfg = from_dict(cls, data)
+        algo_cls = get_algo(cfg.algo)
+        return dataclasses.replace(cfg, algo_config=from_dict(algo_cls.config_cls, algo_data, "algo_config."))
+
+    @classmethod
+    def load(cls, path: Path) -> RunConfig:
+        p = Path(path)
+        if not p.is_file():
+            raise DemolearnError("config file not found", "pass RUN_DIR/config.json", path=p)
+        try:
+            data = json.loads(p.read_text())
+        except json.JSONDecodeError as exc:
+            raise DemolearnError(f"not valid JSON ({exc})", "fix or regenerate the config", path=p) from exc
+        try:
+            return cls.from_json(data)
+        except DemolearnError as exc:
+            raise DemolearnError(str(exc), path=p) from exc
+
+
+def profile_values(profile: Profile, obs_space: ObsSpace, horizon: int) -> dict[str, Any]:
+    """Train / eval settings of a profile (paper section 3.3 and appendix D)."""
+    if profile is Profile.PAPER:
+        if obs_space is ObsSpace.LOW_DIM:
+            train = {"num_epochs": 2000, "steps_per_epoch": 100}
+            ev = {"every_epochs": 50}
+        else:
+            train = {"num_epochs": 600, "steps_per_epoch": 500}
+            ev = {"every_epochs": 20}
+        return {"train": train, "eval": {**ev, "episodes": 50, "horizon": horizon}}
+    # quick: sized for a 2-core CPU machine (minutes, not days)
+    if obs_space is ObsSpace.LOW_DIM:
+        return {"train": {"num_epochs": 30, "steps_per_epoch": 100},
+                "eval": {"every_epochs": 10, "episodes": 20, "horizon": horizon}}
+    return {"train": {"num_epochs": 20, "steps_per_epoch": 100, "batch_size": 16},
+            "eval": {"every_epochs": 10, "episodes": 10, "horizon": horizon}}
+
+
+IMAGE_BATCH = 16
+"""Image runs use a smaller batch on CPU."""
+
+
+def resolve_config(*, algo: str, dataset: str, seed: int = 0, out_dir: str = "",
+                   preset: DatasetType | str = DatasetType.PH, obs_space: ObsSpace | str = ObsSpace.LOW_DIM,
+                   profile: Profile | str = Profile.QUICK, horizon: int = 400,
+                   obs: ObsConfig | None = None, overrides: list[tuple[str, str]] | None = None) -> RunConfig:
+    """Build a RunConfig: algorithm defaults + paper preset + profile + overrides."""
+    algo_cls = get_algo(algo)
+    preset, obs_space, profile = DatasetType(preset), ObsSpace(obs_space), Profile(profile)
+    preset_key = DatasetType.PH if preset is DatasetType.PAIRED else preset
+    algo_data = merge_dict(to_dict(algo_cls.config_cls()), algo_cls.presets.get((obs_space.value, preset_key.value), {}))
+    algo_cfg = from_dict(algo_cls.config_cls, algo_data, "algo_config.")
+    values = profile_values(profile, obs_space, horizon)
+    train = from_dict(TrainConfig, merge_dict(to_dict(TrainConfig()), values["train"]), "train.")
+    ev = from_dict(EvalConfig, merge_dict(to_dict(EvalConfig()), values["eval"]), "eval.")
+    cfg = RunConfig(algo=algo, dataset=dataset, seed=seed, out_dir=out_dir, preset=preset, obs_space=obs_space,
+                    profile=profile, train=train, eval=ev, obs=obs or ObsConfig(), algo_config=algo_cfg)
+    for key, value in overrides or []:
+        cfg = apply_override(cfg, key, value)
+    if cfg.train.lr is not None and hasattr(cfg.algo_config, "lr"):
+        cfg = dataclasses.replace(cfg, algo_config=dataclasses.replace(cfg.algo_config, lr=cfg.train.lr))
+    return cfg

@@ -1,0 +1,34 @@
+"""`demolearn eval`: a checkpoint alone rebuilds its policy and env and is rolled out."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from demolearn.envs.pool import EnvPool
+from demolearn.errors import DemolearnError
+from demolearn.train.checkpoint import build_algo, load_checkpoint
+from demolearn.train.config import RunConfig
+from demolearn.train.evaluate import EvalResult, run_rollouts
+from demolearn.train.loop import rollout_env_args
+
+
+def evaluate_checkpoint(path: Path, *, episodes: int = 50, horizon: int | None = None, workers: int = 1,
+                        seed: int = 1000, video: Path | None = None, video_episodes: int = 0,
+                        show_progress: bool = True) -> EvalResult:
+    ckpt = load_checkpoint(path)
+    if ckpt.env_args is None:
+        raise DemolearnError("checkpoint has no env metadata (trained without a simulator)",
+                             "use it for inference only", path=ckpt.path, key="env_args")
+    config = RunConfig.from_json(ckpt.metadata["config"])
+    algo = build_algo(ckpt)
+    torch.manual_seed(seed)
+    render = (config.eval.video_camera, config.eval.video_size) if video else None
+    with EnvPool(rollout_env_args(ckpt.env_args, config), workers, render=render) as pool:
+        if pool.action_dim != algo.action_dim:
+            raise DemolearnError(f"policy outputs {algo.action_dim}-dim actions, the env takes {pool.action_dim}",
+                                 "evaluate on the task the policy was trained on", path=ckpt.path,
+                                 key="action_dim")
+        return run_rollouts(algo, pool, episodes=episodes, horizon=horizon or config.eval.horizon, seed=seed,
+                            video_path=video, video_episodes=video_episodes, show_progress=show_progress)

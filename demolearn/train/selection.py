@@ -1,0 +1,34 @@
+"""Policy selection (paper section 4.4): best success, lowest validation loss, last."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def summarize(history: dict[str, Any], *, rollouts: bool) -> dict[str, Any]:
+    """The summary of a run's history: each criterion's selected epoch and its success rate."""
+    success = {int(k): float(v) for k, v in history["success"].items()}
+    valid = {int(k): float(v) for k, v in history["valid_loss"].items()}
+    train_loss = {int(k): float(v) for k, v in history["train_loss"].items()}
+    out: dict[str, Any] = {
+        "success_by_epoch": {str(k): v for k, v in sorted(success.items())},
+        "valid_loss_by_epoch": {str(k): v for k, v in sorted(valid.items())},
+        "train_loss_by_epoch": {str(k): v for k, v in sorted(train_loss.items())},
+        "last_epoch": max(train_loss) if train_loss else 0,
+    }
+    if success:
+        best_epoch = max(success, key=lambda e: (success[e], -e))
+        last_epoch = max(success)
+        out.update(best_success_rate=success[best_epoch], best_epoch=best_epoch,
+                   last_success_rate=success[last_epoch], last_eval_epoch=last_epoch)
+        evaluated_with_loss = [e for e in success if e in valid]
+        if evaluated_with_loss:
+            low = min(evaluated_with_loss, key=lambda e: (valid[e], e))
+            out.update(lowest_valid_loss_success_rate=success[low], lowest_valid_loss_epoch=low)
+        else:
+            out.update(lowest_valid_loss_success_rate=None, lowest_valid_loss_epoch=None)
+    else:
+        out.update(best_success_rate=None, best_epoch=None, last_success_rate=None, last_eval_epoch=None,
+                   lowest_valid_loss_success_rate=None, lowest_valid_loss_epoch=None)
+    out["rollouts"] = rollouts
+    return out

@@ -1,0 +1,52 @@
+from __future__ import annotations
+
+import math
+
+import torch
+
+from demolearn.models.heads import ActionHead, HeadConfig, HeadKind
+
+
+def test_gmm_log_likelihood_matches_hand_computation() -> None:
+    torch.manual_seed(0)
+    head = ActionHead(3, 2, HeadConfig(kind=HeadKind.GMM, num_modes=2, min_std=0.01))
+    feats = torch.randn(1, 3)
+    raw = head.out(feats)[0]
+    k, a = 2, 2
+    means = torch.tanh(raw[: k * a].reshape(k, a))
+    stds = torch.nn.functional.softplus(raw[k * a : 2 * k * a].reshape(k, a)) + 0.01
+    logits = raw[2 * k * a :]
+    action = torch.tensor([0.3, -0.2])
+    # log sum_k w_k prod_d N(a_d; mu_kd, s_kd)
+    weights = torch.softmax(logits, 0)
+    total = 0.0
+    for m in range(k):
+        dens = 1.0
+        for d in range(a):
+            mu, s, x = float(means[m, d]), float(stds[m, d]), float(action[d])
+            dens *= math.exp(-0.5 * ((x - mu) / s) ** 2) / (s * math.sqrt(2 * math.pi))
+        total += float(weights[m]) * dens
+    expected = math.log(total)
+    got = float(head.distribution(feats).log_prob(action[None]))
+    assert abs(got - expected) < 1e-4
+    assert abs(float(head.loss(feats, action[None])) + expected) < 1e-4
+
+
+def test_low_noise_eval_returns_a_mode_mean() -> None:
+    torch.manual_seed(1)
+    head = ActionHead(4, 3, HeadConfig(num_modes=5))
+    feats = torch.randn(8, 4)
+    raw = head.out(feats)
+    means = torch.tanh(raw[:, : 15].reshape(8, 5, 3))
+    acts = head.act(feats)
+    dist_to_modes = (means - acts[:, None]).abs().amax(-1).amin(-1)
+    assert float(dist_to_modes.max()) < 1e-3  # std 1e-4: every sample sits on one mode's mean
+    assert float(acts.abs().max()) <= 1.0 + 1e-3
+
+
+def test_deterministic_head_is_l2() -> None:
+    head = ActionHead(2, 2, HeadConfig(kind=HeadKind.DETERMINISTIC))
+    feats = torch.randn(5, 2)
+    target = torch.zeros(5, 2)
+    pred = torch.tanh(head.out(feats))
+    torch.testing.assert_close(head.loss(feats, target), (pred**2).sum(-1).mean())
