@@ -44,6 +44,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<algo>_<dataset>_s<seed>)")
     p.add_argument("--preset", default=None, help="ph, mh or mg hyperparameters (default: the dataset's type)")
     p.add_argument("--obs", default="low_dim", help="low_dim or image")
+    p.add_argument("--obs-variant", default="default",
+                   help="observation study: default, eef_vel, joint, no_rand, no_wrist")
     p.add_argument("--profile", default="quick", help="quick or paper")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
     p.add_argument("--config", type=Path, default=None, help="rerun from RUN_DIR/config.json")

@@ -28,6 +28,10 @@ ROBOSUITE_ENV_TYPE = 1
 Obs = dict[str, np.ndarray]
 
 
+class SimulationError(RuntimeError):
+    """The simulation became unstable (MuJoCo reset it) or was given a non-finite action."""
+
+
 def make_env_args(
     task: TaskSpec | str,
     *,
@@ -184,7 +188,15 @@ class RobosuiteEnv:
                 f"action has shape {action.shape}, the env '{self.env_name}' takes ({self.action_dim},)",
                 "train on a dataset of this task",
             )
+        if not np.isfinite(action).all():
+            raise SimulationError(f"non-finite action {action.tolist()}")
+        import mujoco
+
+        warnings = self.env.sim.data._data.warning
+        bad_before = int(warnings[mujoco.mjtWarning.mjWARN_BADQACC].number)
         raw, _, _, info = self.env.step(action)
+        if int(warnings[mujoco.mjtWarning.mjWARN_BADQACC].number) > bad_before:
+            raise SimulationError("MuJoCo reported an unstable simulation (bad qacc) and reset it")
         self._obs = self._convert(raw)
         success = self.is_success()
         return self._obs, float(success), success, info

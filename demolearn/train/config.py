@@ -108,6 +108,20 @@ class ObsConfig:
     """Image keys (one encoder each)."""
     normalize: bool = True
     """Normalize low-dim keys with training-set mean / std."""
+    image_encoder: str = "resnet18"
+    """Per-camera trunk: `resnet18` (from scratch) or `shallow_conv` (Finn et al.)."""
+    num_keypoints: int = 64
+    """Spatial-softmax keypoints per camera."""
+    image_feature_dim: int = 64
+    """Feature size of each camera's encoding."""
+    random_crop: bool = True
+    """Pixel-shift randomization (random crops in training, center crop at test)."""
+
+    def __post_init__(self) -> None:
+        if self.image_encoder not in ("resnet18", "shallow_conv"):
+            raise ValueError(f"obs.image_encoder={self.image_encoder!r}: use resnet18 or shallow_conv")
+        if not self.low_dim and not self.rgb:
+            raise ValueError("obs: give at least one observation key (obs.low_dim or obs.rgb)")
 
 
 @dataclass

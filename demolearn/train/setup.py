@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+from enum import Enum
 from pathlib import Path
 
 from demolearn.configs import apply_override, parse_overrides
@@ -24,11 +25,40 @@ def dataset_facts(path: Path) -> tuple[str | None, str | None]:
     return task, (str(dtype) if dtype is not None else None)
 
 
-def default_obs(task: str | None, obs_space: ObsSpace) -> ObsConfig:
+class ObsVariant(str, Enum):
+    """The paper's observation-space study (section 4.3): what is added to or removed from the default."""
+
+    DEFAULT = "default"
+    EEF_VEL = "eef_vel"
+    """+EEF vel: eef linear and angular velocity and gripper finger velocity per arm."""
+    JOINT = "joint"
+    """+Joint: joint positions as cos / sin, and joint velocities per arm."""
+    NO_RAND = "no_rand"
+    """-Rand: no pixel-shift randomization (image only)."""
+    NO_WRIST = "no_wrist"
+    """-Wrist: no wrist camera (image only)."""
+
+
+def default_obs(task: str | None, obs_space: ObsSpace | str, variant: ObsVariant | str = ObsVariant.DEFAULT) -> ObsConfig:
+    """The paper's observation keys for a task, observation space and study variant."""
     spec = get_task(task) if task else get_task("lift")
+    variant, obs_space = ObsVariant(variant), ObsSpace(obs_space)
+    arms = range(spec.num_arms)
+    extra: tuple[str, ...] = ()
+    if variant is ObsVariant.EEF_VEL:
+        extra = tuple(k for a in arms for k in (f"robot{a}_eef_vel_lin", f"robot{a}_eef_vel_ang",
+                                                f"robot{a}_gripper_qvel"))
+    elif variant is ObsVariant.JOINT:
+        extra = tuple(k for a in arms for k in (f"robot{a}_joint_pos_cos", f"robot{a}_joint_pos_sin",
+                                                f"robot{a}_joint_vel"))
     if obs_space is ObsSpace.LOW_DIM:
-        return ObsConfig(low_dim=spec.low_dim_keys)
-    return ObsConfig(low_dim=spec.proprio_keys, rgb=tuple(f"{c}_image" for c in spec.cameras))
+        if variant in (ObsVariant.NO_RAND, ObsVariant.NO_WRIST):
+            raise DemolearnError(f"observation variant '{variant.value}' applies to image runs only",
+                                 "use --obs image, or a low-dim variant (default, eef_vel, joint)")
+        return ObsConfig(low_dim=spec.low_dim_keys + extra)
+    cams = [c for c in spec.cameras if not (variant is ObsVariant.NO_WRIST and "eye_in_hand" in c)]
+    return ObsConfig(low_dim=spec.proprio_keys + extra, rgb=tuple(f"{c}_image" for c in cams),
+                     random_crop=variant is not ObsVariant.NO_RAND)
 
 
 def config_from_args(args: argparse.Namespace) -> tuple[RunConfig, bool]:
@@ -55,7 +85,7 @@ def config_from_args(args: argparse.Namespace) -> tuple[RunConfig, bool]:
     out = args.out or Path("runs") / f"{args.algo}_{dataset.stem}_s{args.seed}"
     cfg = resolve_config(algo=args.algo, dataset=str(dataset), seed=args.seed, out_dir=str(out), preset=preset,
                          obs_space=obs_space, profile=args.profile, horizon=horizon,
-                         obs=default_obs(task, obs_space), overrides=parse_overrides(args.set))
+                         obs=default_obs(task, obs_space, args.obs_variant), overrides=parse_overrides(args.set))
     from demolearn.train.loop import preflight
 
     preflight(cfg)

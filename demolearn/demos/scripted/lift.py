@@ -50,11 +50,11 @@ class PickDemonstrator(ScriptedDemonstrator):
     """Nominal height of the pre-grasp pose above the grasp point."""
     retry_height: float = 0.03
     """Height of the pre-grasp pose of a re-grasp."""
-    cruise_speed: float = 0.75
+    cruise_speed: float = 0.7
     """Fraction of the profile's speed used between waypoints (the demonstrator's pace)."""
     descend_speed: float = 0.55
     """Fraction of the profile's speed used for the final descent."""
-    close_steps: int = 9
+    close_steps: int = 10
     """Steps the gripper is held closed before the grasp is checked."""
     time_budget: int = 300
     """Steps (at profile speed 1) after which the demonstrator gives up."""
@@ -106,7 +106,7 @@ class PickDemonstrator(ScriptedDemonstrator):
         reach = 0.0 if retry else rng.uniform(0, 0.06) * s
         self.approach_offset = np.array([math.cos(angle), math.sin(angle), 0.0]) * reach
         self.approach_offset[2] = self.retry_height if retry else \
-            self.approach_height + rng.uniform(-0.02, 0.05) * s
+            self.approach_height + rng.uniform(-0.01, 0.03) + rng.uniform(-0.02, 0.05) * s
         self.grasp_shift = rng.uniform(-0.008, 0.008) * s  # along the fingers' width (harmless)
         self.grasp_dz = rng.uniform(-0.004, 0.006) * s
         self.miss = bool(rng.random() < self.profile.miss_grasp_prob) and self.attempts < 2

@@ -112,6 +112,7 @@ class SquareDemonstrator(ScriptedDemonstrator):
         self._peg_top = self._peg[2] + PEG_HALF_HEIGHT
         base = self.body_pos(self.env.env.robots[0].robot_model.root_body)
         self._heading = float(np.arctan2(*(base - self._peg)[1::-1]))  # peg -> robot base
+        self._gain = 1.0 / (1.0 + 0.3 * p.lag_steps)
         self._budget = int(240 + 360 / max(p.speed, 0.2))
         self._t = self._phase_t = self._replans = self._misses = self._grasps = 0
         self._phase, self._resume = Phase.APPROACH, Phase.APPROACH
@@ -119,6 +120,7 @@ class SquareDemonstrator(ScriptedDemonstrator):
         self._raw_yaw: float | None = None
         self._raw_nut_yaw: float | None = None
         self._integral = np.zeros(3)
+        self._kept_integral = np.zeros(3)
         self._vel = np.zeros(3)
         self._prev_pos: np.ndarray | None = None
         self._best, self._progress_t = np.inf, 0
@@ -160,7 +162,8 @@ class SquareDemonstrator(ScriptedDemonstrator):
         return self._ok_steps >= steps
 
     def _stalled(self) -> bool:
-        return self._t - self._progress_t > STALL_STEPS
+        """No progress toward a waypoint that is still far, for longer than a slow operator's pause."""
+        return self._best > 0.015 and self._t - self._progress_t > STALL_STEPS / self.profile.speed
 
     def _opening(self, obs: Obs) -> float:
         qpos = obs["robot0_gripper_qpos"]
@@ -177,6 +180,7 @@ class SquareDemonstrator(ScriptedDemonstrator):
         """Drive the eef toward `target` (world) with the wrist at unwrapped `yaw`."""
         err = target - self.eef_pos(obs)
         dist = float(np.linalg.norm(err))
+        target = self.eef_pos(obs) + self._gain * err  # gentler when the operator reacts late
         if dist < self._best - 0.002:
             self._best, self._progress_t = dist, self._t
         if integrate and dist < 0.02 and float(np.linalg.norm(self._vel)) < 0.002:  # no windup
@@ -253,7 +257,7 @@ class SquareDemonstrator(ScriptedDemonstrator):
                 cost = abs(grasp_turn) + abs(carry_turn) + 10.0 * max(0.0, worst - J7_LIMIT)
                 options.append((cost, grasp_turn, carry_turn))
         options.sort(key=lambda o: o[0])
-        valid = [o for o in options if o[0] < 10.0] or options[:1]
+        valid = [o for o in options if o[0] < min(10.0, options[0][0] + 1.5)] or options[:1]
         pick = valid[0]
         if len(valid) > 1 and self.rng.random() < 0.5 * self.profile.strategy_spread:
             pick = valid[int(self.rng.integers(1, len(valid)))]
@@ -301,13 +305,18 @@ class SquareDemonstrator(ScriptedDemonstrator):
     def _do_descend(self, obs: Obs) -> np.ndarray:
         target = self._grasp_point()
         if self._over_handle(obs, target, 0.006):
+            self._kept_integral = self._integral.copy()
             self._enter(Phase.CLOSE)
         elif self._stalled():
             self._enter(Phase.CLOSE if self._over_handle(obs, target, 0.012) else Phase.REOPEN)
         return self._goto(obs, target, self._grasp_yaw, -1.0, speed=0.6, integrate=True)
 
     def _do_close(self, obs: Obs) -> np.ndarray:
-        action = self._goto(obs, self.eef_pos(obs), self._grasp_yaw, 1.0)
+        if self._phase_t == 1:
+            self._integral = self._kept_integral
+        # keep servoing on the grasp point while the fingers close (the operator's hand drifts)
+        target = self._grasp_point() if self._opening(obs) > 0.045 else self.eef_pos(obs)
+        action = self._goto(obs, target, self._grasp_yaw, 1.0, speed=0.6, integrate=True)
         settled = np.all(np.abs(obs["robot0_gripper_qvel"]) < 0.01)
         if self._phase_t > 8 + self.profile.lag_steps and (settled or self._phase_t > 20):
             if self._opening(obs) < 0.008:

@@ -19,6 +19,14 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
     """Insert the frame into the stand, then hang the wrench's ring on the frame's hook."""
 
     task = "tool_hang"
+    WP: dict[str, tuple[float, float, float, float, float]] = {
+        # (along bar from hang site, up from bar axis, side, theta, psi) of the ring centre
+        "stage": (-0.03, 0.05, 0.08, np.pi / 4, np.pi / 2),
+        "pre": (-0.03, 0.035, 0.0, np.pi / 4, np.pi / 2),
+        "corner": (0.0044, 0.0044, 0.0, np.pi / 4, np.pi / 2),
+        "hung": (0.018, -0.004, 0.0, np.pi / 2, np.pi / 2),
+        "release": (0.018, -0.005, 0.0, np.pi / 2, np.pi / 4),
+    }
 
     def __init__(self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator,
                  variant: str = "success") -> None:
@@ -28,11 +36,12 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         self.t_stage = 0
         self.servo = Servo()
         self.frame_branch = 0
-        self.bar_yaw = -np.pi / 2
+        self.bar_yaw = 0.0
         self.log: list[str] = []
         self._hold: np.ndarray | None = None
         self._hold_mat: np.ndarray | None = None
         self._s = 0.0
+        self._fresh = False
 
     # ------------------------------------------------------------------ state
     def geom_pos(self, name: str) -> np.ndarray:
@@ -44,13 +53,14 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
     def goto(self, stage: str) -> None:
         self.log.append(f"{self.t}:{stage}")
         self.stage = stage
-        self.t_stage = 0
-        self.servo.reset()
-        self._hold = None
-        self._s = 0.0
+        self.t_stage = -1
+        self._fresh = True
 
     # ------------------------------------------------------------------ act
     def act(self, obs: Obs) -> np.ndarray:
+        if self._fresh:
+            self.servo.reset()
+            self._hold, self._s, self._fresh = None, 0.0, False
         action = getattr(self, f"_{self.stage}")(obs)
         self.t += 1
         self.t_stage += 1
@@ -155,7 +165,7 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
 
     # ------------------------------------------------------------------ tool
     def tool_grasp_mat(self) -> np.ndarray:
-        return top_grasp_mat(self.body_mat("tool_root")[:, 1])
+        return top_grasp_mat(-self.body_mat("tool_root")[:, 1])
 
     def _tool_above(self, obs: Obs) -> np.ndarray:
         target = self.geom_pos("tool_grip_g0") + np.array([0, 0, 0.10])
@@ -182,55 +192,59 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
             self._hold, self._hold_mat = self.eef_pos(obs), self.eef_mat(obs)
         target = np.array([self._hold[0], self._hold[1], 1.15])
         if self.eef_pos(obs)[2] > 1.10:
-            self.goto("tool_stage")
+            self.goto("tool_home")
         return self.arm_action(obs, target, self._hold_mat, CLOSE)
+
+    def _tool_home(self, obs: Obs) -> np.ndarray:
+        target, mat = np.array([-0.05, -0.05, 1.15]), top_grasp_mat(np.array([0.0, -1.0, 0.0]))
+        if np.linalg.norm(target - self.eef_pos(obs)) < 0.03 and rot_angle(mat, self.eef_mat(obs)) < 0.15:
+            self.goto("tool_stage")
+        return self.arm_action(obs, target, mat, CLOSE)
 
     def bar(self) -> tuple[np.ndarray, np.ndarray]:
         hang = self.site_pos("frame_hang_site")
         return hang, unit(self.site_pos("frame_intersection_site") - hang)
 
-    def _ring_move(self, obs: Obs, along: float, up: float, theta: float, speed: float = 1.0
-                   ) -> tuple[np.ndarray, float, float]:
+    def _ring_move(self, obs: Obs, along: float, up: float, side: float, theta: float, psi: float,
+                   speed: float = 1.0) -> tuple[np.ndarray, float, float]:
         hang, b = self.bar()
-        target = ring_waypoint(hang, b, along, up)
-        mat = tool_mat(theta, b)
+        target = ring_waypoint(hang, b, along, up, side)
+        mat = tool_mat(theta, psi, b)
         ring = self.site_pos("tool_hole1_center")
         action = self._obj_move(obs, ring, self.body_mat("tool_root"), target, mat, CLOSE, speed)
         return action, float(np.linalg.norm(ring - target)), rot_angle(mat, self.body_mat("tool_root"))
 
+    def _path(self, obs: Obs, a: tuple[float, ...], b: tuple[float, ...], rate: float, nxt: str,
+              speed: float = 0.3, tol: float = 0.005) -> np.ndarray:
+        """Follow the straight (along, up, theta, psi) path a -> b; advance while tracking is good."""
+        s = self._s
+        pt = [x + s * (y - x) for x, y in zip(a, b)]
+        action, err, rerr = self._ring_move(obs, *pt, speed=speed)
+        if err < tol and rerr < 0.08:
+            self._s = min(1.0, s + rate)
+        if self._s >= 1.0 and err < 0.6 * tol and rerr < 0.05:
+            self.goto(nxt)
+        if self.t_stage % 10 == 0:
+            self.log.append(f"[{self.stage} s={s:.2f} e={err:.3f} r={rerr:.2f}]")
+        return action
+
     def _tool_stage(self, obs: Obs) -> np.ndarray:
-        action, err, rerr = self._ring_move(obs, -0.08, 0.08, np.pi / 4)
+        action, err, rerr = self._ring_move(obs, *self.WP["stage"])
         if err < 0.015 and rerr < 0.08:
             self.goto("tool_pre")
         return action
 
     def _tool_pre(self, obs: Obs) -> np.ndarray:
-        action, err, rerr = self._ring_move(obs, -0.03, 0.035, np.pi / 4, speed=0.5)
-        if err < 0.004 and rerr < 0.05:
-            self.goto("tool_thread")
-            self._s = 0.0
-        return action
+        return self._path(obs, self.WP["stage"], self.WP["pre"], 0.1, "tool_thread", speed=0.6)
 
     def _tool_thread(self, obs: Obs) -> np.ndarray:
-        a0, u0, a1, u1 = -0.03, 0.035, 0.0044, 0.0044
-        s = self._s
-        action, err, rerr = self._ring_move(obs, a0 + s * (a1 - a0), u0 + s * (u1 - u0), np.pi / 4, speed=0.3)
-        if err < 0.005:
-            self._s = min(1.0, s + 0.05)
-        if self._s >= 1.0 and err < 0.003:
-            self.goto("tool_turn")
-        return action
+        return self._path(obs, self.WP["pre"], self.WP["corner"], 0.05, "tool_tilt")
 
-    def _tool_turn(self, obs: Obs) -> np.ndarray:
-        a0, u0, a1, u1 = 0.0044, 0.0044, 0.018, -0.005
-        s = self._s
-        th = np.pi / 4 * (1 + s)
-        action, err, rerr = self._ring_move(obs, a0 + s * (a1 - a0), u0 + s * (u1 - u0), th, speed=0.3)
-        if err < 0.005 and rerr < 0.06:
-            self._s = min(1.0, s + 0.04)
-        if self._s >= 1.0 and err < 0.003 and rerr < 0.05:
-            self.goto("tool_release")
-        return action
+    def _tool_tilt(self, obs: Obs) -> np.ndarray:
+        return self._path(obs, self.WP["corner"], self.WP["hung"], 0.04, "tool_swing")
+
+    def _tool_swing(self, obs: Obs) -> np.ndarray:
+        return self._path(obs, self.WP["hung"], self.WP["release"], 0.04, "tool_release")
 
     def _tool_release(self, obs: Obs) -> np.ndarray:
         if self._hold is None:

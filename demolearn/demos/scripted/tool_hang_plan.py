@@ -57,15 +57,20 @@ def closest_yaw_branch(mat: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return mat if rot_angle(mat, reference) <= rot_angle(flipped, reference) else flipped
 
 
-def tool_mat(theta: float, bar: np.ndarray) -> np.ndarray:
-    """Wrench orientation at tilt `theta` for threading onto a bar pointing along `bar`.
+def tool_mat(theta: float, psi: float, bar: np.ndarray) -> np.ndarray:
+    """Wrench orientation for threading its ring onto a bar pointing along `bar` (hang -> corner).
 
-    theta = 0: wrench flat, handle pointing out of the bar's free end (ring over the hook);
-    theta = pi/2: wrench hanging, ring axis along the bar, handle straight down.
+    The ring axis (wrench z) is tilted by `theta` from vertical toward the bar's free end
+    (theta = pi/2: axis along the bar). The handle (wrench x, from the ring to the grip) lies in
+    the ring plane at angle `psi` from "down and outward" toward the side `Z x bar`
+    (theta = pi/2, psi = 0: hanging straight down).
     """
     b = unit(np.array([bar[0], bar[1], 0.0]))
-    flat = np.column_stack([-b, np.cross(Z, -b), Z])
-    return rot(np.cross(b, Z), theta) @ flat
+    h = np.cross(Z, b)
+    axis = np.cos(theta) * Z - np.sin(theta) * b
+    u = np.sin(theta) * Z + np.cos(theta) * b
+    handle = -np.cos(psi) * u + np.sin(psi) * h
+    return np.column_stack([handle, np.cross(axis, handle), axis])
 
 
 def ring_waypoint(hang: np.ndarray, bar: np.ndarray, along: float, up: float, side: float = 0.0) -> np.ndarray:

@@ -263,7 +263,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
 
         def hammer_grasp(o: Obs) -> Pose:
             u = self.hammer_axis(o)
-            grip = self.handle_point(o, -1.0, self.grip0) + [0.0, 0.0, 0.008]  # fingertips off the floor
+            grip = self.handle_point(o, -1.0, self.grip0)  # pads centred on the handle face
             return grip, self.closing_for(a, np.cross(u, [0, 0, 1.0]))
 
         def hammer_up(o: Obs) -> bool:
@@ -330,7 +330,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
         def lifted(o: Obs) -> None:
             self.flags["trash_lifted"] = True
 
-        steps = self._pick(a, "trash", trash_grasp, CARRY_Z, trash_up, on_held=lifted)
+        steps = self._pick(a, "trash", trash_grasp, CARRY_Z, trash_up, on_held=lifted, min_z=1.0)
         drop = np.r_[np.asarray(self.env.env.transport.trash_bin_pos)[:2] + [self._u(-0.05, 0.05, a), 0],
                      CARRY_Z]
         steps.append(Step("trash_carry", lambda o: (drop, None), 1, tol=0.02))

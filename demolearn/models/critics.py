@@ -1,0 +1,97 @@
+"""Critics for the value-based algorithms (BCQ, CQL, IRIS): Q(s, a) ensembles with target copies.
+
+A `QNetwork` encodes the observation once and scores any number of candidate actions per state:
+`q(obs, actions)` takes actions (B, A) or (B, N, A) and returns values (B,) or (B, N), which is
+what target maximization over N sampled actions needs, without tiling (or re-encoding) the
+observations N times. A `CriticEnsemble` holds the online critics and their target copies in one
+module, so both travel in a checkpoint; targets never receive gradients and follow the online
+critics by Polyak averaging, theta' <- tau * theta + (1 - tau) * theta'.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable, Mapping
+
+import torch
+from torch import nn
+
+from demolearn.models.mlp import mlp
+
+
+class QNetwork(nn.Module):
+    """Q(s, a): observation encoder, concatenated with the action, through an MLP to one scalar."""
+
+    def __init__(self, encoder: nn.Module, enc_dim: int, action_dim: int, layers: tuple[int, ...],
+                 bf16: bool = False) -> None:
+        super().__init__()
+        self.bf16 = bf16
+        self.encoder = encoder
+        self.action_dim = action_dim
+        self.trunk = mlp(enc_dim + action_dim, layers, 1)
+
+    def encode(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """Observation features (B, F), reusable for several `score` calls."""
+        return self.encoder(obs)
+
+    def score(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Values of actions (B, A) -> (B,) or (B, N, A) -> (B, N) for features (B, F)."""
+        if actions.dim() == features.dim() + 1:
+            features = features.unsqueeze(-2).expand(*actions.shape[:-1], features.shape[-1])
+        x = torch.cat([features, actions.to(features.dtype)], dim=-1)
+        with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            return self.trunk(x).float().squeeze(-1)
+
+    def forward(self, obs: Mapping[str, torch.Tensor], actions: torch.Tensor) -> torch.Tensor:
+        return self.score(self.encode(obs), actions)
+
+
+@torch.no_grad()
+def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """Polyak averaging of parameters (and copy of buffers, e.g. normalization statistics)."""
+    for t, s in zip(target.parameters(), source.parameters(), strict=True):
+        t.lerp_(s, tau)
+    for tb, sb in zip(target.buffers(), source.buffers(), strict=True):
+        tb.copy_(sb)
+
+
+class CriticEnsemble(nn.Module):
+    """`n` independent Q-networks and their target networks (initialized as exact copies)."""
+
+    def __init__(self, make_critic: Callable[[], QNetwork], n: int = 2) -> None:
+        super().__init__()
+        if n < 1:
+            raise ValueError(f"critic ensemble size {n}: need at least one critic")
+        self.critics = nn.ModuleList([make_critic() for _ in range(n)])
+        self.targets = nn.ModuleList([copy.deepcopy(c) for c in self.critics])
+        self.targets.requires_grad_(False)
+
+    def __len__(self) -> int:
+        return len(self.critics)
+
+    def online_parameters(self) -> list[nn.Parameter]:
+        """Parameters the critic optimizer updates (targets excluded)."""
+        return list(self.critics.parameters())
+
+    def forward(self, obs: Mapping[str, torch.Tensor], actions: torch.Tensor) -> torch.Tensor:
+        """Online values, stacked over critics: (n, B) or (n, B, N)."""
+        return torch.stack([c(obs, actions) for c in self.critics])
+
+    def target(self, obs: Mapping[str, torch.Tensor], actions: torch.Tensor) -> torch.Tensor:
+        """Target-network values, stacked over critics: (n, B) or (n, B, N)."""
+        return torch.stack([c(obs, actions) for c in self.targets])
+
+    def soft_update(self, tau: float) -> None:
+        for target, critic in zip(self.targets, self.critics, strict=True):
+            soft_update(target, critic, tau)
+
+    def train(self, mode: bool = True) -> CriticEnsemble:
+        """Target networks stay in eval mode (deterministic image crops in the backup)."""
+        super().train(mode)
+        self.targets.eval()
+        return self
+
+
+def td_target(rewards: torch.Tensor, dones: torch.Tensor, next_values: torch.Tensor, discount: float) -> torch.Tensor:
+    """One-step backup r + gamma * (1 - done) * V(s'), all (B,)."""
+    return rewards + discount * (1.0 - dones) * next_values
