@@ -24,7 +24,7 @@ from typing import cast
 import torch
 
 from demolearn.algos.base import Presets, register_algo
-from demolearn.algos.bcq import ActionSamplerKind, BCQConfig, BCQNetworks, bcq_vae_config, step
+from demolearn.algos.bcq import ActionSamplerKind, BCQConfig, BCQNetworks, bcq_vae_config
 from demolearn.algos.hbc import HBC, HBCConfig
 from demolearn.data.sampler import Batch
 
@@ -135,21 +135,11 @@ class IRIS(HBC):
     def num_subgoal_samples(self) -> int:
         return self.config.num_subgoal_samples
 
-    @torch.no_grad()
-    def subgoal_values(self, obs: Mapping[str, torch.Tensor], candidates: torch.Tensor) -> torch.Tensor:
-        """Q_1(s, g) of (B, n, D) candidate subgoals (after the value actor, if any): (B, n)."""
-        return self.value.critic.critics[0](obs, self._perturb(obs, candidates))
-
     def choose_subgoal(self, obs: Mapping[str, torch.Tensor], candidates: torch.Tensor) -> torch.Tensor:
-        candidates = self._perturb(obs, candidates)
-        values = self.value.critic.critics[0](obs, candidates)
+        """The candidate (after the value actor, if any) with the highest Q_1(s, g): (B, D)."""
+        actor = self.value.actor
+        if actor is not None:
+            candidates = actor(obs, candidates)
+        values = self.value.critic.critics[0](obs, candidates)  # (B, n)
         rows = torch.arange(candidates.shape[0], device=candidates.device)
         return candidates[rows, values.argmax(dim=1)]
-
-    def _perturb(self, obs: Mapping[str, torch.Tensor], candidates: torch.Tensor) -> torch.Tensor:
-        actor = self.value.actor
-        return actor(obs, candidates) if actor is not None else candidates
-
-
-# `step` is re-exported for symmetry with BCQ's update order (sampler, critics, actor, targets).
-__all__ = ["IRIS", "IRISConfig", "IRIS_PRESETS", "iris_value", "step"]

@@ -109,8 +109,8 @@ def load_demo_arrays(
     with open_dataset(p) as f:
         env_args = read_env_args(f)
         names = list_demos(f, filter_key)
-        obs_parts: dict[str, list[np.ndarray]] = {k: [] for k in obs_keys}
-        next_parts: dict[str, list[np.ndarray]] = {k: [] for k in obs_keys} if next_obs else {}
+        obs_parts: dict[str, list[h5py.Dataset]] = {k: [] for k in obs_keys}
+        next_parts: dict[str, list[h5py.Dataset]] = {k: [] for k in obs_keys} if next_obs else {}
         acts, rews, dns, lengths = [], [], [], []
         for name in names:
             demo = f["data"][name]
@@ -147,31 +147,54 @@ def load_demo_arrays(
                         raise DemolearnError(f"observation key missing (has {sorted(g.keys())})",
                                              "choose keys the dataset has, or re-extract with `demolearn dataset extract-obs`",
                                              path=p, key=f"{where}/{group_name}/{key}")
-                    arr = np.asarray(g[key][()])
-                    if arr.shape[0] != n:
-                        raise DemolearnError(f"has {arr.shape[0]} steps but actions has {n}",
+                    ds = g[key]
+                    if ds.shape[0] != n:
+                        raise DemolearnError(f"has {ds.shape[0]} steps but actions has {n}",
                                              "regenerate the demo", path=p, key=f"{where}/{group_name}/{key}")
-                    if key.endswith("_image") and (arr.dtype != np.uint8 or arr.ndim != 4 or arr.shape[-1] != 3):
-                        raise DemolearnError(f"images must be uint8 HWC, got {arr.dtype} {arr.shape[1:]}",
+                    if key.endswith("_image") and (ds.dtype != np.uint8 or ds.ndim != 4 or ds.shape[-1] != 3):
+                        raise DemolearnError(f"images must be uint8 HWC, got {ds.dtype} {ds.shape[1:]}",
                                              "re-extract images with `demolearn dataset extract-obs`",
                                              path=p, key=f"{where}/{group_name}/{key}")
-                    _check_finite(arr, p, f"{where}/{group_name}/{key}")
-                    parts[key].append(arr if arr.dtype == np.uint8 else arr.astype(np.float32).reshape(n, -1))
+                    parts[key].append(ds)
             acts.append(actions.astype(np.float32))
             rews.append(rewards)
             dns.append(np.asarray(dones, dtype=np.float32))
             lengths.append(n)
-    lengths_arr = np.asarray(lengths, dtype=np.int64)
-    starts = np.concatenate([[0], np.cumsum(lengths_arr)[:-1]]).astype(np.int64)
-
-    def cat(parts: dict[str, list[np.ndarray]]) -> dict[str, np.ndarray]:
-        return {k: np.ascontiguousarray(np.concatenate(v)) for k, v in parts.items()}
-
+        lengths_arr = np.asarray(lengths, dtype=np.int64)
+        starts = np.concatenate([[0], np.cumsum(lengths_arr)[:-1]]).astype(np.int64)
+        obs = _fill(obs_parts, starts, lengths_arr, p)
+        nxt = _fill(next_parts, starts, lengths_arr, p)
     return DemoArrays(
-        path=p, demo_names=names, starts=starts, lengths=lengths_arr, obs=cat(obs_parts),
+        path=p, demo_names=names, starts=starts, lengths=lengths_arr, obs=obs,
         actions=np.concatenate(acts), rewards=np.concatenate(rews), dones=np.concatenate(dns),
-        env_args=env_args, next_obs=cat(next_parts),
+        env_args=env_args, next_obs=nxt,
     )
+
+
+def _fill(parts: dict[str, list[h5py.Dataset]], starts: np.ndarray, lengths: np.ndarray,
+          path: Path) -> dict[str, np.ndarray]:
+    """Read each key's per-demo datasets straight into one preallocated array (one copy in RAM)."""
+    total = int(lengths.sum())
+    out: dict[str, np.ndarray] = {}
+    for key, datasets in parts.items():
+        first = datasets[0]
+        image = first.dtype == np.uint8 and first.ndim == 4
+        step_shape = tuple(first.shape[1:]) if image else (int(np.prod(first.shape[1:], dtype=np.int64)),)
+        buf = np.empty((total, *step_shape), dtype=np.uint8 if image else np.float32)
+        for ds, start, n in zip(datasets, starts, lengths):
+            where = f"{ds.name.lstrip('/')}"
+            got = tuple(ds.shape[1:]) if image else (int(np.prod(ds.shape[1:], dtype=np.int64)),)
+            if got != step_shape:
+                raise DemolearnError(f"has per-step shape {ds.shape[1:]}, other demos have {first.shape[1:]}",
+                                     "regenerate the demo", path=path, key=where)
+            if image:
+                ds.read_direct(buf, dest_sel=np.s_[start : start + n])
+            else:
+                block = np.asarray(ds[()], dtype=np.float32).reshape(n, -1)
+                _check_finite(block, path, where)
+                buf[start : start + n] = block
+        out[key] = buf
+    return out
 
 
 def low_dim_stats(arrays: DemoArrays) -> dict[str, tuple[list[float], list[float]]]:

@@ -19,11 +19,11 @@ import numpy as np
 
 from demolearn.data.hdf5_io import (
     DatasetWriter,
+    compute_dones,
     demo_sort_key,
     list_demos,
     list_filter_keys,
     open_dataset,
-    read_env_args,
     write_masks,
 )
 from demolearn.data.info import OBS_GROUPS, STANDARD_DATASETS, scan
@@ -55,7 +55,7 @@ def sample_per_group(groups: dict[str, list[str]], fraction: float, rng: np.rand
     picked: list[str] = []
     for key in sorted(groups):
         names = groups[key]
-        k = int(round(fraction * len(names)))
+        k = round(fraction * len(names))
         k = max(k, 1) if names else 0
         if keep_rest:
             k = min(k, len(names) - 1)
@@ -90,14 +90,25 @@ def split(path: str | Path, *, filter_key: str | None = None, ratio: float = 0.1
     return masks
 
 
-def subset(path: str | Path, *, fraction: float | None = None, tier: str | None = None, name: str | None = None,
-           filter_key: str | None = None, seed: int = 0) -> tuple[str, list[str]]:
-    """Write a filter key of `fraction` of the demos (per operator) or of one operator tier."""
-    if (fraction is None) == (tier is None):
-        raise DemolearnError("give exactly one of --fraction and --tier", "e.g. --fraction 0.2 or --tier better")
+def subset(path: str | Path, *, fraction: float | None = None, tier: str | None = None,
+           exclude: Sequence[str] | None = None, name: str | None = None, filter_key: str | None = None,
+           seed: int = 0) -> tuple[str, list[str]]:
+    """Write a filter key: `fraction` of the demos (per operator), one operator tier, or all but `exclude`."""
+    if sum(x is not None for x in (fraction, tier, exclude)) != 1:
+        raise DemolearnError("give exactly one of --fraction, --tier and --exclude",
+                             "e.g. --fraction 0.2, --tier better or --exclude demo_3,demo_7")
     with open_dataset(path) as f:
         names = list_demos(f, filter_key)
-        if tier is not None:
+        if exclude is not None:
+            unknown = [n for n in exclude if n not in f["data"]]
+            if unknown:
+                raise DemolearnError(f"--exclude names missing demo '{unknown[0]}'", "name demos under data/",
+                                     path=path, key=f"data/{unknown[0]}")
+            if not name:
+                raise DemolearnError("--exclude needs --name", "e.g. --exclude demo_3 --name clean")
+            picked = [n for n in names if n not in set(exclude)]
+            key = name
+        elif tier is not None:
             tiers = {n: _text(f["data"][n].attrs["tier"]) for n in names if "tier" in f["data"][n].attrs}
             if not tiers:
                 raise DemolearnError("demos carry no 'tier' attribute", "use --fraction, or a multi-human dataset",
@@ -112,7 +123,7 @@ def subset(path: str | Path, *, fraction: float | None = None, tier: str | None 
             _check_fraction(fraction, "--fraction")
             rng = np.random.default_rng(np.random.SeedSequence([seed, 2323]))
             picked = sample_per_group(operator_groups(f, names), fraction, rng)
-            key = name or (f"{filter_key}_" if filter_key else "") + f"{int(round(fraction * 100))}_percent"
+            key = name or (f"{filter_key}_" if filter_key else "") + f"{round(fraction * 100)}_percent"
     if not key or "/" in key:
         raise DemolearnError(f"filter key name '{key}' is not usable", "pass --name without '/'")
     write_masks(path, {key: picked})
@@ -208,8 +219,6 @@ def _copy_demo(writer: DatasetWriter, demo: h5py.Group, src: Path) -> str:
     attrs = {k: v for k, v in demo.attrs.items() if k not in ("num_samples", "model_file")}
     attrs["source_file"], attrs["source_demo"] = src.name, demo.name.rsplit("/", 1)[-1]
     rewards = arrays.get("rewards", np.zeros(n))
-    from demolearn.data.hdf5_io import compute_dones
-
     name = writer.add(actions=arrays["actions"], states=arrays.get("states", np.zeros((n, 0))),
                       obs=obs.get("obs", {}), next_obs=obs.get("next_obs", {}), rewards=rewards,
                       dones=arrays.get("dones", compute_dones(np.asarray(rewards) > 0, 2)),
@@ -224,4 +233,3 @@ def _copy_demo(writer: DatasetWriter, demo: h5py.Group, src: Path) -> str:
     return name
 
 
-__all__ = ["merge", "operator_groups", "read_env_args", "sample_per_group", "split", "subset"]

@@ -26,8 +26,20 @@ from typing import Any
 
 import numpy as np
 
-from demolearn.data.hdf5_io import DONE_MODES, DatasetWriter, compute_dones, list_demos, open_dataset
-from demolearn.data.info import OBS_GROUPS, STANDARD_DATASETS, check_env_name, env_action_dim, env_metadata
+from demolearn.data.hdf5_io import (
+    DONE_MODES,
+    DatasetWriter,
+    compute_dones,
+    list_demos,
+    open_dataset,
+)
+from demolearn.data.info import (
+    OBS_GROUPS,
+    STANDARD_DATASETS,
+    check_env_name,
+    env_action_dim,
+    env_metadata,
+)
 from demolearn.errors import DemolearnError
 from demolearn.progress import progress
 
@@ -74,12 +86,12 @@ def extraction_env_args(env_args: dict[str, Any], cameras: tuple[str, ...], imag
         kw["camera_names"] = list(cameras)
         kw["camera_heights"], kw["camera_widths"] = image_hw
     args["type"] = 1
-    try:
-        from importlib.metadata import version
+    from importlib.metadata import PackageNotFoundError, version
 
+    try:
         args["env_version"] = version("robosuite")
-    except Exception:  # noqa: BLE001 - metadata only
-        pass
+    except PackageNotFoundError:
+        args.setdefault("env_version", "unknown")
     return args
 
 

@@ -47,6 +47,20 @@ def compute_dones(success: np.ndarray, mode: int = 2) -> np.ndarray:
     return dones
 
 
+def remove_stale_temps(path: Path) -> None:
+    """Delete temp siblings left by writers that were killed (their process no longer exists)."""
+    for tmp in path.parent.glob(f".{path.name}.tmp-*"):
+        pid = tmp.name.rsplit("-", 1)[-1]
+        if not pid.isdigit():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            tmp.unlink(missing_ok=True)
+        except PermissionError:
+            pass
+
+
 class DatasetWriter:
     """Writes demos one at a time into a temp file; `commit` renames it into place."""
 
@@ -54,6 +68,7 @@ class DatasetWriter:
                  attrs: Mapping[str, Any] | None = None) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_temps(self.path)
         self.tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
         self.file = h5py.File(self.tmp, "w")
         self.data = self.file.create_group("data")

@@ -24,10 +24,12 @@ import numpy as np
 
 from demolearn.data.hdf5_io import demo_sort_key, list_filter_keys, open_dataset, read_env_args
 from demolearn.errors import DemolearnError
+from demolearn.progress import progress
 
 STANDARD_DATASETS = ("actions", "states", "rewards", "dones")
 OBS_GROUPS = ("obs", "next_obs")
-_REGENERATE = "regenerate this demo, or drop it with `demolearn dataset subset` and train on that filter key"
+_REGENERATE = ("regenerate this demo, or leave it out: `demolearn dataset subset FILE --exclude DEMO --name clean` "
+               "and train with --set train.filter_key=clean")
 
 
 def is_image_key(key: str, shape: tuple[int, ...]) -> bool:
@@ -82,7 +84,9 @@ def check_env_name(env_args: dict[str, Any], path: object) -> None:
     if not isinstance(name, str) or not name:
         raise DemolearnError("env metadata has no 'env_name'", "rewrite data.attrs['env_args']",
                              path=path, key="data/env_args/env_name")
-    import demolearn.envs  # noqa: F401  (quiet robosuite's import chatter)
+    import importlib
+
+    importlib.import_module("demolearn.envs")  # first: it quiets robosuite's import chatter
     import robosuite
 
     if name not in robosuite.ALL_ENVIRONMENTS:
@@ -118,8 +122,8 @@ class Scan:
 
 
 class _Scanner:
-    def __init__(self, f: h5py.File, path: Path) -> None:
-        self.f, self.path = f, path
+    def __init__(self, f: h5py.File, path: Path, full: bool) -> None:
+        self.f, self.path, self.full = f, path, full
         self.problems: list[DemolearnError] = []
 
     def problem(self, what: str, fix: str, key: str) -> None:
@@ -148,11 +152,14 @@ class _Scanner:
         return True
 
 
-def scan(path: str | Path) -> Scan:
-    """Read the whole dataset once; problems are collected, not raised."""
+def scan(path: str | Path, *, full: bool = True, show_progress: bool = False) -> Scan:
+    """Read the whole dataset once; problems are collected, not raised.
+
+    `full=False` checks images by shape and dtype only (without decompressing them).
+    """
     p = Path(path)
     with open_dataset(p) as f:
-        sc = _Scanner(f, p)
+        sc = _Scanner(f, p, full)
         try:
             env_args = env_metadata(f)
             if env_args is not None:
@@ -171,7 +178,9 @@ def scan(path: str | Path) -> Scan:
         ref_state_dim: int | None = None
         amin: list[np.ndarray] = []
         amax: list[np.ndarray] = []
+        bar = progress(total=len(names), desc="scan", enabled=show_progress)
         for name in names:
+            bar.update(1)
             where = f"data/{name}"
             demo = f["data"][name]
             if not isinstance(demo, h5py.Group):
@@ -225,6 +234,7 @@ def scan(path: str | Path) -> Scan:
                 _compare_obs(sc, ref_obs, obs_here, where)
             out.demos.append(DemoRecord(name, n, _opt_attr(demo, "operator_id", "partner_id"),
                                         _opt_attr(demo, "tier")))
+        bar.close()
         if "total" in f["data"].attrs and int(f["data"].attrs["total"]) != total and not sc.problems:
             sc.problem(f"total={int(f['data'].attrs['total'])} but the demos hold {total} samples",
                        "fix data.attrs['total'] or regenerate the dataset", "data/total")
@@ -283,21 +293,22 @@ def _scan_obs(sc: _Scanner, demo: h5py.Group, where: str, n: int) -> dict[str, d
             k = f"{where}/{group_name}/{key}"
             ds = sc.read(g, key, k, values=False)
             if ds is None:
+                keys[key] = ((-1,), "unreadable")
                 continue
             shape = tuple(int(s) for s in ds.shape)
+            keys[key] = (shape[1:], str(ds.dtype))
             if not shape or shape[0] != n:
                 sc.problem(f"has {shape[0] if shape else 0} steps but actions has {n}", _REGENERATE, k)
-                continue
-            if is_image_key(key, shape):
+            elif is_image_key(key, shape):
                 if ds.dtype != np.uint8 or len(shape) != 4 or shape[-1] != 3:
                     sc.problem(f"images must be uint8 HWC (T, H, W, 3), got {ds.dtype} {shape}",
                                "re-extract images with `demolearn dataset extract-obs`", k)
-                    continue
+                elif sc.full:
+                    sc.read(g, key, k)  # decompresses every chunk: finds corrupt ones
             else:
                 arr = sc.read(g, key, k)
-                if arr is None or not sc.finite(arr, k):
-                    continue
-            keys[key] = (shape[1:], str(ds.dtype))
+                if arr is not None:
+                    sc.finite(arr, k)
         found[group_name] = keys
     return found
 
@@ -314,30 +325,30 @@ def _compare_obs(sc: _Scanner, ref: dict[str, dict[str, tuple[tuple[int, ...], s
                        f"{where}/{group_name}")
             continue
         for key in sorted(set(a) - set(b)):
-            sc.problem(f"observation key missing (the first demo has it)", "re-extract with `demolearn dataset "
+            sc.problem("observation key missing (the first demo has it)", "re-extract with `demolearn dataset "
                        "extract-obs`", f"{where}/{group_name}/{key}")
         for key in sorted(set(a) & set(b)):
-            if a[key][0] != b[key][0]:
+            if a[key][0] != b[key][0] and "unreadable" not in (a[key][1], b[key][1]):
                 sc.problem(f"has per-step shape {b[key][0]}, the first demo {a[key][0]}",
                            "re-extract with `demolearn dataset extract-obs`", f"{where}/{group_name}/{key}")
 
 
-def validate(path: str | Path) -> list[DemolearnError]:
+def validate(path: str | Path, *, full: bool = True, show_progress: bool = False) -> list[DemolearnError]:
     """All problems found in one full scan (empty: the file is usable)."""
-    return scan(path).problems
+    return scan(path, full=full, show_progress=show_progress).problems
 
 
 def _length_stats(lengths: list[int]) -> dict[str, float]:
     a = np.asarray(lengths, dtype=np.float64)
     if not len(a):
         return {"count": 0, "mean": 0.0, "std": 0.0, "min": 0, "max": 0}
-    return {"count": int(len(a)), "mean": float(a.mean()), "std": float(a.std()), "min": int(a.min()),
+    return {"count": len(a), "mean": float(a.mean()), "std": float(a.std()), "min": int(a.min()),
             "max": int(a.max())}
 
 
-def dataset_info(path: str | Path) -> dict[str, Any]:
+def dataset_info(path: str | Path, *, full: bool = True, show_progress: bool = False) -> dict[str, Any]:
     """The summary `demolearn dataset info` prints; raises the first problem the scan found."""
-    sc = scan(path)
+    sc = scan(path, full=full, show_progress=show_progress)
     if sc.problems:
         raise sc.problems[0]
     lengths = {d.name: d.length for d in sc.demos}
@@ -387,7 +398,7 @@ def format_info(info: dict[str, Any]) -> str:
         lines.append("observations" + ("" if info["has_next_obs"] else " (no next_obs)") + ":")
         width = max(len(k) for k in info["obs"])
         for key, spec in info["obs"].items():
-            lines.append(f"  {key:<{width}}  {str(tuple(spec['shape'])):<14} {spec['dtype']}")
+            lines.append(f"  {key:<{width}}  {tuple(spec['shape'])!s:<14} {spec['dtype']}")
     else:
         lines.append("observations: none (raw states and actions: run `demolearn dataset extract-obs`)")
     if info["actions"]["min"]:

@@ -9,6 +9,7 @@ demo's drift (0 for files this robosuite/MuJoCo wrote; larger for files from oth
 
 from __future__ import annotations
 
+import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,6 @@ import numpy as np
 from demolearn.data.extract import read_replay_source, relocate_model_xml
 from demolearn.data.hdf5_io import list_demos, open_dataset
 from demolearn.errors import DemolearnError
-from demolearn.fileio import atomic_save
 from demolearn.progress import progress
 
 
@@ -81,14 +81,21 @@ def replay_demo(env: Any, name: str, states: np.ndarray, actions: np.ndarray, mo
 
 
 def write_video(path: Path, frames: list[np.ndarray], fps: int = 20) -> Path:
+    """Frames to an mp4, atomically (the temp name keeps the suffix: ffmpeg picks the format by it)."""
     import imageio
 
-    def save(tmp: Path) -> None:
-        with imageio.get_writer(tmp, fps=fps, macro_block_size=1, format="FFMPEG") as writer:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix or '.mp4'}")
+    try:
+        with imageio.get_writer(tmp, fps=fps, macro_block_size=1) as writer:
             for frame in frames:
                 writer.append_data(frame)
-
-    return atomic_save(path, save)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
 
 
 def playback(path: str | Path, *, use_actions: bool = False, num_demos: int | None = None,
@@ -120,7 +127,7 @@ def playback(path: str | Path, *, use_actions: bool = False, num_demos: int | No
                                                frames=frames, camera=camera, size=video_size))
                 except DemolearnError as exc:
                     raise DemolearnError(str(exc), path=p, key=f"data/{name}") from exc
-                except Exception as exc:  # noqa: BLE001 - an unstable replay names its demo
+                except Exception as exc:
                     raise DemolearnError(f"replay failed ({type(exc).__name__}: {exc})",
                                          "the demo does not replay in this robosuite / MuJoCo version",
                                          path=p, key=f"data/{name}") from exc

@@ -67,13 +67,14 @@ def open_device(kind: str, env: Any, *, pos_sensitivity: float = 1.0, rot_sensit
         else:
             from robosuite.devices.spacemouse import SpaceMouse as cls
     except ImportError as exc:
-        fix = ("install hidapi (`pip install hidapi`) and plug in a 3Dconnexion SpaceMouse" if kind == "spacemouse"
-               else "run in a desktop session with a working X display (pynput needs one)")
-        raise DemolearnError(f"cannot load robosuite's {kind} driver ({str(exc).splitlines()[0]})", fix,
-                             key="--device") from exc
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        fix = ("install hidapi (`pip install hidapi`) and plug in a 3Dconnexion SpaceMouse" if "hid" in first
+               else "run in a desktop session with a working X display (robosuite's drivers read input "
+                    "through pynput, which needs one)")
+        raise DemolearnError(f"cannot load robosuite's {kind} driver ({first})", fix, key="--device") from exc
     try:
         return cls(env=env.env, pos_sensitivity=pos_sensitivity, rot_sensitivity=rot_sensitivity)
-    except OSError as exc:
+    except (OSError, RuntimeError) as exc:
         raise DemolearnError(f"cannot open the {kind} ({exc})", "plug the device in, or use --device keyboard",
                              key="--device") from exc
 

@@ -221,6 +221,9 @@ def resolve_config(*, algo: str, dataset: str, seed: int = 0, out_dir: str = "",
                     profile=profile, train=train, eval=ev, obs=obs or ObsConfig(), algo_config=algo_cfg)
     for key, value in overrides or []:
         cfg = apply_override(cfg, key, value)
-    if cfg.train.lr is not None and hasattr(cfg.algo_config, "lr"):
+    if cfg.train.lr is not None:
+        if not hasattr(cfg.algo_config, "lr"):
+            raise DemolearnError(f"train.lr does not apply to '{algo}', which has several learning rates",
+                                 "set them with algo_config.<part>.lr", key="train.lr")
         cfg = dataclasses.replace(cfg, algo_config=dataclasses.replace(cfg.algo_config, lr=cfg.train.lr))
     return cfg

@@ -11,6 +11,7 @@ Hesitations back off from a reached waypoint and approach it again. The profile'
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 import numpy as np
 
@@ -36,9 +37,15 @@ def wrap(angle: float, period: float = 2 * math.pi) -> float:
 class PickDemonstrator(ScriptedDemonstrator):
     """Shared approach / descend / grasp / verify machinery of single-object pick tasks.
 
-    Subclasses give the object pose (`object_pos`, `object_yaw`), its grasp geometry (class
-    constants) and the phase after a verified grasp (`carry`).
+    Each phase is a method `_phase_<name>` returning the step's action. Subclasses give the
+    object pose (`object_pos`, `object_yaw`), its grasp geometry (class constants) and the
+    phases after a verified grasp, starting with `first_carry_phase`.
     """
+
+    first_carry_phase: ClassVar[str] = "carry"
+    """Phase entered once the grasp is verified."""
+    hesitation_points: ClassVar[tuple[str, ...]] = ("approach", "descend")
+    """Waypoints at which a hesitation (back off, come again) can happen."""
 
     yaw_symmetry: float = math.pi / 2
     """Period of the object's grasp-yaw symmetry (cube: pi/2; a cylinder uses 2 pi, yaw-free)."""
@@ -75,6 +82,7 @@ class PickDemonstrator(ScriptedDemonstrator):
         self.lift_ref: tuple[float, float] = (0.0, 0.0)
         self._last_eef: np.ndarray | None = None
         self.eef_speed = 1.0
+        self.holding = False
         self._new_attempt()
 
     # ------------------------------------------------------------------ subclass hooks
@@ -85,10 +93,6 @@ class PickDemonstrator(ScriptedDemonstrator):
     def object_yaw(self) -> float:
         """World yaw of the object's grasp axis (ignored when `yaw_symmetry` is 2 pi)."""
         return 0.0
-
-    def carry(self, obs: Obs) -> np.ndarray:
-        """Action once the object is held and verified; subclasses implement the task."""
-        raise NotImplementedError
 
     # ------------------------------------------------------------------ planning
     def _spread(self) -> float:
@@ -112,7 +116,7 @@ class PickDemonstrator(ScriptedDemonstrator):
         self.miss = bool(rng.random() < self.profile.miss_grasp_prob) and self.attempts < 2
         self.miss_kind = int(rng.integers(2))  # 0: beside the object, 1: above it
         # at most one hesitation per attempt, at a waypoint drawn now
-        self.hesitate_at = str(rng.choice(["approach", "descend"])) \
+        self.hesitate_at = str(rng.choice(list(self.hesitation_points))) \
             if rng.random() < self.profile.hesitation_prob else ""
         self.attempts += 1
 
@@ -202,7 +206,7 @@ class PickDemonstrator(ScriptedDemonstrator):
 
     def _phase_backoff(self, obs: Obs) -> np.ndarray:
         assert self.backoff_target is not None
-        grip = GRIP_CLOSE if self.resume_phase in ("carry", "place") else GRIP_OPEN
+        grip = GRIP_CLOSE if self.holding else GRIP_OPEN
         action, dist = self.goto(obs, self.backoff_target, grip, speed=0.6)
         if dist < 0.01 or self.phase_t > 8:
             self._set_phase(self.resume_phase)
@@ -248,20 +252,19 @@ class PickDemonstrator(ScriptedDemonstrator):
         if self.finger_gap(obs) < 0.3 * self.half_width or (raised > 0.03 and followed < 0.5 * raised):
             self._set_phase("release")
         elif raised > 0.02 and followed > 0.6 * raised:
-            self._set_phase("carry")
+            self.holding = True
+            self._set_phase(self.first_carry_phase)
         return action
 
     def _phase_release(self, obs: Obs) -> np.ndarray:
-        """Re-open after a miss, rise, and draw a new attempt."""
+        """Re-open after a miss (or a drop), rise, and draw a new attempt."""
+        self.holding = False
         target = self.eef_pos(obs) + np.array([0.0, 0.0, 0.02])
         action, _ = self.goto(obs, target, GRIP_OPEN, speed=0.6)
         if self.phase_t >= 4:
             self._new_attempt()
             self._set_phase("approach")
         return action
-
-    def _phase_carry(self, obs: Obs) -> np.ndarray:
-        return self.carry(obs)
 
     # ------------------------------------------------------------------ episode end
     def gave_up(self) -> bool:
@@ -293,7 +296,8 @@ class LiftDemonstrator(PickDemonstrator):
         mat = np.array(self.env.sim.data.body_xmat[self._cube_body()]).reshape(3, 3)
         return math.atan2(mat[1, 0], mat[0, 0])
 
-    def carry(self, obs: Obs) -> np.ndarray:
+    def _phase_carry(self, obs: Obs) -> np.ndarray:
+        """Raise the held cube until the task reports success."""
         target = np.r_[self.eef_pos(obs)[:2], self.lift_ref[0] + 0.15]
         action, _ = self.goto(obs, target, GRIP_CLOSE)
         return action

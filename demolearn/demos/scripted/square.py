@@ -34,7 +34,7 @@ NUT_HALF_HEIGHT = 0.01
 PEG_HALF_HEIGHT = 0.10
 J7_LIMIT = 2.9 - 0.3
 """Joint-7 range kept clear of its +-2.9 rad limit when choosing a yaw branch."""
-J7_HARD = 2.9 - 0.12
+J7_HARD = 2.9 - 0.2
 """Joint 7 is never turned beyond this (the plan's prediction of it is only approximate)."""
 HEADING_WINDOW = 1.1
 """Handle headings within this of the peg-to-robot direction keep peg1 inside the arm's reach."""
@@ -247,15 +247,16 @@ class SquareDemonstrator(ScriptedDemonstrator):
         nearest = float(np.clip(_wrap(self._nut_yaw - self._heading), -HEADING_WINDOW, HEADING_WINDOW))
         offset = np.clip(nearest + self._plan.heading_offset, -HEADING_WINDOW, HEADING_WINDOW)
         d1 = _wrap(self._nut_yaw + np.pi / 2 - self._yaw)
-        c1 = _wrap(self._heading + offset - self._nut_yaw)
         options = []
-        for grasp_turn in (d1, d1 - np.pi * np.sign(d1)):
-            for carry_turn in (c1, c1 - 2 * np.pi * np.sign(c1)):
-                j7_grasp = j7 - grasp_turn + reach
-                j7_insert = j7_grasp - carry_turn + carry
-                worst = max(abs(j7_grasp), abs(j7_insert))
-                cost = abs(grasp_turn) + abs(carry_turn) + 10.0 * max(0.0, worst - J7_LIMIT)
-                options.append((cost, grasp_turn, carry_turn))
+        for target in (self._heading + offset, self._heading):  # the centre as a fallback
+            c1 = _wrap(target - self._nut_yaw)
+            for grasp_turn in (d1 - np.pi, d1, d1 + np.pi):  # the fingers are symmetric
+                for carry_turn in (c1 - 2 * np.pi, c1, c1 + 2 * np.pi):
+                    j7_grasp = j7 - grasp_turn + reach
+                    j7_insert = j7_grasp - carry_turn + carry
+                    worst = max(abs(j7_grasp), abs(j7_insert))
+                    cost = abs(grasp_turn) + abs(carry_turn) + 10.0 * max(0.0, worst - J7_LIMIT)
+                    options.append((cost, grasp_turn, carry_turn))
         options.sort(key=lambda o: o[0])
         valid = [o for o in options if o[0] < min(10.0, options[0][0] + 1.5)] or options[:1]
         pick = valid[0]
@@ -304,8 +305,8 @@ class SquareDemonstrator(ScriptedDemonstrator):
 
     def _do_descend(self, obs: Obs) -> np.ndarray:
         target = self._grasp_point()
+        self._kept_integral = self._integral.copy()  # carried into CLOSE
         if self._over_handle(obs, target, 0.006):
-            self._kept_integral = self._integral.copy()
             self._enter(Phase.CLOSE)
         elif self._stalled():
             self._enter(Phase.CLOSE if self._over_handle(obs, target, 0.012) else Phase.REOPEN)
@@ -317,8 +318,9 @@ class SquareDemonstrator(ScriptedDemonstrator):
         # keep servoing on the grasp point while the fingers close (the operator's hand drifts)
         target = self._grasp_point() if self._opening(obs) > 0.045 else self.eef_pos(obs)
         action = self._goto(obs, target, self._grasp_yaw, 1.0, speed=0.6, integrate=True)
-        settled = np.all(np.abs(obs["robot0_gripper_qvel"]) < 0.01)
-        if self._phase_t > 8 + self.profile.lag_steps and (settled or self._phase_t > 20):
+        # done once the fingers have moved and stopped (a pause may delay the button press)
+        settled = np.all(np.abs(obs["robot0_gripper_qvel"]) < 0.01) and self._opening(obs) < 0.07
+        if self._phase_t > 8 + self.profile.lag_steps and (settled or self._phase_t > 60):
             if self._opening(obs) < 0.008:
                 self._enter(Phase.REOPEN)
             else:

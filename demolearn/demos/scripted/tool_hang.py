@@ -1,17 +1,70 @@
-"""Scripted Tool Hang demonstrator (privileged state)."""
+"""Scripted demonstrator for Tool Hang (robosuite ToolHang): frame into the stand, wrench on the hook.
+
+The plan: grasp the frame's grip from above, lift it and turn it upright with its bar pointing
+toward the robot, bring its tip over the stand's tube and lower it in; then grasp the wrench's
+grip from above, carry it to a pose that keeps the wrist on a good branch, tilt it 45 deg and
+thread its ring over the hook post, tilt it to hanging and let go. Every target closes the loop
+on the held object's privileged pose (see `tool_hang_plan`). Stalls (a joint at its limit, a jam
+at the tube mouth or on the hook) are detected as lack of progress and re-planned by backing off.
+
+The operator profile shapes the plan, never the action-level noise (`OperatorFilter` adds that):
+`strategy_spread` varies the grasp points, hover and lift heights, the frame's yaw in the tube,
+the threading tilt, the staging point and the release pose; `hesitation_prob` backs off before
+the insertion and before the threading and re-approaches; `miss_grasp_prob` closes the fingers
+beside a grip, detects the empty grasp and re-grasps; `precision` scales the alignment tolerances.
+"""
 
 from __future__ import annotations
 
+from enum import Enum
+
 import numpy as np
 
-from demolearn.demos.profiles import OperatorProfile
 from demolearn.demos.scripted.base import ScriptedDemonstrator, register_demonstrator
 from demolearn.demos.scripted.tool_hang_plan import (
-    Servo, Z, eef_target_for, ring_waypoint, rot, rot_angle, tool_mat, top_grasp_mat, unit,
+    HOME_POS, TIP_DOWN_Z, TUBE_ENTRY_Z, Servo, Waypoint, Z, draw_strategy, eef_target_for, frame_mat,
+    overshoot, ring_plan, ring_point, rot, rot_angle, tool_mat, top_grasp_mat, unit,
 )
-from demolearn.envs.robosuite_env import Obs, RobosuiteEnv
+from demolearn.envs.robosuite_env import Obs
 
 OPEN, CLOSE = -1.0, 1.0
+ROT_GAIN = 1.5
+"""Orientation servo stiffness relative to `arm_action`'s plain proportional rotation."""
+STALL_STEPS = 30
+"""Steps without 2 mm of progress that count as a stall (scaled by 1 / speed)."""
+MAX_REPLANS = 5
+MAX_GRASPS = 4
+MISS_HEIGHT = 0.035
+"""A missed grasp closes the fingers this far above the grip (a misjudged depth)."""
+
+
+class Phase(str, Enum):
+    """Stages of the demonstration."""
+
+    F_APPROACH = "frame_approach"  # hover above the frame's grip
+    F_DESCEND = "frame_descend"    # lower the open fingers around it
+    F_CLOSE = "frame_close"        # close, then check the fingers hold something
+    F_LIFT = "frame_lift"          # raise the frame off the table
+    F_TURN = "frame_turn"          # turn it upright with its tip over the tube
+    F_ALIGN = "frame_align"        # tip just above the tube mouth, centred
+    F_INSERT = "frame_insert"      # lower it to the bottom of the tube
+    F_RELEASE = "frame_release"    # open
+    F_RETREAT = "frame_retreat"    # back off and turn the wrist down
+    T_APPROACH = "tool_approach"   # hover above the wrench's grip
+    T_DESCEND = "tool_descend"
+    T_CLOSE = "tool_close"
+    T_LIFT = "tool_lift"           # raise the wrench off the table
+    T_CARRY = "tool_carry"         # to the carry pose (wrist branch for the hook)
+    T_STAGE = "tool_stage"         # ring tilted, beside the hook
+    T_PRE = "tool_pre"             # ring on the hook post's axis, above it
+    T_THREAD = "tool_thread"       # ring down over the post to the corner
+    T_TILT = "tool_tilt"           # ring upright around the bar
+    T_SWING = "tool_swing"         # handle toward hanging
+    T_RELEASE = "tool_release"
+    T_RETREAT = "tool_retreat"
+    REOPEN = "reopen"              # empty or lost grasp: open, rise, re-approach
+    BACKOFF = "backoff"            # hesitation or re-plan: back off, then resume a phase
+    DONE = "done"
 
 
 @register_demonstrator
@@ -19,247 +72,333 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
     """Insert the frame into the stand, then hang the wrench's ring on the frame's hook."""
 
     task = "tool_hang"
-    WP: dict[str, tuple[float, float, float, float, float]] = {
-        # (along bar from hang site, up from bar axis, side, theta, psi) of the ring centre
-        "stage": (-0.03, 0.05, 0.08, np.pi / 4, np.pi / 2),
-        "pre": (-0.03, 0.035, 0.0, np.pi / 4, np.pi / 2),
-        "corner": (0.0044, 0.0044, 0.0, np.pi / 4, np.pi / 2),
-        "hung": (0.018, -0.004, 0.0, np.pi / 2, np.pi / 2),
-        "release": (0.018, -0.005, 0.0, np.pi / 2, np.pi / 4),
-    }
 
-    def __init__(self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator,
-                 variant: str = "success") -> None:
-        super().__init__(env, profile, rng, variant)
-        self.stage = "frame_above"
-        self.t = 0
-        self.t_stage = 0
-        self.servo = Servo()
-        self.frame_branch = 0
-        self.bar_yaw = 0.0
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        p = self.profile
+        self._plan = draw_strategy(p, self.rng)
+        self._wp = ring_plan(self._plan)
+        self._gain = 1.0 / (1.0 + 0.3 * p.lag_steps)
+        self._tol = p.precision
+        self._table_z = float(self.env.env.table_offset[2])
+        self._servo = Servo()
+        self._t = self._phase_t = self._replans = self._grasps = 0
+        self._phase, self._resume = Phase.F_APPROACH, Phase.F_APPROACH
+        self._hold: tuple[np.ndarray, np.ndarray] | None = None
+        self._best, self._progress_t, self._s = np.inf, 0, 0.0
+        self._path_from: Waypoint = self._wp["stage"]
+        self._backoff_to: np.ndarray = np.zeros(3)
+        self._hesitated: set[Phase] = set()
+        self._miss = self.rng.random() < p.miss_grasp_prob
+        self._tool_miss = self.rng.random() < p.miss_grasp_prob
         self.log: list[str] = []
-        self._hold: np.ndarray | None = None
-        self._hold_mat: np.ndarray | None = None
-        self._s = 0.0
-        self._fresh = False
 
     # ------------------------------------------------------------------ state
-    def geom_pos(self, name: str) -> np.ndarray:
+    def _geom(self, name: str) -> np.ndarray:
         return np.array(self.env.sim.data.geom_xpos[self.env.sim.model.geom_name2id(name)])
 
-    def tube_centre(self) -> np.ndarray:
-        return np.mean([self.geom_pos(f"stand_wall{i}") for i in range(4)], axis=0)
+    def _tube(self) -> np.ndarray:
+        return np.mean([self._geom(f"stand_wall{i}") for i in range(4)], axis=0)
 
-    def goto(self, stage: str) -> None:
-        self.log.append(f"{self.t}:{stage}")
-        self.stage = stage
-        self.t_stage = -1
-        self._fresh = True
-
-    # ------------------------------------------------------------------ act
-    def act(self, obs: Obs) -> np.ndarray:
-        if self._fresh:
-            self.servo.reset()
-            self._hold, self._s, self._fresh = None, 0.0, False
-        action = getattr(self, f"_{self.stage}")(obs)
-        self.t += 1
-        self.t_stage += 1
-        return action
-
-    def _move(self, obs: Obs, pos: np.ndarray, mat: np.ndarray, grip: float, speed: float = 1.0,
-              integral: bool = False) -> np.ndarray:
-        target = self.servo.target(pos, self.eef_pos(obs)) if integral else pos
-        return self.arm_action(obs, target, mat, grip, speed=speed)
-
-    def _obj_move(self, obs: Obs, point: np.ndarray, obj_mat: np.ndarray, target: np.ndarray,
-                  target_mat: np.ndarray, grip: float, speed: float = 1.0) -> np.ndarray:
-        pos, mat = eef_target_for(self.eef_pos(obs), self.eef_mat(obs), point, obj_mat, target, target_mat)
-        pos = pos + self.servo.target(target, point) - target
-        return self.arm_action(obs, pos, mat, grip, speed=speed)
-
-    # ------------------------------------------------------------------ frame
-    def frame_grasp_mat(self) -> np.ndarray:
-        mat = top_grasp_mat(self.body_mat("frame_root")[:, 0])
-        return mat @ rot(Z, np.pi) if self.frame_branch else mat
-
-    def _frame_above(self, obs: Obs) -> np.ndarray:
-        target = self.geom_pos("frame_grip_frame") + np.array([0, 0, 0.08])
-        mat = self.frame_grasp_mat()
-        if np.linalg.norm(target - self.eef_pos(obs)) < 0.015 and rot_angle(mat, self.eef_mat(obs)) < 0.1:
-            self.goto("frame_descend")
-        return self._move(obs, target, mat, OPEN)
-
-    def _frame_descend(self, obs: Obs) -> np.ndarray:
-        target = self.geom_pos("frame_grip_frame") + np.array([0, 0, 0.005])
-        if np.linalg.norm(target - self.eef_pos(obs)) < 0.006:
-            self.goto("frame_close")
-        return self._move(obs, target, self.frame_grasp_mat(), OPEN, speed=0.5, integral=True)
-
-    def _frame_close(self, obs: Obs) -> np.ndarray:
-        if self._hold is None:
-            self._hold, self._hold_mat = self.eef_pos(obs), self.eef_mat(obs)
-        if self.t_stage >= 12:
-            self.goto("frame_lift")
-        return self.arm_action(obs, self._hold, self._hold_mat, CLOSE)
-
-    def _frame_lift(self, obs: Obs) -> np.ndarray:
-        if self._hold is None:
-            self._hold, self._hold_mat = self.eef_pos(obs), self.eef_mat(obs)
-        target = np.array([self._hold[0], self._hold[1], 1.2])
-        if self.eef_pos(obs)[2] > 1.15:
-            self.goto("frame_turn")
-        return self.arm_action(obs, target, self._hold_mat, CLOSE)
-
-    def frame_target_mat(self) -> np.ndarray:
-        b = rot(Z, self.bar_yaw)[:, 0]
-        return np.column_stack([b, np.cross(Z, b), Z])
-
-    def _frame_tip_move(self, obs: Obs, target: np.ndarray, speed: float = 1.0) -> np.ndarray:
-        return self._obj_move(obs, self.site_pos("frame_tip_site"), self.body_mat("frame_root"), target,
-                              self.frame_target_mat(), CLOSE, speed)
-
-    def _frame_turn(self, obs: Obs) -> np.ndarray:
-        target = self.tube_centre() * [1, 1, 0] + np.array([0, 0, 1.03])
-        tip = self.site_pos("frame_tip_site")
-        if (rot_angle(self.body_mat("frame_root"), self.frame_target_mat()) < 0.05
-                and np.linalg.norm(tip - target) < 0.01):
-            self.goto("frame_align")
-        return self._frame_tip_move(obs, target)
-
-    def _frame_align(self, obs: Obs) -> np.ndarray:
-        target = self.tube_centre() * [1, 1, 0] + np.array([0, 0, 0.975])
-        tip = self.site_pos("frame_tip_site")
-        if np.linalg.norm((tip - target)[:2]) < 0.0015 and abs(tip[2] - target[2]) < 0.01:
-            self.goto("frame_lower")
-        return self._frame_tip_move(obs, target, speed=0.5)
-
-    def _frame_lower(self, obs: Obs) -> np.ndarray:
-        tip = self.site_pos("frame_tip_site")
-        target = self.tube_centre() * [1, 1, 0] + np.array([0, 0, max(tip[2] - 0.01, 0.812)])
-        if tip[2] < 0.824 and self.env.env._check_frame_assembled():
-            self.goto("frame_release")
-        return self._frame_tip_move(obs, target, speed=0.5)
-
-    def _frame_release(self, obs: Obs) -> np.ndarray:
-        if self._hold is None:
-            self._hold, self._hold_mat = self.eef_pos(obs), self.eef_mat(obs)
-        if self.t_stage >= 10:
-            self.goto("frame_retreat")
-        return self.arm_action(obs, self._hold, self._hold_mat, OPEN)
-
-    def _frame_retreat(self, obs: Obs) -> np.ndarray:
-        if self._hold is None:
-            self._hold, self._hold_mat = self.eef_pos(obs), self.eef_mat(obs)
-        target = self._hold - 0.10 * self._hold_mat[:, 2] + np.array([0, 0, 0.05])
-        if np.linalg.norm(target - self.eef_pos(obs)) < 0.02:
-            self.goto("tool_reorient")
-        return self.arm_action(obs, target, self._hold_mat, OPEN)
-
-    def _tool_reorient(self, obs: Obs) -> np.ndarray:
-        if self._hold is None:
-            self._hold = self.eef_pos(obs)
-        mat = self.tool_grasp_mat()
-        if rot_angle(mat, self.eef_mat(obs)) < 0.15:
-            self.goto("tool_above")
-        return self.arm_action(obs, self._hold, mat, OPEN)
-
-    # ------------------------------------------------------------------ tool
-    def tool_grasp_mat(self) -> np.ndarray:
-        return top_grasp_mat(-self.body_mat("tool_root")[:, 1])
-
-    def _tool_above(self, obs: Obs) -> np.ndarray:
-        target = self.geom_pos("tool_grip_g0") + np.array([0, 0, 0.10])
-        mat = self.tool_grasp_mat()
-        if np.linalg.norm(target - self.eef_pos(obs)) < 0.015 and rot_angle(mat, self.eef_mat(obs)) < 0.1:
-            self.goto("tool_descend")
-        return self._move(obs, target, mat, OPEN)
-
-    def _tool_descend(self, obs: Obs) -> np.ndarray:
-        target = self.geom_pos("tool_grip_g0")
-        if np.linalg.norm(target - self.eef_pos(obs)) < 0.006:
-            self.goto("tool_close")
-        return self._move(obs, target, self.tool_grasp_mat(), OPEN, speed=0.5, integral=True)
-
-    def _tool_close(self, obs: Obs) -> np.ndarray:
-        if self._hold is None:
-            self._hold, self._hold_mat = self.eef_pos(obs), self.eef_mat(obs)
-        if self.t_stage >= 12:
-            self.goto("tool_lift")
-        return self.arm_action(obs, self._hold, self._hold_mat, CLOSE)
-
-    def _tool_lift(self, obs: Obs) -> np.ndarray:
-        if self._hold is None:
-            self._hold, self._hold_mat = self.eef_pos(obs), self.eef_mat(obs)
-        target = np.array([self._hold[0], self._hold[1], 1.15])
-        if self.eef_pos(obs)[2] > 1.10:
-            self.goto("tool_home")
-        return self.arm_action(obs, target, self._hold_mat, CLOSE)
-
-    def _tool_home(self, obs: Obs) -> np.ndarray:
-        target, mat = np.array([-0.05, -0.05, 1.15]), top_grasp_mat(np.array([0.0, -1.0, 0.0]))
-        if np.linalg.norm(target - self.eef_pos(obs)) < 0.03 and rot_angle(mat, self.eef_mat(obs)) < 0.15:
-            self.goto("tool_stage")
-        return self.arm_action(obs, target, mat, CLOSE)
-
-    def bar(self) -> tuple[np.ndarray, np.ndarray]:
+    def _bar(self) -> tuple[np.ndarray, np.ndarray]:
         hang = self.site_pos("frame_hang_site")
         return hang, unit(self.site_pos("frame_intersection_site") - hang)
 
-    def _ring_move(self, obs: Obs, along: float, up: float, side: float, theta: float, psi: float,
-                   speed: float = 1.0) -> tuple[np.ndarray, float, float]:
-        hang, b = self.bar()
-        target = ring_waypoint(hang, b, along, up, side)
-        mat = tool_mat(theta, psi, b)
+    def _opening(self, obs: Obs) -> float:
+        qpos = obs["robot0_gripper_qpos"]
+        return float(qpos[0] - qpos[1])
+
+    def _holds(self, obs: Obs, grip: str) -> bool:
+        """The fingers are closed on something near the named grip geom."""
+        return self._opening(obs) > 0.01 and float(np.linalg.norm(self._geom(grip) - self.eef_pos(obs))) < 0.05
+
+    def _enter(self, phase: Phase) -> None:
+        self.log.append(f"{self._t}:{phase.value}")
+        self._phase, self._phase_t = phase, -1
+        self._servo.reset()
+        self._hold, self._s = None, 0.0
+        self._best, self._progress_t = np.inf, self._t
+
+    def _progress(self, err: float) -> None:
+        if err < self._best - 0.002:
+            self._best, self._progress_t = err, self._t
+
+    def _stalled(self, min_err: float = 0.006) -> bool:
+        return self._best > min_err and self._t - self._progress_t > STALL_STEPS / self.profile.speed
+
+    def _hesitate(self, phase: Phase, backoff_to: np.ndarray) -> bool:
+        """Maybe back off to `backoff_to` (eef) and re-approach `phase`, once per phase."""
+        if phase in self._hesitated or self.rng.random() >= self.profile.hesitation_prob:
+            return False
+        self._hesitated.add(phase)
+        self._start_backoff(phase, backoff_to)
+        return True
+
+    def _start_backoff(self, resume: Phase, eef_target: np.ndarray) -> None:
+        self._resume, self._backoff_to = resume, eef_target
+        self._enter(Phase.BACKOFF)
+
+    def _replan(self, resume: Phase, eef_target: np.ndarray) -> None:
+        self._replans += 1
+        self.log.append(f"replan{self._replans}")
+        self._start_backoff(resume, eef_target)
+
+    # ------------------------------------------------------------------ motion
+    def _drive(self, obs: Obs, pos: np.ndarray, mat: np.ndarray | None, grip: float, speed: float = 1.0,
+               integral: bool = False) -> np.ndarray:
+        """Eef toward a world pose; `integral` removes the steady-state error near the goal."""
+        eef = self.eef_pos(obs)
+        if integral:
+            pos = pos + self._servo(pos, eef)
+        pos = eef + self._gain * (pos - eef)
+        if mat is not None:
+            mat = overshoot(mat, self.eef_mat(obs), ROT_GAIN)
+        return self.arm_action(obs, pos, mat, grip, speed=speed)
+
+    def _carry(self, obs: Obs, point: np.ndarray, obj_mat: np.ndarray, target: np.ndarray,
+               target_mat: np.ndarray, speed: float = 1.0) -> np.ndarray:
+        """Drive a held object's `point` to `target` with the object at `target_mat`."""
+        pos, mat = eef_target_for(self.eef_pos(obs), self.eef_mat(obs), point, obj_mat, target, target_mat)
+        pos = pos + self._servo(target, point)
+        eef = self.eef_pos(obs)
+        pos = eef + self._gain * (pos - eef)
+        return self.arm_action(obs, pos, overshoot(mat, self.eef_mat(obs), ROT_GAIN), CLOSE, speed=speed)
+
+    def _held_pose(self, obs: Obs) -> tuple[np.ndarray, np.ndarray]:
+        if self._hold is None:
+            self._hold = (self.eef_pos(obs), self.eef_mat(obs))
+        return self._hold
+
+    # ------------------------------------------------------------------ act
+    def act(self, obs: Obs) -> np.ndarray:
+        self._phase_t += 1
+        action = getattr(self, f"_{self._phase.name.lower()}")(obs)
+        self._t += 1
+        return action
+
+    # ------------------------------------------------------------------ frame
+    def _frame_grasp(self) -> tuple[np.ndarray, np.ndarray]:
+        """Grasp point on the frame's grip and the eef orientation closing across it."""
+        frame = self.body_mat("frame_root")
+        point = self._geom("frame_grip_frame") + frame[:, 2] * self._plan.frame_shift
+        if self._miss:
+            point = point + Z * MISS_HEIGHT
+        return point, top_grasp_mat(frame[:, 0]) @ rot(Z, np.pi)
+
+    def _f_approach(self, obs: Obs) -> np.ndarray:
+        point, mat = self._frame_grasp()
+        target = point + Z * self._plan.hover
+        if np.linalg.norm(target - self.eef_pos(obs)) < 0.015 * self._tol and rot_angle(mat, self.eef_mat(obs)) < 0.1:
+            self._enter(Phase.F_DESCEND)
+        return self._drive(obs, target, mat, OPEN)
+
+    def _f_descend(self, obs: Obs) -> np.ndarray:
+        point, mat = self._frame_grasp()
+        target = point + Z * 0.005
+        if np.linalg.norm(target - self.eef_pos(obs)) < 0.006:
+            self._enter(Phase.F_CLOSE)
+        return self._drive(obs, target, mat, OPEN, speed=0.5, integral=True)
+
+    def _f_close(self, obs: Obs) -> np.ndarray:
+        pos, mat = self._held_pose(obs)
+        if self._phase_t >= 12:
+            self._grasps += 1
+            if self._holds(obs, "frame_grip_frame"):
+                self._enter(Phase.F_LIFT)
+            else:
+                self._miss, self._resume = False, Phase.F_APPROACH
+                self._enter(Phase.REOPEN)
+        return self.arm_action(obs, pos, mat, CLOSE)
+
+    def _f_lift(self, obs: Obs) -> np.ndarray:
+        pos, mat = self._held_pose(obs)
+        if self.eef_pos(obs)[2] > self._plan.lift_z - 0.04:
+            self._enter(Phase.F_TURN)
+        return self._drive(obs, np.array([pos[0], pos[1], self._plan.lift_z]), mat, CLOSE)
+
+    def _frame_tip_to(self, obs: Obs, target: np.ndarray, speed: float = 1.0) -> np.ndarray:
+        if not self._holds(obs, "frame_grip_frame"):
+            self._resume = Phase.F_APPROACH
+            self._enter(Phase.REOPEN)
+        return self._carry(obs, self.site_pos("frame_tip_site"), self.body_mat("frame_root"), target,
+                           frame_mat(self._plan.frame_yaw), speed)
+
+    def _f_turn(self, obs: Obs) -> np.ndarray:
+        target = self._tube() * [1, 1, 0] + Z * 1.03
+        tip = self.site_pos("frame_tip_site")
+        if (rot_angle(self.body_mat("frame_root"), frame_mat(self._plan.frame_yaw)) < 0.05
+                and np.linalg.norm(tip - target) < 0.01):
+            self._enter(Phase.F_ALIGN)
+        return self._frame_tip_to(obs, target)
+
+    def _f_align(self, obs: Obs) -> np.ndarray:
+        target = self._tube() * [1, 1, 0] + Z * TUBE_ENTRY_Z
+        tip = self.site_pos("frame_tip_site")
+        if np.linalg.norm((tip - target)[:2]) < 0.0015 * self._tol and abs(tip[2] - target[2]) < 0.01:
+            back = self.eef_pos(obs) + np.array([0.0, -0.03, 0.05])
+            if not self._hesitate(Phase.F_ALIGN, back):
+                self._enter(Phase.F_INSERT)
+        return self._frame_tip_to(obs, target, speed=0.5)
+
+    def _f_insert(self, obs: Obs) -> np.ndarray:
+        tip = self.site_pos("frame_tip_site")
+        target = self._tube() * [1, 1, 0] + Z * max(tip[2] - 0.01, TIP_DOWN_Z - 0.012)
+        if tip[2] < TIP_DOWN_Z and self.env.env._check_frame_assembled():
+            self._enter(Phase.F_RELEASE)
+        elif self._t - self._progress_t > 15 / self.profile.speed:  # jammed at the mouth or on a wall
+            self._replan(Phase.F_ALIGN, self.eef_pos(obs) + Z * 0.04)
+        action = self._frame_tip_to(obs, target, speed=0.5)
+        self._progress(float(tip[2]) - TIP_DOWN_Z)
+        return action
+
+    def _f_release(self, obs: Obs) -> np.ndarray:
+        pos, mat = self._held_pose(obs)
+        if self._phase_t >= 8:
+            self._enter(Phase.F_RETREAT)
+        return self.arm_action(obs, pos, mat, OPEN)
+
+    def _f_retreat(self, obs: Obs) -> np.ndarray:
+        pos, mat = self._held_pose(obs)
+        target = pos - 0.09 * mat[:, 2] + Z * 0.04
+        if np.linalg.norm(target - self.eef_pos(obs)) < 0.02:
+            self._enter(Phase.T_APPROACH)
+        return self._drive(obs, target, mat, OPEN)
+
+    # ------------------------------------------------------------------ tool
+    def _tool_grasp(self) -> tuple[np.ndarray, np.ndarray]:
+        tool = self.body_mat("tool_root")
+        point = self._geom("tool_grip_g0") + tool[:, 0] * self._plan.tool_shift
+        if self._tool_miss:
+            point = point + Z * MISS_HEIGHT
+        return point, top_grasp_mat(-tool[:, 1])
+
+    def _t_approach(self, obs: Obs) -> np.ndarray:
+        point, mat = self._tool_grasp()
+        eef = self.eef_pos(obs)
+        if rot_angle(mat, self.eef_mat(obs)) > 0.25 and self._phase_t < 60:  # turn the wrist down first
+            return self._drive(obs, self._held_pose(obs)[0], mat, OPEN)
+        target = point + Z * self._plan.hover
+        if np.linalg.norm(target - eef) < 0.015 * self._tol and rot_angle(mat, self.eef_mat(obs)) < 0.1:
+            self._enter(Phase.T_DESCEND)
+        return self._drive(obs, target, mat, OPEN)
+
+    def _t_descend(self, obs: Obs) -> np.ndarray:
+        point, mat = self._tool_grasp()
+        if np.linalg.norm(point - self.eef_pos(obs)) < 0.006:
+            self._enter(Phase.T_CLOSE)
+        return self._drive(obs, point, mat, OPEN, speed=0.5, integral=True)
+
+    def _t_close(self, obs: Obs) -> np.ndarray:
+        pos, mat = self._held_pose(obs)
+        if self._phase_t >= 12:
+            self._grasps += 1
+            if self._holds(obs, "tool_grip_g0"):
+                self._enter(Phase.T_LIFT)
+            else:
+                self._tool_miss, self._resume = False, Phase.T_APPROACH
+                self._enter(Phase.REOPEN)
+        return self.arm_action(obs, pos, mat, CLOSE)
+
+    def _t_lift(self, obs: Obs) -> np.ndarray:
+        pos, mat = self._held_pose(obs)
+        if self.eef_pos(obs)[2] > 0.9:
+            self._enter(Phase.T_CARRY)
+        return self._drive(obs, np.array([pos[0], pos[1], 0.95]), mat, CLOSE)
+
+    def _t_carry(self, obs: Obs) -> np.ndarray:
+        mat = top_grasp_mat(np.array([0.0, -1.0, 0.0]))
+        if np.linalg.norm(HOME_POS - self.eef_pos(obs)) < 0.05 and rot_angle(mat, self.eef_mat(obs)) < 0.3:
+            self._enter(Phase.T_STAGE)
+        return self._drive(obs, HOME_POS, mat, CLOSE)
+
+    def _ring_to(self, obs: Obs, wp: Waypoint, speed: float = 1.0) -> tuple[np.ndarray, float, float]:
+        hang, bar = self._bar()
+        target, mat = ring_point(wp, hang, bar), tool_mat(wp, bar)
         ring = self.site_pos("tool_hole1_center")
-        action = self._obj_move(obs, ring, self.body_mat("tool_root"), target, mat, CLOSE, speed)
+        action = self._carry(obs, ring, self.body_mat("tool_root"), target, mat, speed)
         return action, float(np.linalg.norm(ring - target)), rot_angle(mat, self.body_mat("tool_root"))
 
-    def _path(self, obs: Obs, a: tuple[float, ...], b: tuple[float, ...], rate: float, nxt: str,
-              speed: float = 0.3, tol: float = 0.005) -> np.ndarray:
-        """Follow the straight (along, up, theta, psi) path a -> b; advance while tracking is good."""
-        s = self._s
-        pt = [x + s * (y - x) for x, y in zip(a, b)]
-        action, err, rerr = self._ring_move(obs, *pt, speed=speed)
-        if err < tol and rerr < 0.08:
-            self._s = min(1.0, s + rate)
-        if self._s >= 1.0 and err < 0.6 * tol and rerr < 0.05:
-            self.goto(nxt)
-        if self.t_stage % 10 == 0:
-            self.log.append(f"[{self.stage} s={s:.2f} e={err:.3f} r={rerr:.2f}]")
+    def _path(self, obs: Obs, a: Waypoint, b: Waypoint, steps: int, nxt: Phase, tol: float) -> np.ndarray:
+        """Follow the straight waypoint path a -> b in about `steps` steps (slower if it lags)."""
+        action, err, rerr = self._ring_to(obs, a.lerp(b, self._s), speed=0.5)
+        self._progress(err + 0.02 * (1.0 - self._s))
+        if err < 2 * tol and rerr < 0.12:
+            self._s = min(1.0, self._s + 1.0 / steps)
+        if self._s >= 1.0 and err < tol and rerr < 0.06:
+            self._enter(nxt)
         return action
 
-    def _tool_stage(self, obs: Obs) -> np.ndarray:
-        action, err, rerr = self._ring_move(obs, *self.WP["stage"])
-        if err < 0.015 and rerr < 0.08:
-            self.goto("tool_pre")
+    def _t_stage(self, obs: Obs) -> np.ndarray:
+        if not self._holds(obs, "tool_grip_g0"):
+            self._resume = Phase.T_APPROACH
+            self._enter(Phase.REOPEN)
+        action, err, rerr = self._ring_to(obs, self._wp["stage"])
+        if err < 0.02 * self._tol and rerr < 0.1:
+            self._path_from = self._wp["stage"]
+            self._enter(Phase.T_PRE)
         return action
 
-    def _tool_pre(self, obs: Obs) -> np.ndarray:
-        return self._path(obs, self.WP["stage"], self.WP["pre"], 0.1, "tool_thread", speed=0.6)
+    def _t_pre(self, obs: Obs) -> np.ndarray:
+        action = self._path(obs, self._path_from, self._wp["pre"], 10, Phase.T_THREAD, 0.004 * self._tol)
+        if self._phase is Phase.T_THREAD:
+            back = self.eef_pos(obs) + np.array([-0.03, 0.02, 0.04])
+            if self._hesitate(Phase.T_PRE, back):
+                self._path_from = self._wp["stage"]
+        return action
 
-    def _tool_thread(self, obs: Obs) -> np.ndarray:
-        return self._path(obs, self.WP["pre"], self.WP["corner"], 0.05, "tool_tilt")
+    def _t_thread(self, obs: Obs) -> np.ndarray:
+        return self._hooked(obs, self._wp["pre"], self._wp["corner"], 20, Phase.T_TILT)
 
-    def _tool_tilt(self, obs: Obs) -> np.ndarray:
-        return self._path(obs, self.WP["corner"], self.WP["hung"], 0.04, "tool_swing")
+    def _t_tilt(self, obs: Obs) -> np.ndarray:
+        return self._hooked(obs, self._wp["corner"], self._wp["hung"], 20, Phase.T_SWING)
 
-    def _tool_swing(self, obs: Obs) -> np.ndarray:
-        return self._path(obs, self.WP["hung"], self.WP["release"], 0.04, "tool_release")
+    def _t_swing(self, obs: Obs) -> np.ndarray:
+        return self._hooked(obs, self._wp["hung"], self._wp["release"], 15, Phase.T_RELEASE)
 
-    def _tool_release(self, obs: Obs) -> np.ndarray:
-        if self._hold is None:
-            self._hold, self._hold_mat = self.eef_pos(obs), self.eef_mat(obs)
-        if self.t_stage >= 10:
-            self.goto("tool_retreat")
-        return self.arm_action(obs, self._hold, self._hold_mat, OPEN)
+    def _hooked(self, obs: Obs, a: Waypoint, b: Waypoint, steps: int, nxt: Phase) -> np.ndarray:
+        """A path segment on the hook; a stall backs the ring out to the threading start."""
+        action = self._path(obs, a, b, steps, nxt, 0.004 * self._tol)
+        if self._phase is not nxt and self._stalled(0.006):
+            self._path_from = self._wp["pre"]._replace(up=self._wp["pre"].up + 0.02)
+            self._replan(Phase.T_PRE, self.eef_pos(obs) + np.array([-0.03, 0.0, 0.03]))
+        return action
 
-    def _tool_retreat(self, obs: Obs) -> np.ndarray:
-        if self._hold is None:
-            self._hold, self._hold_mat = self.eef_pos(obs), self.eef_mat(obs)
-        target = self._hold - 0.10 * self._hold_mat[:, 2]
+    def _t_release(self, obs: Obs) -> np.ndarray:
+        pos, mat = self._held_pose(obs)
+        if self._phase_t >= 8:
+            self._enter(Phase.T_RETREAT)
+        return self.arm_action(obs, pos, mat, OPEN)
+
+    def _t_retreat(self, obs: Obs) -> np.ndarray:
+        pos, mat = self._held_pose(obs)
+        target = pos - 0.10 * mat[:, 2]
         if np.linalg.norm(target - self.eef_pos(obs)) < 0.02:
-            self.goto("done")
-        return self.arm_action(obs, target, self._hold_mat, OPEN)
+            self._enter(Phase.DONE)
+        return self._drive(obs, target, mat, OPEN)
+
+    # ------------------------------------------------------------------ recovery
+    def _reopen(self, obs: Obs) -> np.ndarray:
+        pos, mat = self._held_pose(obs)
+        if self._phase_t >= 12:
+            self._enter(self._resume)
+        return self._drive(obs, pos + Z * 0.06, mat, OPEN)
+
+    def _backoff(self, obs: Obs) -> np.ndarray:
+        pos, mat = self._held_pose(obs)
+        grip = CLOSE if self._resume not in (Phase.F_APPROACH, Phase.T_APPROACH) else OPEN
+        if np.linalg.norm(self._backoff_to - self.eef_pos(obs)) < 0.01 or self._phase_t > 40:
+            self._enter(self._resume)
+        return self._drive(obs, self._backoff_to, mat, grip, speed=0.6)
 
     def _done(self, obs: Obs) -> np.ndarray:
         return self.arm_action(obs, self.eef_pos(obs), None, OPEN)
+
+    def gave_up(self) -> bool:
+        """Too many stalls or grasps, or the frame or wrench lies where no re-grasp can reach it."""
+        if self._replans > MAX_REPLANS or self._grasps > MAX_GRASPS:
+            return True
+        frame_z = self.body_pos("frame_root")[2]
+        frame_lost = frame_z < self._table_z and self._phase.value.startswith("frame")
+        tool_z = self.body_pos("tool_root")[2]
+        tool_lost = tool_z < self._table_z or (self._phase is Phase.DONE and not self.env.is_success())
+        return bool(frame_lost or tool_lost)

@@ -1,21 +1,102 @@
-"""Geometry and servo helpers for the Tool Hang demonstrator.
+"""Geometry, per-episode strategy and servo helpers for the Tool Hang demonstrator.
 
 Tool Hang has two sub-tasks: insert the L-shaped frame into the stand's tube, then thread the
 wrench's large ring over the frame's hook end and leave it hanging. Both are steered through the
-*held object*: a target pose for a point of the object is turned into an end-effector target with
-the measured grasp transform, so that slip inside the gripper is corrected on the fly.
+*held object*: a target pose for a point of the object becomes an end-effector target through
+the measured grasp transform, so slip inside the gripper is corrected on the fly.
+
+Frame convention (robosuite 1.5.2, measured): the frame lies on its side with local y down; it is
+inserted with local axes equal to the world axes, so the bar points +x from its hook end (which is
+toward the robot) and the gripper points +y while inserting (the elbow stays bent). The ring is
+threaded at ~45 deg tilt over the hook post, with the handle sideways (+y): with the handle down
+or over the bar the wrist or the elbow runs into its joint limits this close to the shoulder.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from robosuite.utils import transform_utils as T
 
+from demolearn.demos.profiles import OperatorProfile
+
 Z = np.array([0.0, 0.0, 1.0])
+TUBE_ENTRY_Z = 0.975
+"""Frame tip height above the tube mouth (top at 0.961) before lowering."""
+TIP_DOWN_Z = 0.824
+"""Tip height of a bottomed frame (the assembly check needs < ~0.828)."""
+HOME_POS = np.array([-0.05, -0.05, 1.15])
+"""Carry pose between the tool pick and the hook: from here the wrist keeps a good branch."""
 
 
+class Waypoint(NamedTuple):
+    """Ring-centre pose relative to the hook: position in the bar's frame and wrench tilt."""
+
+    along: float
+    """Metres inward along the bar from the hang site (its free end)."""
+    up: float
+    """Metres above the bar axis."""
+    side: float
+    """Metres toward `Z x bar` (the handle side)."""
+    theta: float
+    """Ring-axis tilt from vertical toward the free end (pi/2: axis along the bar)."""
+    psi: float
+    """Handle direction in the ring plane (0: down and outward; pi/2: sideways)."""
+
+    def lerp(self, other: Waypoint, s: float) -> Waypoint:
+        return Waypoint(*(a + s * (b - a) for a, b in zip(self, other)))
+
+
+@dataclass(frozen=True)
+class Strategy:
+    """Per-episode choices, drawn once from the operator's `strategy_spread`."""
+
+    frame_shift: float
+    """Grasp point along the frame's grip (m, along the frame's local z)."""
+    tool_shift: float
+    """Grasp point along the wrench's grip (m, along its handle)."""
+    hover: float
+    """Height of the pre-grasp hovers above the grasp points."""
+    lift_z: float
+    """Eef height the frame is lifted to before it is turned upright."""
+    frame_yaw: float
+    """Frame yaw at insertion (rad; the square bar fits the tube within ~+-20 deg)."""
+    tilt: float
+    """Ring tilt while threading over the hook post (rad)."""
+    stage_side: float
+    """Sideways offset of the staging point the ring comes in from."""
+    release_psi: float
+    """Handle angle at release (pi/2: sideways; smaller: swung down toward hanging)."""
+
+
+def draw_strategy(profile: OperatorProfile, rng: np.random.Generator) -> Strategy:
+    spread = profile.strategy_spread
+
+    def u(lo: float, hi: float) -> float:
+        return float(rng.uniform(lo, hi)) * spread
+
+    return Strategy(frame_shift=u(-0.012, 0.012), tool_shift=u(-0.015, 0.015), hover=0.08 + u(-0.02, 0.04),
+                    lift_z=1.18 + u(-0.02, 0.05), frame_yaw=u(-0.07, 0.07), tilt=np.pi / 4 + u(-0.06, 0.06),
+                    stage_side=0.08 + u(-0.02, 0.04), release_psi=np.pi / 4 + u(0.0, 0.5))
+
+
+def ring_plan(s: Strategy) -> dict[str, Waypoint]:
+    """The ring's waypoints: staging, threading start, hook corner, hung, released."""
+    c, k = np.cos(s.tilt), np.sin(s.tilt)
+    corner = Waypoint(0.0044, 0.0044, 0.0, s.tilt, np.pi / 2)
+    pre = corner._replace(along=corner.along - 0.045 * k, up=corner.up + 0.045 * c)
+    return {
+        "stage": pre._replace(up=pre.up + 0.015, side=s.stage_side),
+        "pre": pre,
+        "corner": corner,
+        "hung": Waypoint(0.018, -0.004, 0.0, np.pi / 2, np.pi / 2),
+        "release": Waypoint(0.018, -0.005, 0.0, np.pi / 2, s.release_psi),
+    }
+
+
+# ---------------------------------------------------------------------- geometry
 def rot(axis: np.ndarray, angle: float) -> np.ndarray:
     """Rotation matrix of `angle` radians about `axis` (any length)."""
     axis = np.asarray(axis, dtype=np.float64)
@@ -32,12 +113,16 @@ def rot_angle(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
+def overshoot(target: np.ndarray, current: np.ndarray, gain: float) -> np.ndarray:
+    """A rotation `gain` times as far from `current` as `target` is (a stiffer orientation servo)."""
+    aa = np.asarray(T.quat2axisangle(T.mat2quat(target @ current.T)))
+    angle = float(np.linalg.norm(aa))
+    return target if angle < 1e-6 else rot(aa, min(gain * angle, np.pi - 1e-3)) @ current
+
+
 def eef_target_for(eef_pos: np.ndarray, eef_mat: np.ndarray, point: np.ndarray, obj_mat: np.ndarray,
                    target_point: np.ndarray, target_obj_mat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """End-effector pose that puts a held object's `point` at `target_point` with `target_obj_mat`.
-
-    Uses the current grasp transform (eef -> object), so slip in the gripper is compensated.
-    """
+    """End-effector pose that puts a held object's `point` at `target_point` with `target_obj_mat`."""
     rel_mat = eef_mat.T @ obj_mat
     rel_point = eef_mat.T @ (point - eef_pos)
     mat = target_obj_mat @ rel_mat.T
@@ -51,55 +136,48 @@ def top_grasp_mat(closing_axis: np.ndarray) -> np.ndarray:
     return np.column_stack([np.cross(y, z), y, z])
 
 
-def closest_yaw_branch(mat: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """`mat` or `mat` turned by pi about its own z (the symmetric grasp), whichever is nearer."""
-    flipped = mat @ rot(Z, np.pi)
-    return mat if rot_angle(mat, reference) <= rot_angle(flipped, reference) else flipped
+def frame_mat(yaw: float) -> np.ndarray:
+    """Upright frame orientation whose bar points along world x turned by `yaw`."""
+    return rot(Z, yaw) if yaw else np.eye(3)
 
 
-def tool_mat(theta: float, psi: float, bar: np.ndarray) -> np.ndarray:
-    """Wrench orientation for threading its ring onto a bar pointing along `bar` (hang -> corner).
-
-    The ring axis (wrench z) is tilted by `theta` from vertical toward the bar's free end
-    (theta = pi/2: axis along the bar). The handle (wrench x, from the ring to the grip) lies in
-    the ring plane at angle `psi` from "down and outward" toward the side `Z x bar`
-    (theta = pi/2, psi = 0: hanging straight down).
-    """
+def tool_mat(wp: Waypoint, bar: np.ndarray) -> np.ndarray:
+    """Wrench orientation of a waypoint for a bar pointing along `bar` (hang site -> corner)."""
     b = unit(np.array([bar[0], bar[1], 0.0]))
     h = np.cross(Z, b)
-    axis = np.cos(theta) * Z - np.sin(theta) * b
-    u = np.sin(theta) * Z + np.cos(theta) * b
-    handle = -np.cos(psi) * u + np.sin(psi) * h
+    axis = np.cos(wp.theta) * Z - np.sin(wp.theta) * b
+    u = np.sin(wp.theta) * Z + np.cos(wp.theta) * b
+    handle = -np.cos(wp.psi) * u + np.sin(wp.psi) * h
     return np.column_stack([handle, np.cross(axis, handle), axis])
 
 
-def ring_waypoint(hang: np.ndarray, bar: np.ndarray, along: float, up: float, side: float = 0.0) -> np.ndarray:
-    """World point `along` m inward from the hang site along the bar, `up` m above its axis."""
+def ring_point(wp: Waypoint, hang: np.ndarray, bar: np.ndarray) -> np.ndarray:
+    """World position of a waypoint's ring centre."""
     b = unit(np.array([bar[0], bar[1], 0.0]))
-    return hang + along * b + up * Z + side * np.cross(Z, b)
+    return hang + wp.along * b + wp.up * Z + wp.side * np.cross(Z, b)
 
 
 @dataclass
 class Servo:
-    """Proportional eef targets plus a bounded integral term against OSC's steady-state error."""
+    """A bounded integral term against OSC's steady-state error near a goal."""
 
     gain: float = 0.15
-    """Integral gain per step (fraction of the remaining error added to the offset)."""
+    """Fraction of the remaining error added to the offset each step."""
     limit: float = 0.02
-    """Largest integral offset (m)."""
+    """Largest offset (m)."""
     radius: float = 0.03
-    """The integral only acts within this distance of the target (m)."""
+    """The integral only acts within this distance of the goal (m)."""
     offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def reset(self) -> None:
         self.offset = np.zeros(3)
 
-    def target(self, desired: np.ndarray, current: np.ndarray) -> np.ndarray:
-        """The commanded point for a desired point, given where the controlled point is now."""
+    def __call__(self, desired: np.ndarray, current: np.ndarray) -> np.ndarray:
+        """The offset to add to a command for `desired`, given where the controlled point is."""
         err = np.asarray(desired) - np.asarray(current)
         if np.linalg.norm(err) < self.radius:
             self.offset = self.offset + self.gain * err
             norm = float(np.linalg.norm(self.offset))
             if norm > self.limit:
                 self.offset *= self.limit / norm
-        return np.asarray(desired) + self.offset
+        return self.offset

@@ -71,9 +71,15 @@ class TransportDemonstrator(ScriptedDemonstrator):
         self.head_half = float(sim.model.geom_size[sim.model.geom_name2id("payload_head")][1])
         self.neutral = [-self.base_mat(arm)[:, 1] for arm in range(2)]
         """Closing axis of each hand at its neutral wrist angle (joint 7 mid-range)."""
+        self.home = [self._home(arm) for arm in range(2)]
+        """A well-conditioned eef point per arm: 0.45 m in front of its base, at z 1.0."""
         self.scripts = [ArmScript(self, arm, self._cruise(arm), self._recover) for arm in range(2)]
         self._choose_strategy()
         self._planned = False
+
+    def _home(self, arm: int) -> np.ndarray:
+        base = self.body_pos(self.env.env.robots[arm].robot_model.root_body)
+        return np.r_[(base + 0.45 * self.base_mat(arm)[:, 0])[:2], 1.0]
 
     # ------------------------------------------------------------------ strategy
     def _cruise(self, arm: int) -> float:
@@ -94,8 +100,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
         self.via = [self.rng.random() < 0.5 * self.profiles[arm].strategy_spread for arm in range(2)]
         self.lid_offset = self._u(-0.025, 0.025, 0)
         self.lid_place = np.array([-0.2 + self._u(-0.06, 0.06, 0), -0.45 + self._u(-0.04, 0.04, 0)])
-        self.grip0 = 0.06 + self._u(-0.012, 0.012, 0)
-        self.grip1 = 0.06 + self._u(-0.012, 0.012, 1)
+        self.grip_jitter = (self._u(-0.008, 0.008, 0), self._u(-0.008, 0.008, 1))
         self.handover = np.array([0.02 + self._u(-0.08, 0.08), -0.06 + self._u(-0.02, 0.02),
                                   1.05 + self._u(-0.05, 0.05)])
         self.trash_alt_face = self.rng.random() < 0.3 * self.profiles[1].strategy_spread
@@ -109,11 +114,43 @@ class TransportDemonstrator(ScriptedDemonstrator):
         """Middle of the hammer's full length (handle plus head)."""
         return np.asarray(obs["payload_pos"]) + self.head_half * self.hammer_axis(obs)
 
-    def handle_point(self, obs: Obs, toward_y: float, offset: float) -> np.ndarray:
-        """The handle point `offset` from its centre on the side facing world y sign `toward_y`."""
-        u = self.hammer_axis(obs)
-        sign = 1.0 if u[1] * toward_y >= 0 else -1.0
-        return np.asarray(obs["payload_pos"]) + sign * offset * u
+    def grasp_offset(self, obs: Obs, arm: int) -> float:
+        """Signed handle coordinate (head side positive) where `arm` takes the hammer.
+
+        Each arm holds the half of the handle on its own side. The hammer's centre of mass is
+        ~4.5 cm from the handle centre toward the head, so the giver (arm 0) grips close to
+        it: 5 cm toward the head when the head faces it, else 3 cm on the butt side. The
+        receiver grips ~11 cm from the giver, inside the handle (which ends 10 cm out).
+        """
+        head_at_arm0 = float(self.hammer_axis(obs)[1]) < 0.0
+        if arm == 0:
+            s = 0.05 if head_at_arm0 else -0.03
+        else:
+            s = -0.065 if head_at_arm0 else 0.075
+        return s + self.grip_jitter[arm] * (1.0 if s > 0 else -1.0)
+
+    def handle_point(self, obs: Obs, s: float) -> np.ndarray:
+        """The point at handle coordinate `s` (from the handle centre, toward the head)."""
+        return np.asarray(obs["payload_pos"]) + s * self.hammer_axis(obs)
+
+    def level_hold(self, obs: Obs, arm: int, direction: np.ndarray) -> np.ndarray:
+        """Hand orientation that puts the held handle horizontal, grip-to-centre along `direction`.
+
+        Built from the current hand-to-hammer relation, so it also undoes a handle that has
+        pitched in the fingers (the closing axis stays horizontal).
+        """
+        hand = self.eef_mat(obs, arm)
+        c_hand = np.array([0.0, 1.0, 0.0])
+        v = hand.T @ (np.asarray(obs["payload_pos"]) - self.eef_pos(obs, arm))
+        if abs(float(np.dot(v, self.hammer_axis(obs) @ hand))) < 0.01:  # gripping near the centre
+            v = hand.T @ self.hammer_axis(obs)
+        v = v - np.dot(v, c_hand) * c_hand
+        v = v / max(float(np.linalg.norm(v)), 1e-9)
+        src = np.stack([c_hand, v, np.cross(c_hand, v)], axis=1)
+        want = horizontal(direction)
+        closing = nearest_sign(np.cross(want, [0.0, 0.0, 1.0]), hand[:, 1])
+        dst = np.stack([closing, want, np.cross(closing, want)], axis=1)
+        return dst @ src.T
 
     def closing_for(self, arm: int, axis: np.ndarray) -> np.ndarray:
         """Down-pointing orientation closing along `axis`, on the wrist branch nearest neutral."""
@@ -148,14 +185,15 @@ class TransportDemonstrator(ScriptedDemonstrator):
 
     def _pick(self, arm: int, name: str, grasp: PoseFn, lift_to: float | None,
               lifted: Callable[[Obs], bool], on_held: Callable[[Obs], None] | None = None,
-              speed: float = 1.0, min_z: float = 0.0) -> list[Step]:
+              speed: float = 1.0, min_z: float = 0.0, shift: float = 0.0) -> list[Step]:
         """Approach above, descend, close, lift; re-grasp on a miss (closed-loop on `grasp`).
 
         Without `lift_to` the object stays where it is grasped (taking the handed-over hammer).
         `on_held` runs once the grasp (and lift) is verified. The pre-grasp pose is at least at
-        `min_z` (above bin walls), so the hand enters a bin from above.
+        `min_z` (above bin walls), so the hand enters a bin from above. The lift also moves
+        `shift` toward the arm's home, away from the folded-elbow limit near the base.
         """
-        retry = (arm, name, grasp, lift_to, lifted, on_held, speed, min_z)
+        retry = (arm, name, grasp, lift_to, lifted, on_held, speed, min_z, shift)
         prof = self.profiles[arm]
         attempt = self.attempts.get(name, 0)
         tol = 0.012 * prof.precision
@@ -201,7 +239,8 @@ class TransportDemonstrator(ScriptedDemonstrator):
         anchor: dict[str, np.ndarray] = {}
 
         def enter(obs: Obs) -> None:
-            anchor["p"] = self.eef_pos(obs, arm)
+            p = self.eef_pos(obs, arm)
+            anchor["p"] = p + shift * horizontal(self.home[arm] - p)
             anchor["m"] = self.eef_mat(obs, arm)
 
         steps.append(Step(f"{name}_lift", lambda o: (np.r_[anchor["p"][:2], lift_to], anchor["m"]),
@@ -210,23 +249,27 @@ class TransportDemonstrator(ScriptedDemonstrator):
 
     def _regrasp(self, arm: int, name: str, grasp: PoseFn, lift_to: float | None,
                  lifted: Callable[[Obs], bool], on_held: Callable[[Obs], None] | None,
-                 speed: float, min_z: float) -> None:
+                 speed: float, min_z: float, shift: float) -> None:
         self.attempts[name] = self.attempts.get(name, 0) + 1
         if self.attempts[name] > MAX_RETRIES:
             self._failed = True
             return
         retry = [self._fixed(arm, -1.0, f"{name}_reopen", 6)]
-        self.scripts[arm].interrupt(retry + self._pick(arm, name, grasp, lift_to, lifted, on_held, speed, min_z))
+        self.scripts[arm].interrupt(retry + self._pick(arm, name, grasp, lift_to, lifted, on_held, speed, min_z,
+                                                        shift))
 
     def _recover(self, script: ArmScript, obs: Obs, step: Step) -> None:
-        """Stall handler: back off up and toward the arm's base, then retry the step."""
+        """Stall handler: back off up and toward the arm's well-conditioned home, then retry.
+
+        Stalls come from joint limits (the elbow folds fully near the base, the arm stretches
+        far from it) or from contact; the home point (where the arm starts) is away from both.
+        """
         if script.stalls > MAX_STALLS:
             self._failed = True
             return
         arm = script.arm
-        base = self.body_pos(self.env.env.robots[arm].robot_model.root_body)
         pos = self.eef_pos(obs, arm)
-        back = pos + 0.08 * horizontal(base - pos)
+        back = pos + 0.1 * horizontal(self.home[arm] - pos)
         back[2] = max(pos[2] + 0.06, CARRY_Z)
         retreat = Step(f"recover_{step.name}", lambda o: (back, None), step.gripper, tol=0.03,
                        max_steps=60, timeout_ok=True)
@@ -263,30 +306,29 @@ class TransportDemonstrator(ScriptedDemonstrator):
 
         def hammer_grasp(o: Obs) -> Pose:
             u = self.hammer_axis(o)
-            grip = self.handle_point(o, -1.0, self.grip0)  # pads centred on the handle face
+            grip = self.handle_point(o, self.grasp_offset(o, a)) + [0.0, 0.0, 0.002]
             return grip, self.closing_for(a, np.cross(u, [0, 0, 1.0]))
 
         def hammer_up(o: Obs) -> bool:
-            return float(o["payload_pos"][2]) > 0.95
+            return float(o["payload_pos"][2]) > 0.94
 
-        steps += self._pick(a, "hammer", hammer_grasp, CARRY_Z, hammer_up, min_z=1.0)
-        present: dict[str, np.ndarray] = {}
-
-        def aim(o: Obs) -> None:
-            v = horizontal(self.hammer_center(o) - self.eef_pos(o, a))
-            turn = wrap(np.pi / 2 - yaw_of(v))
-            present["m"] = down_mat(rotz(turn) @ horizontal(self.eef_mat(o, a)[:, 1]))
-
+        steps += self._pick(a, "hammer", hammer_grasp, 0.99, hammer_up, min_z=1.0, shift=0.04)
+        toward = np.array([0.0, 1.0, 0.0])
         hand = self.handover
-        steps.append(Step("hammer_present", lambda o: (hand, present["m"]), 1, tol=0.012,
-                          rot_tol=0.08, on_enter=aim))
+
+        def present(o: Obs) -> Pose:
+            return hand, self.level_hold(o, a, toward)
+
+        steps.append(Step("hammer_present", present, 1, tol=0.012, rot_tol=0.08))
 
         def presented(o: Obs) -> None:
             self.flags["presented"] = True
 
-        steps.append(self._fixed(a, 1.0, "hammer_settle", 6, on_done=presented))
+        steps.append(Step("hammer_settle", present, 1, tol=0.015, min_steps=4, max_steps=25,
+                          until=lambda o: abs(float(self.hammer_axis(o)[2])) < 0.08,
+                          timeout_ok=True, on_done=presented))
         steps.append(self._wait(a, "wait_receiver", lambda: self.flags.get("received", False), 1,
-                                pose=lambda o: (hand, present["m"])))
+                                pose=present))
 
         def released(o: Obs) -> None:
             self.flags["released"] = True
@@ -307,7 +349,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
 
         hand = self.handover
         recv_mat = self.closing_for(a, np.array([1.0, 0.0, 0.0]))
-        wait_pos = hand + [0.0, 0.12 + self.grip0 + self.grip1, 0.12]
+        wait_pos = hand + [0.0, 0.35, 0.12]
         steps.append(Step("to_handover", lambda o: (wait_pos, recv_mat), -1, tol=0.03, rot_tol=0.2,
                           max_steps=200, timeout_ok=True))
         steps.append(self._wait(a, "wait_present", lambda: self.flags.get("presented", False), -1,
@@ -358,7 +400,8 @@ class TransportDemonstrator(ScriptedDemonstrator):
 
         def recv_grasp(o: Obs) -> Pose:
             u = self.hammer_axis(o)
-            return self.handle_point(o, 1.0, self.grip1), self.closing_for(a, np.cross(u, [0, 0, 1.0]))
+            grip = self.handle_point(o, self.grasp_offset(o, a)) + [0.0, 0.0, 0.002]
+            return grip, self.closing_for(a, np.cross(u, [0, 0, 1.0]))
 
         def received(o: Obs) -> None:
             self.flags["received"] = True

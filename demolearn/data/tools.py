@@ -1,0 +1,239 @@
+"""`demolearn dataset ...` and `demolearn collect`: argument parsing and thin handlers.
+
+The work is done in `data.info`, `data.edit`, `data.extract`, `data.playback` and
+`demos.teleop`; every bad input there is a `DemolearnError` (one line, exit code 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from demolearn.errors import DemolearnError
+
+
+def _progress(args: argparse.Namespace) -> bool:
+    return not getattr(args, "quiet", False)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(type(value).__name__)
+
+
+# ------------------------------------------------------------------------------------- info
+def cmd_info(args: argparse.Namespace) -> int:
+    from demolearn.data.info import dataset_info, format_info
+
+    info = dataset_info(args.file, full=not args.quick, show_progress=_progress(args))
+    print(json.dumps(info, default=_json_default) if args.json else format_info(info))
+    return 0
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from demolearn.data.info import validate
+
+    problems = validate(args.file, show_progress=_progress(args))
+    for p in problems:
+        print(f"demolearn: error: {p}", file=sys.stderr)
+    if problems:
+        print(f"{args.file}: {len(problems)} problem(s)")
+        return DemolearnError.exit_code
+    print(f"{args.file}: ok")
+    return 0
+
+
+# ------------------------------------------------------------------------------------- edit
+def cmd_split(args: argparse.Namespace) -> int:
+    from demolearn.data.edit import split
+
+    masks = split(args.file, filter_key=args.filter_key, ratio=args.ratio, seed=args.seed)
+    print(", ".join(f"{k}: {len(v)} demos" for k, v in masks.items()) + f"  (written to {args.file})")
+    return 0
+
+
+def cmd_subset(args: argparse.Namespace) -> int:
+    from demolearn.data.edit import subset
+
+    exclude = [n.strip() for n in args.exclude.split(",") if n.strip()] if args.exclude is not None else None
+    key, names = subset(args.file, fraction=args.fraction, tier=args.tier, exclude=exclude, name=args.name,
+                        filter_key=args.filter_key, seed=args.seed)
+    print(f"filter key '{key}': {len(names)} demos  (written to {args.file})")
+    return 0
+
+
+def cmd_merge(args: argparse.Namespace) -> int:
+    from demolearn.data.edit import merge
+
+    result = merge(args.out, args.inputs, show_progress=_progress(args))
+    print(f"wrote {result['path']}: {result['num_demos']} demos from {len(args.inputs)} files; filter keys: "
+          + (", ".join(f"{k} ({n})" for k, n in result["filter_keys"].items()) or "none"))
+    if result["partial_filter_keys"]:
+        print("note: filter keys present in only some inputs (they hold only those inputs' demos): "
+              + ", ".join(result["partial_filter_keys"]), file=sys.stderr)
+    return 0
+
+
+# ------------------------------------------------------------------------------------- extract
+def cmd_extract(args: argparse.Namespace) -> int:
+    from demolearn.data.extract import ExtractOptions, extract_obs, parse_image_size
+
+    options = ExtractOptions(cameras=tuple(c.strip() for c in args.cameras.split(",") if c.strip()),
+                             image_hw=parse_image_size(args.image_size), done_mode=args.done_mode,
+                             workers=args.workers, low_dim_extra=args.low_dim_extra, filter_key=args.filter_key,
+                             num_demos=args.demos)
+    result = extract_obs(args.input, args.output, options, show_progress=_progress(args))
+    print(f"wrote {result['path']}: {result['num_demos']} demos, obs keys: "
+          + ", ".join(f"{k} {tuple(s)}" for k, s in result["obs"].items()))
+    return 0
+
+
+def cmd_playback(args: argparse.Namespace) -> int:
+    from demolearn.data.playback import format_playback, playback
+
+    summary = playback(args.file, use_actions=args.use_actions, num_demos=args.demos, filter_key=args.filter_key,
+                       video=args.video, camera=args.camera, video_size=args.video_size,
+                       show_progress=_progress(args))
+    print(json.dumps(summary) if args.json else format_playback(summary))
+    return 0
+
+
+# ------------------------------------------------------------------------------------- parser
+def _file(p: argparse.ArgumentParser, name: str = "file", help: str = "dataset .hdf5") -> None:
+    p.add_argument(name, type=Path, help=help)
+
+
+def add_dataset_commands(sub: argparse._SubParsersAction) -> None:
+    """Register `demolearn dataset {info,validate,split,subset,merge,extract-obs,playback}`."""
+    top = sub.add_parser("dataset", help="inspect, split, merge, convert and replay datasets",
+                         description="Dataset tools. Files are never modified in place: edits go to a copy "
+                                     "that is renamed over the original when complete.")
+    ds = top.add_subparsers(dest="dataset_command", required=True, metavar="COMMAND")
+
+    p = ds.add_parser("info", help="demos, samples, obs keys, action ranges, filter keys, lengths",
+                      description="Summarize a dataset after a full validation scan (stops at the first problem; "
+                                  "`validate` lists them all).")
+    _file(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--quick", action="store_true", help="check images by shape and dtype only (no decompression)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_info)
+
+    p = ds.add_parser("validate", help="full scan: list every problem (exit 2 if any)")
+    _file(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_validate)
+
+    p = ds.add_parser("split", help="write train/valid filter keys (per operator)",
+                      description="Write K_train / K_valid (or train / valid): a random --ratio of each operator's "
+                                  "demos goes to validation.")
+    _file(p)
+    p.add_argument("--filter-key", default=None, help="split this filter key instead of all demos")
+    p.add_argument("--ratio", type=float, default=0.1, help="validation fraction (default 0.1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_split)
+
+    p = ds.add_parser("subset", help="write a filter key: a fraction of the demos, one tier, or all but some")
+    _file(p)
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--fraction", type=float, help="random fraction of each operator's demos (e.g. 0.2)")
+    g.add_argument("--tier", help="operator tier: worse, okay or better")
+    g.add_argument("--exclude", help="all demos but these (comma-separated names; needs --name)")
+    p.add_argument("--name", default=None, help="filter key name (default: N_percent or the tier)")
+    p.add_argument("--filter-key", default=None, help="take the subset of this filter key")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_subset)
+
+    p = ds.add_parser("merge", help="concatenate datasets of one env into a new file",
+                      description="Demos are renumbered demo_0.. in input order; filter keys are carried over "
+                                  "with the new demo names; env_args and obs keys must match.")
+    _file(p, "out", "output .hdf5 (a new file)")
+    p.add_argument("inputs", nargs="+", type=Path, help="input datasets")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_merge)
+
+    p = ds.add_parser("extract-obs", help="regenerate obs / rewards / dones by replaying states",
+                      description="Replay each demo's states (xml protocol) to regenerate obs and next_obs "
+                                  "(proprio, object, camera images), rewards (task success in the next state) "
+                                  "and dones. Also converts raw robosuite demonstration files and robomimic "
+                                  "convert_robosuite.py output. The output is written atomically.")
+    _file(p, "input", "input .hdf5 (robomimic layout, or raw robosuite demonstrations)")
+    _file(p, "output", "output .hdf5 (a new file)")
+    p.add_argument("--cameras", default="", help="comma-separated cameras, e.g. agentview,robot0_eye_in_hand "
+                                                 "(default none: low-dim only)")
+    p.add_argument("--image-size", default="84", help="image side, or HxW (default 84)")
+    p.add_argument("--done-mode", type=int, default=2, choices=(0, 1, 2),
+                   help="0: done on success, 1: at the end of each demo, 2: either (default)")
+    p.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    p.add_argument("--low-dim-extra", action="store_true",
+                   help="also store robosuite's per-object keys (e.g. cube_pos, gripper_to_cube_pos)")
+    p.add_argument("--filter-key", default=None, help="only the demos of this filter key")
+    p.add_argument("--demos", type=int, default=None, metavar="N", help="only the first N demos")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_extract)
+
+    p = ds.add_parser("playback", help="replay demos by states (or actions) and report drift and success")
+    _file(p)
+    p.add_argument("--use-actions", action="store_true",
+                   help="restore the first state and step the recorded actions; report state drift")
+    p.add_argument("--demos", type=int, default=None, metavar="N", help="only the first N demos")
+    p.add_argument("--filter-key", default=None, help="only the demos of this filter key")
+    p.add_argument("--video", type=Path, default=None, help="write the replay to this .mp4")
+    p.add_argument("--camera", default="agentview", help="video camera (default agentview)")
+    p.add_argument("--video-size", type=int, default=256, help="video frame side (default 256)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_playback)
+
+
+# ------------------------------------------------------------------------------------- collect
+def cmd_collect(args: argparse.Namespace) -> int:
+    import os
+
+    from demolearn.demos.teleop import require_display
+
+    require_display()
+    if "mujoco" not in sys.modules:  # robosuite's on-screen viewer needs an on-screen GL backend
+        os.environ.setdefault("MUJOCO_GL", "glfw")
+    from demolearn.demos.teleop import collect_demos, open_device, viewer_env_args
+    from demolearn.envs.robosuite_env import RobosuiteEnv, make_env_args
+    from demolearn.envs.tasks import get_task
+
+    spec = get_task(args.task)
+
+    env_args = make_env_args(spec)
+    env = RobosuiteEnv(viewer_env_args(env_args))
+    try:
+        device = open_device(args.device, env, pos_sensitivity=args.pos_sensitivity,
+                             rot_sensitivity=args.rot_sensitivity)
+        result = collect_demos(env, device, out=args.out, env_args=env_args, task=spec.name,
+                               num_demos=args.num_demos, max_steps=args.max_steps, operator_id=args.operator,
+                               tier=args.tier, device_name=args.device, render=env.env.render, seed=args.seed)
+    finally:
+        env.close()
+    print(f"wrote {result['path']}: {result['num_demos']} demos ({result['attempts']} attempts)"
+          + (" - interrupted" if result["interrupted"] else ""))
+    return 130 if result["interrupted"] else 0
+
+
+def add_collect_command(sub: argparse._SubParsersAction) -> None:
+    """Register `demolearn collect` (teleoperation with robosuite's keyboard / SpaceMouse drivers)."""
+    p = sub.add_parser("collect", help="record demonstrations by teleoperation (needs a display)",
+                       description="Teleoperate a task with robosuite's Keyboard or SpaceMouse and write the "
+                                   "successful attempts in the dataset layout `generate` writes (low-dim obs; "
+                                   "add images later with `demolearn dataset extract-obs`).")
+    p.add_argument("--task", required=True, help="lift, can, square, transport, tool_hang")
+    p.add_argument("--device", default="keyboard", choices=("keyboard", "spacemouse"))
+    p.add_argument("--out", required=True, type=Path, help="output .hdf5")
+    p.add_argument("--num-demos", type=int, default=1)
+    p.add_argument("--max-steps", type=int, default=2000, help="steps per attempt before it is abandoned")
+    p.add_argument("--operator", default="human", help="operator id stored with each demo")
+    p.add_argument("--tier", default=None, help="operator tier stored with each demo (worse, okay, better)")
+    p.add_argument("--pos-sensitivity", type=float, default=1.0)
+    p.add_argument("--rot-sensitivity", type=float, default=1.0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the train/valid split")
+    p.set_defaults(func=cmd_collect)
