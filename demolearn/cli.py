@@ -115,12 +115,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_eval(sub)
     _add_demo(sub)
-    try:
-        from demolearn.data.tools import add_dataset_commands
+    from demolearn.data.tools import add_collect_command, add_dataset_commands
 
-        add_dataset_commands(sub)
-    except ImportError:
-        pass
+    add_dataset_commands(sub)
+    add_collect_command(sub)
     return parser
 
 

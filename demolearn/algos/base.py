@@ -32,6 +32,8 @@ class Algo(ABC):
     name: ClassVar[str]
     config_cls: ClassVar[type]
     presets: ClassVar[Presets] = {}
+    train_presets: ClassVar[Presets] = {}
+    """Paper values for `train.*` per (obs space, dataset type), e.g. CQL's batch size 1024."""
     needs_next_obs: ClassVar[bool] = False
     """Batches carry `next_obs` (value-based algorithms)."""
 

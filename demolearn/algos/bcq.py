@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, Protocol
+from typing import NamedTuple, cast
 
 import torch
 from torch import nn
@@ -126,10 +126,14 @@ BCQ_PRESETS: Presets = {
 
 
 # --------------------------------------------------------------------------- parts
-class ActionSampler(Protocol):
-    def loss(self, obs: Mapping[str, torch.Tensor], actions: torch.Tensor) -> dict[str, torch.Tensor]: ...
+class Transition(NamedTuple):
+    """A batch of (s, a, r, done, s'): observation dicts (B, ...), actions (B, A), rewards and dones (B,)."""
 
-    def sample(self, obs: Mapping[str, torch.Tensor], n: int) -> torch.Tensor: ...
+    obs: dict[str, torch.Tensor]
+    actions: torch.Tensor
+    rewards: torch.Tensor
+    dones: torch.Tensor
+    next_obs: dict[str, torch.Tensor]
 
 
 class VAEActionSampler(nn.Module):
@@ -188,13 +192,14 @@ class BCQNetworks(nn.Module):
     `obs` are observation dicts (B, ...) and actions flat (B, A); an encoder is made per network.
     """
 
-    def __init__(self, cfg: BCQConfig, make_encoder: Any, action_dim: int, bounded: bool = True,
-                 bf16: bool = False) -> None:
+    def __init__(self, cfg: BCQConfig, make_encoder: Callable[[], ObsEncoder], action_dim: int,
+                 bounded: bool = True, bf16: bool = False) -> None:
         super().__init__()
         self.cfg = cfg
         if cfg.action_sampler is ActionSamplerKind.VAE:
             vae_cfg = cfg.vae if bounded else dataclasses.replace(cfg.vae, tanh_output=False)
-            self.action_sampler: nn.Module = VAEActionSampler(make_encoder(), action_dim, vae_cfg)
+            self.action_sampler: VAEActionSampler | GMMActionSampler = VAEActionSampler(make_encoder(), action_dim,
+                                                                                        vae_cfg)
         else:
             enc = make_encoder()
             self.action_sampler = GMMActionSampler(MLPPolicy(enc, enc.out_dim, cfg.gmm_layers, action_dim,
@@ -212,10 +217,17 @@ class BCQNetworks(nn.Module):
                                            bounded)
             self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
 
+    @property
+    def q1(self) -> QNetwork:
+        """The first critic: it scores candidates at test time and trains the actor (robomimic)."""
+        return cast(QNetwork, self.critic.critics[0])
+
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         cfg = self.cfg
-        opts = {"action_sampler": torch.optim.Adam(self.action_sampler.parameters(), lr=cfg.action_sampler_lr),
-                "critic": torch.optim.Adam(self.critic.online_parameters(), lr=cfg.critic_lr)}
+        opts: dict[str, torch.optim.Optimizer] = {
+            "action_sampler": torch.optim.Adam(self.action_sampler.parameters(), lr=cfg.action_sampler_lr),
+            "critic": torch.optim.Adam(self.critic.online_parameters(), lr=cfg.critic_lr),
+        }
         if self.actor is not None:
             opts["actor"] = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
         return opts
@@ -238,7 +250,7 @@ class BCQNetworks(nn.Module):
     def best(self, obs: Mapping[str, torch.Tensor], n: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The highest-Q_1 of n candidates per state: actions (B, A) and their values (B,)."""
         cands = self.candidates(obs, n)
-        values = self.critic.critics[0](obs, cands)  # (B, n)
+        values = self.q1(obs, cands)  # (B, n)
         idx = values.argmax(dim=1)
         rows = torch.arange(cands.shape[0], device=cands.device)
         return cands[rows, idx], values[rows, idx]
@@ -257,12 +269,10 @@ class BCQNetworks(nn.Module):
         out = self.action_sampler.loss(obs, actions)
         return {f"action_sampler/{k}": v for k, v in out.items()}
 
-    def critic_losses(self, obs: Mapping[str, torch.Tensor], actions: torch.Tensor, rewards: torch.Tensor,
-                      dones: torch.Tensor, next_obs: Mapping[str, torch.Tensor], discount: float
-                      ) -> dict[str, torch.Tensor]:
+    def critic_losses(self, tr: Transition, discount: float) -> dict[str, torch.Tensor]:
         """Sum over critics of the mean squared TD error against one shared target."""
-        y = td_target(rewards, dones, self.target_value(next_obs), discount)
-        q = self.critic(obs, actions)  # (n_critics, B)
+        y = td_target(tr.rewards, tr.dones, self.target_value(tr.next_obs), discount)
+        q = self.critic(tr.obs, tr.actions)  # (n_critics, B)
         loss = ((q - y.unsqueeze(0)) ** 2).mean(dim=1).sum()
         return {"critic/loss": loss, "critic/q_target": y.mean(), "critic/q": q.detach().mean()}
 
@@ -270,32 +280,29 @@ class BCQNetworks(nn.Module):
         assert self.actor is not None
         with torch.no_grad():
             sampled = self.action_sampler.sample(obs, 1)[:, 0]
-        return {"actor/loss": -self.critic.critics[0](obs, self.actor(obs, sampled)).mean()}
+        return {"actor/loss": -self.q1(obs, self.actor(obs, sampled)).mean()}
 
-    def losses(self, obs: Mapping[str, torch.Tensor], actions: torch.Tensor, rewards: torch.Tensor,
-               dones: torch.Tensor, next_obs: Mapping[str, torch.Tensor], discount: float
-               ) -> dict[str, torch.Tensor]:
+    def losses(self, tr: Transition, discount: float) -> dict[str, torch.Tensor]:
         """All losses without updates (validation); `loss` is their sum, as robomimic logs it."""
-        out = self.sampler_losses(obs, actions)
-        out.update(self.critic_losses(obs, actions, rewards, dones, next_obs, discount))
+        out = self.sampler_losses(tr.obs, tr.actions)
+        out.update(self.critic_losses(tr, discount))
         total = out["action_sampler/loss"] + out["critic/loss"]
         if self.actor is not None:
-            out.update(self.actor_losses(obs))
+            out.update(self.actor_losses(tr.obs))
             total = total + out["actor/loss"]
         out["loss"] = total
         return out
 
-    def update(self, opts: Mapping[str, torch.optim.Optimizer], obs: Mapping[str, torch.Tensor],
-               actions: torch.Tensor, rewards: torch.Tensor, dones: torch.Tensor,
-               next_obs: Mapping[str, torch.Tensor], discount: float, tau: float) -> dict[str, torch.Tensor]:
+    def update(self, opts: Mapping[str, torch.optim.Optimizer], tr: Transition, discount: float,
+               tau: float) -> dict[str, torch.Tensor]:
         """One gradient step: action sampler, critics (targets from the updated sampler), actor, targets."""
-        out = self.sampler_losses(obs, actions)
+        out = self.sampler_losses(tr.obs, tr.actions)
         step(opts["action_sampler"], out["action_sampler/loss"])
-        out.update(self.critic_losses(obs, actions, rewards, dones, next_obs, discount))
+        out.update(self.critic_losses(tr, discount))
         step(opts["critic"], out["critic/loss"])
         total = out["action_sampler/loss"] + out["critic/loss"]
         if self.actor is not None:
-            out.update(self.actor_losses(obs))
+            out.update(self.actor_losses(tr.obs))
             step(opts["actor"], out["actor/loss"])
             total = total + out["actor/loss"]
             assert self.actor_target is not None
@@ -322,18 +329,24 @@ class BCQ(Algo):
 
     def build(self) -> None:
         self.nets["bcq"] = BCQNetworks(self.config, self.make_encoder, self.action_dim, bounded=True, bf16=self.bf16)
-        self.optimizers.update(self.nets["bcq"].optimizers())
+        self.optimizers.update(self.bcq.optimizers())
 
-    def _transition(self, batch: Batch) -> tuple[Any, ...]:
-        return (squeeze_time(batch.obs), batch.actions[:, 0], batch.rewards[:, 0], batch.dones[:, 0],
-                squeeze_time(batch.next_obs), self.config.discount)
+    @property
+    def bcq(self) -> BCQNetworks:
+        return cast(BCQNetworks, self.nets["bcq"])
+
+    @staticmethod
+    def transition(batch: Batch) -> Transition:
+        """The first step of each (length-1) sequence."""
+        return Transition(squeeze_time(batch.obs), batch.actions[:, 0], batch.rewards[:, 0], batch.dones[:, 0],
+                          squeeze_time(batch.next_obs))
 
     def compute_losses(self, batch: Batch) -> dict[str, torch.Tensor]:
-        return self.nets["bcq"].losses(*self._transition(batch))
+        return self.bcq.losses(self.transition(batch), self.config.discount)
 
     def train_step(self, batch: Batch) -> dict[str, float]:
         self.nets.train()
-        out = self.nets["bcq"].update(self.optimizers, *self._transition(batch), self.config.target_tau)
+        out = self.bcq.update(self.optimizers, self.transition(batch), self.config.discount, self.config.target_tau)
         return {k: float(v) for k, v in out.items()}
 
     def reset(self, num_envs: int) -> None:
@@ -342,5 +355,5 @@ class BCQ(Algo):
     @torch.no_grad()
     def act(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         self.nets.eval()
-        actions, _ = self.nets["bcq"].best(self.to_device(obs), self.config.num_action_samples_rollout)
+        actions, _ = self.bcq.best(self.to_device(obs), self.config.num_action_samples_rollout)
         return actions

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, cast
 
 import torch
 import torch.nn.functional as F
@@ -187,11 +187,23 @@ class CQL(Algo):
         self.nets["log_alpha_prime"] = LogScalar(0.0)
         self.nets["step"] = _StepCounter()
         self.optimizers["actor"] = torch.optim.Adam(self.nets["actor"].parameters(), lr=cfg.actor_lr)
-        self.optimizers["critic"] = torch.optim.Adam(self.nets["critic"].online_parameters(), lr=cfg.critic_lr)
+        self.optimizers["critic"] = torch.optim.Adam(self.critic.online_parameters(), lr=cfg.critic_lr)
         self.optimizers["alpha"] = torch.optim.Adam(self.nets["log_alpha"].parameters(), lr=cfg.actor_lr)
         if cfg.lagrange_threshold is not None:
             self.optimizers["alpha_prime"] = torch.optim.Adam(self.nets["log_alpha_prime"].parameters(),
                                                               lr=cfg.critic_lr)
+
+    @property
+    def actor(self) -> TanhGaussianActor:
+        return cast(TanhGaussianActor, self.nets["actor"])
+
+    @property
+    def critic(self) -> CriticEnsemble:
+        return cast(CriticEnsemble, self.nets["critic"])
+
+    @property
+    def steps_done(self) -> _StepCounter:
+        return cast(_StepCounter, self.nets["step"])
 
     @property
     def target_entropy(self) -> float:
@@ -200,24 +212,23 @@ class CQL(Algo):
 
     # ----------------------------------------------------------------- losses
     def _actor_losses(self, obs: dict[str, torch.Tensor], actions: torch.Tensor) -> dict[str, torch.Tensor]:
-        mean, std = self.nets["actor"](obs)
+        mean, std = self.actor(obs)
         new_actions, log_pi = TanhGaussianActor.sample(mean, std)
         alpha = self.nets["log_alpha"]().exp()
         alpha_loss = -(self.nets["log_alpha"]() * (log_pi + self.target_entropy).detach()).mean()
-        if int(self.nets["step"].count) < self.config.bc_start_steps:
+        if int(self.steps_done.count) < self.config.bc_start_steps:
             objective = TanhGaussianActor.log_prob(mean, std, actions)
         else:
-            objective = self.nets["critic"](obs, new_actions).min(0).values
+            objective = self.critic(obs, new_actions).min(0).values
         actor_loss = (alpha.detach() * log_pi - objective).mean()
-        return {"actor_loss": actor_loss, "alpha_loss": alpha_loss, "alpha": alpha.detach(),
-                "entropy": -log_pi.detach().mean()}
+        return {"actor/loss": actor_loss, "actor/alpha_loss": alpha_loss, "actor/alpha": alpha.detach(),
+                "actor/entropy": -log_pi.detach().mean()}
 
     def _critic_losses(self, batch: Batch) -> dict[str, torch.Tensor]:
         cfg = self.config
         obs, next_obs = squeeze_time(batch.obs), squeeze_time(batch.next_obs)
         actions, rewards, dones = batch.actions[:, 0], batch.rewards[:, 0], batch.dones[:, 0]
-        critic: CriticEnsemble = self.nets["critic"]
-        actor: TanhGaussianActor = self.nets["actor"]
+        critic, actor = self.critic, self.actor
         b, n, a_dim = actions.shape[0], cfg.num_random_actions, self.action_dim
 
         with torch.no_grad():
@@ -237,7 +248,7 @@ class CQL(Algo):
             log_p = torch.cat([rand_logp, nxt_logp, curr_logp], dim=1)
 
         td_losses, gaps = [], []
-        for q_net in critic.critics:
+        for q_net in cast(list[QNetwork], list(critic.critics)):
             feats = q_net.encode(obs)
             q_data = q_net.score(feats, actions)
             q_prop = q_net.score(feats, proposals)
@@ -251,33 +262,33 @@ class CQL(Algo):
             alpha_prime = self.nets["log_alpha_prime"]().exp().clamp(0.0, 1e6)
         # each critic: TD error + alpha' * conservative gap (the constant -alpha' * tau has no gradient here)
         critic_loss = td + (alpha_prime.detach() * gap).sum()
-        out = {"critic_loss": critic_loss, "td_loss": td.detach(), "cql_gap": gap.mean().detach(),
-               "alpha_prime": alpha_prime.detach(), "q_target": y.mean()}
+        out = {"critic/loss": critic_loss, "critic/td_loss": td.detach(), "critic/cql_gap": gap.mean().detach(),
+               "critic/alpha_prime": alpha_prime.detach(), "critic/q_target": y.mean()}
         if cfg.lagrange_threshold is not None:
             # gradient ascent on alpha' (descent on its negation); the gaps themselves are fixed here
-            out["alpha_prime_loss"] = -(alpha_prime * (gap.detach() - cfg.lagrange_threshold)).mean()
+            out["critic/alpha_prime_loss"] = -(alpha_prime * (gap.detach() - cfg.lagrange_threshold)).mean()
         return out
 
     def compute_losses(self, batch: Batch) -> dict[str, torch.Tensor]:
         losses = self._actor_losses(squeeze_time(batch.obs), batch.actions[:, 0])
         losses.update(self._critic_losses(batch))
-        losses["loss"] = losses["critic_loss"] + losses["actor_loss"]
+        losses["loss"] = losses["critic/loss"] + losses["actor/loss"]
         return losses
 
     def train_step(self, batch: Batch) -> dict[str, float]:
         """Actor and temperature first, then critics and alpha', then the target critics (robomimic order)."""
         self.nets.train()
         info = self._actor_losses(squeeze_time(batch.obs), batch.actions[:, 0])
-        _step(self.optimizers["alpha"], info["alpha_loss"])
-        _step(self.optimizers["actor"], info["actor_loss"])
+        _step(self.optimizers["alpha"], info["actor/alpha_loss"])
+        _step(self.optimizers["actor"], info["actor/loss"])
         critic_info = self._critic_losses(batch)
-        if "alpha_prime_loss" in critic_info:
-            _step(self.optimizers["alpha_prime"], critic_info["alpha_prime_loss"])
-        _step(self.optimizers["critic"], critic_info["critic_loss"])
-        self.nets["critic"].soft_update(self.config.target_tau)
-        self.nets["step"].count += 1
+        if "critic/alpha_prime_loss" in critic_info:
+            _step(self.optimizers["alpha_prime"], critic_info["critic/alpha_prime_loss"])
+        _step(self.optimizers["critic"], critic_info["critic/loss"])
+        self.critic.soft_update(self.config.target_tau)
+        self.steps_done.count += 1
         info.update(critic_info)
-        info["loss"] = info["critic_loss"] + info["actor_loss"]
+        info["loss"] = info["critic/loss"] + info["actor/loss"]
         return {k: float(v.detach()) for k, v in info.items()}
 
     # ----------------------------------------------------------------- acting
@@ -287,7 +298,7 @@ class CQL(Algo):
     @torch.no_grad()
     def act(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         self.nets.eval()
-        mean, _ = self.nets["actor"](self.to_device(obs))
+        mean, _ = self.actor(self.to_device(obs))
         return torch.tanh(mean)
 
 
@@ -296,6 +307,7 @@ class _StepCounter(nn.Module):
 
     def __init__(self) -> None:
         super().__init__()
+        self.count: torch.Tensor
         self.register_buffer("count", torch.zeros((), dtype=torch.long))
 
 

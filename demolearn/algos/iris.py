@@ -19,12 +19,18 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import cast
+from typing import ClassVar, cast
 
 import torch
 
 from demolearn.algos.base import Presets, register_algo
-from demolearn.algos.bcq import ActionSamplerKind, BCQConfig, BCQNetworks, bcq_vae_config
+from demolearn.algos.bcq import (
+    ActionSamplerKind,
+    BCQConfig,
+    BCQNetworks,
+    Transition,
+    bcq_vae_config,
+)
 from demolearn.algos.hbc import HBC, HBCConfig
 from demolearn.data.sampler import Batch
 
@@ -69,7 +75,8 @@ class IRIS(HBC):
     needs_next_obs = True
     config: IRISConfig
 
-    HBC_OPTIMIZERS = ("planner", "actor")
+    HBC_OPTIMIZERS: ClassVar[tuple[str, ...]] = ("planner", "actor")
+    """HBC's own optimizers (the value's are stepped by its BCQ update)."""
 
     def build(self) -> None:
         super().build()
@@ -83,8 +90,7 @@ class IRIS(HBC):
         return cast(BCQNetworks, self.nets["value"])
 
     # ------------------------------------------------------------------ the high-level transition
-    def value_transition(self, batch: Batch) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor,
-                                                      torch.Tensor, dict[str, torch.Tensor]]:
+    def value_transition(self, batch: Batch) -> Transition:
         """(s_t, g, R, done, s_{t+T}) of each sequence, with R and done over its valid steps."""
         gamma = self.config.value.discount
         t = batch.rewards.shape[1]
@@ -97,7 +103,7 @@ class IRIS(HBC):
         done = 1.0 - before[:, -1]
         obs = {k: v[:, 0] for k, v in batch.obs.items()}
         subgoal = self.planner.embed(batch.goal_obs).detach()
-        return obs, subgoal, reward, done, dict(batch.goal_obs)
+        return Transition(obs, subgoal, reward, done, dict(batch.goal_obs))
 
     @property
     def value_discount(self) -> float:
@@ -107,7 +113,7 @@ class IRIS(HBC):
     # ------------------------------------------------------------------ losses and updates
     def compute_losses(self, batch: Batch) -> dict[str, torch.Tensor]:
         losses = super().compute_losses(batch)
-        value = self.value.losses(*self.value_transition(batch), self.value_discount)
+        value = self.value.losses(self.value_transition(batch), self.value_discount)
         losses.update({f"value/{k}": v for k, v in value.items()})
         losses["loss"] = losses["loss"] + value["loss"]
         return losses
@@ -123,7 +129,7 @@ class IRIS(HBC):
         for opt in opts:
             opt.step()
         value_opts = {k.removeprefix("value_"): o for k, o in self.optimizers.items() if k.startswith("value_")}
-        value = self.value.update(value_opts, *self.value_transition(batch), self.value_discount,
+        value = self.value.update(value_opts, self.value_transition(batch), self.value_discount,
                                   self.config.value.target_tau)
         out = {k: float(v.detach()) for k, v in losses.items()}
         out.update({f"value/{k}": float(v) for k, v in value.items()})
@@ -140,6 +146,6 @@ class IRIS(HBC):
         actor = self.value.actor
         if actor is not None:
             candidates = actor(obs, candidates)
-        values = self.value.critic.critics[0](obs, candidates)  # (B, n)
+        values = self.value.q1(obs, candidates)  # (B, n)
         rows = torch.arange(candidates.shape[0], device=candidates.device)
         return candidates[rows, values.argmax(dim=1)]

@@ -107,6 +107,8 @@ def subset(path: str | Path, *, fraction: float | None = None, tier: str | None 
             if not name:
                 raise DemolearnError("--exclude needs --name", "e.g. --exclude demo_3 --name clean")
             picked = [n for n in names if n not in set(exclude)]
+            if not picked:
+                raise DemolearnError("--exclude leaves no demos", "exclude fewer demos", path=path, key="data")
             key = name
         elif tier is not None:
             tiers = {n: _text(f["data"][n].attrs["tier"]) for n in names if "tier" in f["data"][n].attrs}
@@ -172,9 +174,11 @@ def merge(out: str | Path, inputs: Sequence[str | Path], *, show_progress: bool 
             raise DemolearnError(f"env_args differ from {paths[0]} at '{diff}'",
                                  "merge only datasets recorded on the same env and settings (re-extract one of "
                                  "them with `demolearn dataset extract-obs` to match)", path=p, key=diff)
-        if sc.obs != first.obs or sc.has_next_obs != first.has_next_obs:
-            keys = sorted(set(sc.obs) ^ set(first.obs)) or sorted(k for k in sc.obs if sc.obs[k] != first.obs[k])
-            raise DemolearnError(f"observation keys differ from {paths[0]} (first: '{keys[0] if keys else 'next_obs'}')",
+        differ = sorted(set(sc.obs) ^ set(first.obs)) or sorted(
+            k for k in sc.obs if sc.obs[k][0] != first.obs[k][0])  # shapes; dtypes may differ
+        if differ or sc.has_next_obs != first.has_next_obs:
+            what = f"'{differ[0]}'" if differ else "next_obs present in only one file"
+            raise DemolearnError(f"observation keys differ from {paths[0]} (first: {what})",
                                  "re-extract both with the same `demolearn dataset extract-obs` options",
                                  path=p, key=f"data/{sc.demos[0].name}/obs")
     with open_dataset(paths[0]) as f:

@@ -58,6 +58,19 @@ def relocate_model_xml(xml: str) -> str:
     return _ASSETS.sub(lambda m: f'file="{root}/{m.group(2)}"', xml)
 
 
+def preload_torch_before_gl() -> None:
+    """Import torch's compiler stack before this process creates an offscreen GL context.
+
+    On machines rendering with Mesa's software EGL, importing `torch._dynamo` (which the first
+    torch optimizer does) after a GL context exists crashes the process: both bring an LLVM.
+    Loading it first is harmless; without torch installed there is nothing to do.
+    """
+    try:
+        import torch._dynamo  # noqa: F401
+    except ImportError:
+        pass
+
+
 def parse_image_size(text: str | int) -> tuple[int, int]:
     """`84` -> (84, 84); `120x160` -> (height 120, width 160)."""
     try:
@@ -156,20 +169,24 @@ def replay_observations(env: Any, states: np.ndarray, actions: np.ndarray, model
 
 
 def _run(job: tuple[str, np.ndarray, np.ndarray, str, bool]) -> tuple[str, Any]:
+    """(demo name, (obs, next_obs, success)) or (demo name, error line); errors never raise in a worker."""
     name, states, actions, xml, extra = job
     if _ENV_ERROR is not None:
-        return name, _ENV_ERROR
+        return name, f"{_ENV_ERROR} (fix: check --cameras and the env metadata in data.attrs['env_args'])"
     try:
         return name, replay_observations(_ENV, states, actions, xml, low_dim_extra=extra)
     except DemolearnError as exc:
         return name, str(exc)
     except Exception as exc:  # noqa: BLE001 - an unstable or incompatible replay names its demo
-        return name, f"replay failed ({type(exc).__name__}: {exc})"
+        return name, (f"replay failed ({type(exc).__name__}: {exc}) (fix: check the demo was recorded with this "
+                      "task and robosuite version, or leave it out with --filter-key)")
 
 
 def _results(jobs: Iterator[tuple[str, np.ndarray, np.ndarray, str, bool]], env_args: dict[str, Any],
              workers: int) -> Iterator[tuple[str, Any]]:
     if workers <= 1:
+        if env_args.get("env_kwargs", {}).get("has_offscreen_renderer"):
+            preload_torch_before_gl()
         _init_worker(env_args)
         for job in jobs:
             yield _run(job)
@@ -257,8 +274,7 @@ def extract_obs(src: str | Path, out: str | Path, options: ExtractOptions = Extr
                      _text(f["data"][n].attrs["model_file"]), options.low_dim_extra) for n in names]
             for name, result in _results(iter(jobs), env_args, min(options.workers, len(names))):
                 if isinstance(result, str):
-                    raise DemolearnError(result, "check the demo, or leave it out with --filter-key",
-                                         path=src, key=f"data/{name}")
+                    raise DemolearnError(result, path=src, key=f"data/{name}")
                 obs, next_obs, success = result
                 demo = f["data"][name]
                 attrs = {k: v for k, v in demo.attrs.items() if k not in ("num_samples", "model_file")}
@@ -271,7 +287,8 @@ def extract_obs(src: str | Path, out: str | Path, options: ExtractOptions = Extr
                                            model_xml=_text(demo.attrs["model_file"]), attrs=attrs, extra=extra)
                 bar.update(1)
         for key, members in masks.items():
-            writer.set_mask(key, [renamed[n] for n in members])
+            if members:  # a key whose demos were all left out (--demos, --filter-key) is dropped
+                writer.set_mask(key, [renamed[n] for n in members])
         writer.commit()
     except BaseException:
         bar.close()
@@ -281,5 +298,5 @@ def extract_obs(src: str | Path, out: str | Path, options: ExtractOptions = Extr
     first = next(iter(renamed.values()))
     with open_dataset(out) as f:
         keys = {k: list(f["data"][first]["obs"][k].shape[1:]) for k in f["data"][first]["obs"]}
-    return {"path": out, "num_demos": len(renamed), "obs": keys, "filter_keys": sorted(masks),
+    return {"path": out, "num_demos": len(renamed), "obs": keys, "filter_keys": sorted(k for k, v in masks.items() if v),
             "env_args": json.loads(json.dumps(env_args))}

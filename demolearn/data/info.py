@@ -182,65 +182,72 @@ def scan(path: str | Path, *, full: bool = True, show_progress: bool = False) ->
         for name in names:
             bar.update(1)
             where = f"data/{name}"
-            demo = f["data"][name]
-            if not isinstance(demo, h5py.Group):
-                sc.problem("is an array, expected a demo group", "remove it from data/", where)
-                continue
-            actions = sc.read(demo, "actions", f"{where}/actions")
-            if actions is None:
-                continue
-            if actions.ndim != 2:
-                sc.problem(f"has shape {actions.shape}, expected (T, action_dim)", _REGENERATE, f"{where}/actions")
-                continue
-            n = int(actions.shape[0])
-            total += n
-            if want_dim is not None and actions.shape[1] != want_dim:
-                sc.problem(f"actions are {actions.shape[1]}-dim but the env '{env_args['env_name']}' "  # type: ignore[index]
-                           f"takes {want_dim}", "use a dataset recorded on this task, or fix data.attrs['env_args']",
-                           f"{where}/actions")
-            if amin and actions.shape[1] != amin[0].shape[0]:
-                sc.problem(f"actions are {actions.shape[1]}-dim, earlier demos {amin[0].shape[0]}-dim",
-                           "merge only datasets of one task", f"{where}/actions")
-            elif sc.finite(actions, f"{where}/actions") and n:
-                amin.append(actions.min(axis=0))
-                amax.append(actions.max(axis=0))
-            if "num_samples" in demo.attrs and int(demo.attrs["num_samples"]) != n:
-                sc.problem(f"num_samples={int(demo.attrs['num_samples'])} but actions has {n} rows",
-                           "fix the attribute or regenerate the demo", f"{where}/num_samples")
-            if "states" in demo:
-                states = sc.read(demo, "states", f"{where}/states")
-                if states is not None:
-                    if states.ndim != 2 or states.shape[0] != n:
-                        sc.problem(f"has shape {states.shape}, expected ({n}, state_dim) like actions",
-                                   _REGENERATE, f"{where}/states")
-                    elif sc.finite(states, f"{where}/states"):
-                        if ref_state_dim is not None and states.shape[1] != ref_state_dim:
-                            sc.problem(f"states are {states.shape[1]}-wide, earlier demos {ref_state_dim}-wide",
-                                       "merge only datasets of one task and robosuite version", f"{where}/states")
-                        ref_state_dim = ref_state_dim or states.shape[1]
-            for key in ("rewards", "dones"):
-                if key in demo:
-                    arr = sc.read(demo, key, f"{where}/{key}")
-                    if arr is not None:
-                        if arr.shape != (n,):
-                            sc.problem(f"has shape {arr.shape}, expected ({n},) like actions", _REGENERATE,
-                                       f"{where}/{key}")
-                        else:
-                            sc.finite(arr, f"{where}/{key}")
-            obs_here = _scan_obs(sc, demo, where, n)
-            if ref_obs is None:
-                ref_obs = obs_here
-            else:
-                _compare_obs(sc, ref_obs, obs_here, where)
-            out.demos.append(DemoRecord(name, n, _opt_attr(demo, "operator_id", "partner_id"),
-                                        _opt_attr(demo, "tier")))
+            try:
+                demo = f["data"][name]
+                if not isinstance(demo, h5py.Group):
+                    sc.problem("is an array, expected a demo group", "remove it from data/", where)
+                    continue
+                actions = sc.read(demo, "actions", f"{where}/actions")
+                if actions is None:
+                    continue
+                if actions.ndim != 2:
+                    sc.problem(f"has shape {actions.shape}, expected (T, action_dim)", _REGENERATE, f"{where}/actions")
+                    continue
+                n = int(actions.shape[0])
+                total += n
+                if want_dim is not None and actions.shape[1] != want_dim:
+                    sc.problem(f"actions are {actions.shape[1]}-dim but the env '{env_args['env_name']}' "  # type: ignore[index]
+                               f"takes {want_dim}", "use a dataset recorded on this task, or fix data.attrs['env_args']",
+                               f"{where}/actions")
+                if amin and actions.shape[1] != amin[0].shape[0]:
+                    sc.problem(f"actions are {actions.shape[1]}-dim, earlier demos {amin[0].shape[0]}-dim",
+                               "merge only datasets of one task", f"{where}/actions")
+                elif sc.finite(actions, f"{where}/actions") and n:
+                    amin.append(actions.min(axis=0))
+                    amax.append(actions.max(axis=0))
+                if "num_samples" in demo.attrs and int(demo.attrs["num_samples"]) != n:
+                    sc.problem(f"num_samples={int(demo.attrs['num_samples'])} but actions has {n} rows",
+                               "fix the attribute or regenerate the demo", f"{where}/num_samples")
+                if "states" in demo:
+                    states = sc.read(demo, "states", f"{where}/states")
+                    if states is not None:
+                        if states.ndim != 2 or states.shape[0] != n:
+                            sc.problem(f"has shape {states.shape}, expected ({n}, state_dim) like actions",
+                                       _REGENERATE, f"{where}/states")
+                        elif sc.finite(states, f"{where}/states"):
+                            if ref_state_dim is not None and states.shape[1] != ref_state_dim:
+                                sc.problem(f"states are {states.shape[1]}-wide, earlier demos {ref_state_dim}-wide",
+                                           "merge only datasets of one task and robosuite version", f"{where}/states")
+                            ref_state_dim = ref_state_dim or states.shape[1]
+                for key in ("rewards", "dones"):
+                    if key in demo:
+                        arr = sc.read(demo, key, f"{where}/{key}")
+                        if arr is not None:
+                            if arr.shape != (n,):
+                                sc.problem(f"has shape {arr.shape}, expected ({n},) like actions", _REGENERATE,
+                                           f"{where}/{key}")
+                            else:
+                                sc.finite(arr, f"{where}/{key}")
+                obs_here = _scan_obs(sc, demo, where, n)
+                if ref_obs is None:
+                    ref_obs = obs_here
+                else:
+                    _compare_obs(sc, ref_obs, obs_here, where)
+                out.demos.append(DemoRecord(name, n, _opt_attr(demo, "operator_id", "partner_id"),
+                                            _opt_attr(demo, "tier")))
+            except (OSError, RuntimeError, KeyError, ValueError) as exc:  # corrupt objects, odd attributes
+                sc.problem(f"cannot be read: the file is corrupt ({exc})", "regenerate or re-download the file", where)
         bar.close()
         if "total" in f["data"].attrs and int(f["data"].attrs["total"]) != total and not sc.problems:
             sc.problem(f"total={int(f['data'].attrs['total'])} but the demos hold {total} samples",
                        "fix data.attrs['total'] or regenerate the dataset", "data/total")
         present = set(names)
         for key in list_filter_keys(f):
-            obj = f["mask"][key]
+            try:
+                obj = f["mask"][key]
+            except (OSError, RuntimeError, KeyError) as exc:
+                sc.problem(f"cannot be read ({exc})", "rebuild it with `demolearn dataset split`", f"mask/{key}")
+                continue
             if not isinstance(obj, h5py.Dataset):
                 sc.problem("is a group, expected an array of demo names", "rebuild it with `demolearn dataset split`",
                            f"mask/{key}")
@@ -386,6 +393,8 @@ def dataset_info(path: str | Path, *, full: bool = True, show_progress: bool = F
 def format_info(info: dict[str, Any]) -> str:
     """Human-readable form of `dataset_info`."""
     def stats(s: dict[str, float]) -> str:
+        if not s["count"]:
+            return "(empty)"
         return f"length {s['mean']:.1f} ± {s['std']:.1f} (min {s['min']}, max {s['max']})"
 
     lines = [f"file:     {info['path']}"]

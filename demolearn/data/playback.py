@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from demolearn.data.extract import read_replay_source, relocate_model_xml
+from demolearn.data.extract import preload_torch_before_gl, read_replay_source, relocate_model_xml
 from demolearn.data.hdf5_io import list_demos, open_dataset
 from demolearn.errors import DemolearnError
 from demolearn.progress import progress
@@ -90,7 +90,7 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int = 20) -> Path:
     try:
         with imageio.get_writer(tmp, fps=fps, macro_block_size=1) as writer:
             for frame in frames:
-                writer.append_data(frame)
+                writer.append_data(frame)  # type: ignore[attr-defined]
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -110,6 +110,8 @@ def playback(path: str | Path, *, use_actions: bool = False, num_demos: int | No
     with open_dataset(p) as f:
         names = list_demos(f, filter_key)[:num_demos]
         env_args = read_replay_source(f, p, names)
+        if video is not None:
+            preload_torch_before_gl()
         env = RobosuiteEnv(playback_env_args(env_args), render_size=video_size if video else None, source=str(p))
         if video is not None and camera not in env.env.sim.model.camera_names:
             raise DemolearnError(f"env '{env.env_name}' has no camera '{camera}'",

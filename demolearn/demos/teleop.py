@@ -162,7 +162,8 @@ def collect_demos(env: Any, device: Any, *, out: str | Path, env_args: dict[str,
     if num_demos < 1:
         raise DemolearnError(f"--num-demos {num_demos}", "ask for at least 1 demo")
     writer = DatasetWriter(out, env_args, attrs={"task": task, "generator": f"demolearn collect ({device_name})"})
-    kept, attempts, interrupted = [], 0, False
+    kept: list[str] = []
+    attempts, interrupted = 0, False
     bar = progress(total=num_demos, desc=f"collect {task}", enabled=show_progress)
     try:
         while len(kept) < num_demos:

@@ -215,7 +215,9 @@ def resolve_config(*, algo: str, dataset: str, seed: int = 0, out_dir: str = "",
     algo_data = merge_dict(to_dict(algo_cls.config_cls()), algo_cls.presets.get((obs_space.value, preset_key.value), {}))
     algo_cfg = from_dict(algo_cls.config_cls, algo_data, "algo_config.")
     values = profile_values(profile, obs_space, horizon)
-    train = from_dict(TrainConfig, merge_dict(to_dict(TrainConfig()), values["train"]), "train.")
+    algo_train = algo_cls.train_presets.get((obs_space.value, preset_key.value), {})
+    train = from_dict(TrainConfig, merge_dict(merge_dict(to_dict(TrainConfig()), values["train"]), algo_train),
+                      "train.")
     ev = from_dict(EvalConfig, merge_dict(to_dict(EvalConfig()), values["eval"]), "eval.")
     cfg = RunConfig(algo=algo, dataset=dataset, seed=seed, out_dir=out_dir, preset=preset, obs_space=obs_space,
                     profile=profile, train=train, eval=ev, obs=obs or ObsConfig(), algo_config=algo_cfg)

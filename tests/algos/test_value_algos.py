@@ -120,7 +120,7 @@ def stats(data: DemoArrays) -> Stats:
 
 def make_algo(name: str, overrides: dict[str, Any], data: DemoArrays) -> Algo:
     cls = get_algo(name)
-    cfg = from_dict(cls.config_cls, merge_dict(to_dict(cls.config_cls()), overrides))
+    cfg: Any = from_dict(cls.config_cls, merge_dict(to_dict(cls.config_cls()), overrides))
     return cls(cfg, data.obs_specs(), data.action_dim, stats(data))
 
 
@@ -193,7 +193,7 @@ def test_every_preset_builds_a_valid_config(name: str) -> None:
     cls = get_algo(name)
     assert cls.presets, f"{name} has no paper presets"
     for key, preset in cls.presets.items():
-        cfg = from_dict(cls.config_cls, merge_dict(to_dict(cls.config_cls()), preset))
+        cfg: Any = from_dict(cls.config_cls, merge_dict(to_dict(cls.config_cls()), preset))
         assert isinstance(cfg, cls.config_cls), key
 
 

@@ -96,6 +96,11 @@ def test_subset_fraction_and_tier(capsys: pytest.CaptureFixture[str], three_oper
     assert code == 0 and _masks(three_operators)["okay"] == ["demo_4", "demo_5", "demo_6", "demo_7"]
     code, _, err = _run(capsys, "dataset", "subset", three_operators, "--tier", "expert")
     assert code == 2 and "no demo has tier 'expert'" in err and "okay" in err
+    code, out, _ = _run(capsys, "dataset", "subset", three_operators, "--exclude", "demo_3,demo_9", "--name", "clean")
+    assert code == 0 and len(_masks(three_operators)["clean"]) == 10
+    assert not {"demo_3", "demo_9"} & set(_masks(three_operators)["clean"])
+    code, _, err = _run(capsys, "dataset", "subset", three_operators, "--exclude", "demo_99", "--name", "x")
+    assert code == 2 and "data/demo_99" in err
 
 
 def test_merge_renumbers_and_carries_filter_keys(capsys: pytest.CaptureFixture[str], lift_dataset: Path,

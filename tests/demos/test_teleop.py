@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from demolearn.cli import main
+from demolearn.data.playback import replay_demo
 from demolearn.demos.teleop import collect_demos, device_base_class, open_device
 from demolearn.errors import DemolearnError
 
@@ -68,7 +69,6 @@ def test_collect_with_scripted_device(capsys: pytest.CaptureFixture[str], tmp_pa
     log: list[str] = []
     result = collect_demos(env, device, out=out, env_args=env_args, task="lift", num_demos=2, max_steps=200,
                            device_name="scripted", show_progress=False, log=log.append, operator_id="tester")
-    env.close()
     assert result["num_demos"] == 2 and result["attempts"] == 3
     assert "discarded" in log[0] and "kept as demo_0" in log[1]
     with h5py.File(out) as f:
@@ -80,13 +80,15 @@ def test_collect_with_scripted_device(capsys: pytest.CaptureFixture[str], tmp_pa
         assert d["actions"][:, 6].max() == 1.0 and d["actions"][:, 6].min() == -1.0  # gripper opened, closed
         np.testing.assert_array_equal(d["obs/robot0_eef_pos"][1:], d["next_obs/robot0_eef_pos"][:-1])
         assert {"train", "valid"} <= set(f["mask"])
+        # the recorded actions replay to the recorded states, and solve the task
+        for name in ("demo_0", "demo_1"):
+            d = f["data"][name]
+            replay = replay_demo(env, name, d["states"][()], d["actions"][()], d.attrs["model_file"],
+                                 use_actions=True, rewards=d["rewards"][()])
+            assert replay.success and replay.recorded_success and replay.drift is not None and replay.drift < 1e-9
+    env.close()
     code = main(["dataset", "info", str(out)])
-    assert code == 0
-    capsys.readouterr()
-    # the recorded actions replay to the recorded states, and solve the task
-    code = main(["dataset", "playback", str(out), "--use-actions", "--json"])
-    summary = json.loads(capsys.readouterr().out)
-    assert code == 0 and summary["num_success"] == 2 and summary["max_drift"] < 1e-9
+    assert code == 0 and "tester" in capsys.readouterr().out
 
 
 def _with_collect(build_parser: Callable[[], argparse.ArgumentParser]) -> Callable[[], argparse.ArgumentParser]:
@@ -104,7 +106,7 @@ def _with_collect(build_parser: Callable[[], argparse.ArgumentParser]) -> Callab
 
 def test_collect_without_display_is_one_clear_line(capsys: pytest.CaptureFixture[str], tmp_path: Path,
                                                    monkeypatch: pytest.MonkeyPatch) -> None:
-    import demolearn.cli as cli
+    from demolearn import cli
 
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)

@@ -118,15 +118,16 @@ class TransportDemonstrator(ScriptedDemonstrator):
         """Signed handle coordinate (head side positive) where `arm` takes the hammer.
 
         Each arm holds the half of the handle on its own side. The hammer's centre of mass is
-        ~4.5 cm from the handle centre toward the head, so the giver (arm 0) grips close to
-        it: 5 cm toward the head when the head faces it, else 3 cm on the butt side. The
-        receiver grips ~11 cm from the giver, inside the handle (which ends 10 cm out).
+        ~4.5 cm from the handle centre toward the head and the fingers resist little torque
+        about their closing axis, so both grips stay near the middle: the giver (arm 0) 3 cm
+        off centre (further would fold its elbow onto the joint limit: the start bin is close
+        to its base), the receiver ~9.5 cm from the giver, 6-6.5 cm off centre.
         """
         head_at_arm0 = float(self.hammer_axis(obs)[1]) < 0.0
         if arm == 0:
-            s = 0.05 if head_at_arm0 else -0.03
+            s = 0.03 if head_at_arm0 else -0.03
         else:
-            s = -0.065 if head_at_arm0 else 0.075
+            s = -0.06 if head_at_arm0 else 0.065
         return s + self.grip_jitter[arm] * (1.0 if s > 0 else -1.0)
 
     def handle_point(self, obs: Obs, s: float) -> np.ndarray:
@@ -312,7 +313,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
         def hammer_up(o: Obs) -> bool:
             return float(o["payload_pos"][2]) > 0.94
 
-        steps += self._pick(a, "hammer", hammer_grasp, 0.99, hammer_up, min_z=1.0, shift=0.04)
+        steps += self._pick(a, "hammer", hammer_grasp, 1.02, hammer_up, min_z=1.0)
         toward = np.array([0.0, 1.0, 0.0])
         hand = self.handover
 
@@ -334,6 +335,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
             self.flags["released"] = True
 
         steps.append(self._fixed(a, -1.0, "hammer_release", 8))
+        # straight up first: the hammer's face and claw stick out wider than the open fingers
         steps.append(self._fixed(a, -1.0, "retract_up", 0, lift=0.07, on_done=released))
         steps.append(Step("retract", lambda o: (hand + [0.0, -0.18, 0.09], None), -1, tol=0.03,
                           max_steps=80, timeout_ok=True))
@@ -409,7 +411,13 @@ class TransportDemonstrator(ScriptedDemonstrator):
         # no lift: the giver still holds the hammer
         steps = self._pick(a, "receive", recv_grasp, None, lambda o: True, on_held=received)
         steps.append(self._wait(a, "wait_release", lambda: self.flags.get("released", False), 1))
-        steps.append(self._fixed(a, 1.0, "hammer_lift", 0, lift=0.05))
+        withdraw: dict[str, Pose] = {}
+
+        def pull(o: Obs) -> None:  # slide the hammer out along its axis, away from the giver
+            withdraw["p"] = (self.eef_pos(o, a) + [0.0, 0.1, 0.02], self.eef_mat(o, a))
+
+        steps.append(Step("hammer_withdraw", lambda o: withdraw["p"], 1, tol=0.02, on_enter=pull,
+                          max_steps=60, timeout_ok=True))
         keep: dict[str, np.ndarray] = {}
 
         def enter(o: Obs) -> None:

@@ -1,0 +1,35 @@
+"""Learning test: BC-RNN trained briefly on real generated Lift demos solves the real task."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from demolearn.demos.dataset_build import build_dataset
+from demolearn.train.config import resolve_config
+from demolearn.train.evaluate_checkpoint import evaluate_checkpoint
+from demolearn.train.loop import train
+from demolearn.train.setup import default_obs
+
+LEARNING_SCHEDULE = [
+    ("train.num_epochs", "24"),
+    ("train.steps_per_epoch", "100"),
+    ("eval.every_epochs", "8"),
+    ("eval.episodes", "10"),
+    ("eval.workers", "2"),
+    ("eval.video_episodes", "0"),
+]
+
+
+@pytest.mark.slow
+def test_bc_rnn_learns_lift(tmp_path: Path) -> None:
+    dataset = tmp_path / "lift_ph.hdf5"
+    build_dataset(task="lift", recipe="ph", num_demos=60, out=dataset, seed=1, workers=2, show_progress=False)
+    cfg = resolve_config(algo="bc_rnn", dataset=str(dataset), seed=0, out_dir=str(tmp_path / "run"), preset="ph",
+                         obs=default_obs("lift", "low_dim"), overrides=LEARNING_SCHEDULE)
+    result = train(cfg, show_progress=False)
+    assert result.summary["best_success_rate"] is not None
+    # fresh initial states, not the ones used for selection
+    ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
+    assert ev.success_rate >= 0.8, f"BC-RNN reached only {ev.success_rate:.2f} on Lift ({result.summary})"
