@@ -187,12 +187,16 @@ def _fill(parts: dict[str, list[h5py.Dataset]], starts: np.ndarray, lengths: np.
             if got != step_shape:
                 raise DemolearnError(f"has per-step shape {ds.shape[1:]}, other demos have {first.shape[1:]}",
                                      "regenerate the demo", path=path, key=where)
-            if image:
-                ds.read_direct(buf, dest_sel=np.s_[start : start + n])
-            else:
+            try:
+                if image:
+                    ds.read_direct(buf, dest_sel=np.s_[start : start + n])
+                    continue
                 block = np.asarray(ds[()], dtype=np.float32).reshape(n, -1)
-                _check_finite(block, path, where)
-                buf[start : start + n] = block
+            except OSError as exc:
+                raise DemolearnError(f"cannot be read ({exc})", "the file is corrupt: regenerate or re-download it",
+                                     path=path, key=where) from exc
+            _check_finite(block, path, where)
+            buf[start : start + n] = block
         out[key] = buf
     return out
 

@@ -40,36 +40,9 @@ from demolearn.data.info import (
     env_action_dim,
     env_metadata,
 )
+from demolearn.envs.robosuite_env import preload_torch_before_gl, relocate_model_xml
 from demolearn.errors import DemolearnError
 from demolearn.progress import progress
-
-_ASSETS = re.compile(r'file="([^"]*?)robosuite/models/assets/([^"]*)"')
-
-
-def relocate_model_xml(xml: str) -> str:
-    """Point mesh / texture paths of a model xml recorded elsewhere at this robosuite's assets.
-
-    Recorded xmls carry absolute paths of the recording machine's robosuite install (what
-    robomimic's `postprocess_model_xml` rewrites); files moved between machines need this.
-    """
-    import robosuite
-
-    root = os.path.join(os.path.dirname(robosuite.__file__), "models", "assets")
-    return _ASSETS.sub(lambda m: f'file="{root}/{m.group(2)}"', xml)
-
-
-def preload_torch_before_gl() -> None:
-    """Import torch's compiler stack before this process creates an offscreen GL context.
-
-    On machines rendering with Mesa's software EGL, importing `torch._dynamo` (which the first
-    torch optimizer does) after a GL context exists crashes the process: both bring an LLVM.
-    Loading it first is harmless; without torch installed there is nothing to do.
-    """
-    try:
-        import torch._dynamo  # noqa: F401
-    except ImportError:
-        pass
-
 
 def parse_image_size(text: str | int) -> tuple[int, int]:
     """`84` -> (84, 84); `120x160` -> (height 120, width 160)."""

@@ -180,7 +180,7 @@ def open_dataset(path: str | os.PathLike[str]) -> h5py.File:
     if "data" not in f:
         f.close()
         raise DemolearnError("has no 'data' group: not a robomimic-layout dataset",
-                             "convert it with `demolearn dataset extract-obs`", path=p, key="data")
+                             "pass a robomimic / robosuite demonstration file", path=p, key="data")
     return f
 
 
@@ -215,6 +215,9 @@ def list_demos(f: h5py.File, filter_key: str | None = None) -> list[str]:
                              f"use one of {sorted(masks) or '(none)'} or `demolearn dataset split`",
                              path=f.filename, key=f"mask/{filter_key}")
     names = [n.decode() if isinstance(n, bytes) else str(n) for n in masks[filter_key][()]]
+    if not names:
+        raise DemolearnError(f"filter key '{filter_key}' selects no demos", "use a larger filter key or dataset",
+                             path=f.filename, key=f"mask/{filter_key}")
     present = set(demos)
     for n in names:
         if n not in present:

@@ -212,7 +212,8 @@ def cmd_collect(args: argparse.Namespace) -> int:
                              rot_sensitivity=args.rot_sensitivity)
         result = collect_demos(env, device, out=args.out, env_args=env_args, task=spec.name,
                                num_demos=args.num_demos, max_steps=args.max_steps, operator_id=args.operator,
-                               tier=args.tier, device_name=args.device, render=env.env.render, seed=args.seed)
+                               tier=args.tier, device_name=args.device, render=env.env.render, seed=args.seed,
+                               max_rate_hz=args.max_fr or None)
     finally:
         env.close()
     print(f"wrote {result['path']}: {result['num_demos']} demos ({result['attempts']} attempts)"
@@ -235,5 +236,7 @@ def add_collect_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tier", default=None, help="operator tier stored with each demo (worse, okay, better)")
     p.add_argument("--pos-sensitivity", type=float, default=1.0)
     p.add_argument("--rot-sensitivity", type=float, default=1.0)
+    p.add_argument("--max-fr", type=float, default=20.0,
+                   help="at most this many steps a second (20 = real time at 20 Hz control; 0: unlimited)")
     p.add_argument("--seed", type=int, default=0, help="seed of the train/valid split")
     p.set_defaults(func=cmd_collect)

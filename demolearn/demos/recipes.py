@@ -64,7 +64,11 @@ def make_jobs(task: str, recipe: Recipe | str, num_demos: int | None = None, see
             if task == "tool_hang":
                 raise DemolearnError("the paper has no Tool Hang MH dataset", "use --recipe ph")
             groups = [(p.operator_id, None) for p in MULTI_HUMAN]
-        return [DemoJob(i, *groups[i * len(groups) // n]) for i in range(n)]
+        jobs = []
+        for i in range(n):
+            op, partner = groups[i * len(groups) // n]
+            jobs.append(DemoJob(i, op, partner_id=partner))
+        return jobs
     if recipe is Recipe.PAIRED:
         if task != "can":
             raise DemolearnError(f"the paired recipe is defined for Can only, not '{task}'", "use --task can")

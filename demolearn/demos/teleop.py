@@ -16,6 +16,7 @@ import copy
 import importlib.util
 import os
 import sys
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -117,8 +118,8 @@ class Attempt:
 
 
 def record_attempt(env: Any, device: Any, *, max_steps: int, hold_steps: int = 10,
-                   render: Callable[[], None] | None = None) -> Attempt:
-    """One teleoperated attempt on a freshly reset scene."""
+                   render: Callable[[], None] | None = None, max_rate_hz: float | None = None) -> Attempt:
+    """One teleoperated attempt on a freshly reset scene (at most `max_rate_hz` steps a second)."""
     from demolearn.demos.generate import stored_obs_keys
 
     env.reset()
@@ -132,6 +133,7 @@ def record_attempt(env: Any, device: Any, *, max_steps: int, hold_steps: int = 1
     if render is not None:
         render()
     for _ in range(max_steps):
+        started = time.monotonic()
         state = env.get_state()
         action = device_action(env.env, device, prev)
         if action is None:
@@ -144,6 +146,8 @@ def record_attempt(env: Any, device: Any, *, max_steps: int, hold_steps: int = 1
         att.success.append(bool(success))
         if render is not None:
             render()
+        if max_rate_hz:  # a person steers in real time: do not run faster than the control rate
+            time.sleep(max(0.0, 1.0 / max_rate_hz - (time.monotonic() - started)))
         if success:
             hold = hold_steps if hold is None else hold - 1
             if hold <= 0:
@@ -157,8 +161,9 @@ def record_attempt(env: Any, device: Any, *, max_steps: int, hold_steps: int = 1
 def collect_demos(env: Any, device: Any, *, out: str | Path, env_args: dict[str, Any], task: str,
                   num_demos: int = 1, max_steps: int = 2000, hold_steps: int = 10, operator_id: str = "human",
                   tier: str | None = None, device_name: str = "device", render: Callable[[], None] | None = None,
-                  show_progress: bool = True, log: Callable[[str], None] = print, seed: int = 0) -> dict[str, Any]:
-    """Record until `num_demos` successful attempts are kept; write them to `out`."""
+                  show_progress: bool = True, log: Callable[[str], None] = print, seed: int = 0,
+                  max_rate_hz: float | None = None, max_attempts: int | None = None) -> dict[str, Any]:
+    """Record until `num_demos` successful attempts are kept (or `max_attempts` were made); write them to `out`."""
     if num_demos < 1:
         raise DemolearnError(f"--num-demos {num_demos}", "ask for at least 1 demo")
     writer = DatasetWriter(out, env_args, attrs={"task": task, "generator": f"demolearn collect ({device_name})"})
@@ -167,8 +172,12 @@ def collect_demos(env: Any, device: Any, *, out: str | Path, env_args: dict[str,
     bar = progress(total=num_demos, desc=f"collect {task}", enabled=show_progress)
     try:
         while len(kept) < num_demos:
+            if max_attempts is not None and attempts >= max_attempts:
+                raise DemolearnError(f"only {len(kept)} of {num_demos} demos solved the task in {attempts} attempts",
+                                     "keep trying with more attempts", path=out)
             attempts += 1
-            att = record_attempt(env, device, max_steps=max_steps, hold_steps=hold_steps, render=render)
+            att = record_attempt(env, device, max_steps=max_steps, hold_steps=hold_steps, render=render,
+                                 max_rate_hz=max_rate_hz)
             if not att.actions or not any(att.success):
                 log(f"attempt {attempts}: not solved ({att.ended_by} after {len(att.actions)} steps), discarded")
                 continue

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import re
 from typing import Any
 
 import numpy as np
@@ -26,6 +27,34 @@ ROBOSUITE_ENV_TYPE = 1
 """robomimic's `EnvType.ROBOSUITE_TYPE`, stored under `type` in `env_args`."""
 
 Obs = dict[str, np.ndarray]
+
+
+_ASSETS = re.compile(r'file="([^"]*?)robosuite/models/assets/([^"]*)"')
+
+
+def relocate_model_xml(xml: str) -> str:
+    """Point mesh / texture paths of a model xml recorded elsewhere at this robosuite's assets.
+
+    Recorded xmls carry absolute paths of the recording machine's robosuite install (what
+    robomimic's `postprocess_model_xml` rewrites); files moved between machines need this.
+    """
+    import robosuite
+
+    root = os.path.join(os.path.dirname(robosuite.__file__), "models", "assets")
+    return _ASSETS.sub(lambda m: f'file="{root}/{m.group(2)}"', xml)
+
+
+def preload_torch_before_gl() -> None:
+    """Import torch's compiler stack before this process creates an offscreen GL context.
+
+    With Mesa's software EGL, importing `torch._dynamo` (which the first torch optimizer does)
+    after a GL context exists crashes the process: both bring an LLVM. Loading it first is
+    harmless; without torch there is nothing to do.
+    """
+    try:
+        import torch._dynamo  # noqa: F401
+    except ImportError:
+        pass
 
 
 class SimulationError(RuntimeError):
@@ -114,6 +143,8 @@ class RobosuiteEnv:
         self.render_size = render_size
         if render_size:
             kwargs["has_offscreen_renderer"] = True
+        if kwargs.get("has_offscreen_renderer"):
+            preload_torch_before_gl()
         kwargs["ignore_done"] = True
         import robosuite
 
@@ -174,7 +205,7 @@ class RobosuiteEnv:
         """Restore a recorded state exactly (robosuite's xml protocol when `model_xml` is given)."""
         if model_xml is not None:
             self.env.reset()
-            self.env.reset_from_xml_string(model_xml)
+            self.env.reset_from_xml_string(relocate_model_xml(model_xml))
             self.env.sim.reset()
         self.env.sim.set_state_from_flattened(np.asarray(state, dtype=np.float64))
         self.env.sim.forward()

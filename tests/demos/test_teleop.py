@@ -68,7 +68,8 @@ def test_collect_with_scripted_device(capsys: pytest.CaptureFixture[str], tmp_pa
     out = tmp_path / "teleop.hdf5"
     log: list[str] = []
     result = collect_demos(env, device, out=out, env_args=env_args, task="lift", num_demos=2, max_steps=200,
-                           device_name="scripted", show_progress=False, log=log.append, operator_id="tester")
+                           device_name="scripted", show_progress=False, log=log.append, operator_id="tester",
+                           max_attempts=4)
     assert result["num_demos"] == 2 and result["attempts"] == 3
     assert "discarded" in log[0] and "kept as demo_0" in log[1]
     with h5py.File(out) as f:

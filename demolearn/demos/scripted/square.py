@@ -47,6 +47,8 @@ KD = 2.0
 """Velocity feedback (steps) near a goal."""
 STALL_STEPS = 30
 """Steps without 2 mm of progress toward a waypoint that count as a stall."""
+JAM_STEPS = 25
+"""Steps (at full speed) a nut may sit on the peg top before it is lifted and re-aligned."""
 MAX_REPLANS = 4
 MAX_GRASPS = 6
 
@@ -156,6 +158,10 @@ class SquareDemonstrator(ScriptedDemonstrator):
         self._best, self._progress_t = np.inf, self._t
         self._ok_steps = 0
 
+    def _tol(self, base: float, cap: float) -> float:
+        """An alignment tolerance widened by the operator's `precision`, up to what still works."""
+        return min(base * self.profile.precision, cap)
+
     def _steady(self, ok: bool, steps: int = 3) -> bool:
         """`ok` has held for `steps` consecutive calls (the motion has settled, not overshot)."""
         self._ok_steps = self._ok_steps + 1 if ok else 0
@@ -195,11 +201,14 @@ class SquareDemonstrator(ScriptedDemonstrator):
         target = self.eef_pos(obs) + nut_goal - self._nut()[0]
         return self._goto(obs, target, yaw, 1.0, speed=speed, integrate=integrate)
 
-    def _over_handle(self, obs: Obs, target: np.ndarray, z_tol: float) -> bool:
-        """The eef is at `target` within the grasp tolerance: tighter along the handle than across it."""
+    def _over_handle(self, obs: Obs, target: np.ndarray, z_tol: float, slack: float = 1.0) -> bool:
+        """The eef is at `target` within the grasp tolerance: tighter along the handle than across.
+
+        `precision` widens the tolerance up to what the handle allows (pads between wall and tip).
+        """
         err = self._nut()[1].T @ (target - self.eef_pos(obs))
-        tol = 0.006 * self.profile.precision
-        return abs(err[0]) < tol and abs(err[1]) < 1.5 * tol and abs(err[2]) < z_tol
+        along = self._tol(0.006, 0.008) * slack
+        return abs(err[0]) < along and abs(err[1]) < 1.5 * along and abs(err[2]) < z_tol
 
     def _grasp_point(self) -> np.ndarray:
         pos, mat = self._nut()
@@ -309,7 +318,9 @@ class SquareDemonstrator(ScriptedDemonstrator):
         if self._over_handle(obs, target, 0.006):
             self._enter(Phase.CLOSE)
         elif self._stalled():
-            self._enter(Phase.CLOSE if self._over_handle(obs, target, 0.012) else Phase.REOPEN)
+            self._enter(Phase.REOPEN)
+        elif not self._over_handle(obs, target, 1.0, slack=1.5):
+            target = target + np.array([0.0, 0.0, 0.03])  # drifted off: correct above the handle
         return self._goto(obs, target, self._grasp_yaw, -1.0, speed=0.6, integrate=True)
 
     def _do_close(self, obs: Obs) -> np.ndarray:
@@ -357,8 +368,8 @@ class SquareDemonstrator(ScriptedDemonstrator):
         heading_err = abs(self._carry_turn(obs))
         if not self._held(obs):
             self._enter(Phase.REOPEN)
-        elif self._steady(np.linalg.norm(err[:2]) < 0.0025 * self.profile.precision
-                          and abs(err[2]) < 0.01 and heading_err < 0.3):
+        elif self._steady(np.linalg.norm(err[:2]) < self._tol(0.003, 0.008)
+                          and abs(err[2]) < 0.01 and heading_err < 0.3, steps=2):
             if np.any(self._aim):
                 self._aim = np.zeros(3)
             elif not self._hesitated and self.rng.random() < self.profile.hesitation_prob:
@@ -378,13 +389,15 @@ class SquareDemonstrator(ScriptedDemonstrator):
             self._nut_z, self._low = float(nut[2]), (float(nut[2]), self._t)
         if nut[2] < self._low[0] - 0.002:
             self._low = (float(nut[2]), self._t)
-        if not above or xy_err < 0.004 * self.profile.precision:  # lower only when centred
-            self._nut_z = max(self._nut_z - 0.012 * self.profile.speed, nut[2] - 0.03, self._table_z)
+        self._nut_z = max(self._nut_z - 0.012 * self.profile.speed, nut[2] - 0.03, self._table_z)
+        if above and xy_err > self._tol(0.004, 0.006):
+            # not centred: rest lightly on the peg top and slide until the hole finds the peg
+            self._nut_z = max(self._nut_z, self._peg_top + NUT_HALF_HEIGHT - 0.002)
         if nut[2] < self._table_z + 0.045:
             self._enter(Phase.RELEASE)
         elif not self._held(obs):
             self._enter(Phase.REOPEN)
-        elif above and self._t - self._low[1] > 10:
+        elif above and self._t - self._low[1] > JAM_STEPS / self.profile.speed:
             self._enter(Phase.TRANSPORT)  # jammed on the peg top: lift, re-align, retry
         goal = np.append(self._peg[:2], self._nut_z)
         return self._move_nut(obs, goal, self._yaw + self._carry_turn(obs), integrate=True)

@@ -34,6 +34,8 @@ STALL_STEPS = 30
 """Steps without 2 mm of progress that count as a stall (scaled by 1 / speed)."""
 MAX_REPLANS = 5
 MAX_GRASPS = 4
+HOOK_SEGMENTS = (("pre", "corner", 25), ("corner", "hung", 20), ("hung", "release", 15))
+"""The ring's path on the hook: (from, to, steps) between `ring_plan` waypoints."""
 MISS_HEIGHT = 0.035
 """A missed grasp closes the fingers this far above the grip (a misjudged depth)."""
 
@@ -57,9 +59,7 @@ class Phase(str, Enum):
     T_CARRY = "tool_carry"         # to the carry pose (wrist branch for the hook)
     T_STAGE = "tool_stage"         # ring tilted, beside the hook
     T_PRE = "tool_pre"             # ring on the hook post's axis, above it
-    T_THREAD = "tool_thread"       # ring down over the post to the corner
-    T_TILT = "tool_tilt"           # ring upright around the bar
-    T_SWING = "tool_swing"         # handle toward hanging
+    T_HOOK = "tool_hook"           # thread over the post, tilt upright, swing toward hanging
     T_RELEASE = "tool_release"
     T_RETREAT = "tool_retreat"
     REOPEN = "reopen"              # empty or lost grasp: open, rise, re-approach
@@ -86,7 +86,8 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         self._phase, self._resume = Phase.F_APPROACH, Phase.F_APPROACH
         self._hold: tuple[np.ndarray, np.ndarray] | None = None
         self._best, self._progress_t, self._s = np.inf, 0, 0.0
-        self._path_from: Waypoint = self._wp["stage"]
+        self._grasp: tuple[np.ndarray, np.ndarray] = (np.eye(3), np.zeros(3))
+        self._seg, self._dir = 0, 1
         self._backoff_to: np.ndarray = np.zeros(3)
         self._hesitated: set[Phase] = set()
         self._miss = self.rng.random() < p.miss_grasp_prob
@@ -156,13 +157,19 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         return self.arm_action(obs, pos, mat, grip, speed=speed)
 
     def _carry(self, obs: Obs, point: np.ndarray, obj_mat: np.ndarray, target: np.ndarray,
-               target_mat: np.ndarray, speed: float = 1.0) -> np.ndarray:
-        """Drive a held object's `point` to `target` with the object at `target_mat`."""
-        pos, mat = eef_target_for(self.eef_pos(obs), self.eef_mat(obs), point, obj_mat, target, target_mat)
-        pos = pos + self._servo(target, point)
-        eef = self.eef_pos(obs)
+               target_mat: np.ndarray, speed: float = 1.0, grasp: tuple[np.ndarray, np.ndarray] | None = None
+               ) -> np.ndarray:
+        """Drive a held object's `point` to `target` with the object at `target_mat`.
+
+        `grasp` (object orientation and point in the eef frame) freezes the grasp transform: in
+        contact the object yields in the fingers, and compensating for that would wind the wrist up.
+        """
+        eef, eef_mat = self.eef_pos(obs), self.eef_mat(obs)
+        rel_mat, rel_point = grasp if grasp is not None else (eef_mat.T @ obj_mat, eef_mat.T @ (point - eef))
+        mat = target_mat @ rel_mat.T
+        pos = target - mat @ rel_point + self._servo(target, point)
         pos = eef + self._gain * (pos - eef)
-        return self.arm_action(obs, pos, overshoot(mat, self.eef_mat(obs), ROT_GAIN), CLOSE, speed=speed)
+        return self.arm_action(obs, pos, overshoot(mat, eef_mat, ROT_GAIN), CLOSE, speed=speed)
 
     def _held_pose(self, obs: Obs) -> tuple[np.ndarray, np.ndarray]:
         if self._hold is None:
@@ -311,56 +318,68 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
             self._enter(Phase.T_STAGE)
         return self._drive(obs, HOME_POS, mat, CLOSE)
 
-    def _ring_to(self, obs: Obs, wp: Waypoint, speed: float = 1.0) -> tuple[np.ndarray, float, float]:
+    def _ring_to(self, obs: Obs, wp: Waypoint, speed: float = 1.0, frozen: bool = False
+                 ) -> tuple[np.ndarray, np.ndarray, float]:
+        """Drive the ring centre to a waypoint; also the position error (vector) and angle error."""
         hang, bar = self._bar()
         target, mat = ring_point(wp, hang, bar), tool_mat(wp, bar)
-        ring = self.site_pos("tool_hole1_center")
-        action = self._carry(obs, ring, self.body_mat("tool_root"), target, mat, speed)
-        return action, float(np.linalg.norm(ring - target)), rot_angle(mat, self.body_mat("tool_root"))
-
-    def _path(self, obs: Obs, a: Waypoint, b: Waypoint, steps: int, nxt: Phase, tol: float) -> np.ndarray:
-        """Follow the straight waypoint path a -> b in about `steps` steps (slower if it lags)."""
-        action, err, rerr = self._ring_to(obs, a.lerp(b, self._s), speed=0.5)
-        self._progress(err + 0.02 * (1.0 - self._s))
-        if err < 2 * tol and rerr < 0.12:
-            self._s = min(1.0, self._s + 1.0 / steps)
-        if self._s >= 1.0 and err < tol and rerr < 0.06:
-            self._enter(nxt)
-        return action
+        ring, tool = self.site_pos("tool_hole1_center"), self.body_mat("tool_root")
+        if not frozen:
+            eef, eef_mat = self.eef_pos(obs), self.eef_mat(obs)
+            self._grasp = (eef_mat.T @ tool, eef_mat.T @ (ring - eef))
+        action = self._carry(obs, ring, tool, target, mat, speed, self._grasp if frozen else None)
+        return action, ring - target, rot_angle(mat, tool)
 
     def _t_stage(self, obs: Obs) -> np.ndarray:
         if not self._holds(obs, "tool_grip_g0"):
             self._resume = Phase.T_APPROACH
             self._enter(Phase.REOPEN)
         action, err, rerr = self._ring_to(obs, self._wp["stage"])
-        if err < 0.02 * self._tol and rerr < 0.1:
-            self._path_from = self._wp["stage"]
+        if np.linalg.norm(err) < 0.02 * self._tol and rerr < 0.1:
             self._enter(Phase.T_PRE)
         return action
 
     def _t_pre(self, obs: Obs) -> np.ndarray:
-        action = self._path(obs, self._path_from, self._wp["pre"], 10, Phase.T_THREAD, 0.004 * self._tol)
-        if self._phase is Phase.T_THREAD:
+        """Settle the ring on the threading line (lateral error costs a jam on the post)."""
+        wp = self._wp["stage"].lerp(self._wp["pre"], min(1.0, self._phase_t / 10))
+        action, err, rerr = self._ring_to(obs, wp, speed=0.6)
+        if self._phase_t >= 10 and np.linalg.norm(err) < 0.0025 * self._tol and rerr < 0.04:
             back = self.eef_pos(obs) + np.array([-0.03, 0.02, 0.04])
-            if self._hesitate(Phase.T_PRE, back):
-                self._path_from = self._wp["stage"]
+            if not self._hesitate(Phase.T_PRE, back):
+                self._seg, self._dir = 0, 1
+                self._enter(Phase.T_HOOK)
         return action
 
-    def _t_thread(self, obs: Obs) -> np.ndarray:
-        return self._hooked(obs, self._wp["pre"], self._wp["corner"], 20, Phase.T_TILT)
-
-    def _t_tilt(self, obs: Obs) -> np.ndarray:
-        return self._hooked(obs, self._wp["corner"], self._wp["hung"], 20, Phase.T_SWING)
-
-    def _t_swing(self, obs: Obs) -> np.ndarray:
-        return self._hooked(obs, self._wp["hung"], self._wp["release"], 15, Phase.T_RELEASE)
-
-    def _hooked(self, obs: Obs, a: Waypoint, b: Waypoint, steps: int, nxt: Phase) -> np.ndarray:
-        """A path segment on the hook; a stall backs the ring out to the threading start."""
-        action = self._path(obs, a, b, steps, nxt, 0.004 * self._tol)
-        if self._phase is not nxt and self._stalled(0.006):
-            self._path_from = self._wp["pre"]._replace(up=self._wp["pre"].up + 0.02)
-            self._replan(Phase.T_PRE, self.eef_pos(obs) + np.array([-0.03, 0.0, 0.03]))
+    def _t_hook(self, obs: Obs) -> np.ndarray:
+        """Walk the hook segments; on a stall walk them back to the threading start and retry."""
+        start, end, steps = HOOK_SEGMENTS[self._seg]
+        a, b = self._wp[start], self._wp[end]
+        action, err, rerr = self._ring_to(obs, a.lerp(b, self._s), speed=0.5, frozen=True)
+        hang, bar = self._bar()
+        d = unit(ring_point(b, hang, bar) - ring_point(a, hang, bar)) * self._dir
+        lag, tol = -float(err @ d), 0.003 * self._tol
+        cross = float(np.linalg.norm(err + lag * d))
+        left = len(HOOK_SEGMENTS) - self._seg - self._s if self._dir > 0 else self._seg + self._s
+        self._progress(float(np.linalg.norm(err)) + 0.05 * left)
+        if cross < tol and lag < 2 * tol and rerr < 0.12:
+            self._s = float(np.clip(self._s + self._dir / steps, 0.0, 1.0))
+        if self._dir > 0 and self._s >= 1.0 and np.linalg.norm(err) < 1.5 * tol and rerr < 0.06:
+            self._seg, self._s = self._seg + 1, 0.0
+            self.log.append(f"{self._t}:seg{self._seg}")
+            if self._seg == len(HOOK_SEGMENTS):
+                self._enter(Phase.T_RELEASE)
+        elif self._dir < 0 and self._s <= 0.0 and np.linalg.norm(err) < 2 * tol:
+            if self._seg == 0:
+                self._dir = 1
+            else:
+                self._seg, self._s = self._seg - 1, 1.0
+        if self._phase is Phase.T_HOOK and self._stalled(0.008):
+            if self._dir < 0:  # stuck backing out too: let go of the plan
+                self._replans = MAX_REPLANS + 1
+            self._replans += 1
+            self.log.append(f"replan{self._replans}@{start}-{end}:{self._s:.2f}")
+            self._dir, self._best, self._progress_t = -1, np.inf, self._t
+            self._servo.reset()
         return action
 
     def _t_release(self, obs: Obs) -> np.ndarray:

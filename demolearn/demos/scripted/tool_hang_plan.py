@@ -27,6 +27,8 @@ TUBE_ENTRY_Z = 0.975
 """Frame tip height above the tube mouth (top at 0.961) before lowering."""
 TIP_DOWN_Z = 0.824
 """Tip height of a bottomed frame (the assembly check needs < ~0.828)."""
+PRE_DIST = 0.06
+"""Length of the straight threading move along the tilted ring axis (m)."""
 HOME_POS = np.array([-0.05, -0.05, 1.15])
 """Carry pose between the tool pick and the hook: from here the wrist keeps a good branch."""
 
@@ -44,6 +46,8 @@ class Waypoint(NamedTuple):
     """Ring-axis tilt from vertical toward the free end (pi/2: axis along the bar)."""
     psi: float
     """Handle direction in the ring plane (0: down and outward; pi/2: sideways)."""
+    yaw: float = 0.0
+    """Turn of the tilt direction about vertical, away from the bar (rad; < 0 eases the wrist)."""
 
     def lerp(self, other: Waypoint, s: float) -> Waypoint:
         return Waypoint(*(a + s * (b - a) for a, b in zip(self, other)))
@@ -69,6 +73,8 @@ class Strategy:
     """Sideways offset of the staging point the ring comes in from."""
     release_psi: float
     """Handle angle at release (pi/2: sideways; smaller: swung down toward hanging)."""
+    release_yaw: float
+    """Ring yaw off the bar at release (the ring turns freely about vertical once on the bar)."""
 
 
 def draw_strategy(profile: OperatorProfile, rng: np.random.Generator) -> Strategy:
@@ -79,20 +85,21 @@ def draw_strategy(profile: OperatorProfile, rng: np.random.Generator) -> Strateg
 
     return Strategy(frame_shift=u(-0.012, 0.012), tool_shift=u(-0.015, 0.015), hover=0.08 + u(-0.02, 0.04),
                     lift_z=1.18 + u(-0.02, 0.05), frame_yaw=u(-0.07, 0.07), tilt=np.pi / 4 + u(-0.06, 0.06),
-                    stage_side=0.08 + u(-0.02, 0.04), release_psi=np.pi / 4 + u(0.0, 0.5))
+                    stage_side=0.08 + u(-0.02, 0.04), release_psi=np.pi / 4 + u(0.0, 0.5),
+                    release_yaw=-0.6 + u(-0.1, 0.2))
 
 
 def ring_plan(s: Strategy) -> dict[str, Waypoint]:
     """The ring's waypoints: staging, threading start, hook corner, hung, released."""
     c, k = np.cos(s.tilt), np.sin(s.tilt)
     corner = Waypoint(0.0044, 0.0044, 0.0, s.tilt, np.pi / 2)
-    pre = corner._replace(along=corner.along - 0.045 * k, up=corner.up + 0.045 * c)
+    pre = corner._replace(along=corner.along - PRE_DIST * k, up=corner.up + PRE_DIST * c)
     return {
         "stage": pre._replace(up=pre.up + 0.015, side=s.stage_side),
         "pre": pre,
         "corner": corner,
         "hung": Waypoint(0.018, -0.004, 0.0, np.pi / 2, np.pi / 2),
-        "release": Waypoint(0.018, -0.005, 0.0, np.pi / 2, s.release_psi),
+        "release": Waypoint(0.018, -0.005, 0.0, np.pi / 2, s.release_psi, s.release_yaw),
     }
 
 
@@ -143,7 +150,7 @@ def frame_mat(yaw: float) -> np.ndarray:
 
 def tool_mat(wp: Waypoint, bar: np.ndarray) -> np.ndarray:
     """Wrench orientation of a waypoint for a bar pointing along `bar` (hang site -> corner)."""
-    b = unit(np.array([bar[0], bar[1], 0.0]))
+    b = rot(Z, wp.yaw) @ unit(np.array([bar[0], bar[1], 0.0]))
     h = np.cross(Z, b)
     axis = np.cos(wp.theta) * Z - np.sin(wp.theta) * b
     u = np.sin(wp.theta) * Z + np.cos(wp.theta) * b

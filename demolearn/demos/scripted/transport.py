@@ -302,7 +302,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
             self.flags["lid_removed"] = True
 
         steps.append(self._fixed(a, -1.0, "lid_release", 6, on_done=lid_off))
-        steps.append(Step("lid_retreat", lambda o: (np.r_[place, 1.0], None), -1, tol=0.03,
+        steps.append(Step("lid_retreat", lambda o: (np.r_[place, 1.0], lid_mat), -1, tol=0.03,
                           max_steps=60, timeout_ok=True))
 
         def hammer_grasp(o: Obs) -> Pose:
@@ -377,8 +377,10 @@ class TransportDemonstrator(ScriptedDemonstrator):
         steps = self._pick(a, "trash", trash_grasp, CARRY_Z, trash_up, on_held=lifted, min_z=1.0)
         drop = np.r_[np.asarray(self.env.env.transport.trash_bin_pos)[:2] + [self._u(-0.05, 0.05, a), 0],
                      CARRY_Z]
-        steps.append(Step("trash_carry", lambda o: (drop, None), 1, tol=0.02))
-        steps.append(Step("trash_lower", lambda o: (drop - [0, 0, 0.12], None), 1, tol=0.015,
+        # turn the wrist back to neutral on the way: a free wrist drifts toward joint 7's limit
+        neutral = self.closing_for(a, self.neutral[a])
+        steps.append(Step("trash_carry", lambda o: (drop, neutral), 1, tol=0.02))
+        steps.append(Step("trash_lower", lambda o: (drop - [0, 0, 0.12], neutral), 1, tol=0.015,
                           speed=0.5, max_steps=60, timeout_ok=True))
         steps.append(self._fixed(a, -1.0, "trash_release", 6))
 
@@ -392,7 +394,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
             else:  # the cube bounced out: pick it up again from where it lies
                 self.scripts[a].interrupt(self._trash_steps())
 
-        steps.append(Step("trash_check", lambda o: (drop, None), -1, tol=None, min_steps=6,
+        steps.append(Step("trash_check", lambda o: (drop, neutral), -1, tol=None, min_steps=6,
                           until=lambda o: bool(o["trash_in_trash_bin"]), max_steps=25,
                           timeout_ok=True, on_done=check))
         return steps
