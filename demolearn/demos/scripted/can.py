@@ -18,7 +18,8 @@ import numpy as np
 
 from demolearn.demos.scripted.base import register_demonstrator
 from demolearn.demos.scripted.lift import GRIP_CLOSE, GRIP_OPEN, GRIP_SITE, PickDemonstrator
-from demolearn.envs.robosuite_env import Obs
+from demolearn.demos.profiles import OperatorProfile
+from demolearn.envs.robosuite_env import Obs, RobosuiteEnv
 
 CAN_BODY = "Can_main"
 CARRY_Z = 1.0
@@ -26,9 +27,11 @@ CARRY_Z = 1.0
 RELEASE_CAN_Z = 0.94
 """Can-centre height at which the can is let go over the target region."""
 OUT_Z = 0.65
+"""A can below this height has fallen off the workspace (bins' floor is at 0.8)."""
+WALL_NEAR = 0.07
+"""A can centre closer than this to a bin wall is grasped with the fingers along the wall."""
 PLACE_INSET = np.array([0.037, 0.047])
 """Place point's offset from the target region's inner corner (clear of the dividers)."""
-"""A can below this height has fallen off the workspace (bins' floor is at 0.8)."""
 
 
 @register_demonstrator
@@ -37,17 +40,20 @@ class CanDemonstrator(PickDemonstrator):
 
     task = "can"
     variants = ("success", "toss")
-    yaw_symmetry = 2 * math.pi
     half_width = 0.025
-    grasp_z_offset = 0.01
+    grasp_z_offset = -0.01
+    clear_height = 0.06
+    top_height = 0.05
+    xy_gate = 0.008
     approach_height = 0.08
     cruise_speed = 1.0
     time_budget = 450
     first_carry_phase: ClassVar[str] = "transport"
     hesitation_points: ClassVar[tuple[str, ...]] = ("approach", "descend", "transport", "lower")
 
-    def __init__(self, *args: object, **kwargs: object) -> None:
-        super().__init__(*args, **kwargs)
+    def __init__(self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator,
+                 variant: str = "success") -> None:
+        super().__init__(env, profile, rng, variant)
         env = self.env.env
         s = self._spread()
         # place point in the target quarter-bin, near its corner closest to the robot: the
@@ -65,6 +71,23 @@ class CanDemonstrator(PickDemonstrator):
 
     def object_pos(self) -> np.ndarray:
         return self.body_pos(CAN_BODY)
+
+    def grasp_yaw(self) -> tuple[float, float]:
+        """Upright can: any yaw, but close parallel to a bin wall it stands near; a can lying
+        down is closed across its axis."""
+        axis = self.body_mat(CAN_BODY)[:, 2]
+        if abs(axis[2]) < 0.8:
+            return math.atan2(axis[1], axis[0]) + math.pi / 2, math.pi
+        pos = self.object_pos()
+        for box in range(2):
+            if self._in_box(pos, box):
+                low, high = self.bin_boxes[box]
+                walls = np.minimum(pos[:2] - low, high - pos[:2])
+                walls[1] = min(walls[1], abs(pos[1] - float(self.env.env.bin2_pos[1])) if box else 1.0)
+                walls[0] = min(walls[0], abs(pos[0] - float(self.env.env.bin2_pos[0])) if box else 1.0)
+                if walls.min() < WALL_NEAR:  # close along the wall (world x for a y-wall)
+                    return (0.0 if walls[1] < walls[0] else math.pi / 2), math.pi
+        return 0.0, 2 * math.pi
 
     def _grip_to_can(self) -> float:
         return float(np.linalg.norm(self.site_pos(GRIP_SITE) - self.object_pos()))
@@ -89,7 +112,7 @@ class CanDemonstrator(PickDemonstrator):
                 self._set_phase("toss_release")
             return action
         action, _ = self.goto(obs, target, GRIP_CLOSE, speed=self.cruise_speed)
-        xy_err = float(np.linalg.norm(target[:2] - eef[:2]))
+        xy_err = float(np.linalg.norm(goal_xy - eef[:2]))
         if self.reached("transport", obs, xy_err, 0.02):
             self._set_phase("lower")
         return action
@@ -99,10 +122,12 @@ class CanDemonstrator(PickDemonstrator):
         if self._dropped():
             self._set_phase("retreat" if self._in_target() else "release")
             return self.goto(obs, self.eef_pos(obs), GRIP_OPEN)[0]
-        can_z = float(self.object_pos()[2])
-        target = np.r_[self.place_xy, self.eef_pos(obs)[2] - (can_z - RELEASE_CAN_Z) - 0.01]
-        action, _ = self.goto(obs, target, GRIP_CLOSE, speed=self.descend_speed)
-        if self.reached("lower", obs, max(can_z - RELEASE_CAN_Z, 0.0), 0.01):
+        can = self.object_pos()
+        target = np.r_[self.place_xy, self.eef_pos(obs)[2] - (can[2] - RELEASE_CAN_Z) - 0.01]
+        action, _ = self.goto(obs, target, GRIP_CLOSE, speed=self.descend_speed, fine=True)
+        over = float(np.linalg.norm(can[:2] - self.place_xy)) < min(self._tol(0.012), 0.02)
+        low = can[2] - RELEASE_CAN_Z < self._tol(0.01)
+        if self.reached("lower", obs, 0.0 if over and low else 1.0, 0.01):
             self._set_phase("open")
         return action
 

@@ -2,7 +2,7 @@
 
 `PickDemonstrator` is a small phase machine over privileged object poses: approach a pre-grasp
 pose above the object, descend, close, verify the grasp (finger gap and object height), then
-hand over to the task's `carry` phase. A miss (deliberate, from the profile's
+hand over to the task's carry phases. A miss (deliberate, from the profile's
 `miss_grasp_prob`, or accidental) is detected and followed by a re-open and a re-grasp.
 Hesitations back off from a reached waypoint and approach it again. The profile's
 `strategy_spread` varies approach height and direction, grasp point and grasp yaw branch.
@@ -11,16 +11,22 @@ Hesitations back off from a reached waypoint and approach it again. The profile'
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import ClassVar
 
 import numpy as np
 
 from demolearn.demos.scripted.base import ScriptedDemonstrator, register_demonstrator
-from demolearn.envs.robosuite_env import Obs
+from demolearn.demos.profiles import OperatorProfile
+from demolearn.envs.robosuite_env import Obs, RobosuiteEnv
 
 GRIP_OPEN = -1.0
 GRIP_CLOSE = 1.0
 GRIP_SITE = "gripper0_right_grip_site"
+SETTLE_WINDOW = 4
+"""Steps over which the gripper's net motion decides whether it has settled."""
+FINE_GAIN = 0.6
+"""Fraction of the remaining error commanded per step during final alignment."""
 
 
 def rot_z(angle: float) -> np.ndarray:
@@ -38,7 +44,7 @@ class PickDemonstrator(ScriptedDemonstrator):
     """Shared approach / descend / grasp / verify machinery of single-object pick tasks.
 
     Each phase is a method `_phase_<name>` returning the step's action. Subclasses give the
-    object pose (`object_pos`, `object_yaw`), its grasp geometry (class constants) and the
+    object pose (`object_pos`, `grasp_yaw`), its grasp geometry (class constants) and the
     phases after a verified grasp, starting with `first_carry_phase`.
     """
 
@@ -47,12 +53,16 @@ class PickDemonstrator(ScriptedDemonstrator):
     hesitation_points: ClassVar[tuple[str, ...]] = ("approach", "descend")
     """Waypoints at which a hesitation (back off, come again) can happen."""
 
-    yaw_symmetry: float = math.pi / 2
-    """Period of the object's grasp-yaw symmetry (cube: pi/2; a cylinder uses 2 pi, yaw-free)."""
     grasp_z_offset: float = 0.0
     """Height of the grasp point above the object's reference point (metres)."""
     half_width: float = 0.021
     """Half-width of the object across the fingers (for miss offsets and grasp detection)."""
+    clear_height: float = 0.03
+    """Height above the grasp point kept until the gripper is over the object (clears its top)."""
+    xy_gate: float = 0.01
+    """Centring error (times the profile's precision) below which the final descent starts."""
+    top_height: float = 0.021
+    """Height of the object's top above the grasp point."""
     approach_height: float = 0.07
     """Nominal height of the pre-grasp pose above the grasp point."""
     retry_height: float = 0.03
@@ -68,19 +78,20 @@ class PickDemonstrator(ScriptedDemonstrator):
     max_attempts: int = 5
     """Grasp attempts before giving up."""
 
-    def __init__(self, *args: object, **kwargs: object) -> None:
-        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+    def __init__(self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator,
+                 variant: str = "success") -> None:
+        super().__init__(env, profile, rng, variant)
         self.t = 0
-        self.phase = "approach"
-        self.phase_t = 0
+        self._set_phase("approach")
         self.attempts = 0
         self.resume_phase = "approach"
         self.backoff_target: np.ndarray | None = None
         self.down_mat: np.ndarray | None = None
         self.closing_yaw0 = 0.0
+        self.yaw_offset = 0.0
         self.grasp_mat: np.ndarray | None = None
         self.lift_ref: tuple[float, float] = (0.0, 0.0)
-        self._last_eef: np.ndarray | None = None
+        self._eef_history: deque[np.ndarray] = deque(maxlen=SETTLE_WINDOW + 1)
         self.eef_speed = 1.0
         self.holding = False
         self._new_attempt()
@@ -90,9 +101,9 @@ class PickDemonstrator(ScriptedDemonstrator):
         """World position of the object's reference point."""
         raise NotImplementedError
 
-    def object_yaw(self) -> float:
-        """World yaw of the object's grasp axis (ignored when `yaw_symmetry` is 2 pi)."""
-        return 0.0
+    def grasp_yaw(self) -> tuple[float, float]:
+        """World yaw for the closing axis and its symmetry period (2 pi: any yaw will do)."""
+        return 0.0, 2 * math.pi
 
     # ------------------------------------------------------------------ planning
     def _spread(self) -> float:
@@ -119,12 +130,14 @@ class PickDemonstrator(ScriptedDemonstrator):
         self.hesitate_at = str(rng.choice(list(self.hesitation_points))) \
             if rng.random() < self.profile.hesitation_prob else ""
         self.attempts += 1
+        self.grasp_mat = None  # re-aimed at the object's current yaw by `act`
 
     def _choose_grasp_mat(self, obs: Obs) -> np.ndarray:
         """Downward gripper orientation whose closing axis matches the object's grasp yaw.
 
-        The branch closest to the current yaw is used, or with probability ~ spread/2 a
-        neighbouring symmetric branch (multimodal grasps), kept within joint 7's comfort range.
+        The symmetric branch closest to the gripper's current yaw is used; on the first
+        attempt, with probability ~ spread/2, a neighbouring branch (multimodal grasps). The
+        total twist stays within joint 7's comfortable range.
         """
         if self.down_mat is None:
             cur = self.eef_mat(obs)
@@ -132,20 +145,22 @@ class PickDemonstrator(ScriptedDemonstrator):
             x = cur[:, 0] - z_down * float(cur[:, 0] @ z_down)
             x /= np.linalg.norm(x)
             self.down_mat = np.column_stack([x, np.cross(z_down, x), z_down])
-            axis = self.site_mat(GRIP_SITE)[:, 0]
-            closing_body = cur.T @ axis
-            closing = self.down_mat @ closing_body
+            closing = self.down_mat @ (cur.T @ self.site_mat(GRIP_SITE)[:, 0])
             self.closing_yaw0 = math.atan2(closing[1], closing[0])
-        period = self.yaw_symmetry
-        if period >= 2 * math.pi - 1e-6:  # yaw-free object: keep current yaw, maybe vary it
-            delta = float(self.rng.uniform(-0.6, 0.6)) * self._spread()
+        first = self.attempts <= 1
+        yaw, period = self.grasp_yaw()
+        if period >= 2 * math.pi - 1e-6:  # yaw-free object: any twist, varied by strategy
+            if first:
+                self.yaw_offset = float(self.rng.uniform(-0.6, 0.6)) * self._spread()
         else:
-            delta = wrap(self.object_yaw() - self.closing_yaw0, period)
-            if self.rng.random() < 0.5 * self._spread():
-                alt = delta + period * (1 if self.rng.random() < 0.5 else -1)
-                if abs(alt) < 1.7:
-                    delta = alt
-        return rot_z(delta) @ self.down_mat
+            offset = self.yaw_offset + wrap(yaw - self.closing_yaw0 - self.yaw_offset, period)
+            if first and self.rng.random() < 0.5 * self._spread():
+                alt = offset + period * (1 if self.rng.random() < 0.5 else -1)
+                offset = alt if abs(alt) < 1.7 else offset
+            if abs(offset) > 2.0:
+                offset -= math.copysign(period, offset)
+            self.yaw_offset = offset
+        return rot_z(self.yaw_offset) @ self.down_mat
 
     def _closing_axis(self) -> np.ndarray:
         axis = self.site_mat(GRIP_SITE)[:, 0].copy()
@@ -166,15 +181,22 @@ class PickDemonstrator(ScriptedDemonstrator):
     # ------------------------------------------------------------------ step machinery
     def _set_phase(self, phase: str) -> None:
         self.phase, self.phase_t = phase, 0
+        self._bumps = 0
 
     def _tol(self, base: float) -> float:
         return base * self.profile.precision
 
     def goto(self, obs: Obs, target: np.ndarray, grip: float, speed: float = 1.0,
-             mat: np.ndarray | None = None) -> tuple[np.ndarray, float]:
-        """Action toward `target` (grasp orientation unless `mat`), and the remaining distance."""
-        action = self.arm_action(obs, target, mat if mat is not None else self.grasp_mat, grip, speed=speed)
-        return action, float(np.linalg.norm(target - self.eef_pos(obs)))
+             mat: np.ndarray | None = None, fine: bool = False) -> tuple[np.ndarray, float]:
+        """Action toward `target` (grasp orientation unless `mat`), and the remaining distance.
+
+        `fine` (final alignment) lowers the gain, so a lagging operator does not overshoot.
+        """
+        eef = self.eef_pos(obs)
+        err = np.asarray(target, dtype=np.float64) - eef
+        command = eef + FINE_GAIN * err if fine else np.array(target, dtype=np.float64)
+        action = self.arm_action(obs, command, mat if mat is not None else self.grasp_mat, grip, speed=speed)
+        return action, float(np.linalg.norm(err))
 
     def reached(self, phase: str, obs: Obs, dist: float, tol: float) -> bool:
         """True when a waypoint is reached; sometimes (hesitation) back off and come again."""
@@ -190,6 +212,10 @@ class PickDemonstrator(ScriptedDemonstrator):
             return False
         return True
 
+    def fingers_touch(self) -> bool:
+        """Whether the gripper touches anything (privileged contact state)."""
+        return bool(self.env.env.check_contact(self.env.env.robots[0].gripper["right"]))
+
     def finger_gap(self, obs: Obs) -> float:
         q = obs["robot0_gripper_qpos"]
         return float(q[0] - q[1])
@@ -200,8 +226,9 @@ class PickDemonstrator(ScriptedDemonstrator):
         if self.grasp_mat is None:
             self.grasp_mat = self._choose_grasp_mat(obs)
         eef = self.eef_pos(obs)
-        self.eef_speed = float(np.linalg.norm(eef - self._last_eef)) if self._last_eef is not None else 1.0
-        self._last_eef = eef
+        self._eef_history.append(eef)
+        if len(self._eef_history) > SETTLE_WINDOW:  # net motion per step (noise averages out)
+            self.eef_speed = float(np.linalg.norm(eef - self._eef_history[0])) / SETTLE_WINDOW
         return getattr(self, f"_phase_{self.phase}")(obs)
 
     def _phase_backoff(self, obs: Obs) -> np.ndarray:
@@ -221,23 +248,41 @@ class PickDemonstrator(ScriptedDemonstrator):
         return action
 
     def _phase_descend(self, obs: Obs) -> np.ndarray:
+        """Descend to the grasp point: slanted from the approach offset, vertical at the end.
+
+        The gripper stays `clear_height` above the grasp point until it is centred over it
+        (with some hysteresis once low). If an open finger bumps into something on the way
+        down (the object's top, a wall), it rises and centres again.
+        """
         target = self.grasp_point()
         eef = self.eef_pos(obs)
-        xy_err = float(np.linalg.norm((target - eef)[:2]))
-        if xy_err > self._tol(0.012):  # slanted approach from the offset, vertical at the end
+        seen = np.mean(self._eef_history, axis=0)  # judged by eye: shaky hands average out
+        xy_err = float(np.linalg.norm((target - seen)[:2]))
+        low = eef[2] < target[2] + self.clear_height
+        gate = self._tol(self.xy_gate) * (1.5 if low else 1.0)
+        if xy_err > gate:
             target = target.copy()
-            target[2] = max(target[2], min(eef[2], target[2] + 0.03))
-        action, dist = self.goto(obs, target, GRIP_OPEN, speed=self.descend_speed)
-        settled = self.eef_speed < 0.003
-        if (settled and self.reached("descend", obs, dist, 0.008)) or (self.phase_t > 40 and dist < 0.02):
+            target[2] = max(target[2], min(eef[2], target[2] + self.clear_height))
+        action, dist = self.goto(obs, target, GRIP_OPEN, speed=self.descend_speed, fine=True)
+        bumped = eef[2] > self.grasp_point()[2] + self.top_height - 0.005 and self.fingers_touch()
+        self._bumps = self._bumps + 1 if bumped else 0
+        if self._bumps >= 3:
+            self.approach_offset = np.array([0.0, 0.0, self.clear_height + 0.01])
+            self._set_phase("approach")
+            return action
+        settled = self.eef_speed < 0.0012
+        true_dist = float(np.linalg.norm(self.grasp_point() - eef))
+        if (settled and self.reached("descend", obs, dist, 0.008)) or (self.phase_t > 40 and true_dist < 0.02):
             self._set_phase("close")
         return action
 
     def _phase_close(self, obs: Obs) -> np.ndarray:
         action, _ = self.goto(obs, self.grasp_point(), GRIP_CLOSE, speed=0.3)
         if self.phase_t >= self.close_steps:
-            if self.finger_gap(obs) < 0.3 * self.half_width:  # closed on nothing
-                self._set_phase("release")
+            width_dir = np.cross([0.0, 0.0, 1.0], self._closing_axis())
+            off_centre = abs(float((self.object_pos() - self.site_pos(GRIP_SITE)) @ width_dir))
+            if self.finger_gap(obs) < 0.3 * self.half_width or off_centre > 0.6 * self.half_width:
+                self._set_phase("release")  # closed on nothing, or on the object's edge
             else:
                 self.lift_ref = (float(self.eef_pos(obs)[2]), float(self.object_pos()[2]))
                 self._set_phase("check")
@@ -282,7 +327,6 @@ class LiftDemonstrator(PickDemonstrator):
     """Lift: grasp the cube with the closing axis across two faces and raise it."""
 
     task = "lift"
-    yaw_symmetry = math.pi / 2
     half_width = 0.021
     grasp_z_offset = 0.0
 
@@ -292,9 +336,10 @@ class LiftDemonstrator(PickDemonstrator):
     def object_pos(self) -> np.ndarray:
         return np.array(self.env.sim.data.body_xpos[self._cube_body()])
 
-    def object_yaw(self) -> float:
+    def grasp_yaw(self) -> tuple[float, float]:
+        """Close across two faces: the cube's yaw, modulo a quarter turn."""
         mat = np.array(self.env.sim.data.body_xmat[self._cube_body()]).reshape(3, 3)
-        return math.atan2(mat[1, 0], mat[0, 0])
+        return math.atan2(mat[1, 0], mat[0, 0]), math.pi / 2
 
     def _phase_carry(self, obs: Obs) -> np.ndarray:
         """Raise the held cube until the task reports success."""

@@ -24,6 +24,9 @@ import numpy as np
 from demolearn.demos.scripted.base import ScriptedDemonstrator, register_demonstrator
 from demolearn.envs.robosuite_env import Obs
 
+PACE = 0.55
+"""Cruise speed (far from a goal) as a fraction of the controller's largest step, calibrated to
+the paper's PH Square length (151 +- 20 steps)."""
 GRASP_X = 0.064
 """Grasp point along the nut's local x (handle centre site at 0.054, wall ends at 0.044, tip 0.079)."""
 GRASP_DZ = 0.005
@@ -47,6 +50,8 @@ KD = 2.0
 """Velocity feedback (steps) near a goal."""
 STALL_STEPS = 30
 """Steps without 2 mm of progress toward a waypoint that count as a stall."""
+PATIENCE_STEPS = 80
+"""Steps over which a phase's tolerances relax to twice their size."""
 JAM_STEPS = 25
 """Steps (at full speed) a nut may sit on the peg top before it is lifted and re-aligned."""
 MAX_REPLANS = 4
@@ -159,8 +164,10 @@ class SquareDemonstrator(ScriptedDemonstrator):
         self._ok_steps = 0
 
     def _tol(self, base: float, cap: float) -> float:
-        """An alignment tolerance widened by the operator's `precision`, up to what still works."""
-        return min(base * self.profile.precision, cap)
+        """An alignment tolerance widened by the operator's `precision` (up to what still works),
+        and by impatience: it doubles over a phase that drags on (a jittery hand settles for less)."""
+        impatience = 1.0 + min(1.0, self._phase_t / PATIENCE_STEPS)
+        return min(base * self.profile.precision, cap) * impatience
 
     def _steady(self, ok: bool, steps: int = 3) -> bool:
         """`ok` has held for `steps` consecutive calls (the motion has settled, not overshot)."""
@@ -187,13 +194,16 @@ class SquareDemonstrator(ScriptedDemonstrator):
         err = target - self.eef_pos(obs)
         dist = float(np.linalg.norm(err))
         target = self.eef_pos(obs) + self._gain * err  # gentler when the operator reacts late
-        if dist < self._best - 0.002:
-            self._best, self._progress_t = dist, self._t
-        if integrate and dist < 0.02 and float(np.linalg.norm(self._vel)) < 0.002:  # no windup
+        fresh = self._phase_t > 0  # not the old phase's last command after a transition
+        remaining = dist + 0.05 * abs(yaw - self._yaw)  # turning the wrist is progress too
+        if fresh and remaining < self._best - 0.002:
+            self._best, self._progress_t = remaining, self._t
+        if fresh and integrate and dist < 0.02 and float(np.linalg.norm(self._vel)) < 0.002:
             self._integral = np.clip(self._integral + KI * err, -I_MAX, I_MAX)
         damping = KD * self._vel if dist < 0.05 else 0.0  # brake early: a held nut overshoots
         mat = _down(self._yaw + float(np.clip(yaw - self._yaw, -YAW_STEP, YAW_STEP)))
-        return self.arm_action(obs, target + self._integral - damping, mat, grip, speed=speed)
+        pace = PACE if dist > 0.04 else 1.0  # unhurried cruise, full authority near the goal
+        return self.arm_action(obs, target + self._integral - damping, mat, grip, speed=pace * speed)
 
     def _move_nut(self, obs: Obs, nut_goal: np.ndarray, yaw: float, *, speed: float = 1.0,
                   integrate: bool = False) -> np.ndarray:
@@ -300,7 +310,8 @@ class SquareDemonstrator(ScriptedDemonstrator):
             if np.linalg.norm(via - self.eef_pos(obs)) < 0.03:
                 self._via_left = False
             return self._goto(obs, via, self._grasp_yaw, -1.0)
-        if self._over_handle(obs, target, 0.02) and abs(self._grasp_yaw - self._yaw) < 0.15:
+        # a waypoint, not the grasp: DESCEND does the fine alignment
+        if self._over_handle(obs, target, 0.02, slack=2.0) and abs(self._grasp_yaw - self._yaw) < 0.25:
             if np.any(self._aim):
                 self._aim = np.zeros(3)  # correction move onto the real target
             elif not self._hesitated and self.rng.random() < self.profile.hesitation_prob:
@@ -321,7 +332,9 @@ class SquareDemonstrator(ScriptedDemonstrator):
             self._enter(Phase.REOPEN)
         elif not self._over_handle(obs, target, 1.0, slack=1.5):
             target = target + np.array([0.0, 0.0, 0.03])  # drifted off: correct above the handle
-        return self._goto(obs, target, self._grasp_yaw, -1.0, speed=0.6, integrate=True)
+        near = self.eef_pos(obs)[2] - target[2] < 0.03
+        return self._goto(obs, target, self._grasp_yaw, -1.0, speed=0.6 if near else 1.0,
+                          integrate=True)
 
     def _do_close(self, obs: Obs) -> np.ndarray:
         if self._phase_t == 1:
@@ -368,7 +381,7 @@ class SquareDemonstrator(ScriptedDemonstrator):
         heading_err = abs(self._carry_turn(obs))
         if not self._held(obs):
             self._enter(Phase.REOPEN)
-        elif self._steady(np.linalg.norm(err[:2]) < self._tol(0.003, 0.008)
+        elif self._steady(np.linalg.norm(err[:2]) < self._tol(0.004, 0.010)
                           and abs(err[2]) < 0.01 and heading_err < 0.3, steps=2):
             if np.any(self._aim):
                 self._aim = np.zeros(3)
@@ -411,7 +424,7 @@ class SquareDemonstrator(ScriptedDemonstrator):
 
     def _do_backoff(self, obs: Obs) -> np.ndarray:
         grip = 1.0 if self._resume in (Phase.TRANSPORT, Phase.INSERT) else -1.0
-        if np.linalg.norm(self._backoff - self.eef_pos(obs)) < 0.01 or self._phase_t > 40:
+        if np.linalg.norm(self._backoff - self.eef_pos(obs)) < self._tol(0.015, 0.03):
             self._enter(self._resume)
         return self._goto(obs, self._backoff, self._yaw, grip)
 
@@ -422,7 +435,9 @@ class SquareDemonstrator(ScriptedDemonstrator):
             return True
         nut, mat = self._nut()
         on_table = nut[2] < self._table_z + 0.03
-        tilted = mat[2, 2] < 0.8 and nut[2] < self._peg_top - 0.02
+        lying = mat[2, 2] < 0.8 and nut[2] < self._peg_top - 0.02  # on its side, or propped up
+        self._tilted_steps = self._tilted_steps + 1 if lying else 0
+        tilted = self._tilted_steps > 40
         near_peg2 = np.linalg.norm(nut[:2] - self.body_pos("peg2")[:2]) < 0.05 and on_table
         out_of_reach = abs(nut[1]) > 0.4 or not -0.3 < nut[0] < 0.35 or nut[2] < self._table_z - 0.05
         return bool(tilted or near_peg2 or out_of_reach)

@@ -16,55 +16,12 @@ beside a grip, detects the empty grasp and re-grasps; `precision` scales the ali
 
 from __future__ import annotations
 
-from enum import Enum
-
 import numpy as np
 
+from demolearn.demos.scripted import tool_hang_plan as plan
 from demolearn.demos.scripted.base import ScriptedDemonstrator, register_demonstrator
-from demolearn.demos.scripted.tool_hang_plan import (
-    HOME_POS, TIP_DOWN_Z, TUBE_ENTRY_Z, Servo, Waypoint, Z, draw_strategy, eef_target_for, frame_mat,
-    overshoot, ring_plan, ring_point, rot, rot_angle, tool_mat, top_grasp_mat, unit,
-)
+from demolearn.demos.scripted.tool_hang_plan import CLOSE, OPEN, Phase, Waypoint, Z, rot_angle, unit
 from demolearn.envs.robosuite_env import Obs
-
-OPEN, CLOSE = -1.0, 1.0
-ROT_GAIN = 1.5
-"""Orientation servo stiffness relative to `arm_action`'s plain proportional rotation."""
-STALL_STEPS = 30
-"""Steps without 2 mm of progress that count as a stall (scaled by 1 / speed)."""
-MAX_REPLANS = 5
-MAX_GRASPS = 4
-HOOK_SEGMENTS = (("pre", "corner", 25), ("corner", "hung", 20), ("hung", "release", 15))
-"""The ring's path on the hook: (from, to, steps) between `ring_plan` waypoints."""
-MISS_HEIGHT = 0.035
-"""A missed grasp closes the fingers this far above the grip (a misjudged depth)."""
-
-
-class Phase(str, Enum):
-    """Stages of the demonstration."""
-
-    F_APPROACH = "frame_approach"  # hover above the frame's grip
-    F_DESCEND = "frame_descend"    # lower the open fingers around it
-    F_CLOSE = "frame_close"        # close, then check the fingers hold something
-    F_LIFT = "frame_lift"          # raise the frame off the table
-    F_TURN = "frame_turn"          # turn it upright with its tip over the tube
-    F_ALIGN = "frame_align"        # tip just above the tube mouth, centred
-    F_INSERT = "frame_insert"      # lower it to the bottom of the tube
-    F_RELEASE = "frame_release"    # open
-    F_RETREAT = "frame_retreat"    # back off and turn the wrist down
-    T_APPROACH = "tool_approach"   # hover above the wrench's grip
-    T_DESCEND = "tool_descend"
-    T_CLOSE = "tool_close"
-    T_LIFT = "tool_lift"           # raise the wrench off the table
-    T_CARRY = "tool_carry"         # to the carry pose (wrist branch for the hook)
-    T_STAGE = "tool_stage"         # ring tilted, beside the hook
-    T_PRE = "tool_pre"             # ring on the hook post's axis, above it
-    T_HOOK = "tool_hook"           # thread over the post, tilt upright, swing toward hanging
-    T_RELEASE = "tool_release"
-    T_RETREAT = "tool_retreat"
-    REOPEN = "reopen"              # empty or lost grasp: open, rise, re-approach
-    BACKOFF = "backoff"            # hesitation or re-plan: back off, then resume a phase
-    DONE = "done"
 
 
 @register_demonstrator
@@ -76,12 +33,11 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
     def __init__(self, *args: object, **kwargs: object) -> None:
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
         p = self.profile
-        self._plan = draw_strategy(p, self.rng)
-        self._wp = ring_plan(self._plan)
+        self._plan = plan.draw_strategy(p, self.rng)
+        self._wp = plan.ring_plan(self._plan)
         self._gain = 1.0 / (1.0 + 0.3 * p.lag_steps)
         self._tol = p.precision
-        self._table_z = float(self.env.env.table_offset[2])
-        self._servo = Servo()
+        self._servo = plan.Servo()
         self._t = self._phase_t = self._replans = self._grasps = 0
         self._phase, self._resume = Phase.F_APPROACH, Phase.F_APPROACH
         self._hold: tuple[np.ndarray, np.ndarray] | None = None
@@ -92,6 +48,8 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         self._hesitated: set[Phase] = set()
         self._miss = self.rng.random() < p.miss_grasp_prob
         self._tool_miss = self.rng.random() < p.miss_grasp_prob
+        self._obs: Obs | None = None
+        self._frame_done = False
         self.log: list[str] = []
 
     # ------------------------------------------------------------------ state
@@ -111,7 +69,11 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
 
     def _holds(self, obs: Obs, grip: str) -> bool:
         """The fingers are closed on something near the named grip geom."""
-        return self._opening(obs) > 0.01 and float(np.linalg.norm(self._geom(grip) - self.eef_pos(obs))) < 0.05
+        return self._opening(obs) > 0.01 and float(np.linalg.norm(self._geom(grip) - self.eef_pos(obs))) < 0.035
+
+    def _smoothed_err(self) -> np.ndarray:
+        """The servo's smoothed goal error (an operator judges alignment by the steady picture)."""
+        return self._servo.err if self._servo.err is not None else np.full(3, np.inf)
 
     def _enter(self, phase: Phase) -> None:
         self.log.append(f"{self._t}:{phase.value}")
@@ -125,7 +87,7 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
             self._best, self._progress_t = err, self._t
 
     def _stalled(self, min_err: float = 0.006) -> bool:
-        return self._best > min_err and self._t - self._progress_t > STALL_STEPS / self.profile.speed
+        return self._best > min_err and self._t - self._progress_t > plan.STALL_STEPS / self.profile.speed
 
     def _hesitate(self, phase: Phase, backoff_to: np.ndarray) -> bool:
         """Maybe back off to `backoff_to` (eef) and re-approach `phase`, once per phase."""
@@ -153,12 +115,12 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
             pos = pos + self._servo(pos, eef)
         pos = eef + self._gain * (pos - eef)
         if mat is not None:
-            mat = overshoot(mat, self.eef_mat(obs), ROT_GAIN)
+            mat = plan.overshoot(mat, self.eef_mat(obs), plan.ROT_GAIN)
         return self.arm_action(obs, pos, mat, grip, speed=speed)
 
     def _carry(self, obs: Obs, point: np.ndarray, obj_mat: np.ndarray, target: np.ndarray,
-               target_mat: np.ndarray, speed: float = 1.0, grasp: tuple[np.ndarray, np.ndarray] | None = None
-               ) -> np.ndarray:
+               target_mat: np.ndarray, speed: float = 1.0, grasp: tuple[np.ndarray, np.ndarray] | None = None,
+               damp: bool = True) -> np.ndarray:
         """Drive a held object's `point` to `target` with the object at `target_mat`.
 
         `grasp` (object orientation and point in the eef frame) freezes the grasp transform: in
@@ -167,9 +129,9 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         eef, eef_mat = self.eef_pos(obs), self.eef_mat(obs)
         rel_mat, rel_point = grasp if grasp is not None else (eef_mat.T @ obj_mat, eef_mat.T @ (point - eef))
         mat = target_mat @ rel_mat.T
-        pos = target - mat @ rel_point + self._servo(target, point)
+        pos = target - mat @ rel_point + self._servo(target, point, damp)
         pos = eef + self._gain * (pos - eef)
-        return self.arm_action(obs, pos, overshoot(mat, eef_mat, ROT_GAIN), CLOSE, speed=speed)
+        return self.arm_action(obs, pos, plan.overshoot(mat, eef_mat, plan.ROT_GAIN), CLOSE, speed=speed)
 
     def _held_pose(self, obs: Obs) -> tuple[np.ndarray, np.ndarray]:
         if self._hold is None:
@@ -178,6 +140,7 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
 
     # ------------------------------------------------------------------ act
     def act(self, obs: Obs) -> np.ndarray:
+        self._obs = obs
         self._phase_t += 1
         action = getattr(self, f"_{self._phase.name.lower()}")(obs)
         self._t += 1
@@ -189,8 +152,8 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         frame = self.body_mat("frame_root")
         point = self._geom("frame_grip_frame") + frame[:, 2] * self._plan.frame_shift
         if self._miss:
-            point = point + Z * MISS_HEIGHT
-        return point, top_grasp_mat(frame[:, 0]) @ rot(Z, np.pi)
+            point = point + Z * plan.MISS_HEIGHT
+        return point, plan.top_grasp_mat(frame[:, 0]) @ plan.rot(Z, np.pi)
 
     def _f_approach(self, obs: Obs) -> np.ndarray:
         point, mat = self._frame_grasp()
@@ -201,10 +164,10 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
 
     def _f_descend(self, obs: Obs) -> np.ndarray:
         point, mat = self._frame_grasp()
-        target = point + Z * 0.005
-        if np.linalg.norm(target - self.eef_pos(obs)) < 0.006:
+        action = self._drive(obs, point + Z * 0.005, mat, OPEN, speed=0.5, integral=True)
+        if np.linalg.norm(self._smoothed_err()) < 0.006:
             self._enter(Phase.F_CLOSE)
-        return self._drive(obs, target, mat, OPEN, speed=0.5, integral=True)
+        return action
 
     def _f_close(self, obs: Obs) -> np.ndarray:
         pos, mat = self._held_pose(obs)
@@ -219,43 +182,51 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
 
     def _f_lift(self, obs: Obs) -> np.ndarray:
         pos, mat = self._held_pose(obs)
-        if self.eef_pos(obs)[2] > self._plan.lift_z - 0.04:
+        if not self._holds(obs, "frame_grip_frame"):
+            self._resume = Phase.F_APPROACH
+            self._enter(Phase.REOPEN)
+        elif self.eef_pos(obs)[2] > self._plan.lift_z - 0.04:
             self._enter(Phase.F_TURN)
         return self._drive(obs, np.array([pos[0], pos[1], self._plan.lift_z]), mat, CLOSE)
 
-    def _frame_tip_to(self, obs: Obs, target: np.ndarray, speed: float = 1.0) -> np.ndarray:
+    def _frame_tip_to(self, obs: Obs, target: np.ndarray, speed: float = 1.0, damp: bool = True) -> np.ndarray:
         if not self._holds(obs, "frame_grip_frame"):
             self._resume = Phase.F_APPROACH
             self._enter(Phase.REOPEN)
         return self._carry(obs, self.site_pos("frame_tip_site"), self.body_mat("frame_root"), target,
-                           frame_mat(self._plan.frame_yaw), speed)
+                           plan.frame_mat(self._plan.frame_yaw), speed, damp=damp)
 
     def _f_turn(self, obs: Obs) -> np.ndarray:
         target = self._tube() * [1, 1, 0] + Z * 1.03
         tip = self.site_pos("frame_tip_site")
-        if (rot_angle(self.body_mat("frame_root"), frame_mat(self._plan.frame_yaw)) < 0.05
+        if (rot_angle(self.body_mat("frame_root"), plan.frame_mat(self._plan.frame_yaw)) < 0.05
                 and np.linalg.norm(tip - target) < 0.01):
             self._enter(Phase.F_ALIGN)
         return self._frame_tip_to(obs, target)
 
     def _f_align(self, obs: Obs) -> np.ndarray:
-        target = self._tube() * [1, 1, 0] + Z * TUBE_ENTRY_Z
-        tip = self.site_pos("frame_tip_site")
-        if np.linalg.norm((tip - target)[:2]) < 0.0015 * self._tol and abs(tip[2] - target[2]) < 0.01:
+        target = self._tube() * [1, 1, 0] + Z * plan.TUBE_ENTRY_Z
+        action = self._frame_tip_to(obs, target, speed=0.5)
+        err = self._smoothed_err()
+        if self._phase is Phase.F_ALIGN and np.linalg.norm(err[:2]) < 0.0015 * self._tol and abs(err[2]) < 0.01:
             back = self.eef_pos(obs) + np.array([0.0, -0.03, 0.05])
             if not self._hesitate(Phase.F_ALIGN, back):
                 self._enter(Phase.F_INSERT)
-        return self._frame_tip_to(obs, target, speed=0.5)
+        return action
 
     def _f_insert(self, obs: Obs) -> np.ndarray:
-        tip = self.site_pos("frame_tip_site")
-        target = self._tube() * [1, 1, 0] + Z * max(tip[2] - 0.01, TIP_DOWN_Z - 0.012)
-        if tip[2] < TIP_DOWN_Z and self.env.env._check_frame_assembled():
+        """Lower the tip into the tube; above the mouth only while it is centred, and re-align on a miss."""
+        tip, tube = self.site_pos("frame_tip_site"), self._tube()
+        off = float(np.linalg.norm((tip - tube)[:2]))
+        mouth = tube[2] + 0.075  # top of the tube walls
+        descend = tip[2] < mouth - 0.01 or off < 0.003 * self._tol
+        target = tube * [1, 1, 0] + Z * (max(tip[2] - 0.02, plan.TIP_DOWN_Z - 0.012) if descend else tip[2])
+        if tip[2] < plan.TIP_DOWN_Z and self.env.env._check_frame_assembled():
             self._enter(Phase.F_RELEASE)
-        elif self._t - self._progress_t > 15 / self.profile.speed:  # jammed at the mouth or on a wall
-            self._replan(Phase.F_ALIGN, self.eef_pos(obs) + Z * 0.04)
-        action = self._frame_tip_to(obs, target, speed=0.5)
-        self._progress(float(tip[2]) - TIP_DOWN_Z)
+        elif (tip[2] < mouth - 0.005 and off > 0.006) or self._t - self._progress_t > 15 / self.profile.speed:
+            self._replan(Phase.F_ALIGN, self.eef_pos(obs) + Z * max(0.04, tip[2] - mouth + 0.05))
+        action = self._frame_tip_to(obs, target, speed=0.5, damp=False)
+        self._progress(float(tip[2]) - plan.TIP_DOWN_Z)
         return action
 
     def _f_release(self, obs: Obs) -> np.ndarray:
@@ -268,6 +239,7 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         pos, mat = self._held_pose(obs)
         target = pos - 0.09 * mat[:, 2] + Z * 0.04
         if np.linalg.norm(target - self.eef_pos(obs)) < 0.02:
+            self._frame_done = True
             self._enter(Phase.T_APPROACH)
         return self._drive(obs, target, mat, OPEN)
 
@@ -276,8 +248,8 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         tool = self.body_mat("tool_root")
         point = self._geom("tool_grip_g0") + tool[:, 0] * self._plan.tool_shift
         if self._tool_miss:
-            point = point + Z * MISS_HEIGHT
-        return point, top_grasp_mat(-tool[:, 1])
+            point = point + Z * plan.MISS_HEIGHT
+        return point, plan.top_grasp_mat(-tool[:, 1])
 
     def _t_approach(self, obs: Obs) -> np.ndarray:
         point, mat = self._tool_grasp()
@@ -291,9 +263,10 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
 
     def _t_descend(self, obs: Obs) -> np.ndarray:
         point, mat = self._tool_grasp()
-        if np.linalg.norm(point - self.eef_pos(obs)) < 0.006:
+        action = self._drive(obs, point, mat, OPEN, speed=0.5, integral=True)
+        if np.linalg.norm(self._smoothed_err()) < 0.006:
             self._enter(Phase.T_CLOSE)
-        return self._drive(obs, point, mat, OPEN, speed=0.5, integral=True)
+        return action
 
     def _t_close(self, obs: Obs) -> np.ndarray:
         pos, mat = self._held_pose(obs)
@@ -308,21 +281,24 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
 
     def _t_lift(self, obs: Obs) -> np.ndarray:
         pos, mat = self._held_pose(obs)
-        if self.eef_pos(obs)[2] > 0.9:
+        if not self._holds(obs, "tool_grip_g0"):
+            self._resume = Phase.T_APPROACH
+            self._enter(Phase.REOPEN)
+        elif self.eef_pos(obs)[2] > 0.9:
             self._enter(Phase.T_CARRY)
         return self._drive(obs, np.array([pos[0], pos[1], 0.95]), mat, CLOSE)
 
     def _t_carry(self, obs: Obs) -> np.ndarray:
-        mat = top_grasp_mat(np.array([0.0, -1.0, 0.0]))
-        if np.linalg.norm(HOME_POS - self.eef_pos(obs)) < 0.05 and rot_angle(mat, self.eef_mat(obs)) < 0.3:
+        mat = plan.top_grasp_mat(np.array([0.0, -1.0, 0.0]))
+        if np.linalg.norm(plan.HOME_POS - self.eef_pos(obs)) < 0.05 and rot_angle(mat, self.eef_mat(obs)) < 0.3:
             self._enter(Phase.T_STAGE)
-        return self._drive(obs, HOME_POS, mat, CLOSE)
+        return self._drive(obs, plan.HOME_POS, mat, CLOSE)
 
     def _ring_to(self, obs: Obs, wp: Waypoint, speed: float = 1.0, frozen: bool = False
                  ) -> tuple[np.ndarray, np.ndarray, float]:
         """Drive the ring centre to a waypoint; also the position error (vector) and angle error."""
         hang, bar = self._bar()
-        target, mat = ring_point(wp, hang, bar), tool_mat(wp, bar)
+        target, mat = plan.ring_point(wp, hang, bar), plan.tool_mat(wp, bar)
         ring, tool = self.site_pos("tool_hole1_center"), self.body_mat("tool_root")
         if not frozen:
             eef, eef_mat = self.eef_pos(obs), self.eef_mat(obs)
@@ -342,8 +318,8 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
     def _t_pre(self, obs: Obs) -> np.ndarray:
         """Settle the ring on the threading line (lateral error costs a jam on the post)."""
         wp = self._wp["stage"].lerp(self._wp["pre"], min(1.0, self._phase_t / 10))
-        action, err, rerr = self._ring_to(obs, wp, speed=0.6)
-        if self._phase_t >= 10 and np.linalg.norm(err) < 0.0025 * self._tol and rerr < 0.04:
+        action, _, rerr = self._ring_to(obs, wp, speed=0.6)
+        if self._phase_t >= 10 and np.linalg.norm(self._smoothed_err()) < 0.0025 * self._tol and rerr < 0.04:
             back = self.eef_pos(obs) + np.array([-0.03, 0.02, 0.04])
             if not self._hesitate(Phase.T_PRE, back):
                 self._seg, self._dir = 0, 1
@@ -352,21 +328,21 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
 
     def _t_hook(self, obs: Obs) -> np.ndarray:
         """Walk the hook segments; on a stall walk them back to the threading start and retry."""
-        start, end, steps = HOOK_SEGMENTS[self._seg]
+        start, end, steps, scale = plan.HOOK_SEGMENTS[self._seg]
         a, b = self._wp[start], self._wp[end]
         action, err, rerr = self._ring_to(obs, a.lerp(b, self._s), speed=0.5, frozen=True)
         hang, bar = self._bar()
-        d = unit(ring_point(b, hang, bar) - ring_point(a, hang, bar)) * self._dir
-        lag, tol = -float(err @ d), 0.003 * self._tol
+        d = unit(plan.ring_point(b, hang, bar) - plan.ring_point(a, hang, bar)) * self._dir
+        lag, tol = -float(err @ d), 0.003 * self._tol * scale
         cross = float(np.linalg.norm(err + lag * d))
-        left = len(HOOK_SEGMENTS) - self._seg - self._s if self._dir > 0 else self._seg + self._s
+        left = len(plan.HOOK_SEGMENTS) - self._seg - self._s if self._dir > 0 else self._seg + self._s
         self._progress(float(np.linalg.norm(err)) + 0.05 * left)
-        if cross < tol and lag < 2 * tol and rerr < 0.12:
+        if cross < tol and lag < 2 * tol and rerr < 0.25:
             self._s = float(np.clip(self._s + self._dir / steps, 0.0, 1.0))
-        if self._dir > 0 and self._s >= 1.0 and np.linalg.norm(err) < 1.5 * tol and rerr < 0.06:
+        if self._dir > 0 and self._s >= 1.0 and np.linalg.norm(err) < 1.5 * tol and rerr < 0.2:
             self._seg, self._s = self._seg + 1, 0.0
             self.log.append(f"{self._t}:seg{self._seg}")
-            if self._seg == len(HOOK_SEGMENTS):
+            if self._seg == len(plan.HOOK_SEGMENTS):
                 self._enter(Phase.T_RELEASE)
         elif self._dir < 0 and self._s <= 0.0 and np.linalg.norm(err) < 2 * tol:
             if self._seg == 0:
@@ -374,13 +350,25 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
             else:
                 self._seg, self._s = self._seg - 1, 1.0
         if self._phase is Phase.T_HOOK and self._stalled(0.008):
+            if self._seg == len(plan.HOOK_SEGMENTS) - 1 and self._dir > 0 and self._on_bar():
+                self.log.append(f"{self._t}:early-release")
+                self._enter(Phase.T_RELEASE)
+                return action
             if self._dir < 0:  # stuck backing out too: let go of the plan
-                self._replans = MAX_REPLANS + 1
+                self._replans = plan.MAX_REPLANS + 1
             self._replans += 1
             self.log.append(f"replan{self._replans}@{start}-{end}:{self._s:.2f}")
             self._dir, self._best, self._progress_t = -1, np.inf, self._t
             self._servo.reset()
         return action
+
+    def _on_bar(self) -> bool:
+        """The ring already encircles the bar inward of the hook post (it will hang if let go)."""
+        hang, bar = self._bar()
+        rel = self.site_pos("tool_hole1_center") - hang
+        along = float(rel @ bar)
+        axis_cos = abs(float(self.body_mat("tool_root")[:, 2] @ bar))
+        return along > 0.012 and float(np.linalg.norm(rel - along * bar)) < 0.008 and axis_cos > 0.7
 
     def _t_release(self, obs: Obs) -> np.ndarray:
         pos, mat = self._held_pose(obs)
@@ -403,7 +391,7 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         return self._drive(obs, pos + Z * 0.06, mat, OPEN)
 
     def _backoff(self, obs: Obs) -> np.ndarray:
-        pos, mat = self._held_pose(obs)
+        mat = self._held_pose(obs)[1]
         grip = CLOSE if self._resume not in (Phase.F_APPROACH, Phase.T_APPROACH) else OPEN
         if np.linalg.norm(self._backoff_to - self.eef_pos(obs)) < 0.01 or self._phase_t > 40:
             self._enter(self._resume)
@@ -413,11 +401,19 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         return self.arm_action(obs, self.eef_pos(obs), None, OPEN)
 
     def gave_up(self) -> bool:
-        """Too many stalls or grasps, or the frame or wrench lies where no re-grasp can reach it."""
-        if self._replans > MAX_REPLANS or self._grasps > MAX_GRASPS:
+        """Too many stalls or grasps, or the frame or the wrench is where no re-grasp can reach it."""
+        if self._replans > plan.MAX_REPLANS or self._grasps > plan.MAX_GRASPS:
             return True
-        frame_z = self.body_pos("frame_root")[2]
-        frame_lost = frame_z < self._table_z and self._phase.value.startswith("frame")
-        tool_z = self.body_pos("tool_root")[2]
-        tool_lost = tool_z < self._table_z or (self._phase is Phase.DONE and not self.env.is_success())
-        return bool(frame_lost or tool_lost)
+        if self._obs is None:
+            return False
+        held = self._opening(self._obs) > 0.01
+        frame_flat = abs(self.body_mat("frame_root")[2, 1]) > 0.9
+        tool_flat = abs(self.body_mat("tool_root")[2, 2]) > 0.9
+        if not self._frame_done:
+            inserting = self._phase in (Phase.F_INSERT, Phase.F_RELEASE, Phase.F_RETREAT)
+            return not (held or frame_flat or inserting or self.env.env._check_frame_assembled())
+        if not self.env.env._check_frame_assembled():
+            return True  # knocked out of the tube: the plan does not re-insert it
+        if self._phase is Phase.DONE:
+            return self._phase_t > 40 and not self.env.is_success()
+        return not (held or tool_flat or self._phase in (Phase.T_RELEASE, Phase.T_RETREAT))

@@ -15,6 +15,7 @@ or over the bar the wrist or the elbow runs into its joint limits this close to 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import NamedTuple
 
 import numpy as np
@@ -27,10 +28,50 @@ TUBE_ENTRY_Z = 0.975
 """Frame tip height above the tube mouth (top at 0.961) before lowering."""
 TIP_DOWN_Z = 0.824
 """Tip height of a bottomed frame (the assembly check needs < ~0.828)."""
-PRE_DIST = 0.06
+PRE_DIST = 0.045
 """Length of the straight threading move along the tilted ring axis (m)."""
+HUNG_YAW = -0.35
+"""Ring yaw off the bar when hung (rad): turning it eases the elbow and wrist near their limits."""
 HOME_POS = np.array([-0.05, -0.05, 1.15])
 """Carry pose between the tool pick and the hook: from here the wrist keeps a good branch."""
+OPEN, CLOSE = -1.0, 1.0
+ROT_GAIN = 1.5
+"""Orientation servo stiffness relative to `arm_action`'s plain proportional rotation."""
+STALL_STEPS = 30
+"""Steps without 2 mm of progress that count as a stall (scaled by 1 / speed)."""
+MAX_REPLANS = 5
+MAX_GRASPS = 4
+HOOK_SEGMENTS = (("pre", "top", 20, 1.0), ("top", "corner", 12, 1.0), ("corner", "hung", 20, 2.0))
+"""The ring's path on the hook: (from, to, steps, tolerance scale) between `ring_plan` waypoints."""
+MISS_HEIGHT = 0.035
+"""A missed grasp closes the fingers this far above the grip (a misjudged depth)."""
+
+
+class Phase(str, Enum):
+    """Stages of the demonstration."""
+
+    F_APPROACH = "frame_approach"  # hover above the frame's grip
+    F_DESCEND = "frame_descend"    # lower the open fingers around it
+    F_CLOSE = "frame_close"        # close, then check the fingers hold something
+    F_LIFT = "frame_lift"          # raise the frame off the table
+    F_TURN = "frame_turn"          # turn it upright with its tip over the tube
+    F_ALIGN = "frame_align"        # tip just above the tube mouth, centred
+    F_INSERT = "frame_insert"      # lower it to the bottom of the tube
+    F_RELEASE = "frame_release"    # open
+    F_RETREAT = "frame_retreat"    # back off and turn the wrist down
+    T_APPROACH = "tool_approach"   # hover above the wrench's grip
+    T_DESCEND = "tool_descend"
+    T_CLOSE = "tool_close"
+    T_LIFT = "tool_lift"           # raise the wrench off the table
+    T_CARRY = "tool_carry"         # to the carry pose (wrist branch for the hook)
+    T_STAGE = "tool_stage"         # ring tilted, beside the hook
+    T_PRE = "tool_pre"             # ring on the hook post's axis, above it
+    T_HOOK = "tool_hook"           # over the post, down it, then upright around the bar
+    T_RELEASE = "tool_release"
+    T_RETREAT = "tool_retreat"
+    REOPEN = "reopen"              # empty or lost grasp: open, rise, re-approach
+    BACKOFF = "backoff"            # hesitation or re-plan: back off, then resume a phase
+    DONE = "done"
 
 
 class Waypoint(NamedTuple):
@@ -71,10 +112,8 @@ class Strategy:
     """Ring tilt while threading over the hook post (rad)."""
     stage_side: float
     """Sideways offset of the staging point the ring comes in from."""
-    release_psi: float
-    """Handle angle at release (pi/2: sideways; smaller: swung down toward hanging)."""
-    release_yaw: float
-    """Ring yaw off the bar at release (the ring turns freely about vertical once on the bar)."""
+    hung_yaw: float
+    """Ring yaw off the bar when hung, before release (the ring turns freely once on the bar)."""
 
 
 def draw_strategy(profile: OperatorProfile, rng: np.random.Generator) -> Strategy:
@@ -85,21 +124,25 @@ def draw_strategy(profile: OperatorProfile, rng: np.random.Generator) -> Strateg
 
     return Strategy(frame_shift=u(-0.012, 0.012), tool_shift=u(-0.015, 0.015), hover=0.08 + u(-0.02, 0.04),
                     lift_z=1.18 + u(-0.02, 0.05), frame_yaw=u(-0.07, 0.07), tilt=np.pi / 4 + u(-0.06, 0.06),
-                    stage_side=0.08 + u(-0.02, 0.04), release_psi=np.pi / 4 + u(0.0, 0.5),
-                    release_yaw=-0.6 + u(-0.1, 0.2))
+                    stage_side=0.08 + u(-0.02, 0.04), hung_yaw=HUNG_YAW + u(-0.1, 0.15))
 
 
 def ring_plan(s: Strategy) -> dict[str, Waypoint]:
-    """The ring's waypoints: staging, threading start, hook corner, hung, released."""
+    """The ring's waypoints: staging, threading start, over the post, hook corner, hung.
+
+    The tilted ring comes down its own axis until the post's top is inside it, then drops
+    straight down the post to the corner (a path with clearance all the way, unlike the straight
+    axial one), then turns upright around the bar.
+    """
     c, k = np.cos(s.tilt), np.sin(s.tilt)
-    corner = Waypoint(0.0044, 0.0044, 0.0, s.tilt, np.pi / 2)
-    pre = corner._replace(along=corner.along - PRE_DIST * k, up=corner.up + PRE_DIST * c)
+    top = Waypoint(0.003, 0.018, 0.0, s.tilt, np.pi / 2)
+    pre = top._replace(along=top.along - PRE_DIST * k, up=top.up + PRE_DIST * c)
     return {
         "stage": pre._replace(up=pre.up + 0.015, side=s.stage_side),
         "pre": pre,
-        "corner": corner,
-        "hung": Waypoint(0.018, -0.004, 0.0, np.pi / 2, np.pi / 2),
-        "release": Waypoint(0.018, -0.005, 0.0, np.pi / 2, s.release_psi, s.release_yaw),
+        "top": top,
+        "corner": top._replace(along=0.004, up=0.002),
+        "hung": Waypoint(0.018, -0.004, 0.0, np.pi / 2, np.pi / 2, s.hung_yaw),
     }
 
 
@@ -125,15 +168,6 @@ def overshoot(target: np.ndarray, current: np.ndarray, gain: float) -> np.ndarra
     aa = np.asarray(T.quat2axisangle(T.mat2quat(target @ current.T)))
     angle = float(np.linalg.norm(aa))
     return target if angle < 1e-6 else rot(aa, min(gain * angle, np.pi - 1e-3)) @ current
-
-
-def eef_target_for(eef_pos: np.ndarray, eef_mat: np.ndarray, point: np.ndarray, obj_mat: np.ndarray,
-                   target_point: np.ndarray, target_obj_mat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """End-effector pose that puts a held object's `point` at `target_point` with `target_obj_mat`."""
-    rel_mat = eef_mat.T @ obj_mat
-    rel_point = eef_mat.T @ (point - eef_pos)
-    mat = target_obj_mat @ rel_mat.T
-    return target_point - mat @ rel_point, mat
 
 
 def top_grasp_mat(closing_axis: np.ndarray) -> np.ndarray:
@@ -166,25 +200,47 @@ def ring_point(wp: Waypoint, hang: np.ndarray, bar: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Servo:
-    """A bounded integral term against OSC's steady-state error near a goal."""
+    """Integral and damping terms for a point driven through OSC's delta commands.
 
-    gain: float = 0.15
-    """Fraction of the remaining error added to the offset each step."""
-    limit: float = 0.02
-    """Largest offset (m)."""
+    The integral removes OSC's steady-state error near a goal. It integrates a smoothed error and
+    only while the point is nearly still, so an operator's noisy hand does not wind it up; the
+    velocity damping keeps the loop from ringing around the goal.
+    """
+
+    ki: float = 0.06
+    """Fraction of the (smoothed) remaining error added to the offset each still step."""
+    kd: float = 1.5
+    """Velocity feedback near the goal (steps of the point's velocity subtracted)."""
+    limit: float = 0.015
+    """Largest integral offset (m)."""
     radius: float = 0.03
     """The integral only acts within this distance of the goal (m)."""
+    smooth: float = 0.3
+    """Weight of the newest sample in the smoothed error and speed."""
     offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    err: np.ndarray | None = None
+    """Smoothed error (goal - point) of the latest call; what an operator judges alignment by."""
+    prev: np.ndarray | None = None
+    speed: float = 0.0
 
     def reset(self) -> None:
-        self.offset = np.zeros(3)
+        self.offset, self.err, self.prev, self.speed = np.zeros(3), None, None, 0.0
 
-    def __call__(self, desired: np.ndarray, current: np.ndarray) -> np.ndarray:
-        """The offset to add to a command for `desired`, given where the controlled point is."""
-        err = np.asarray(desired) - np.asarray(current)
-        if np.linalg.norm(err) < self.radius:
-            self.offset = self.offset + self.gain * err
+    def __call__(self, desired: np.ndarray, current: np.ndarray, damp: bool = True) -> np.ndarray:
+        """The offset to add to a command for `desired`, given where the controlled point is.
+
+        Leave `damp` off while tracking a moving goal (damping would only add lag).
+        """
+        current = np.asarray(current, dtype=np.float64)
+        vel = current - self.prev if self.prev is not None else np.zeros(3)
+        self.prev = current
+        err = np.asarray(desired, dtype=np.float64) - current
+        a = self.smooth
+        self.err = err if self.err is None else (1 - a) * self.err + a * err
+        self.speed = (1 - a) * self.speed + a * float(np.linalg.norm(vel))
+        if float(np.linalg.norm(self.err)) < self.radius and self.speed < 0.003:
+            self.offset = self.offset + self.ki * self.err
             norm = float(np.linalg.norm(self.offset))
             if norm > self.limit:
                 self.offset *= self.limit / norm
-        return self.offset
+        return self.offset - (self.kd * vel if damp and float(np.linalg.norm(err)) < 0.05 else 0.0)

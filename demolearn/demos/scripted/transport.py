@@ -27,20 +27,33 @@ from robosuite.utils import transform_utils as T
 from demolearn.demos.profiles import OperatorProfile
 from demolearn.demos.scripted.base import ScriptedDemonstrator, register_demonstrator
 from demolearn.demos.scripted.transport_plan import (
-    ArmScript, Pose, PoseFn, Step, down_mat, horizontal, nearest_sign, rotz, wrap, yaw_of,
+    ArmScript, Pose, PoseFn, Step, down_mat, horizontal, nearest_sign, oriented,
 )
 from demolearn.envs.robosuite_env import Obs, RobosuiteEnv
 
+DOWN_AXIS = np.array([0.0, 0.0, -1.0])
 TABLE_Z = 0.80
 """Height of both table tops."""
 BIN_BASE_Z = 0.811
 """Height of the inner floor of the bins."""
+DROP_Z = BIN_BASE_Z + 0.09
+"""Handle height at which the hammer is let go into the target bin (walls end at 0.95)."""
 CARRY_Z = 1.07
 """Eef height for moving held objects over the bin walls (top at 0.95)."""
 MAX_RETRIES = 3
 """Grasp attempts per object after the first before giving up."""
 MAX_STALLS = 5
 """Stall recoveries per arm before giving up."""
+REACTION_STEPS = (3, 19)
+"""Range of the steps an operator takes to react to the partner's cue (e.g. hammer presented)."""
+TEMPO_STD = 0.12
+"""Spread of an operator's overall tempo from one demonstration to the next."""
+GRASP_PITCH = 0.35
+"""Tilt (rad) of the giver's hand toward its own base when it takes the hammer from the bin: the
+bin is close to that arm's base, and a vertical hand would fold the elbow onto its limit."""
+RECEIVE_PITCH = 0.5
+"""Tilt (rad) of the receiving hand toward the giver: the hand-over point is near the limit of
+both arms' reach, and fingers pointing forward reach ~7 cm further than fingers pointing down."""
 
 
 def _gap(obs: Obs, arm: int) -> float:
@@ -55,7 +68,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
     task = "transport"
     partner: ClassVar[OperatorProfile | None] = None
     """Profile of the arm-1 operator when the class is used without the `partner` keyword."""
-    pace: ClassVar[float] = 0.8
+    pace: ClassVar[float] = 1.0
     """Cruise speed (fraction of the controller's 0.05 m/step) of a speed-1.0 operator."""
 
     def __init__(self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator,
@@ -63,7 +76,9 @@ class TransportDemonstrator(ScriptedDemonstrator):
         super().__init__(env, profile, rng, variant)
         self.partner_profile = partner or type(self).partner or profile
         self.profiles = (profile, self.partner_profile)
-        self.flags: dict[str, bool] = {}
+        self.events: dict[str, int] = {}
+        """Control step at which each coordination event (lid removed, hammer presented...) happened."""
+        self.t = 0
         self.attempts: dict[str, int] = {}
         self._failed = False
         sim = env.sim
@@ -83,7 +98,9 @@ class TransportDemonstrator(ScriptedDemonstrator):
 
     # ------------------------------------------------------------------ strategy
     def _cruise(self, arm: int) -> float:
-        return self.pace * self.profiles[arm].speed / self.profile.speed
+        """Cruise speed passed to `arm_action` (which multiplies in arm 0's profile speed)."""
+        tempo = float(np.clip(self.rng.normal(1.0, TEMPO_STD), 0.7, 1.3))
+        return self.pace * tempo * self.profiles[arm].speed / self.profile.speed
 
     def _u(self, low: float, high: float, arm: int | None = None) -> float:
         """A uniform draw scaled by the strategy spread (0 for a fixed strategy)."""
@@ -101,9 +118,22 @@ class TransportDemonstrator(ScriptedDemonstrator):
         self.lid_offset = self._u(-0.025, 0.025, 0)
         self.lid_place = np.array([-0.2 + self._u(-0.06, 0.06, 0), -0.45 + self._u(-0.04, 0.04, 0)])
         self.grip_jitter = (self._u(-0.008, 0.008, 0), self._u(-0.008, 0.008, 1))
-        self.handover = np.array([0.02 + self._u(-0.08, 0.08), -0.06 + self._u(-0.02, 0.02),
+        self.handover = np.array([0.02 + self._u(-0.08, 0.08), -0.10 + self._u(-0.02, 0.02),
                                   1.05 + self._u(-0.05, 0.05)])
         self.trash_alt_face = self.rng.random() < 0.3 * self.profiles[1].strategy_spread
+
+    # ------------------------------------------------------------------ coordination
+    def _signal(self, event: str) -> None:
+        self.events.setdefault(event, self.t)
+
+    def _noticed(self, event: str) -> Callable[[], bool]:
+        """Condition: `event` happened and the partner has had time to react to it.
+
+        Two operators coordinate by watching each other; each cue is noticed after a reaction
+        time drawn per cue (task-level timing, unlike the action-level lag of the filter).
+        """
+        delay = int(self.rng.integers(*REACTION_STEPS))
+        return lambda: event in self.events and self.t - self.events[event] >= delay
 
     # ------------------------------------------------------------------ object geometry
     def hammer_axis(self, obs: Obs) -> np.ndarray:
@@ -173,6 +203,20 @@ class TransportDemonstrator(ScriptedDemonstrator):
                     min_steps=steps, max_steps=steps + 60, on_enter=enter, on_done=on_done,
                     timeout_ok=True, speed=0.6)
 
+    def _close(self, arm: int, name: str, on_done: Callable[[Obs], None]) -> Step:
+        """Close the gripper in place until the fingers stop (on the object or on each other)."""
+        anchor: dict[str, Pose] = {}
+        lag = self.profiles[arm].lag_steps
+
+        def enter(obs: Obs) -> None:
+            anchor["p"] = (self.eef_pos(obs, arm), self.eef_mat(obs, arm))
+
+        def still(obs: Obs) -> bool:
+            return float(np.max(np.abs(obs[f"robot{arm}_gripper_qvel"]))) < 0.02
+
+        return Step(name, lambda o: anchor["p"], 1.0, tol=None, min_steps=6 + lag, until=still,
+                    max_steps=30 + lag, on_enter=enter, on_done=on_done, timeout_ok=True)
+
     def _wait(self, arm: int, name: str, cond: Callable[[], bool], gripper: float,
               pose: PoseFn | None = None) -> Step:
         """Hold (or move to `pose`) until `cond()` holds."""
@@ -198,12 +242,15 @@ class TransportDemonstrator(ScriptedDemonstrator):
         prof = self.profiles[arm]
         attempt = self.attempts.get(name, 0)
         tol = 0.012 * prof.precision
+        slow = 1.0 / max(0.3, prof.speed)  # step budgets grow for slower operators
         h = self.approach_h[arm]
 
         def above(dz: float, floor: float = 0.0) -> PoseFn:
+            """`dz` back along the approach direction (straight up for a top-down grasp)."""
             def pose(o: Obs) -> Pose:
                 p, m = grasp(o)
-                return np.r_[p[:2], max(p[2] + dz, floor)], m
+                q = p - dz * (m[:, 2] if m is not None else DOWN_AXIS)
+                return np.r_[q[:2], max(q[2], floor)], m
             return pose
 
         steps: list[Step] = []
@@ -219,8 +266,9 @@ class TransportDemonstrator(ScriptedDemonstrator):
             steps.append(Step(f"{name}_reapproach", above(h, min_z), -1, tol=tol, rot_tol=0.15, speed=0.6))
         miss = attempt == 0 and self.rng.random() < prof.miss_grasp_prob
         dz = float(self.rng.uniform(0.03, 0.045)) if miss else 0.0
-        steps.append(Step(f"{name}_descend", above(dz), -1, tol=0.005, rot_tol=0.1, speed=0.6,
-                          max_steps=60, timeout_ok=True))
+        steps.append(Step(f"{name}_descend", above(dz), -1, tol=0.006 * prof.precision,
+                          rot_tol=0.1 * prof.precision, speed=0.6, max_steps=int(50 * slow),
+                          timeout_ok=True, gain=1.0))
 
         def check_closed(obs: Obs) -> None:
             if not self.held(obs, arm):
@@ -234,7 +282,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
             elif on_held is not None:
                 on_held(obs)
 
-        steps.append(self._fixed(arm, 1.0, f"{name}_close", 10, on_done=check_closed))
+        steps.append(self._close(arm, f"{name}_close", check_closed))
         if lift_to is None:
             return steps
         anchor: dict[str, np.ndarray] = {}
@@ -245,7 +293,8 @@ class TransportDemonstrator(ScriptedDemonstrator):
             anchor["m"] = self.eef_mat(obs, arm)
 
         steps.append(Step(f"{name}_lift", lambda o: (np.r_[anchor["p"][:2], lift_to], anchor["m"]),
-                          1.0, tol=0.02, speed=0.6 * speed, on_enter=enter, on_done=check_lifted))
+                          1.0, tol=0.02, speed=0.6 * speed, on_enter=enter, on_done=check_lifted,
+                          abort=lambda o: not self.held(o, arm)))
         return steps
 
     def _regrasp(self, arm: int, name: str, grasp: PoseFn, lift_to: float | None,
@@ -281,7 +330,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
         a = 0
         steps: list[Step] = []
         if self.order == "trash_first":
-            steps.append(self._wait(a, "wait_trash", lambda: self.flags.get("trash_lifted", False), -1))
+            steps.append(self._wait(a, "wait_trash", self._noticed("trash_lifted"), -1))
 
         def lid_grasp(o: Obs) -> Pose:
             m = T.quat2mat(np.asarray(o["lid_handle_quat"]))
@@ -299,7 +348,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
                           tol=0.012, speed=0.7, max_steps=80, timeout_ok=True))
 
         def lid_off(o: Obs) -> None:
-            self.flags["lid_removed"] = True
+            self._signal("lid_removed")
 
         steps.append(self._fixed(a, -1.0, "lid_release", 6, on_done=lid_off))
         steps.append(Step("lid_retreat", lambda o: (np.r_[place, 1.0], lid_mat), -1, tol=0.03,
@@ -307,8 +356,11 @@ class TransportDemonstrator(ScriptedDemonstrator):
 
         def hammer_grasp(o: Obs) -> Pose:
             u = self.hammer_axis(o)
+            closing = nearest_sign(horizontal(np.cross(u, [0, 0, 1.0])), self.neutral[a])
+            own_side = horizontal(nearest_sign(u, np.array([0.0, -1.0, 0.0])))
+            approach = np.sin(GRASP_PITCH) * own_side + np.cos(GRASP_PITCH) * DOWN_AXIS
             grip = self.handle_point(o, self.grasp_offset(o, a)) + [0.0, 0.0, 0.002]
-            return grip, self.closing_for(a, np.cross(u, [0, 0, 1.0]))
+            return grip, oriented(closing, approach)
 
         def hammer_up(o: Obs) -> bool:
             return float(o["payload_pos"][2]) > 0.94
@@ -323,16 +375,16 @@ class TransportDemonstrator(ScriptedDemonstrator):
         steps.append(Step("hammer_present", present, 1, tol=0.012, rot_tol=0.08))
 
         def presented(o: Obs) -> None:
-            self.flags["presented"] = True
+            self._signal("presented")
 
         steps.append(Step("hammer_settle", present, 1, tol=0.015, min_steps=4, max_steps=25,
                           until=lambda o: abs(float(self.hammer_axis(o)[2])) < 0.08,
                           timeout_ok=True, on_done=presented))
-        steps.append(self._wait(a, "wait_receiver", lambda: self.flags.get("received", False), 1,
+        steps.append(self._wait(a, "wait_receiver", self._noticed("received"), 1,
                                 pose=present))
 
         def released(o: Obs) -> None:
-            self.flags["released"] = True
+            self._signal("released")
 
         steps.append(self._fixed(a, -1.0, "hammer_release", 8))
         # straight up first: the hammer's face and claw stick out wider than the open fingers
@@ -346,15 +398,15 @@ class TransportDemonstrator(ScriptedDemonstrator):
         a = 1
         steps: list[Step] = []
         if self.order == "lid_first":
-            steps.append(self._wait(a, "wait_lid", lambda: self.flags.get("lid_removed", False), -1))
+            steps.append(self._wait(a, "wait_lid", self._noticed("lid_removed"), -1))
         steps += self._trash_steps()
 
         hand = self.handover
-        recv_mat = self.closing_for(a, np.array([1.0, 0.0, 0.0]))
+        recv_mat = oriented(self.neutral[a], [0.0, -np.sin(RECEIVE_PITCH), -np.cos(RECEIVE_PITCH)])
         wait_pos = hand + [0.0, 0.35, 0.12]
         steps.append(Step("to_handover", lambda o: (wait_pos, recv_mat), -1, tol=0.03, rot_tol=0.2,
                           max_steps=200, timeout_ok=True))
-        steps.append(self._wait(a, "wait_present", lambda: self.flags.get("presented", False), -1,
+        steps.append(self._wait(a, "wait_present", self._noticed("presented"), -1,
                                 pose=lambda o: (wait_pos, recv_mat)))
         steps += self._receive_steps()
         return steps
@@ -372,7 +424,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
             return float(o["trash_pos"][2]) > 0.95
 
         def lifted(o: Obs) -> None:
-            self.flags["trash_lifted"] = True
+            self._signal("trash_lifted")
 
         steps = self._pick(a, "trash", trash_grasp, CARRY_Z, trash_up, on_held=lifted, min_z=1.0)
         drop = np.r_[np.asarray(self.env.env.transport.trash_bin_pos)[:2] + [self._u(-0.05, 0.05, a), 0],
@@ -386,7 +438,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
 
         def check(o: Obs) -> None:
             if bool(o["trash_in_trash_bin"]):
-                self.flags["trash_done"] = True
+                self._signal("trash_done")
                 return
             self.attempts["trash"] = self.attempts.get("trash", 0) + 1
             if self.attempts["trash"] > MAX_RETRIES:
@@ -404,15 +456,18 @@ class TransportDemonstrator(ScriptedDemonstrator):
 
         def recv_grasp(o: Obs) -> Pose:
             u = self.hammer_axis(o)
+            closing = nearest_sign(horizontal(np.cross(u, [0, 0, 1.0])), self.neutral[a])
+            giver = horizontal(nearest_sign(u, np.array([0.0, -1.0, 0.0])))
+            approach = np.sin(RECEIVE_PITCH) * giver + np.cos(RECEIVE_PITCH) * DOWN_AXIS
             grip = self.handle_point(o, self.grasp_offset(o, a)) + [0.0, 0.0, 0.002]
-            return grip, self.closing_for(a, np.cross(u, [0, 0, 1.0]))
+            return grip, oriented(closing, approach)
 
         def received(o: Obs) -> None:
-            self.flags["received"] = True
+            self._signal("received")
 
         # no lift: the giver still holds the hammer
         steps = self._pick(a, "receive", recv_grasp, None, lambda o: True, on_held=received)
-        steps.append(self._wait(a, "wait_release", lambda: self.flags.get("released", False), 1))
+        steps.append(self._wait(a, "wait_release", self._noticed("released"), 1))
         withdraw: dict[str, Pose] = {}
 
         def pull(o: Obs) -> None:  # slide the hammer out along its axis, away from the giver
@@ -431,12 +486,12 @@ class TransportDemonstrator(ScriptedDemonstrator):
             def pose(o: Obs) -> Pose:
                 eef = self.eef_pos(o, a)
                 xy = bin_xy + (eef - self.hammer_center(o))[:2]
-                zz = z if z is not None else eef[2] - (float(o["payload_pos"][2]) - (BIN_BASE_Z + 0.04))
+                zz = z if z is not None else eef[2] - (float(o["payload_pos"][2]) - DROP_Z)
                 return np.r_[xy, zz], keep["m"]
             return pose
 
         steps.append(Step("hammer_carry", over_bin(CARRY_Z), 1, tol=0.015, on_enter=enter))
-        steps.append(Step("hammer_lower", over_bin(None), 1, tol=0.01, speed=0.5, max_steps=80,
+        steps.append(Step("hammer_lower", over_bin(None), 1, tol=0.015, speed=0.6, max_steps=40,
                           timeout_ok=True))
         steps.append(self._fixed(a, -1.0, "hammer_drop", 10))
         steps.append(self._fixed(a, -1.0, "final_retreat", 0, lift=0.1))
@@ -451,7 +506,9 @@ class TransportDemonstrator(ScriptedDemonstrator):
         for key in ("payload_pos", "trash_pos"):
             if float(obs[key][2]) < TABLE_Z - 0.1:  # fell to the floor: unrecoverable
                 self._failed = True
-        return np.concatenate([self.scripts[0].act(obs), self.scripts[1].act(obs)])
+        action = np.concatenate([self.scripts[0].act(obs), self.scripts[1].act(obs)])
+        self.t += 1
+        return action
 
     def gave_up(self) -> bool:
         return self._failed

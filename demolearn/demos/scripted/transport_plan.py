@@ -61,6 +61,16 @@ def down_mat(closing: np.ndarray) -> np.ndarray:
     return np.stack([np.cross(c, DOWN), c, DOWN], axis=1)
 
 
+def oriented(closing: np.ndarray, approach: np.ndarray) -> np.ndarray:
+    """Eef orientation closing along `closing` with the fingers pointing along `approach`."""
+    c = np.asarray(closing, dtype=np.float64)
+    c = c / np.linalg.norm(c)
+    d = np.asarray(approach, dtype=np.float64)
+    d = d - np.dot(d, c) * c
+    d = d / np.linalg.norm(d)
+    return np.stack([np.cross(c, d), c, d], axis=1)
+
+
 def nearest_sign(axis: np.ndarray, ref: np.ndarray) -> np.ndarray:
     """`axis` or `-axis`, whichever points along `ref` (a closing axis is symmetric)."""
     return axis if float(np.dot(axis, ref)) >= 0.0 else -axis
@@ -93,11 +103,15 @@ class Step:
     """Fraction of the arm's cruise speed."""
     until: Callable[[Obs], bool] | None = None
     """Extra completion condition (e.g. the other arm has grasped the hammer)."""
+    abort: Callable[[Obs], bool] | None = None
+    """Ends the step at once when true (e.g. the object slipped out during a lift)."""
     on_enter: Callable[[Obs], None] | None = None
     on_done: Callable[[Obs], None] | None = None
     """Runs when the step completes; it may re-plan (push steps in front of the queue)."""
     timeout_ok: bool = False
     """Reaching `max_steps` or stalling just ends the step (waits, small corrections)."""
+    gain: float | None = None
+    """Proportional gain override (1.0 for gentle final descents onto objects)."""
 
 
 StallHandler = Callable[["ArmScript", Obs, Step], None]
@@ -110,6 +124,9 @@ class ArmScript:
     """Steps without 4 mm of progress (15 near a joint limit) that count as a stall."""
     gain: float = 1.6
     """Proportional gain on the last few centimetres (an operator pushing into the target)."""
+    integral_gain: float = 0.08
+    """Integral gain within 3 cm of a target: removes the controller's steady-state offset."""
+    integral_max: float = 0.02
 
     def __init__(self, demo: ScriptedDemonstrator, arm: int, cruise: float,
                  on_stall: StallHandler) -> None:
@@ -125,6 +142,7 @@ class ArmScript:
         self._best = math.inf
         self._best_t = 0
         self._hold: Pose | None = None
+        self._integral = np.zeros(3)
         self._gripper = -1.0
         robot = demo.env.env.robots[arm]
         ids = [demo.env.sim.model.joint_name2id(j) for j in robot.robot_joints]
@@ -154,6 +172,7 @@ class ArmScript:
     def _enter(self, step: Step, obs: Obs) -> None:
         self.step, self.t = step, 0
         self._best, self._best_t = math.inf, 0
+        self._integral = np.zeros(3)
         if step.on_enter is not None:
             step.on_enter(obs)
 
@@ -164,6 +183,8 @@ class ArmScript:
         return dist, rot
 
     def _complete(self, step: Step, obs: Obs, pose: Pose) -> bool:
+        if step.abort is not None and step.abort(obs):
+            return True
         if self.t < step.min_steps:
             return False
         if step.tol is not None or step.rot_tol is not None:
@@ -204,7 +225,14 @@ class ArmScript:
         self.t += 1
         self._watch(obs, step, pose)
         eef = self.demo.eef_pos(obs, self.arm)
-        target = eef + self.gain * (np.asarray(pose[0]) - eef)
+        err = np.asarray(pose[0]) - eef
+        if step.tol is not None and float(np.linalg.norm(err)) < 0.03:
+            self._integral += self.integral_gain * err
+            norm = float(np.linalg.norm(self._integral))
+            if norm > self.integral_max:
+                self._integral *= self.integral_max / norm
+        gain = self.gain if step.gain is None else step.gain
+        target = eef + gain * err + self._integral
         return self.demo.arm_action(obs, target, pose[1], step.gripper, self.arm,
                                     speed=self.cruise * step.speed)
 
