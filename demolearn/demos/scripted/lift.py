@@ -270,7 +270,7 @@ class PickDemonstrator(ScriptedDemonstrator):
             self.approach_offset = np.array([0.0, 0.0, self.clear_height + 0.01])
             self._set_phase("approach")
             return action
-        settled = self.eef_speed < 0.0012
+        settled = self.eef_speed < self._tol(0.0012)
         true_dist = float(np.linalg.norm(self.grasp_point() - eef))
         if (settled and self.reached("descend", obs, dist, 0.008)) or (self.phase_t > 40 and true_dist < 0.02):
             self._set_phase("close")

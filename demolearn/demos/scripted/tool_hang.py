@@ -35,7 +35,7 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         p = self.profile
         self._plan = plan.draw_strategy(p, self.rng)
         self._wp = plan.ring_plan(self._plan)
-        self._gain = 1.0 / (1.0 + 0.3 * p.lag_steps)
+        self._gain = 1.0 / (1.0 + 0.5 * p.lag_steps)
         self._tol = p.precision
         self._servo = plan.Servo()
         self._t = self._phase_t = self._replans = self._grasps = 0
@@ -115,7 +115,7 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
             pos = pos + self._servo(pos, eef)
         pos = eef + self._gain * (pos - eef)
         if mat is not None:
-            mat = plan.overshoot(mat, self.eef_mat(obs), plan.ROT_GAIN)
+            mat = plan.overshoot(mat, self.eef_mat(obs), plan.ROT_GAIN * self._gain)
         return self.arm_action(obs, pos, mat, grip, speed=speed)
 
     def _carry(self, obs: Obs, point: np.ndarray, obj_mat: np.ndarray, target: np.ndarray,
@@ -131,7 +131,7 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         mat = target_mat @ rel_mat.T
         pos = target - mat @ rel_point + self._servo(target, point, damp)
         pos = eef + self._gain * (pos - eef)
-        return self.arm_action(obs, pos, plan.overshoot(mat, eef_mat, plan.ROT_GAIN), CLOSE, speed=speed)
+        return self.arm_action(obs, pos, plan.overshoot(mat, eef_mat, plan.ROT_GAIN * self._gain), CLOSE, speed=speed)
 
     def _held_pose(self, obs: Obs) -> tuple[np.ndarray, np.ndarray]:
         if self._hold is None:

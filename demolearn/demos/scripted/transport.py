@@ -88,7 +88,9 @@ class TransportDemonstrator(ScriptedDemonstrator):
         """Closing axis of each hand at its neutral wrist angle (joint 7 mid-range)."""
         self.home = [self._home(arm) for arm in range(2)]
         """A well-conditioned eef point per arm: 0.45 m in front of its base, at z 1.0."""
-        self.scripts = [ArmScript(self, arm, self._cruise(arm), self._recover) for arm in range(2)]
+        # the recorder's operator filter delays both arms by the (arm 0) profile's lag
+        self.scripts = [ArmScript(self, arm, self._cruise(arm), self._recover, profile.lag_steps)
+                        for arm in range(2)]
         self._choose_strategy()
         self._planned = False
 

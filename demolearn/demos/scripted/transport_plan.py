@@ -129,8 +129,10 @@ class ArmScript:
     integral_max: float = 0.02
 
     def __init__(self, demo: ScriptedDemonstrator, arm: int, cruise: float,
-                 on_stall: StallHandler) -> None:
+                 on_stall: StallHandler, lag: int = 0) -> None:
         self.demo = demo
+        self.damping = 1.0 / (1 + lag)
+        """An operator who sees the robot `lag` steps late must correct more gently."""
         self.arm = arm
         self.cruise = cruise
         """Speed passed to `arm_action` for `Step.speed == 1` (already includes the operator)."""
@@ -227,11 +229,11 @@ class ArmScript:
         eef = self.demo.eef_pos(obs, self.arm)
         err = np.asarray(pose[0]) - eef
         if step.tol is not None and float(np.linalg.norm(err)) < 0.03:
-            self._integral += self.integral_gain * err
+            self._integral += self.integral_gain * self.damping * err
             norm = float(np.linalg.norm(self._integral))
             if norm > self.integral_max:
                 self._integral *= self.integral_max / norm
-        gain = self.gain if step.gain is None else step.gain
+        gain = (self.gain if step.gain is None else step.gain) * self.damping
         target = eef + gain * err + self._integral
         return self.demo.arm_action(obs, target, pose[1], step.gripper, self.arm,
                                     speed=self.cruise * step.speed)
