@@ -31,6 +31,7 @@ def can_env() -> Iterator[RobosuiteEnv]:
 
 def _run(env: RobosuiteEnv, cls: type[ScriptedDemonstrator], profile: str, n: int, seed: int,
          variant: str = "success", max_steps: int = 500) -> list[Episode]:
+    env.seed(seed)
     rng = np.random.default_rng(seed)
     return [record_episode(env, cls, PROFILES[profile], rng, max_steps=max_steps, variant=variant)
             for _ in range(n)]
@@ -70,6 +71,7 @@ def test_can_proficient_succeeds(can_env: RobosuiteEnv) -> None:
 
 
 def test_can_toss_leaves_workspace(can_env: RobosuiteEnv) -> None:
+    can_env.seed(0)
     rng = np.random.default_rng(0)
     ep = record_episode(can_env, CanDemonstrator, PROFICIENT, rng, max_steps=300, variant="toss")
     assert ep.achieved and not ep.success

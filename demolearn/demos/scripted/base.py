@@ -128,22 +128,19 @@ def gripper_dims(num_arms: int) -> tuple[int, ...]:
 
 
 def get_demonstrator(task: str) -> type[ScriptedDemonstrator]:
-    _load_all()
+    """The registered demonstrator of a task (its module, `scripted/<task>.py`, is imported on demand)."""
+    import importlib
+
+    if task not in DEMONSTRATORS:
+        try:
+            importlib.import_module(f"demolearn.demos.scripted.{task}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"demolearn.demos.scripted.{task}":
+                raise
     if task not in DEMONSTRATORS:
         raise DemolearnError(f"no scripted demonstrator for task '{task}'",
-                             f"use one of {', '.join(sorted(DEMONSTRATORS))}")
+                             "use one of lift, can, square, transport, tool_hang")
     return DEMONSTRATORS[task]
-
-
-def _load_all() -> None:
-    import importlib
-    import pkgutil
-
-    import demolearn.demos.scripted as pkg
-
-    for mod in pkgutil.iter_modules(pkg.__path__):
-        if mod.name != "base":
-            importlib.import_module(f"{pkg.__name__}.{mod.name}")
 
 
 Factory = Callable[[RobosuiteEnv, OperatorProfile, np.random.Generator], ScriptedDemonstrator]

@@ -41,12 +41,14 @@ class CanDemonstrator(PickDemonstrator):
     task = "can"
     variants = ("success", "toss")
     half_width = 0.025
-    grasp_z_offset = -0.01
-    clear_height = 0.06
-    top_height = 0.05
+    grasp_z_offset = 0.005
+    clear_height = 0.05
+    top_height = 0.035
     xy_gate = 0.008
     approach_height = 0.08
     cruise_speed = 1.0
+    descend_speed = 0.8
+    close_steps = 7
     time_budget = 450
     first_carry_phase: ClassVar[str] = "transport"
     hesitation_points: ClassVar[tuple[str, ...]] = ("approach", "descend", "transport", "lower")
@@ -113,7 +115,7 @@ class CanDemonstrator(PickDemonstrator):
             return action
         action, _ = self.goto(obs, target, GRIP_CLOSE, speed=self.cruise_speed)
         xy_err = float(np.linalg.norm(goal_xy - eef[:2]))
-        if self.reached("transport", obs, xy_err, 0.02):
+        if self.reached("transport", obs, xy_err, 0.03):
             self._set_phase("lower")
         return action
 
@@ -124,8 +126,8 @@ class CanDemonstrator(PickDemonstrator):
             return self.goto(obs, self.eef_pos(obs), GRIP_OPEN)[0]
         can = self.object_pos()
         target = np.r_[self.place_xy, self.eef_pos(obs)[2] - (can[2] - RELEASE_CAN_Z) - 0.01]
-        action, _ = self.goto(obs, target, GRIP_CLOSE, speed=self.descend_speed, fine=True)
-        over = float(np.linalg.norm(can[:2] - self.place_xy)) < min(self._tol(0.012), 0.02)
+        action, _ = self.goto(obs, target, GRIP_CLOSE, speed=self.descend_speed)
+        over = float(np.linalg.norm(can[:2] - self.place_xy)) < min(self._tol(0.015), 0.025)
         low = can[2] - RELEASE_CAN_Z < self._tol(0.01)
         if self.reached("lower", obs, 0.0 if over and low else 1.0, 0.01):
             self._set_phase("open")

@@ -25,8 +25,8 @@ GRIP_CLOSE = 1.0
 GRIP_SITE = "gripper0_right_grip_site"
 SETTLE_WINDOW = 4
 """Steps over which the gripper's net motion decides whether it has settled."""
-FINE_GAIN = 0.6
-"""Fraction of the remaining error commanded per step during final alignment."""
+LAG_CAUTION = 0.3
+"""Final-alignment gain is 1 / (1 + LAG_CAUTION * lag_steps): laggy operators go gently."""
 
 
 def rot_z(angle: float) -> np.ndarray:
@@ -190,11 +190,13 @@ class PickDemonstrator(ScriptedDemonstrator):
              mat: np.ndarray | None = None, fine: bool = False) -> tuple[np.ndarray, float]:
         """Action toward `target` (grasp orientation unless `mat`), and the remaining distance.
 
-        `fine` (final alignment) lowers the gain, so a lagging operator does not overshoot.
+        `fine` (final alignment) lowers the gain for an operator with reaction lag, who would
+        otherwise overshoot and oscillate around the target.
         """
         eef = self.eef_pos(obs)
         err = np.asarray(target, dtype=np.float64) - eef
-        command = eef + FINE_GAIN * err if fine else np.array(target, dtype=np.float64)
+        gain = 1.0 / (1.0 + LAG_CAUTION * self.profile.lag_steps) if fine else 1.0
+        command = eef + gain * err
         action = self.arm_action(obs, command, mat if mat is not None else self.grasp_mat, grip, speed=speed)
         return action, float(np.linalg.norm(err))
 

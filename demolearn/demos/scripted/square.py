@@ -1,61 +1,51 @@
 """Scripted demonstrator for Square (robosuite NutAssemblySquare): put the square nut on peg1.
 
-The plan: hover over a grasp point on the handle, descend and close; lift the nut clear of the
-peg top while turning it so that the handle points back toward the robot (peg1 is near the edge
-of the arm's reach); bring the nut centre over the peg, lower it and let go. Every target closes
-the loop on the nut's privileged pose, and an integral term removes OSC's ~1 cm steady-state
-error near the goal.
-
-The operator profile shapes the plan, never the action-level noise (`OperatorFilter` adds that):
-`strategy_spread` varies the grasp point along the handle, the hover and carry heights, an
-approach via point, the handle heading at insertion and the wrist-yaw branch; `hesitation_prob`
-backs off from a waypoint and re-approaches it; `miss_grasp_prob` grasps beyond the handle tip or
-above it, detects the empty fingers and re-grasps; `precision` scales the tolerances and makes
-the operator first aim off the target and then correct, so sloppy operators need extra moves.
+Hover over a grasp point on the handle, descend, close; lift the nut clear of the peg top while
+turning it so that the handle points back toward the robot (peg1 is near the edge of reach);
+lower it around the peg. Targets close the loop on the nut's pose, an integral term removes
+OSC's ~1 cm steady-state error, the wrist yaw is tracked unwrapped so that joint 7 (+-2.9 rad)
+is planned around, and a stall re-plans. The profile shapes the plan (`OperatorFilter` adds
+noise, lag, pauses): `strategy_spread` varies grasp point, heights, a via point, insertion
+heading and yaw branch; `hesitation_prob` backs off from the hover or the over-peg pose;
+`miss_grasp_prob` grasps past the handle tip or above it, sees empty fingers, re-grasps;
+`precision` widens tolerances and makes first aims miss: sloppy operators need corrections.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
 
+from demolearn.demos.profiles import OperatorProfile
 from demolearn.demos.scripted.base import ScriptedDemonstrator, register_demonstrator
-from demolearn.envs.robosuite_env import Obs
+from demolearn.envs.robosuite_env import Obs, RobosuiteEnv
 
 PACE = 0.55
-"""Cruise speed (far from a goal) as a fraction of the controller's largest step, calibrated to
-the paper's PH Square length (151 +- 20 steps)."""
+"""Cruise speed (far from a goal) as a fraction of the largest step; calibrated to PH 151 +- 20."""
 GRASP_X = 0.064
-"""Grasp point along the nut's local x (handle centre site at 0.054, wall ends at 0.044, tip 0.079)."""
-GRASP_DZ = 0.005
-"""Grip site above the nut centre at the grasp: pads on the handle, fingertips clear of the table."""
-MISS_X = 0.100
-"""A grasp this far out closes beyond the handle tip: a miss."""
-NUT_HALF_HEIGHT = 0.01
-PEG_HALF_HEIGHT = 0.10
-J7_LIMIT = 2.9 - 0.3
-"""Joint-7 range kept clear of its +-2.9 rad limit when choosing a yaw branch."""
-J7_HARD = 2.9 - 0.2
-"""Joint 7 is never turned beyond this (the plan's prediction of it is only approximate)."""
+"""Grasp point on the nut's local x (handle site 0.054, wall ends at 0.044, handle tip 0.079)."""
+GRASP_DZ, MISS_X = 0.005, 0.100
+"""Grip-site height above the nut centre at a grasp (pads on the handle, fingertips off the
+table); a grasp point this far out on the handle's axis closes beyond its tip: a miss."""
+NUT_HALF_HEIGHT, PEG_HALF_HEIGHT = 0.01, 0.10
+J7_PLAN, J7_HARD = 2.6, 2.7
+"""Joint 7 (limit +-2.9 rad): range a plan keeps to, and range the wrist is never turned past."""
 HEADING_WINDOW = 1.1
 """Handle headings within this of the peg-to-robot direction keep peg1 inside the arm's reach."""
-KI = 0.1
-"""Integral gain (per step) on the position error near a goal."""
-I_MAX = 0.02
+KI, I_MAX, KD = 0.1, 0.02, 2.0
+"""Integral gain and bound, and velocity feedback (steps), near a goal."""
 YAW_STEP = 0.35
 """Largest wrist-yaw lead (rad): more saturates the joint torques and stalls the translation."""
-KD = 2.0
-"""Velocity feedback (steps) near a goal."""
 STALL_STEPS = 30
-"""Steps without 2 mm of progress toward a waypoint that count as a stall."""
+"""Steps (at full speed) without 2 mm of progress toward a far waypoint that count as a stall."""
 PATIENCE_STEPS = 80
 """Steps over which a phase's tolerances relax to twice their size."""
 JAM_STEPS = 25
 """Steps (at full speed) a nut may sit on the peg top before it is lifted and re-aligned."""
-MAX_REPLANS = 4
-MAX_GRASPS = 6
+MAX_REPLANS, MAX_GRASPS, MAX_TILTED = 4, 6, 40
 
 
 class Phase(str, Enum):
@@ -63,8 +53,8 @@ class Phase(str, Enum):
 
     APPROACH = "approach"    # hover above the grasp point, wrist turned to the grasp yaw
     DESCEND = "descend"      # lower the open fingers around the handle
-    CLOSE = "close"          # close, then check the fingers hold something
-    REOPEN = "reopen"        # missed or dropped: open, rise, re-approach
+    CLOSE = "close"          # close, then check that the fingers hold something
+    REOPEN = "reopen"        # missed or dropped: open, rise, re-plan the grasp
     LIFT = "lift"            # raise the nut off the table
     TRANSPORT = "transport"  # nut over peg1 at carry height, handle toward the robot
     INSERT = "insert"        # lower the nut around the peg
@@ -92,10 +82,13 @@ def _wrap(angle: float) -> float:
     return float((angle + np.pi) % (2 * np.pi) - np.pi)
 
 
+def _bearing(to: np.ndarray, frm: np.ndarray) -> float:
+    return float(np.arctan2(to[1] - frm[1], to[0] - frm[0]))
+
+
 def _down(yaw: float) -> np.ndarray:
     """World rotation of the eef pointing down with its y (finger-closing) axis at `yaw`."""
-    y = np.array([np.cos(yaw), np.sin(yaw), 0.0])
-    z = np.array([0.0, 0.0, -1.0])
+    y, z = np.array([np.cos(yaw), np.sin(yaw), 0.0]), np.array([0.0, 0.0, -1.0])
     return np.column_stack([np.cross(y, z), y, z])
 
 
@@ -105,95 +98,78 @@ class SquareDemonstrator(ScriptedDemonstrator):
 
     task = "square"
 
-    def __init__(self, *args: object, **kwargs: object) -> None:
-        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
-        p, spread = self.profile, self.profile.strategy_spread
-        u = lambda lo, hi: float(self.rng.uniform(lo, hi)) * spread  # noqa: E731
+    def __init__(self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator,
+                 variant: str = "success") -> None:
+        super().__init__(env, profile, rng, variant)
+        spread = profile.strategy_spread
+        u = lambda lo, hi: float(self.rng.uniform(lo, hi)) * spread
         via = np.zeros(2)
         if self.rng.random() < 0.5 * spread:
             via = self.rng.uniform(-0.08, 0.08, size=2)
         self._plan = _Strategy(grasp_x=GRASP_X + u(-0.005, 0.008), hover=0.05 + u(0.0, 0.06),
                                clearance=0.012 + u(0.0, 0.05), heading_offset=u(-0.6, 0.6), via=via)
-        self._table_z = float(self.env.env.table_offset[2])
-        self._peg = self.body_pos("peg1")
-        self._peg_top = self._peg[2] + PEG_HALF_HEIGHT
-        base = self.body_pos(self.env.env.robots[0].robot_model.root_body)
-        self._heading = float(np.arctan2(*(base - self._peg)[1::-1]))  # peg -> robot base
-        self._gain = 1.0 / (1.0 + 0.3 * p.lag_steps)
-        self._budget = int(240 + 360 / max(p.speed, 0.2))
+        self._table_z, self._peg = float(env.env.table_offset[2]), self.body_pos("peg1")
+        self._peg_top = float(self._peg[2]) + PEG_HALF_HEIGHT
+        self._base = self.body_pos(env.env.robots[0].robot_model.root_body)
+        self._heading = _bearing(self._base, self._peg)  # peg -> robot base
+        self._gain = 1.0 / (1.0 + 0.3 * profile.lag_steps)  # gentler when the operator reacts late
+        self._budget = int(240 + 360 / max(profile.speed, 0.2))
         self._t = self._phase_t = self._replans = self._misses = self._grasps = 0
+        self._tilted_steps = self._ok_steps = self._progress_t = 0
         self._phase, self._resume = Phase.APPROACH, Phase.APPROACH
-        self._yaw = self._nut_yaw = 0.0
-        self._raw_yaw: float | None = None
-        self._raw_nut_yaw: float | None = None
-        self._integral = np.zeros(3)
-        self._kept_integral = np.zeros(3)
-        self._vel = np.zeros(3)
+        self._need_plan, self._hesitated, self._via_left = True, False, bool(np.any(via))
+        self._yaw = self._nut_yaw = self._grasp_yaw = self._insert_nut_yaw = 0.0
+        self._raw_yaws: tuple[float, float] | None = None
         self._prev_pos: np.ndarray | None = None
-        self._best, self._progress_t = np.inf, 0
-        self._grasp_yaw = self._insert_nut_yaw = 0.0
+        self._integral, self._kept_integral, self._vel = np.zeros(3), np.zeros(3), np.zeros(3)
+        self._aim, self._backoff = np.zeros(3), np.zeros(3)
         self._grasp_x, self._grasp_dz = GRASP_X, GRASP_DZ
-        self._aim = np.zeros(3)
-        self._via_left = bool(np.any(via))
-        self._backoff = np.zeros(3)
-        self._hold_dist = 0.0
-        self._hesitated = False
-        self._need_plan = True
+        self._best, self._hold_dist, self._nut_z, self._low = np.inf, 0.0, 0.0, (0.0, 0)
 
-    # ------------------------------------------------------------------ state
     def _nut(self) -> tuple[np.ndarray, np.ndarray]:
         return self.body_pos("SquareNut_main"), self.body_mat("SquareNut_main")
 
-    def _track_yaws(self, obs: Obs) -> None:
-        """Unwrapped eef and nut yaw (axis-angle commands alone would take the short way)."""
-        mat = self.eef_mat(obs)
-        raw = float(np.arctan2(mat[1, 1], mat[0, 1]))
-        nut_mat = self._nut()[1]
-        raw_nut = float(np.arctan2(nut_mat[1, 0], nut_mat[0, 0]))
-        if self._raw_yaw is None or self._raw_nut_yaw is None:
-            self._yaw, self._nut_yaw = raw, raw_nut
+    def _track(self, obs: Obs) -> None:
+        """Unwrapped eef and nut yaw, eef velocity, and how long the nut has lain tilted."""
+        eef, (nut, n) = self.eef_mat(obs), self._nut()
+        raw = (float(np.arctan2(eef[1, 1], eef[0, 1])), float(np.arctan2(n[1, 0], n[0, 0])))
+        if self._raw_yaws is None:
+            self._yaw, self._nut_yaw = raw
         else:
-            self._yaw += _wrap(raw - self._raw_yaw)
-            self._nut_yaw += _wrap(raw_nut - self._raw_nut_yaw)
-        self._raw_yaw, self._raw_nut_yaw = raw, raw_nut
+            self._yaw += _wrap(raw[0] - self._raw_yaws[0])
+            self._nut_yaw += _wrap(raw[1] - self._raw_yaws[1])
+        self._raw_yaws = raw
+        pos = self.eef_pos(obs)
+        self._vel, self._prev_pos = pos - (pos if self._prev_pos is None else self._prev_pos), pos
+        lying = n[2, 2] < 0.8 and nut[2] < self._peg_top - 0.02  # on its side, or propped up
+        self._tilted_steps = self._tilted_steps + 1 if lying else 0
 
     def _enter(self, phase: Phase) -> None:
-        self._phase, self._phase_t = phase, 0
-        self._integral[:] = 0.0
+        self._phase, self._phase_t, self._ok_steps, self._integral = phase, 0, 0, np.zeros(3)
         self._best, self._progress_t = np.inf, self._t
-        self._ok_steps = 0
 
     def _tol(self, base: float, cap: float) -> float:
-        """An alignment tolerance widened by the operator's `precision` (up to what still works),
-        and by impatience: it doubles over a phase that drags on (a jittery hand settles for less)."""
+        """A tolerance widened by `precision` (to `cap`) and by impatience (x2 as a phase drags)."""
         impatience = 1.0 + min(1.0, self._phase_t / PATIENCE_STEPS)
         return min(base * self.profile.precision, cap) * impatience
 
-    def _steady(self, ok: bool, steps: int = 3) -> bool:
-        """`ok` has held for `steps` consecutive calls (the motion has settled, not overshot)."""
-        self._ok_steps = self._ok_steps + 1 if ok else 0
-        return self._ok_steps >= steps
-
     def _stalled(self) -> bool:
-        """No progress toward a waypoint that is still far, for longer than a slow operator's pause."""
+        """No progress toward a far waypoint for longer than a slow operator's pause."""
         return self._best > 0.015 and self._t - self._progress_t > STALL_STEPS / self.profile.speed
 
     def _opening(self, obs: Obs) -> float:
-        qpos = obs["robot0_gripper_qpos"]
-        return float(qpos[0] - qpos[1])
+        return float(obs["robot0_gripper_qpos"][0] - obs["robot0_gripper_qpos"][1])
 
     def _held(self, obs: Obs) -> bool:
         """The nut still hangs from the fingers (it may pivot about the grasp, but not slip off)."""
         dist = float(np.linalg.norm(self.eef_pos(obs) - self._nut()[0]))
         return abs(dist - self._hold_dist) < 0.02 and self._opening(obs) > 0.008
 
-    # ------------------------------------------------------------------ motion
     def _goto(self, obs: Obs, target: np.ndarray, yaw: float, grip: float, *, speed: float = 1.0,
               integrate: bool = False) -> np.ndarray:
         """Drive the eef toward `target` (world) with the wrist at unwrapped `yaw`."""
         err = target - self.eef_pos(obs)
         dist = float(np.linalg.norm(err))
-        target = self.eef_pos(obs) + self._gain * err  # gentler when the operator reacts late
         fresh = self._phase_t > 0  # not the old phase's last command after a transition
         remaining = dist + 0.05 * abs(yaw - self._yaw)  # turning the wrist is progress too
         if fresh and remaining < self._best - 0.002:
@@ -201,37 +177,30 @@ class SquareDemonstrator(ScriptedDemonstrator):
         if fresh and integrate and dist < 0.02 and float(np.linalg.norm(self._vel)) < 0.002:
             self._integral = np.clip(self._integral + KI * err, -I_MAX, I_MAX)
         damping = KD * self._vel if dist < 0.05 else 0.0  # brake early: a held nut overshoots
+        command = self.eef_pos(obs) + self._gain * err + self._integral - damping
         mat = _down(self._yaw + float(np.clip(yaw - self._yaw, -YAW_STEP, YAW_STEP)))
         pace = PACE if dist > 0.04 else 1.0  # unhurried cruise, full authority near the goal
-        return self.arm_action(obs, target + self._integral - damping, mat, grip, speed=pace * speed)
+        return self.arm_action(obs, command, mat, grip, speed=pace * speed)
 
-    def _move_nut(self, obs: Obs, nut_goal: np.ndarray, yaw: float, *, speed: float = 1.0,
-                  integrate: bool = False) -> np.ndarray:
-        """Drive the held nut's centre toward `nut_goal`."""
+    def _move_nut(self, obs: Obs, nut_goal: np.ndarray, *, integrate: bool = False) -> np.ndarray:
+        """Drive the held nut's centre toward `nut_goal`, turning it to its insertion heading."""
         target = self.eef_pos(obs) + nut_goal - self._nut()[0]
-        return self._goto(obs, target, yaw, 1.0, speed=speed, integrate=integrate)
+        return self._goto(obs, target, self._yaw + self._carry_turn(obs), 1.0, integrate=integrate)
+
+    def _carry_turn(self, obs: Obs) -> float:
+        """Wrist yaw still to turn for the nut's insertion heading, cut short of joint 7's limit."""
+        j7 = float(obs["robot0_joint_pos"][6])  # eef yaw up -> joint 7 down
+        return float(np.clip(self._insert_nut_yaw - self._nut_yaw, j7 - J7_HARD, j7 + J7_HARD))
 
     def _over_handle(self, obs: Obs, target: np.ndarray, z_tol: float, slack: float = 1.0) -> bool:
-        """The eef is at `target` within the grasp tolerance: tighter along the handle than across.
-
-        `precision` widens the tolerance up to what the handle allows (pads between wall and tip).
-        """
+        """The eef is at `target` within the grasp tolerance (pads between nut wall and tip)."""
         err = self._nut()[1].T @ (target - self.eef_pos(obs))
         along = self._tol(0.006, 0.008) * slack
-        return abs(err[0]) < along and abs(err[1]) < 1.5 * along and abs(err[2]) < z_tol
+        return bool(abs(err[0]) < along and abs(err[1]) < 1.5 * along and abs(err[2]) < z_tol)
 
     def _grasp_point(self) -> np.ndarray:
         pos, mat = self._nut()
         return pos + mat[:, 0] * self._grasp_x + np.array([0.0, 0.0, self._grasp_dz])
-
-    def _wrist_turn(self, turn: float, obs: Obs) -> float:
-        """`turn` (rad of eef yaw) cut short where it would drive joint 7 into its limit."""
-        j7 = float(obs["robot0_joint_pos"][6])  # eef yaw up -> joint 7 down
-        return float(np.clip(turn, j7 - J7_HARD, j7 + J7_HARD))
-
-    def _carry_turn(self, obs: Obs) -> float:
-        """Wrist yaw still to turn for the held nut to reach its insertion heading."""
-        return self._wrist_turn(self._insert_nut_yaw - self._nut_yaw, obs)
 
     def _back_off(self, resume: Phase, obs: Obs) -> None:
         """Hesitate: retreat up and aside, then return to `resume`."""
@@ -248,54 +217,48 @@ class SquareDemonstrator(ScriptedDemonstrator):
         """Pick the grasp point, the wrist-yaw branch and the insertion heading for this try."""
         nut = self._nut()[0]
         self._grasps += 1
-        self._misses += int(miss := self.rng.random() < self.profile.miss_grasp_prob and self._misses < 2)
+        miss = self.rng.random() < self.profile.miss_grasp_prob and self._misses < 2
+        self._misses += int(miss)
         self._grasp_x, self._grasp_dz = self._plan.grasp_x, GRASP_DZ
         if miss and self.rng.random() < 0.5:
             self._grasp_x = MISS_X
         elif miss:
-            self._grasp_dz = GRASP_DZ + 0.03
+            self._grasp_dz = GRASP_DZ + 0.03  # closes above the handle
         self._aim, self._hesitated = self._aim_error(), False
+        # j7 ~ j1 - yaw + c: the arm's turn about its base (j1) on the way shifts joint 7 too
         j7 = float(obs["robot0_joint_pos"][6])
-        # j7 ~ j1 - yaw + c: the arm's turn about its base (j1) shifts joint 7 too.
-        base = self.body_pos(self.env.env.robots[0].robot_model.root_body)
-        angle = lambda p: float(np.arctan2(p[1] - base[1], p[0] - base[0]))  # noqa: E731
-        reach = angle(nut) - angle(self.eef_pos(obs))
-        carry = angle(self._peg) - angle(nut)
-        # Handle heading at insertion: inside the window around the peg-to-robot direction,
-        # as near the nut's present heading as the strategy allows.
-        nearest = float(np.clip(_wrap(self._nut_yaw - self._heading), -HEADING_WINDOW, HEADING_WINDOW))
-        offset = np.clip(nearest + self._plan.heading_offset, -HEADING_WINDOW, HEADING_WINDOW)
+        reach = _bearing(nut, self._base) - _bearing(self.eef_pos(obs), self._base)
+        carry = _bearing(self._peg, self._base) - _bearing(nut, self._base)
+        # insertion heading: in the window around the peg-to-robot direction, near the present one
+        window = HEADING_WINDOW
+        nearest = float(np.clip(_wrap(self._nut_yaw - self._heading), -window, window))
+        offset = float(np.clip(nearest + self._plan.heading_offset, -window, window))
         d1 = _wrap(self._nut_yaw + np.pi / 2 - self._yaw)
         options = []
-        for target in (self._heading + offset, self._heading):  # the centre as a fallback
-            c1 = _wrap(target - self._nut_yaw)
+        for heading in (self._heading + offset, self._heading):  # the window centre as a fallback
+            c1 = _wrap(heading - self._nut_yaw)
             for grasp_turn in (d1 - np.pi, d1, d1 + np.pi):  # the fingers are symmetric
                 for carry_turn in (c1 - 2 * np.pi, c1, c1 + 2 * np.pi):
                     j7_grasp = j7 - grasp_turn + reach
-                    j7_insert = j7_grasp - carry_turn + carry
-                    worst = max(abs(j7_grasp), abs(j7_insert))
-                    cost = abs(grasp_turn) + abs(carry_turn) + 10.0 * max(0.0, worst - J7_LIMIT)
+                    worst = max(abs(j7_grasp), abs(j7_grasp - carry_turn + carry))
+                    cost = abs(grasp_turn) + abs(carry_turn) + 10.0 * max(0.0, worst - J7_PLAN)
                     options.append((cost, grasp_turn, carry_turn))
         options.sort(key=lambda o: o[0])
         valid = [o for o in options if o[0] < min(10.0, options[0][0] + 1.5)] or options[:1]
         pick = valid[0]
         if len(valid) > 1 and self.rng.random() < 0.5 * self.profile.strategy_spread:
             pick = valid[int(self.rng.integers(1, len(valid)))]
-        self.pred = (j7 - pick[1] + reach, j7 - pick[1] + reach - pick[2] + carry)
-        self._grasp_yaw = self._yaw + pick[1]
-        self._insert_nut_yaw = self._nut_yaw + pick[2]
+        self._grasp_yaw, self._insert_nut_yaw = self._yaw + pick[1], self._nut_yaw + pick[2]
 
-    # ------------------------------------------------------------------ phases
     def act(self, obs: Obs) -> np.ndarray:
         self._t += 1
         self._phase_t += 1
-        self._track_yaws(obs)
-        pos = self.eef_pos(obs)
-        self._vel, self._prev_pos = pos - (pos if self._prev_pos is None else self._prev_pos), pos
+        self._track(obs)
         if self._need_plan:
             self._need_plan = False
             self._plan_grasp(obs)
-        return getattr(self, f"_do_{self._phase.value}")(obs)
+        handler: Callable[[Obs], np.ndarray] = getattr(self, f"_do_{self._phase.value}")
+        return handler(obs)
 
     def _replan(self, obs: Obs, resume: Phase) -> None:
         """No progress (a joint limit, a collision): back off and plan this stage afresh."""
@@ -305,13 +268,13 @@ class SquareDemonstrator(ScriptedDemonstrator):
 
     def _do_approach(self, obs: Obs) -> np.ndarray:
         target = self._grasp_point() + self._aim + np.array([0.0, 0.0, self._plan.hover])
-        if self._via_left:
-            via = target + np.append(self._plan.via, 0.04)
-            if np.linalg.norm(via - self.eef_pos(obs)) < 0.03:
-                self._via_left = False
-            return self._goto(obs, via, self._grasp_yaw, -1.0)
+        if self._via_left:  # a detour first: approach paths vary
+            target = target + np.append(self._plan.via, 0.04)
+            self._via_left = bool(np.linalg.norm(target - self.eef_pos(obs)) >= 0.03)
+            return self._goto(obs, target, self._grasp_yaw, -1.0)
         # a waypoint, not the grasp: DESCEND does the fine alignment
-        if self._over_handle(obs, target, 0.02, slack=2.0) and abs(self._grasp_yaw - self._yaw) < 0.25:
+        turned = abs(self._grasp_yaw - self._yaw) < 0.25
+        if self._over_handle(obs, target, 0.02, slack=2.0) and turned:
             if np.any(self._aim):
                 self._aim = np.zeros(3)  # correction move onto the real target
             elif not self._hesitated and self.rng.random() < self.profile.hesitation_prob:
@@ -332,9 +295,8 @@ class SquareDemonstrator(ScriptedDemonstrator):
             self._enter(Phase.REOPEN)
         elif not self._over_handle(obs, target, 1.0, slack=1.5):
             target = target + np.array([0.0, 0.0, 0.03])  # drifted off: correct above the handle
-        near = self.eef_pos(obs)[2] - target[2] < 0.03
-        return self._goto(obs, target, self._grasp_yaw, -1.0, speed=0.6 if near else 1.0,
-                          integrate=True)
+        speed = 0.6 if self.eef_pos(obs)[2] - target[2] < 0.03 else 1.0  # slow in the last 3 cm
+        return self._goto(obs, target, self._grasp_yaw, -1.0, speed=speed, integrate=True)
 
     def _do_close(self, obs: Obs) -> np.ndarray:
         if self._phase_t == 1:
@@ -345,7 +307,7 @@ class SquareDemonstrator(ScriptedDemonstrator):
         # done once the fingers have moved and stopped (a pause may delay the button press)
         settled = np.all(np.abs(obs["robot0_gripper_qvel"]) < 0.01) and self._opening(obs) < 0.07
         if self._phase_t > 8 + self.profile.lag_steps and (settled or self._phase_t > 60):
-            if self._opening(obs) < 0.008:
+            if self._opening(obs) < 0.008:  # closed on nothing
                 self._enter(Phase.REOPEN)
             else:
                 self._hold_dist = float(np.linalg.norm(self.eef_pos(obs) - self._nut()[0]))
@@ -367,7 +329,7 @@ class SquareDemonstrator(ScriptedDemonstrator):
         elif nut[2] > self._table_z + 0.05:
             self._enter(Phase.TRANSPORT)
             self._aim, self._hesitated = self._aim_error(), False
-        return self._move_nut(obs, np.append(nut[:2], self._table_z + 0.08), self._yaw + self._carry_turn(obs))
+        return self._move_nut(obs, np.append(nut[:2], self._table_z + 0.08))
 
     def _do_transport(self, obs: Obs) -> np.ndarray:
         nut = self._nut()[0]
@@ -378,13 +340,13 @@ class SquareDemonstrator(ScriptedDemonstrator):
         if nut[2] - NUT_HALF_HEIGHT < self._peg_top + 0.01 and far > 1e-6:
             # still low: stop 10 cm short of the peg until the nut clears its top
             goal[:2] = nut[:2] + err[:2] * max(0.0, far - 0.10) / far
-        heading_err = abs(self._carry_turn(obs))
+        aligned = far < self._tol(0.004, 0.010) and abs(err[2]) < 0.01
+        self._ok_steps = self._ok_steps + 1 if aligned and abs(self._carry_turn(obs)) < 0.3 else 0
         if not self._held(obs):
             self._enter(Phase.REOPEN)
-        elif self._steady(np.linalg.norm(err[:2]) < self._tol(0.004, 0.010)
-                          and abs(err[2]) < 0.01 and heading_err < 0.3, steps=2):
+        elif self._ok_steps >= 2:  # settled there, not overshooting through
             if np.any(self._aim):
-                self._aim = np.zeros(3)
+                self._aim = np.zeros(3)  # correction move onto the real target
             elif not self._hesitated and self.rng.random() < self.profile.hesitation_prob:
                 self._hesitated = True
                 self._back_off(Phase.TRANSPORT, obs)
@@ -392,7 +354,7 @@ class SquareDemonstrator(ScriptedDemonstrator):
                 self._enter(Phase.INSERT)
         elif self._stalled():
             self._replan(obs, Phase.TRANSPORT)
-        return self._move_nut(obs, goal, self._yaw + self._carry_turn(obs), integrate=True)
+        return self._move_nut(obs, goal, integrate=True)
 
     def _do_insert(self, obs: Obs) -> np.ndarray:
         nut = self._nut()[0]
@@ -412,32 +374,27 @@ class SquareDemonstrator(ScriptedDemonstrator):
             self._enter(Phase.REOPEN)
         elif above and self._t - self._low[1] > JAM_STEPS / self.profile.speed:
             self._enter(Phase.TRANSPORT)  # jammed on the peg top: lift, re-align, retry
-        goal = np.append(self._peg[:2], self._nut_z)
-        return self._move_nut(obs, goal, self._yaw + self._carry_turn(obs), integrate=True)
+        return self._move_nut(obs, np.append(self._peg[:2], self._nut_z), integrate=True)
 
     def _do_release(self, obs: Obs) -> np.ndarray:
         if self._phase_t == 1:
             self._backoff = self.eef_pos(obs) + np.array([0.0, 0.0, 0.08])
-        grip_open = self._opening(obs) > 0.06
-        target = self._backoff if grip_open else self.eef_pos(obs)
+        target = self._backoff if self._opening(obs) > 0.06 else self.eef_pos(obs)
         return self._goto(obs, target, self._yaw, -1.0)
 
     def _do_backoff(self, obs: Obs) -> np.ndarray:
-        grip = 1.0 if self._resume in (Phase.TRANSPORT, Phase.INSERT) else -1.0
+        grip = 1.0 if self._resume is Phase.TRANSPORT else -1.0
         if np.linalg.norm(self._backoff - self.eef_pos(obs)) < self._tol(0.015, 0.03):
             self._enter(self._resume)
         return self._goto(obs, self._backoff, self._yaw, grip)
 
-    # ------------------------------------------------------------------ give up
     def gave_up(self) -> bool:
-        """Out of time, too many stalls, or the nut lies where no re-grasp can reach it."""
+        """Out of time, too many stalls or grasps, or the nut lies where no re-grasp can help."""
         if self._t > self._budget or self._replans > MAX_REPLANS or self._grasps > MAX_GRASPS:
             return True
-        nut, mat = self._nut()
-        on_table = nut[2] < self._table_z + 0.03
-        lying = mat[2, 2] < 0.8 and nut[2] < self._peg_top - 0.02  # on its side, or propped up
-        self._tilted_steps = self._tilted_steps + 1 if lying else 0
-        tilted = self._tilted_steps > 40
-        near_peg2 = np.linalg.norm(nut[:2] - self.body_pos("peg2")[:2]) < 0.05 and on_table
-        out_of_reach = abs(nut[1]) > 0.4 or not -0.3 < nut[0] < 0.35 or nut[2] < self._table_z - 0.05
-        return bool(tilted or near_peg2 or out_of_reach)
+        nut = self._nut()[0]
+        peg2 = self.body_pos("peg2")
+        near_peg2 = nut[2] < self._table_z + 0.03 and np.linalg.norm(nut[:2] - peg2[:2]) < 0.05
+        fallen = nut[2] < self._table_z - 0.05
+        out_of_reach = fallen or abs(nut[1]) > 0.4 or not -0.3 < nut[0] < 0.35
+        return bool(self._tilted_steps > MAX_TILTED or near_peg2 or out_of_reach)

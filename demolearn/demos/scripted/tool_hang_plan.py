@@ -24,12 +24,12 @@ from robosuite.utils import transform_utils as T
 from demolearn.demos.profiles import OperatorProfile
 
 Z = np.array([0.0, 0.0, 1.0])
-TUBE_ENTRY_Z = 0.975
-"""Frame tip height above the tube mouth (top at 0.961) before lowering."""
+TUBE_ENTRY_Z = 0.968
+"""Frame tip height just above the tube mouth (top at 0.961) before lowering."""
 TIP_DOWN_Z = 0.824
 """Tip height of a bottomed frame (the assembly check needs < ~0.828)."""
 PRE_DIST = 0.045
-"""Length of the straight threading move along the tilted ring axis (m)."""
+"""Length of the straight move down the tilted ring's axis to just above the hook post (m)."""
 HUNG_YAW = -0.35
 """Ring yaw off the bar when hung (rad): turning it eases the elbow and wrist near their limits."""
 HOME_POS = np.array([-0.05, -0.05, 1.15])
@@ -39,7 +39,9 @@ ROT_GAIN = 1.5
 """Orientation servo stiffness relative to `arm_action`'s plain proportional rotation."""
 STALL_STEPS = 30
 """Steps without 2 mm of progress that count as a stall (scaled by 1 / speed)."""
-MAX_REPLANS = 5
+PHASE_LIMIT = 250
+"""Steps (scaled by 1 / speed) after which any phase counts as stuck and is re-planned."""
+MAX_REPLANS = 8
 MAX_GRASPS = 4
 HOOK_SEGMENTS = (("pre", "top", 20, 1.0), ("top", "corner", 12, 1.0), ("corner", "hung", 20, 2.0))
 """The ring's path on the hook: (from, to, steps, tolerance scale) between `ring_plan` waypoints."""
@@ -72,6 +74,10 @@ class Phase(str, Enum):
     REOPEN = "reopen"              # empty or lost grasp: open, rise, re-approach
     BACKOFF = "backoff"            # hesitation or re-plan: back off, then resume a phase
     DONE = "done"
+
+
+SELF_TIMED = frozenset({Phase.F_INSERT, Phase.T_HOOK, Phase.DONE})
+"""Phases with their own stall handling (the generic `PHASE_LIMIT` re-plan skips them)."""
 
 
 class Waypoint(NamedTuple):
@@ -117,13 +123,15 @@ class Strategy:
 
 
 def draw_strategy(profile: OperatorProfile, rng: np.random.Generator) -> Strategy:
+    """A strategy around the nominal one, spread by `profile.strategy_spread` (0: nominal)."""
     spread = profile.strategy_spread
 
     def u(lo: float, hi: float) -> float:
         return float(rng.uniform(lo, hi)) * spread
 
-    return Strategy(frame_shift=u(-0.012, 0.012), tool_shift=u(-0.015, 0.015), hover=0.08 + u(-0.02, 0.04),
-                    lift_z=1.18 + u(-0.02, 0.05), frame_yaw=u(-0.07, 0.07), tilt=np.pi / 4 + u(-0.06, 0.06),
+    return Strategy(frame_shift=u(-0.012, 0.012), tool_shift=u(-0.015, 0.015),
+                    hover=0.08 + u(-0.02, 0.04), lift_z=1.18 + u(-0.02, 0.05),
+                    frame_yaw=u(-0.07, 0.07), tilt=np.pi / 4 + u(-0.06, 0.06),
                     stage_side=0.08 + u(-0.02, 0.04), hung_yaw=HUNG_YAW + u(-0.1, 0.15))
 
 
@@ -164,7 +172,7 @@ def rot_angle(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def overshoot(target: np.ndarray, current: np.ndarray, gain: float) -> np.ndarray:
-    """A rotation `gain` times as far from `current` as `target` is (a stiffer orientation servo)."""
+    """A rotation `gain` times as far from `current` as `target` is (a stiffer rotation servo)."""
     aa = np.asarray(T.quat2axisangle(T.mat2quat(target @ current.T)))
     angle = float(np.linalg.norm(aa))
     return target if angle < 1e-6 else rot(aa, min(gain * angle, np.pi - 1e-3)) @ current
@@ -199,6 +207,54 @@ def ring_point(wp: Waypoint, hang: np.ndarray, bar: np.ndarray) -> np.ndarray:
 
 
 @dataclass
+class HookWalk:
+    """Progress along `HOOK_SEGMENTS`, forward or (after a stall) backing out to the start."""
+
+    seg: int = 0
+    """Index of the current segment (`len(HOOK_SEGMENTS)` once done)."""
+    s: float = 0.0
+    """Fraction of the current segment."""
+    dir: int = 1
+    """+1 forward, -1 backing out."""
+
+    @property
+    def last(self) -> bool:
+        return self.seg == len(HOOK_SEGMENTS) - 1
+
+    @property
+    def done(self) -> bool:
+        return self.seg >= len(HOOK_SEGMENTS)
+
+    def segment(self, wp: dict[str, Waypoint]) -> tuple[Waypoint, Waypoint, int, float]:
+        """The current segment's end waypoints, its step count and its tolerance scale."""
+        start, end, steps, scale = HOOK_SEGMENTS[self.seg]
+        return wp[start], wp[end], steps, scale
+
+    def remaining(self) -> float:
+        """Segments left to walk in the current direction."""
+        return len(HOOK_SEGMENTS) - self.seg - self.s if self.dir > 0 else self.seg + self.s
+
+    def advance(self, tracking: bool, steps: int, arrived: bool, back: bool) -> bool:
+        """Move the target along while the ring tracks it; True when a segment was completed."""
+        if tracking:
+            self.s = float(np.clip(self.s + self.dir / steps, 0.0, 1.0))
+        if self.dir > 0 and self.s >= 1.0 and arrived:
+            self.seg, self.s = self.seg + 1, 0.0
+            return True
+        if self.dir < 0 and self.s <= 0.0 and back:
+            self.dir, self.seg, self.s = (1, 0, 0.0) if self.seg == 0 else (-1, self.seg - 1, 1.0)
+        return False
+
+
+def ring_on_bar(ring: np.ndarray, ring_axis: np.ndarray, hang: np.ndarray, bar: np.ndarray) -> bool:
+    """The ring already encircles the bar inward of the hook post (it will hang if let go)."""
+    rel = ring - hang
+    along = float(rel @ bar)
+    off_axis = float(np.linalg.norm(rel - along * bar))
+    return along > 0.012 and off_axis < 0.008 and abs(float(ring_axis @ bar)) > 0.7
+
+
+@dataclass
 class Servo:
     """Integral and damping terms for a point driven through OSC's delta commands.
 
@@ -218,13 +274,13 @@ class Servo:
     smooth: float = 0.3
     """Weight of the newest sample in the smoothed error and speed."""
     offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    err: np.ndarray | None = None
-    """Smoothed error (goal - point) of the latest call; what an operator judges alignment by."""
+    err: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
+    """Smoothed error (goal - point) of the latest call; an operator judges alignment by it."""
     prev: np.ndarray | None = None
     speed: float = 0.0
 
     def reset(self) -> None:
-        self.offset, self.err, self.prev, self.speed = np.zeros(3), None, None, 0.0
+        self.offset, self.err, self.prev, self.speed = np.zeros(3), np.full(3, np.inf), None, 0.0
 
     def __call__(self, desired: np.ndarray, current: np.ndarray, damp: bool = True) -> np.ndarray:
         """The offset to add to a command for `desired`, given where the controlled point is.
@@ -236,7 +292,7 @@ class Servo:
         self.prev = current
         err = np.asarray(desired, dtype=np.float64) - current
         a = self.smooth
-        self.err = err if self.err is None else (1 - a) * self.err + a * err
+        self.err = (1 - a) * self.err + a * err if np.isfinite(self.err).all() else err
         self.speed = (1 - a) * self.speed + a * float(np.linalg.norm(vel))
         if float(np.linalg.norm(self.err)) < self.radius and self.speed < 0.003:
             self.offset = self.offset + self.ki * self.err

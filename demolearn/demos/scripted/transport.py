@@ -38,9 +38,9 @@ BIN_BASE_Z = 0.811
 """Height of the inner floor of the bins."""
 DROP_Z = BIN_BASE_Z + 0.09
 """Handle height at which the hammer is let go into the target bin (walls end at 0.95)."""
-CARRY_Z = 1.07
+CARRY_Z = 1.03
 """Eef height for moving held objects over the bin walls (top at 0.95)."""
-MAX_RETRIES = 3
+MAX_RETRIES = 5
 """Grasp attempts per object after the first before giving up."""
 MAX_STALLS = 5
 """Stall recoveries per arm before giving up."""
@@ -205,6 +205,16 @@ class TransportDemonstrator(ScriptedDemonstrator):
                     min_steps=steps, max_steps=steps + 60, on_enter=enter, on_done=on_done,
                     timeout_ok=True, speed=0.6)
 
+    def _transit(self, arm: int, name: str, gripper: float, mat: np.ndarray) -> Step:
+        """Pass in front of the arm when crossing from one side of its table to the other.
+
+        The straight line between the two bins runs ~0.36 m from the base, where a hand held
+        level at carrying height folds the elbow onto its joint limit; the arm's home point is
+        ~0.45 m out.
+        """
+        via = np.r_[self.home[arm][:2], CARRY_Z]
+        return Step(name, lambda o: (via, mat), gripper, tol=0.06, max_steps=80, timeout_ok=True)
+
     def _close(self, arm: int, name: str, on_done: Callable[[Obs], None]) -> Step:
         """Close the gripper in place until the fingers stop (on the object or on each other)."""
         anchor: dict[str, Pose] = {}
@@ -232,15 +242,14 @@ class TransportDemonstrator(ScriptedDemonstrator):
 
     def _pick(self, arm: int, name: str, grasp: PoseFn, lift_to: float | None,
               lifted: Callable[[Obs], bool], on_held: Callable[[Obs], None] | None = None,
-              speed: float = 1.0, min_z: float = 0.0, shift: float = 0.0) -> list[Step]:
+              speed: float = 1.0, min_z: float = 0.0) -> list[Step]:
         """Approach above, descend, close, lift; re-grasp on a miss (closed-loop on `grasp`).
 
         Without `lift_to` the object stays where it is grasped (taking the handed-over hammer).
         `on_held` runs once the grasp (and lift) is verified. The pre-grasp pose is at least at
-        `min_z` (above bin walls), so the hand enters a bin from above. The lift also moves
-        `shift` toward the arm's home, away from the folded-elbow limit near the base.
+        `min_z` (above bin walls), so the hand enters a bin from above.
         """
-        retry = (arm, name, grasp, lift_to, lifted, on_held, speed, min_z, shift)
+        retry = (arm, name, grasp, lift_to, lifted, on_held, speed, min_z)
         prof = self.profiles[arm]
         attempt = self.attempts.get(name, 0)
         tol = 0.012 * prof.precision
@@ -257,7 +266,14 @@ class TransportDemonstrator(ScriptedDemonstrator):
 
         steps: list[Step] = []
         if self.via[arm] and attempt == 0:
-            steps.append(Step(f"{name}_via", above(h + 0.1, min_z), -1, tol=0.05, speed=speed))
+            side = np.array([self.rng.uniform(-0.1, 0.1), 0.0, self.rng.uniform(0.02, 0.06)])
+
+            def via(o: Obs) -> Pose:  # a detour: come in from one side, a little higher
+                p, m = above(h, min_z)(o)
+                return p + side, m
+
+            steps.append(Step(f"{name}_via", via, -1, tol=0.04, speed=speed, max_steps=120,
+                              timeout_ok=True))
         steps.append(Step(f"{name}_approach", above(h, min_z), -1, tol=tol, rot_tol=0.15 * prof.precision,
                           speed=speed, max_steps=250))
         if self.rng.random() < prof.hesitation_prob:
@@ -268,9 +284,15 @@ class TransportDemonstrator(ScriptedDemonstrator):
             steps.append(Step(f"{name}_reapproach", above(h, min_z), -1, tol=tol, rot_tol=0.15, speed=0.6))
         miss = attempt == 0 and self.rng.random() < prof.miss_grasp_prob
         dz = float(self.rng.uniform(0.03, 0.045)) if miss else 0.0
-        steps.append(Step(f"{name}_descend", above(dz), -1, tol=0.006 * prof.precision,
+        descend = above(dz)
+
+        def check_aligned(obs: Obs) -> None:  # ran out of patience far off: back up, try again
+            if np.linalg.norm(descend(obs)[0] - self.eef_pos(obs, arm)) > 0.02 * prof.precision:
+                self._regrasp(*retry)
+
+        steps.append(Step(f"{name}_descend", descend, -1, tol=0.006 * prof.precision,
                           rot_tol=0.1 * prof.precision, speed=0.6, max_steps=int(50 * slow),
-                          timeout_ok=True, gain=1.0))
+                          timeout_ok=True, gain=1.0, on_done=check_aligned))
 
         def check_closed(obs: Obs) -> None:
             if not self.held(obs, arm):
@@ -290,8 +312,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
         anchor: dict[str, np.ndarray] = {}
 
         def enter(obs: Obs) -> None:
-            p = self.eef_pos(obs, arm)
-            anchor["p"] = p + shift * horizontal(self.home[arm] - p)
+            anchor["p"] = self.eef_pos(obs, arm)
             anchor["m"] = self.eef_mat(obs, arm)
 
         steps.append(Step(f"{name}_lift", lambda o: (np.r_[anchor["p"][:2], lift_to], anchor["m"]),
@@ -301,14 +322,16 @@ class TransportDemonstrator(ScriptedDemonstrator):
 
     def _regrasp(self, arm: int, name: str, grasp: PoseFn, lift_to: float | None,
                  lifted: Callable[[Obs], bool], on_held: Callable[[Obs], None] | None,
-                 speed: float, min_z: float, shift: float) -> None:
+                 speed: float, min_z: float) -> None:
         self.attempts[name] = self.attempts.get(name, 0) + 1
         if self.attempts[name] > MAX_RETRIES:
             self._failed = True
             return
+        script = self.scripts[arm]
+        while script.queue and script.queue[0].name.startswith(f"{name}_"):
+            script.queue.popleft()  # the rest of the failed attempt
         retry = [self._fixed(arm, -1.0, f"{name}_reopen", 6)]
-        self.scripts[arm].interrupt(retry + self._pick(arm, name, grasp, lift_to, lifted, on_held, speed, min_z,
-                                                        shift))
+        script.interrupt(retry + self._pick(arm, name, grasp, lift_to, lifted, on_held, speed, min_z))
 
     def _recover(self, script: ArmScript, obs: Obs, step: Step) -> None:
         """Stall handler: back off up and toward the arm's well-conditioned home, then retry.
@@ -331,7 +354,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
     def _plan_arm0(self) -> list[Step]:
         a = 0
         steps: list[Step] = []
-        if self.order == "trash_first":
+        if self.order == "trash_first":  # let the partner get going on the trash first
             steps.append(self._wait(a, "wait_trash", self._noticed("trash_lifted"), -1))
 
         def lid_grasp(o: Obs) -> Pose:
@@ -339,12 +362,16 @@ class TransportDemonstrator(ScriptedDemonstrator):
             return np.asarray(o["lid_handle_pos"]) + self.lid_offset * m[:, 1], self.closing_for(a, m[:, 0])
 
         def lid_up(o: Obs) -> bool:
-            return float(o["lid_handle_pos"][2]) > 1.02
+            return float(o["lid_handle_pos"][2]) > 0.995
 
-        steps += self._pick(a, "lid", lid_grasp, CARRY_Z + 0.02, lid_up)
+        def lid_lifted(o: Obs) -> None:
+            self._signal("lid_lifted")
+
+        steps += self._pick(a, "lid", lid_grasp, CARRY_Z, lid_up, on_held=lid_lifted)
         place = self.lid_place
         lid_mat = self.closing_for(a, np.array([1.0, 0.0, 0.0]))
-        steps.append(Step("lid_carry", lambda o: (np.r_[place, CARRY_Z + 0.02], lid_mat), 1,
+        steps.append(self._transit(a, "lid_transit", 1.0, lid_mat))
+        steps.append(Step("lid_carry", lambda o: (np.r_[place, CARRY_Z], lid_mat), 1,
                           tol=0.02, rot_tol=0.2))
         steps.append(Step("lid_lower", lambda o: (np.r_[place, TABLE_Z + 0.05], lid_mat), 1,
                           tol=0.012, speed=0.7, max_steps=80, timeout_ok=True))
@@ -355,6 +382,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
         steps.append(self._fixed(a, -1.0, "lid_release", 6, on_done=lid_off))
         steps.append(Step("lid_retreat", lambda o: (np.r_[place, 1.0], lid_mat), -1, tol=0.03,
                           max_steps=60, timeout_ok=True))
+        steps.append(self._transit(a, "hammer_transit", -1.0, lid_mat))
 
         def hammer_grasp(o: Obs) -> Pose:
             u = self.hammer_axis(o)
@@ -399,8 +427,8 @@ class TransportDemonstrator(ScriptedDemonstrator):
     def _plan_arm1(self) -> list[Step]:
         a = 1
         steps: list[Step] = []
-        if self.order == "lid_first":
-            steps.append(self._wait(a, "wait_lid", self._noticed("lid_removed"), -1))
+        if self.order == "lid_first":  # let the partner get going on the lid first
+            steps.append(self._wait(a, "wait_lid", self._noticed("lid_lifted"), -1))
         steps += self._trash_steps()
 
         hand = self.handover
@@ -433,6 +461,7 @@ class TransportDemonstrator(ScriptedDemonstrator):
                      CARRY_Z]
         # turn the wrist back to neutral on the way: a free wrist drifts toward joint 7's limit
         neutral = self.closing_for(a, self.neutral[a])
+        steps.append(self._transit(a, "trash_transit", 1.0, neutral))
         steps.append(Step("trash_carry", lambda o: (drop, neutral), 1, tol=0.02))
         steps.append(Step("trash_lower", lambda o: (drop - [0, 0, 0.12], neutral), 1, tol=0.015,
                           speed=0.5, max_steps=60, timeout_ok=True))
