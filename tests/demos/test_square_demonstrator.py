@@ -1,0 +1,53 @@
+"""The Square (NutAssemblySquare) scripted demonstrator on a real robosuite env (seeded, no mocks)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from demolearn.demos.profiles import PROFICIENT, PROFILES
+from demolearn.demos.rollout import Episode, record_episode
+from demolearn.demos.scripted.base import DEMONSTRATORS, get_demonstrator
+from demolearn.demos.scripted.square import SquareDemonstrator
+from demolearn.envs.robosuite_env import RobosuiteEnv
+
+
+@pytest.fixture(scope="module")
+def square_env() -> Iterator[RobosuiteEnv]:
+    env = RobosuiteEnv.for_task("square")
+    yield env
+    env.close()
+
+
+def _run(env: RobosuiteEnv, profile: str, seeds: range, max_steps: int = 800) -> list[Episode]:
+    """One episode per initial-state seed; the demonstrator's randomness is seeded too."""
+    episodes = []
+    for seed in seeds:
+        env.seed(seed)
+        episodes.append(record_episode(env, SquareDemonstrator, PROFILES[profile],
+                                       np.random.default_rng(1000 + seed), max_steps=max_steps))
+    return episodes
+
+
+def test_registered() -> None:
+    assert get_demonstrator("square") is SquareDemonstrator
+    assert DEMONSTRATORS["square"].variants == ("success",)
+
+
+def test_proficient_succeeds_at_paper_length(square_env: RobosuiteEnv) -> None:
+    episodes = _run(square_env, PROFICIENT.operator_id, range(10))
+    assert sum(ep.success for ep in episodes) >= 9
+    assert all(ep.achieved == ep.success for ep in episodes)
+    lengths = [ep.length for ep in episodes if ep.success]
+    assert 120 <= np.mean(lengths) <= 185  # paper PH Square: 151 +- 20
+    # the nut ends on peg1, released or about to be
+    assert all(ep.success_flags[-1] for ep in episodes if ep.success)
+
+
+def test_worse_operator_is_slower(square_env: RobosuiteEnv) -> None:
+    proficient = _run(square_env, PROFICIENT.operator_id, range(20, 22))
+    worse = _run(square_env, "worse_1", range(20, 22))
+    assert np.mean([ep.length for ep in worse]) > 1.5 * np.mean([ep.length for ep in proficient])
+    assert sum(ep.success for ep in worse) >= 1
