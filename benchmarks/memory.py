@@ -36,7 +36,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(2)
     with open_dataset(args.dataset) as f:
-        first = f["data"][sorted(f["data"])[0]]["obs"]
+        first = f["data"][min(f["data"])]["obs"]
         rgb = tuple(k for k in first if k.endswith("_image"))
         low = tuple(k for k in ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos") if k in first)
         fk = "train" if "train" in list_filter_keys(f) else None

@@ -6,9 +6,7 @@ import argparse
 import json
 import logging
 import sys
-import time
 from pathlib import Path
-from typing import Any
 
 from demolearn.errors import DemolearnError
 
@@ -55,8 +53,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from demolearn.train.setup import config_from_args
     from demolearn.train.loop import train
+    from demolearn.train.setup import config_from_args
 
     config, resume = config_from_args(args)
     result = train(config, resume=resume, show_progress=not args.quiet)

@@ -25,11 +25,11 @@ DEMO_OVERRIDES = [
 
 def run_demo(args: argparse.Namespace) -> int:
     from demolearn.demos.dataset_build import build_dataset
+    from demolearn.envs.tasks import get_task
     from demolearn.train.config import ObsSpace, resolve_config
     from demolearn.train.evaluate_checkpoint import evaluate_checkpoint
     from demolearn.train.loop import train
     from demolearn.train.setup import default_obs
-    from demolearn.envs.tasks import get_task
 
     t0 = time.time()
     work = Path(args.workdir)
@@ -49,7 +49,7 @@ def run_demo(args: argparse.Namespace) -> int:
                          overrides=overrides)
     result = train(cfg)
     t_train = time.time() - t0 - t_gen
-    print(f"[3/3] evaluating the best checkpoint with 50 rollouts")
+    print("[3/3] evaluating the best checkpoint with 50 rollouts")
     video = work / "rollout.mp4"
     ev = evaluate_checkpoint(result.best_checkpoint, episodes=50, workers=args.workers, seed=10_000,
                              video=video, video_episodes=2)

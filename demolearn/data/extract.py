@@ -17,8 +17,6 @@ from __future__ import annotations
 import copy
 import json
 import multiprocessing as mp
-import os
-import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +41,7 @@ from demolearn.data.info import (
 from demolearn.envs.robosuite_env import preload_torch_before_gl, relocate_model_xml
 from demolearn.errors import DemolearnError
 from demolearn.progress import progress
+
 
 def parse_image_size(text: str | int) -> tuple[int, int]:
     """`84` -> (84, 84); `120x160` -> (height 120, width 160)."""

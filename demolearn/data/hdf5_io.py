@@ -19,7 +19,7 @@ import os
 import re
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import h5py
 import numpy as np
@@ -128,7 +128,7 @@ class DatasetWriter:
         finally:
             self.tmp.unlink(missing_ok=True)
 
-    def __enter__(self) -> DatasetWriter:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
@@ -209,7 +209,7 @@ def list_demos(f: h5py.File, filter_key: str | None = None) -> list[str]:
         if not demos:
             raise DemolearnError("has no demos under data/", "regenerate the dataset", path=f.filename, key="data")
         return demos
-    masks = f["mask"] if "mask" in f else {}
+    masks = f.get("mask", {})
     if filter_key not in masks:
         raise DemolearnError(f"no filter key '{filter_key}'",
                              f"use one of {sorted(masks) or '(none)'} or `demolearn dataset split`",

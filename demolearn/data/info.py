@@ -367,6 +367,13 @@ def dataset_info(path: str | Path, *, full: bool = True, show_progress: bool = F
         if d.operator is not None:
             by_op[d.operator].append(d.length)
     env = sc.env_args or {}
+    generation: dict[str, Any] = {}
+    if "generation_stats" in sc.attrs:  # written by `demolearn generate`: the demonstrators' success
+        try:
+            generation = {op: {**v, "success_rate": v["kept"] / v["attempts"] if v["attempts"] else None}
+                          for op, v in json.loads(_text(sc.attrs["generation_stats"])).items()}
+        except (json.JSONDecodeError, KeyError, TypeError, AttributeError):
+            generation = {}
     return {
         "path": str(sc.path),
         "env_name": env.get("env_name"),
@@ -386,7 +393,9 @@ def dataset_info(path: str | Path, *, full: bool = True, show_progress: bool = F
             "by_tier": {k: _length_stats(v) for k, v in sorted(by_tier.items())},
             "by_operator": {k: _length_stats(v) for k, v in sorted(by_op.items())},
         },
-        "attrs": {k: v for k, v in sc.attrs.items() if isinstance(v, (str, int, float, bool))},
+        "generation": generation,
+        "attrs": {k: v for k, v in sc.attrs.items()
+                  if isinstance(v, (str, int, float, bool)) and k != "generation_stats"},
     }
 
 
@@ -426,5 +435,9 @@ def format_info(info: dict[str, Any]) -> str:
             lines.append(f"by {title}:")
             width = max(len(k) for k in info["length"][group])
             for key, s in info["length"][group].items():
-                lines.append(f"  {key:<{width}}  {s['count']:>5} demos  {stats(s)}")
+                line = f"  {key:<{width}}  {s['count']:>5} demos  {stats(s)}"
+                gen = info.get("generation", {}).get(key) if group == "by_operator" else None
+                if gen and gen["attempts"]:
+                    line += f"  (demonstrator success {gen['kept']}/{gen['attempts']} = {gen['success_rate']:.2f})"
+                lines.append(line)
     return "\n".join(lines)

@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 
 from demolearn.data.extract import read_replay_source
-from demolearn.envs.robosuite_env import preload_torch_before_gl, relocate_model_xml
 from demolearn.data.hdf5_io import list_demos, open_dataset
+from demolearn.envs.robosuite_env import preload_torch_before_gl, relocate_model_xml
 from demolearn.errors import DemolearnError
 from demolearn.progress import progress
 

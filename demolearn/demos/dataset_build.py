@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,8 @@ def build_dataset(*, task: str, recipe: str = "ph", num_demos: int | None = None
                                       attrs={"task": spec.name, "dataset_type": rec.value, "seed": seed,
                                              "generator": "demolearn scripted demonstrators"})
     try:
+        # the demonstrators' success per operator: attempts that did not reach the goal are dropped
+        writer.data.attrs["generation_stats"] = json.dumps(stats["by_operator"])
         for key, names in make_masks(written, rec, seed).items():
             writer.set_mask(key, names)
         path = writer.commit()

@@ -122,12 +122,16 @@ def generate(*, task: str, jobs: list[DemoJob], out: Path, env_args: dict[str, A
     writer = DatasetWriter(out, env_args, attrs=attrs)
     written: list[tuple[DemoJob, str]] = []
     attempts = 0
+    by_operator: dict[str, dict[str, int]] = {}
     keys: tuple[str, ...] | None = None
     bar = progress(total=len(jobs), desc=f"generate {task}", enabled=show_progress)
     try:
         for job, ep, n in run_jobs(jobs, task=task, env_args=env_args, seed=seed, max_steps=max_steps,
                                    workers=workers):
             attempts += n
+            op = by_operator.setdefault(job.operator_id, {"attempts": 0, "kept": 0})
+            op["attempts"] += n
+            op["kept"] += ep is not None
             if ep is None:
                 raise DemolearnError(f"demo {job.index} ({job.operator_id}, {job.variant}) failed "
                                      f"{MAX_ATTEMPTS} attempts", "check the demonstrator for this task", path=out)
@@ -140,4 +144,4 @@ def generate(*, task: str, jobs: list[DemoJob], out: Path, env_args: dict[str, A
         writer.abort()
         raise
     bar.close()
-    return writer, written, {"attempts": attempts, "kept": len(written)}
+    return writer, written, {"attempts": attempts, "kept": len(written), "by_operator": by_operator}

@@ -103,7 +103,10 @@ class OperatorFilter:
         self.rng = rng
         self.gripper_dims = gripper_dims
         self._queue: deque[np.ndarray] = deque()
-        self._last: np.ndarray | None = None
+        self._intent: np.ndarray | None = None
+        """The last command the operator meant (before noise): what sticky input repeats."""
+        self._grip: np.ndarray | None = None
+        """The last gripper command sent: what a pause holds."""
         self._pause_left = 0
 
     def __call__(self, command: np.ndarray) -> np.ndarray:
@@ -111,24 +114,24 @@ class OperatorFilter:
         grip = list(self.gripper_dims)
         self._queue.append(np.array(command, dtype=np.float64))
         if len(self._queue) > p.lag_steps:
-            action = self._queue.popleft()
+            intent = self._queue.popleft()
         else:  # not reacting yet: arm still, gripper as commanded
-            action = np.zeros_like(self._queue[0])
-            action[grip] = command[grip]
-        if self._last is not None and self.rng.random() < p.persistence:
-            action = self._last.copy()
+            intent = np.zeros_like(self._queue[0])
+            intent[grip] = command[grip]
+        if self._intent is not None and self.rng.random() < p.persistence:
+            intent = self._intent  # sticky input: the previous command once more
+        self._intent = intent
         if self._pause_left == 0 and self.rng.random() < p.pause_prob:
             self._pause_left = int(self.rng.integers(p.pause_steps[0], p.pause_steps[1] + 1))
-        if self._pause_left > 0:
+        action = intent.copy()
+        if self._pause_left > 0:  # hands off the arm, gripper held as it was
             self._pause_left -= 1
-            held = np.zeros_like(action)
-            held[grip] = (self._last if self._last is not None else action)[grip]
-            action = held
+            action[:] = 0.0
+            action[grip] = self._grip if self._grip is not None else intent[grip]
         elif p.action_noise > 0:
             arm = np.ones(action.shape[0], dtype=bool)
             arm[grip] = False
-            action = action.copy()
             action[arm] += self.rng.normal(0.0, p.action_noise, size=int(arm.sum()))
         action = np.clip(action, -1.0, 1.0)
-        self._last = action
+        self._grip = action[grip].copy()
         return action

@@ -90,7 +90,7 @@ def _split_per_group(names_by_group: dict[str, list[str]], frac: float, rng: np.
     picked: list[str] = []
     for group in sorted(names_by_group):
         names = names_by_group[group]
-        k = max(1, int(round(frac * len(names)))) if names else 0
+        k = max(1, round(frac * len(names))) if names else 0
         picked += [names[i] for i in sorted(rng.choice(len(names), size=k, replace=False))]
     return picked
 

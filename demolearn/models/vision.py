@@ -41,7 +41,7 @@ class CropRandomizer(nn.Module):
         self.size, self.crop = size, crop
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (N, C, H, W)
-        n, c, h, w = x.shape
+        n, _, h, w = x.shape
         k = self.crop
         if k >= h and k >= w:
             return x

@@ -72,7 +72,7 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         raise DemolearnError("checkpoint not found", "pass a .pt file or a run folder with checkpoints/", path=p)
     try:
         payload = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is one clear error
+    except Exception as exc:
         raise DemolearnError(f"cannot be read as a checkpoint ({type(exc).__name__}: {exc})",
                              "pass a checkpoint written by demolearn", path=p) from exc
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:

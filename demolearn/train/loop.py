@@ -152,7 +152,9 @@ def train(config: RunConfig, *, resume: bool = False, show_progress: bool = True
                 bar.update(1)
             bar.close()
             metrics = {f"train/{k}": v / config.train.steps_per_epoch for k, v in totals.items()}
-            metrics["train/steps_per_s"] = config.train.steps_per_epoch / (time.time() - t0)
+            train_s = time.time() - t0
+            metrics["train/steps_per_s"] = config.train.steps_per_epoch / train_s
+            history.setdefault("train_s", {})[str(epoch)] = train_s
             history["train_loss"][str(epoch)] = metrics["train/loss"]
             if valid_data is not None:
                 vloss = validation_loss(algo, valid_data, config)
@@ -201,8 +203,11 @@ def train(config: RunConfig, *, resume: bool = False, show_progress: bool = True
 
         shutil.copyfile(ckpt_dir / "last.pt", ckpt_dir / "best.pt")
     summary = summarize(history, rollouts=no_rollout is None)
+    train_s = sum(history.get("train_s", {}).values())
     summary.update({"algo": config.algo, "dataset": config.dataset, "seed": config.seed,
-                    "num_epochs": config.train.num_epochs, "rollouts_disabled_reason": no_rollout})
+                    "num_epochs": config.train.num_epochs, "rollouts_disabled_reason": no_rollout,
+                    "train_s": train_s, "train_steps_per_s":
+                        config.train.num_epochs * config.train.steps_per_epoch / train_s if train_s else None})
     atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2))
     return RunResult(run_dir, summary)
 

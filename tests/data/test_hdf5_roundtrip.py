@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 from demolearn.data.arrays import load_demo_arrays
-from demolearn.data.hdf5_io import DatasetWriter, compute_dones, list_demos, open_dataset, read_env_args
+from demolearn.data.hdf5_io import (
+    DatasetWriter,
+    compute_dones,
+    list_demos,
+    open_dataset,
+    read_env_args,
+)
 from demolearn.errors import DemolearnError
 
 ENV_ARGS = {"env_name": "Lift", "type": 1, "env_kwargs": {"control_freq": 20}}
@@ -64,11 +70,10 @@ def test_round_trip_matches_robomimic_layout(tmp_path: Path) -> None:
 
 def test_interrupted_write_leaves_nothing(tmp_path: Path) -> None:
     path = tmp_path / "d.hdf5"
-    with pytest.raises(RuntimeError):
-        with DatasetWriter(path, ENV_ARGS) as w:
-            w.add(actions=np.zeros((2, 7)), states=np.zeros((2, 3)), obs={"object": np.zeros((2, 1))},
-                  next_obs={"object": np.zeros((2, 1))}, rewards=np.zeros(2), dones=np.zeros(2), model_xml="")
-            raise RuntimeError("killed")
+    with pytest.raises(RuntimeError), DatasetWriter(path, ENV_ARGS) as w:
+        w.add(actions=np.zeros((2, 7)), states=np.zeros((2, 3)), obs={"object": np.zeros((2, 1))},
+              next_obs={"object": np.zeros((2, 1))}, rewards=np.zeros(2), dones=np.zeros(2), model_xml="")
+        raise RuntimeError("killed")
     assert list(tmp_path.iterdir()) == []
 
 

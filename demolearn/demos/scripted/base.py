@@ -11,7 +11,8 @@ never adds noise, lag or pauses itself.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Callable, ClassVar, TypeVar
+from collections.abc import Callable
+from typing import ClassVar, TypeVar
 
 import numpy as np
 from robosuite.utils import transform_utils as T

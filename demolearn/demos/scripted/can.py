@@ -12,13 +12,13 @@ of the left bin and lets go with momentum so it falls off the workspace.
 from __future__ import annotations
 
 import math
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
+from demolearn.demos.profiles import OperatorProfile
 from demolearn.demos.scripted.base import register_demonstrator
 from demolearn.demos.scripted.lift import GRIP_CLOSE, GRIP_OPEN, GRIP_SITE, PickDemonstrator
-from demolearn.demos.profiles import OperatorProfile
 from demolearn.envs.robosuite_env import Obs, RobosuiteEnv
 
 CAN_BODY = "Can_main"
@@ -56,18 +56,20 @@ class CanDemonstrator(PickDemonstrator):
     def __init__(self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator,
                  variant: str = "success") -> None:
         super().__init__(env, profile, rng, variant)
-        env = self.env.env
+        task_env: Any = self.env.env  # robosuite PickPlaceCan
         s = self._spread()
         # place point in the target quarter-bin, near its corner closest to the robot: the
         # region's centre is at the edge of the arm's reach (joint 4 limit)
-        centre = np.array(env.target_bin_placements[env.object_id][:2])
-        corner = centre - np.sign(centre - np.asarray(env.bin2_pos[:2])) * np.asarray(env.bin_size[:2]) / 4
-        self.place_xy = corner + np.sign(centre - corner) * (PLACE_INSET + self.rng.uniform(-0.012, 0.012, 2) * s)
+        centre = np.array(task_env.target_bin_placements[task_env.object_id][:2])
+        bin2 = np.asarray(task_env.bin2_pos[:2])
+        quarter = np.asarray(task_env.bin_size[:2]) / 4
+        corner = centre - np.sign(centre - bin2) * quarter
+        inset = PLACE_INSET + self.rng.uniform(-0.012, 0.012, 2) * s
+        self.place_xy = corner + np.sign(centre - corner) * inset
         self.carry_z = CARRY_Z + self.rng.uniform(0.0, 0.02) + self.rng.uniform(-0.01, 0.04) * s
-        bin1 = np.asarray(env.bin1_pos)
-        half = np.asarray(env.bin_size[:2]) / 2
-        self.bin_boxes = [(bin1[:2] - half, bin1[:2] + half),
-                          (np.asarray(env.bin2_pos[:2]) - half, np.asarray(env.bin2_pos[:2]) + half)]
+        bin1 = np.asarray(task_env.bin1_pos)
+        half = np.asarray(task_env.bin_size[:2]) / 2
+        self.bin_boxes = [(bin1[:2] - half, bin1[:2] + half), (bin2 - half, bin2 + half)]
         # toss: swing past the left bin's outer (-y) edge, somewhere along its length
         self.toss_xy = np.array([bin1[0] + self.rng.uniform(-0.2, -0.1), bin1[1] - half[1] - 0.1])
 
@@ -85,8 +87,8 @@ class CanDemonstrator(PickDemonstrator):
             if self._in_box(pos, box):
                 low, high = self.bin_boxes[box]
                 walls = np.minimum(pos[:2] - low, high - pos[:2])
-                walls[1] = min(walls[1], abs(pos[1] - float(self.env.env.bin2_pos[1])) if box else 1.0)
-                walls[0] = min(walls[0], abs(pos[0] - float(self.env.env.bin2_pos[0])) if box else 1.0)
+                if box:  # the right bin's dividers cross at its centre
+                    walls = np.minimum(walls, np.abs(pos[:2] - (low + high) / 2))
                 if walls.min() < WALL_NEAR:  # close along the wall (world x for a y-wall)
                     return (0.0 if walls[1] < walls[0] else math.pi / 2), math.pi
         return 0.0, 2 * math.pi

@@ -15,9 +15,10 @@ from collections import deque
 from typing import ClassVar
 
 import numpy as np
+from robosuite.utils import transform_utils as T
 
-from demolearn.demos.scripted.base import ScriptedDemonstrator, register_demonstrator
 from demolearn.demos.profiles import OperatorProfile
+from demolearn.demos.scripted.base import ScriptedDemonstrator, register_demonstrator
 from demolearn.envs.robosuite_env import Obs, RobosuiteEnv
 
 GRIP_OPEN = -1.0
@@ -195,9 +196,14 @@ class PickDemonstrator(ScriptedDemonstrator):
         """
         eef = self.eef_pos(obs)
         err = np.asarray(target, dtype=np.float64) - eef
-        gain = 1.0 / (1.0 + LAG_CAUTION * self.profile.lag_steps) if fine else 1.0
-        command = eef + gain * err
-        action = self.arm_action(obs, command, mat if mat is not None else self.grasp_mat, grip, speed=speed)
+        caution = 1.0 / (1.0 + LAG_CAUTION * self.profile.lag_steps)
+        command = eef + (caution if fine else 1.0) * err
+        goal = mat if mat is not None else self.grasp_mat
+        if goal is not None and caution < 1.0:  # turn part of the way (rotation lags too)
+            cur = self.eef_mat(obs)
+            rotvec = T.quat2axisangle(T.mat2quat(np.asarray(goal) @ cur.T))
+            goal = T.quat2mat(T.axisangle2quat(caution * rotvec)) @ cur
+        action = self.arm_action(obs, command, goal, grip, speed=speed)
         return action, float(np.linalg.norm(err))
 
     def reached(self, phase: str, obs: Obs, dist: float, tol: float) -> bool:
@@ -207,7 +213,7 @@ class PickDemonstrator(ScriptedDemonstrator):
         if phase == self.hesitate_at:
             self.hesitate_at = ""
             lateral = self.rng.normal(0, 1, 2)
-            lateral = lateral / max(float(np.linalg.norm(lateral)), 1e-9) * self.rng.uniform(0.0, 0.02)
+            lateral *= self.rng.uniform(0.0, 0.02) / max(float(np.linalg.norm(lateral)), 1e-9)
             self.backoff_target = self.eef_pos(obs) + np.r_[lateral, self.rng.uniform(0.02, 0.04)]
             self.resume_phase = phase
             self._set_phase("backoff")
@@ -244,8 +250,10 @@ class PickDemonstrator(ScriptedDemonstrator):
     def _phase_approach(self, obs: Obs) -> np.ndarray:
         target = self.grasp_point() + self.approach_offset
         action, dist = self.goto(obs, target, GRIP_OPEN, speed=self.cruise_speed)
-        rot_err = np.linalg.norm(action[3:6])
-        if self.reached("approach", obs, dist, 0.03) and rot_err < 0.3:
+        assert self.grasp_mat is not None
+        turn = T.mat2quat(self.grasp_mat @ self.eef_mat(obs).T)
+        rot_err = float(np.linalg.norm(T.quat2axisangle(turn)))
+        if self.reached("approach", obs, dist, 0.03) and rot_err < self._tol(0.15):
             self._set_phase("descend")
         return action
 
@@ -273,8 +281,9 @@ class PickDemonstrator(ScriptedDemonstrator):
             self._set_phase("approach")
             return action
         settled = self.eef_speed < self._tol(0.0012)
-        true_dist = float(np.linalg.norm(self.grasp_point() - eef))
-        if (settled and self.reached("descend", obs, dist, 0.008)) or (self.phase_t > 40 and true_dist < 0.02):
+        seen_dist = float(np.linalg.norm(self.grasp_point() - seen))
+        impatient = self.phase_t > 40 and seen_dist < self._tol(0.015)  # close enough: grab
+        if (settled and self.reached("descend", obs, min(dist, seen_dist), 0.008)) or impatient:
             self._set_phase("close")
         return action
 
@@ -296,7 +305,8 @@ class PickDemonstrator(ScriptedDemonstrator):
         action, _ = self.goto(obs, target, GRIP_CLOSE, speed=0.8)
         raised = float(self.eef_pos(obs)[2]) - self.lift_ref[0]
         followed = float(self.object_pos()[2]) - self.lift_ref[1]
-        if self.finger_gap(obs) < 0.3 * self.half_width or (raised > 0.03 and followed < 0.5 * raised):
+        slipped = raised > 0.03 and followed < 0.5 * raised
+        if self.finger_gap(obs) < 0.3 * self.half_width or slipped:
             self._set_phase("release")
         elif raised > 0.02 and followed > 0.6 * raised:
             self.holding = True
