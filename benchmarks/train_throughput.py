@@ -1,6 +1,7 @@
-"""Training throughput: gradient steps per second at batch 100 (sampling included).
+"""Training throughput: gradient steps per second (sampling included), low-dim or image.
 
     python benchmarks/train_throughput.py --algo bc|bc_rnn --dataset FILE [--precision fp32|bf16]
+    python benchmarks/train_throughput.py --algo bc_rnn --obs image --dataset IMAGE_FILE   # batch 16
 
 Measures what robomimic's `Time_Epoch` measures (batch gathering + forward/backward/step), on
 the same low-dim keys and the paper's PH hyperparameters. Run beside
@@ -20,6 +21,8 @@ from demolearn.algos.base import get_algo
 from demolearn.data.arrays import load_demo_arrays, low_dim_stats
 from demolearn.data.hdf5_io import list_filter_keys, open_dataset
 from demolearn.data.sampler import SequenceSampler
+from demolearn.train.config import ObsConfig, resolve_config
+from demolearn.train.loop import image_encoder_factory
 
 KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")
 
@@ -28,7 +31,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--algo", required=True)
     ap.add_argument("--dataset", required=True)
-    ap.add_argument("--batch-size", type=int, default=100)
+    ap.add_argument("--obs", default="low_dim", choices=["low_dim", "image"],
+                    help="image: eef pos / quat / gripper + every *_image key, the paper's image preset")
+    ap.add_argument("--image-encoder", default="resnet18", choices=["resnet18", "shallow_conv"])
+    ap.add_argument("--batch-size", type=int, default=None, help="default 100 low-dim, 16 image")
     ap.add_argument("--steps", type=int, default=None, help="timed steps (default bc 1000, bc_rnn 300)")
     ap.add_argument("--warmup", type=int, default=20)
     ap.add_argument("--threads", type=int, default=2)
@@ -38,12 +44,18 @@ def main() -> None:
     torch.manual_seed(0)
     with open_dataset(args.dataset) as f:
         fk = "train" if "train" in list_filter_keys(f) else None
-    data = load_demo_arrays(args.dataset, KEYS, filter_key=fk)
+        first = f["data"][min(f["data"])]["obs"]
+        rgb = tuple(k for k in first if k.endswith("_image")) if args.obs == "image" else ()
+    keys = KEYS if args.obs == "low_dim" else KEYS[:3] + rgb
+    batch_size = args.batch_size or (100 if args.obs == "low_dim" else 16)
+    cfg = resolve_config(algo=args.algo, dataset=args.dataset, obs_space=args.obs,
+                         obs=ObsConfig(low_dim=keys[:3] if rgb else keys, rgb=rgb, image_encoder=args.image_encoder))
+    data = load_demo_arrays(args.dataset, keys, filter_key=fk)
     cls = get_algo(args.algo)
-    algo = cls(cls.config_cls(), data.obs_specs(), data.action_dim, low_dim_stats(data), "cpu",
-               bf16=args.precision == "bf16")
-    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=args.batch_size, seed=0)
-    steps = args.steps or (1000 if args.algo == "bc" else 300)
+    algo = cls(cfg.algo_config if rgb else cls.config_cls(), data.obs_specs(), data.action_dim, low_dim_stats(data),
+               "cpu", image_encoder_factory=image_encoder_factory(cfg), bf16=args.precision == "bf16")
+    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=batch_size, seed=0)
+    steps = args.steps or (20 if rgb else 1000 if args.algo == "bc" else 300)
     for _ in range(args.warmup):
         algo.train_step(sampler.sample())
     t0 = time.perf_counter()
@@ -52,9 +64,10 @@ def main() -> None:
     dt = time.perf_counter() - t0
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"dataset={args.dataset} demos={len(data.demo_names)} samples={data.num_samples} "
-          f"threads={args.threads} precision={args.precision} batch={args.batch_size} steps={steps} "
+          f"threads={args.threads} precision={args.precision} batch={batch_size} steps={steps} obs={args.obs} "
           f"seconds={dt:.1f} peak_rss_mb={rss:.0f}")
-    print(f"throughput: algo={args.algo} steps_per_s={steps / dt:.2f}")
+    name = args.algo + (f"_image_{args.image_encoder}" if rgb else "")
+    print(f"throughput: algo={name} steps_per_s={steps / dt:.3f}")
 
 
 if __name__ == "__main__":

@@ -56,10 +56,14 @@ def parse_image_size(text: str | int) -> tuple[int, int]:
     return parts[0], parts[1]
 
 
-def extraction_env_args(env_args: dict[str, Any], cameras: tuple[str, ...], image_hw: tuple[int, int]
-                        ) -> dict[str, Any]:
-    """The source env with robomimic's data-processing settings and the requested cameras."""
+def extraction_env_args(env_args: dict[str, Any], cameras: tuple[str, ...], image_hw: tuple[int, int],
+                        reflections: bool = False) -> dict[str, Any]:
+    """The source env with robomimic's data-processing settings and the requested cameras.
+
+    Frames are rendered without table reflections unless `reflections` (see `make_env_args`).
+    """
     args = copy.deepcopy(env_args)
+    args["render"] = {"reflections": reflections}
     kw = args.setdefault("env_kwargs", {})
     kw.pop("env_name", None)  # convert_robosuite.py stores env_info (with env_name) as env_kwargs
     kw.update(has_renderer=False, has_offscreen_renderer=bool(cameras), use_camera_obs=bool(cameras),
@@ -86,6 +90,8 @@ class ExtractOptions:
     image_hw: tuple[int, int] = (84, 84)
     done_mode: int = 2
     workers: int = 1
+    reflections: bool = False
+    """Render table reflections (robosuite's default look; 2.4x slower on a CPU renderer)."""
     low_dim_extra: bool = False
     """Also store robosuite's per-object keys (e.g. `cube_pos`) besides proprio and `object`."""
     filter_key: str | None = None
@@ -227,7 +233,8 @@ def extract_obs(src: str | Path, out: str | Path, options: ExtractOptions = Extr
             if options.num_demos < 1:
                 raise DemolearnError(f"--demos {options.num_demos}", "ask for at least 1 demo")
             names = names[: options.num_demos]
-        env_args = extraction_env_args(read_replay_source(f, src, names), options.cameras, options.image_hw)
+        env_args = extraction_env_args(read_replay_source(f, src, names), options.cameras, options.image_hw,
+                                       options.reflections)
         data_attrs = {k: v for k, v in f["data"].attrs.items() if k not in ("env_args", "env_info", "env", "total")}
         masks = {}
         if "mask" in f:

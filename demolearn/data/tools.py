@@ -85,7 +85,7 @@ def cmd_extract(args: argparse.Namespace) -> int:
     options = ExtractOptions(cameras=tuple(c.strip() for c in args.cameras.split(",") if c.strip()),
                              image_hw=parse_image_size(args.image_size), done_mode=args.done_mode,
                              workers=args.workers, low_dim_extra=args.low_dim_extra, filter_key=args.filter_key,
-                             num_demos=args.demos)
+                             num_demos=args.demos, reflections=args.reflections)
     result = extract_obs(args.input, args.output, options, show_progress=_progress(args))
     print(f"wrote {result['path']}: {result['num_demos']} demos, obs keys: "
           + ", ".join(f"{k} {tuple(s)}" for k, s in result["obs"].items()))
@@ -169,6 +169,8 @@ def add_dataset_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--done-mode", type=int, default=2, choices=(0, 1, 2),
                    help="0: done on success, 1: at the end of each demo, 2: either (default)")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    p.add_argument("--reflections", action="store_true",
+                   help="render table reflections (robosuite's default look; 2.4x slower on a CPU renderer)")
     p.add_argument("--low-dim-extra", action="store_true",
                    help="also store robosuite's per-object keys (e.g. cube_pos, gripper_to_cube_pos)")
     p.add_argument("--filter-key", default=None, help="only the demos of this filter key")

@@ -66,8 +66,15 @@ def make_env_args(
     *,
     cameras: tuple[str, ...] | None = None,
     image_size: int | None = None,
+    reflections: bool = False,
 ) -> dict[str, Any]:
-    """robomimic-style `env_args` for a task; `cameras` empty or None means low-dim only."""
+    """robomimic-style `env_args` for a task; `cameras` empty or None means low-dim only.
+
+    `reflections=False` (demolearn's default) renders the table without mirror reflections:
+    offscreen frames cost 2.4x less on a CPU renderer (measured: Lift, two 84x84 cameras, 6.8 ->
+    16.4 steps/s). The choice is stored in `env_args["render"]`, so evaluation renders as the
+    data was rendered; files without the key (robomimic's) render with robosuite's defaults.
+    """
     spec = get_task(task) if isinstance(task, str) else task
     from robosuite.controllers import load_composite_controller_config
 
@@ -97,6 +104,7 @@ def make_env_args(
         "type": ROBOSUITE_ENV_TYPE,
         "env_version": robosuite.__version__,
         "env_kwargs": env_kwargs,
+        "render": {"reflections": reflections},
     }
 
 
@@ -155,7 +163,10 @@ class RobosuiteEnv:
                 path=source,
                 key="env_args/env_name",
             )
+        render = env_args.get("render")
+        self.reflections = bool(render.get("reflections", True)) if isinstance(render, dict) else True
         self.env = robosuite.make(self.env_name, **kwargs)
+        self._apply_render_settings()
         self.action_dim: int = int(self.env.action_spec[0].shape[0])
         self._obs: Obs | None = None
 
@@ -196,8 +207,17 @@ class RobosuiteEnv:
         """Reseed the initial-state sampler in place (robosuite's placement samplers share it)."""
         self.env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
 
+    def _apply_render_settings(self) -> bool:
+        """Apply `env_args["render"]` to the current model (robosuite rebuilds it on every reset)."""
+        if self.reflections:
+            return False
+        self.env.sim.model._model.mat_reflectance[:] = 0.0
+        return True
+
     def reset(self) -> Obs:
         raw = self.env.reset()
+        if self._apply_render_settings() and self.cameras:
+            raw = self.env._get_observations(force_update=True)  # re-render the first frames
         self._obs = self._convert(raw)
         return self._obs
 
@@ -207,6 +227,7 @@ class RobosuiteEnv:
             self.env.reset()
             self.env.reset_from_xml_string(relocate_model_xml(model_xml))
             self.env.sim.reset()
+        self._apply_render_settings()
         self.env.sim.set_state_from_flattened(np.asarray(state, dtype=np.float64))
         self.env.sim.forward()
         self._obs = self.get_observation()

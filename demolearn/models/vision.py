@@ -93,8 +93,11 @@ def shallow_conv_trunk() -> nn.Module:
 class ImageEncoder(nn.Module):
     """uint8 (..., H, W, 3) -> (..., feature_dim)."""
 
-    def __init__(self, spec: ObsKeySpec, kind: ImageEncoderKind, num_kp: int, feature_dim: int, randomize: bool):
+    def __init__(self, spec: ObsKeySpec, kind: ImageEncoderKind, num_kp: int, feature_dim: int, randomize: bool,
+                 bf16: bool = False):
         super().__init__()
+        self.bf16 = bf16
+        """Run the conv trunk under bf16 autocast (AMX on CPU; see benchmarks/RESULTS.md)."""
         h, w, c = spec.shape
         if c != 3:
             raise ValueError(f"{spec.key}: images must be HWC with 3 channels, got shape {spec.shape}")
@@ -104,6 +107,7 @@ class ImageEncoder(nn.Module):
         with torch.no_grad():
             k = self.crop.crop
             channels = self.trunk(torch.zeros(1, 3, k, k)).shape[1]
+        self.trunk.to(memory_format=torch.channels_last)  # oneDNN's fast layout (images arrive HWC)
         self.keypoints = SpatialSoftmax(channels, num_kp)
         self.fc = nn.Linear(2 * num_kp, feature_dim)
         self.out_dim = feature_dim
@@ -111,8 +115,10 @@ class ImageEncoder(nn.Module):
     def forward(self, img: torch.Tensor) -> torch.Tensor:
         lead = img.shape[:-3]
         x = img.reshape(-1, *img.shape[-3:]).permute(0, 3, 1, 2).float().div_(255.0)
-        x = self.crop(x)
-        return self.fc(self.keypoints(self.trunk(x))).reshape(*lead, self.out_dim)
+        x = self.crop(x).contiguous(memory_format=torch.channels_last)
+        with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            features = self.trunk(x)
+        return self.fc(self.keypoints(features.float())).reshape(*lead, self.out_dim)
 
 
 def make_image_encoder_factory(config: RunConfig) -> Callable[[ObsKeySpec], ImageEncoder]:
@@ -120,6 +126,6 @@ def make_image_encoder_factory(config: RunConfig) -> Callable[[ObsKeySpec], Imag
 
     def factory(spec: ObsKeySpec) -> ImageEncoder:
         return ImageEncoder(spec, ImageEncoderKind(obs.image_encoder), obs.num_keypoints, obs.image_feature_dim,
-                            obs.random_crop)
+                            obs.random_crop, bf16=config.train.precision.value == "bf16")
 
     return factory
