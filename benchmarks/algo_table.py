@@ -16,7 +16,7 @@ import json
 import time
 from pathlib import Path
 
-from demolearn.algos.base import ALGOS
+from demolearn.algos.base import algo_names
 from demolearn.configs import parse_overrides
 from demolearn.envs.tasks import get_task
 from demolearn.train.config import ObsSpace, resolve_config
@@ -52,8 +52,8 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for algo in args.algos.split(","):
-        if algo not in ALGOS:
-            raise SystemExit(f"unknown algorithm '{algo}': choose from {', '.join(sorted(ALGOS))}")
+        if algo not in algo_names():
+            raise SystemExit(f"unknown algorithm '{algo}': choose from {', '.join(algo_names())}")
         cfg = resolve_config(algo=algo, dataset=args.dataset, seed=args.seed, out_dir=str(out / algo),
                              preset=args.preset, obs_space="low_dim", profile="quick",
                              horizon=task.horizon(args.preset), obs=default_obs(task.name, ObsSpace.LOW_DIM),

@@ -124,7 +124,8 @@ def register_algo(cls: A) -> A:
     return cls
 
 
-def get_algo(name: str) -> type[Algo]:
+def algo_names() -> list[str]:
+    """Every registered algorithm (imports the algorithm modules first)."""
     import importlib
 
     for mod in ALGO_MODULES:
@@ -133,7 +134,11 @@ def get_algo(name: str) -> type[Algo]:
         except ModuleNotFoundError as exc:
             if exc.name != f"demolearn.algos.{mod}":
                 raise
-    if name not in ALGOS:
+    return sorted(ALGOS)
+
+
+def get_algo(name: str) -> type[Algo]:
+    if name not in algo_names():
         raise DemolearnError(f"unknown algorithm '{name}'", f"use one of {', '.join(sorted(ALGOS))}", key="algo")
     return ALGOS[name]
 
