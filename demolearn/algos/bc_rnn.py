@@ -58,6 +58,40 @@ BC_RNN_PRESETS: Presets = {
 }
 
 
+class RolloutMemory:
+    """Per-env LSTM state and step counts for batched rollouts (BC-RNN, and HBC's actor).
+
+    At test time the paper resets the hidden state every `horizon` steps (the training sequence
+    length); each env keeps its own count, so an env that restarts does not disturb the others.
+    """
+
+    def __init__(self, layers: int, hidden: int, num_envs: int, horizon: int, device: torch.device | str) -> None:
+        zeros = torch.zeros(layers, num_envs, hidden, device=device)
+        self.state = (zeros, zeros.clone())
+        self.steps = torch.zeros(num_envs, dtype=torch.long)
+        self.horizon = horizon
+
+    @property
+    def num_envs(self) -> int:
+        return int(self.steps.shape[0])
+
+    def clear(self, index: int) -> None:
+        """Env `index` restarts its episode."""
+        self.state[0][:, index] = 0.0
+        self.state[1][:, index] = 0.0
+        self.steps[index] = 0
+
+    def due(self, every: int) -> torch.Tensor:
+        """Indices of the envs whose step count is a multiple of `every` (before `advance`)."""
+        return torch.nonzero(self.steps % every == 0).flatten()
+
+    def advance(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The state to feed this step (zeroed where a horizon starts); counts one step."""
+        keep = (self.steps % self.horizon != 0).float().to(self.state[0].device).view(1, -1, 1)
+        self.steps += 1
+        return self.state[0] * keep, self.state[1] * keep
+
+
 class RNNPolicy(nn.Module):
     """Encoder -> LSTM -> (MLP) -> action head, over (B, T) sequences."""
 
@@ -97,8 +131,7 @@ class BCRNN(Algo):
         self.nets["policy"] = RNNPolicy(enc, enc.out_dim, self.config, self.action_dim, bf16=self.bf16)
         self.optimizers["policy"] = torch.optim.Adam(self.nets["policy"].parameters(), lr=self.config.lr,
                                                      weight_decay=self.config.weight_decay)
-        self._state: tuple[torch.Tensor, torch.Tensor] | None = None
-        self._steps = torch.zeros(0, dtype=torch.long)
+        self._memory: RolloutMemory | None = None
 
     def compute_losses(self, batch: Batch) -> dict[str, torch.Tensor]:
         policy = self.nets["policy"]
@@ -107,28 +140,21 @@ class BCRNN(Algo):
 
     def reset(self, num_envs: int) -> None:
         cfg = self.config
-        zeros = torch.zeros(cfg.rnn_layers, num_envs, cfg.rnn_hidden, device=self.device)
-        self._state = (zeros, zeros.clone())
-        self._steps = torch.zeros(num_envs, dtype=torch.long)
+        self._memory = RolloutMemory(cfg.rnn_layers, cfg.rnn_hidden, num_envs, cfg.rnn_horizon, self.device)
 
     def reset_env(self, index: int) -> None:
-        assert self._state is not None, "call reset(num_envs) first"
-        self._state[0][:, index] = 0.0
-        self._state[1][:, index] = 0.0
-        self._steps[index] = 0
+        assert self._memory is not None, "call reset(num_envs) first"
+        self._memory.clear(index)
 
     @torch.no_grad()
     def act(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """One step for every env; each env's hidden state is cleared every `rnn_horizon` steps."""
         self.nets.eval()
-        if self._state is None:
-            self.reset(next(iter(obs.values())).shape[0])
-        assert self._state is not None
-        refresh = (self._steps % self.config.rnn_horizon == 0).to(self.device)
-        keep = (~refresh).float().view(1, -1, 1)
-        state = (self._state[0] * keep, self._state[1] * keep)
-        self._steps += 1
+        n = next(iter(obs.values())).shape[0]
+        if self._memory is None or self._memory.num_envs != n:
+            self.reset(n)
+        assert self._memory is not None
         policy = self.nets["policy"]
         seq = {k: v.unsqueeze(1) for k, v in self.to_device(obs).items()}
-        feats, self._state = policy.features(seq, state)
+        feats, self._memory.state = policy.features(seq, self._memory.advance())
         return policy.head.act(feats[:, 0])

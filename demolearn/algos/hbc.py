@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from demolearn.algos.base import Algo, Presets, register_algo
-from demolearn.algos.bc_rnn import BCRNNConfig, RNNPolicy
+from demolearn.algos.bc_rnn import BCRNNConfig, RNNPolicy, RolloutMemory
 from demolearn.data.arrays import Modality
 from demolearn.data.sampler import Batch
 from demolearn.errors import DemolearnError
@@ -152,8 +152,7 @@ class HBC(Algo):
                                                       weight_decay=cfg.planner.weight_decay)
         self.optimizers["actor"] = torch.optim.Adam(actor.parameters(), lr=cfg.actor.lr,
                                                     weight_decay=cfg.actor.weight_decay)
-        self._state: tuple[torch.Tensor, torch.Tensor] | None = None
-        self._steps = torch.zeros(0, dtype=torch.long)
+        self._memory: RolloutMemory | None = None
         self._subgoals = torch.zeros(0, planner.subgoal_dim, device=self.device)
 
     @property
@@ -224,17 +223,13 @@ class HBC(Algo):
     # ------------------------------------------------------------------ rollouts
     def reset(self, num_envs: int) -> None:
         cfg = self.config.actor
-        zeros = torch.zeros(cfg.rnn_layers, num_envs, cfg.rnn_hidden, device=self.device)
-        self._state = (zeros, zeros.clone())
-        self._steps = torch.zeros(num_envs, dtype=torch.long)
+        self._memory = RolloutMemory(cfg.rnn_layers, cfg.rnn_hidden, num_envs, cfg.rnn_horizon, self.device)
         self._subgoals = torch.zeros(num_envs, self.planner.subgoal_dim, device=self.device)
 
     def reset_env(self, index: int) -> None:
         """Env `index` restarts: its LSTM state is cleared and it replans at its next step."""
-        assert self._state is not None, "call reset(num_envs) first"
-        self._state[0][:, index] = 0.0
-        self._state[1][:, index] = 0.0
-        self._steps[index] = 0
+        assert self._memory is not None, "call reset(num_envs) first"
+        self._memory.clear(index)
 
     @torch.no_grad()
     def act(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
@@ -242,15 +237,13 @@ class HBC(Algo):
         self.nets.eval()
         obs = self.to_device(obs)
         n = next(iter(obs.values())).shape[0]
-        if self._state is None or self._steps.shape[0] != n:
+        if self._memory is None or self._memory.num_envs != n:
             self.reset(n)
-        assert self._state is not None
-        due = torch.nonzero(self._steps % self.config.subgoal_update_interval == 0).flatten().to(self.device)
+        assert self._memory is not None
+        due = self._memory.due(self.config.subgoal_update_interval).to(self.device)
         if due.numel():
             self._subgoals[due] = self.plan({k: v[due] for k, v in obs.items()})
-        keep = (self._steps % self.config.actor.rnn_horizon != 0).float().to(self.device).view(1, -1, 1)
-        state = (self._state[0] * keep, self._state[1] * keep)
-        self._steps += 1
         seq = {k: v.unsqueeze(1) for k, v in obs.items()}
-        feats, self._state = self.actor.features(seq, state, extra=self._subgoals.unsqueeze(1))
+        feats, self._memory.state = self.actor.features(seq, self._memory.advance(),
+                                                        extra=self._subgoals.unsqueeze(1))
         return self.actor.head.act(feats[:, 0])
