@@ -106,7 +106,7 @@ def load_demo_arrays(
     `action_dim`, when given, is checked against the stored actions.
     """
     p = Path(path)
-    with open_dataset(p) as f:
+    with open_dataset(p, chunk_cache=False) as f:  # every chunk is read once
         env_args = read_env_args(f)
         names = list_demos(f, filter_key)
         obs_parts: dict[str, list[h5py.Dataset]] = {k: [] for k in obs_keys}

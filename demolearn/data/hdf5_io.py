@@ -164,8 +164,13 @@ def write_masks(path: str | os.PathLike[str], masks: Mapping[str, Iterable[str]]
         raise
 
 
-def open_dataset(path: str | os.PathLike[str]) -> h5py.File:
-    """Open a dataset read-only, turning every way it can be unreadable into one clear error."""
+def open_dataset(path: str | os.PathLike[str], *, chunk_cache: bool = True) -> h5py.File:
+    """Open a dataset read-only, turning every way it can be unreadable into one clear error.
+
+    `chunk_cache=False` for reading everything once: HDF5 keeps a chunk cache (1 MB) per open
+    dataset, which for a loader holding hundreds of per-demo image datasets adds up to more RAM
+    than the images themselves (measured: 200 Lift demos, 356 MB of images, +480 MB).
+    """
     p = Path(path)
     if not p.exists():
         raise DemolearnError("dataset file not found", "check the path or run `demolearn generate`", path=p)
@@ -174,7 +179,7 @@ def open_dataset(path: str | os.PathLike[str]) -> h5py.File:
     if not h5py.is_hdf5(p):
         raise DemolearnError("not an HDF5 file (or truncated)", "regenerate or re-download it", path=p)
     try:
-        f = h5py.File(p, "r")
+        f = h5py.File(p, "r") if chunk_cache else h5py.File(p, "r", rdcc_nbytes=0, rdcc_nslots=1)
     except OSError as exc:
         raise DemolearnError(f"cannot be opened as HDF5 ({exc})", "regenerate or re-download it", path=p) from exc
     if "data" not in f:
