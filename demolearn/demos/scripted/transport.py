@@ -27,7 +27,14 @@ from robosuite.utils import transform_utils as T
 from demolearn.demos.profiles import OperatorProfile
 from demolearn.demos.scripted.base import ScriptedDemonstrator, register_demonstrator
 from demolearn.demos.scripted.transport_plan import (
-    ArmScript, Pose, PoseFn, Step, down_mat, horizontal, nearest_sign, oriented,
+    ArmScript,
+    Pose,
+    PoseFn,
+    Step,
+    down_mat,
+    horizontal,
+    nearest_sign,
+    oriented,
 )
 from demolearn.envs.robosuite_env import Obs, RobosuiteEnv
 
@@ -51,6 +58,8 @@ TEMPO_STD = 0.12
 GRASP_PITCH = 0.35
 """Tilt (rad) of the giver's hand toward its own base when it takes the hammer from the bin: the
 bin is close to that arm's base, and a vertical hand would fold the elbow onto its limit."""
+MAX_HAND_TILT = 0.45
+"""Largest tilt (rad) of the giver's fingers from vertical while it presents the hammer."""
 RECEIVE_PITCH = 0.5
 """Tilt (rad) of the receiving hand toward the giver: the hand-over point is near the limit of
 both arms' reach, and fingers pointing forward reach ~7 cm further than fingers pointing down."""
@@ -183,7 +192,16 @@ class TransportDemonstrator(ScriptedDemonstrator):
         want = horizontal(direction)
         closing = nearest_sign(np.cross(want, [0.0, 0.0, 1.0]), hand[:, 1])
         dst = np.stack([closing, want, np.cross(closing, want)], axis=1)
-        return dst @ src.T
+        target = dst @ src.T
+        # the fingers stay within MAX_HAND_TILT of vertical (an arm stretched toward the partner
+        # cannot tip its hand back further); a hammer that slipped more stays tilted
+        tilt = float(np.arccos(np.clip(-target[2, 2], -1.0, 1.0)))
+        if tilt > MAX_HAND_TILT:
+            d = target[:, 2]
+            toward_down = np.sign(float(np.dot(np.cross(d, DOWN_AXIS), closing))) or 1.0
+            angle = toward_down * (tilt - MAX_HAND_TILT)
+            target = T.quat2mat(T.axisangle2quat(closing * angle)) @ target
+        return target
 
     def closing_for(self, arm: int, axis: np.ndarray) -> np.ndarray:
         """Down-pointing orientation closing along `axis`, on the wrist branch nearest neutral."""
@@ -204,6 +222,35 @@ class TransportDemonstrator(ScriptedDemonstrator):
         return Step(name, lambda o: anchor["p"], gripper, tol=None if lift == 0 else 0.015,
                     min_steps=steps, max_steps=steps + 60, on_enter=enter, on_done=on_done,
                     timeout_ok=True, speed=0.6)
+
+    def _holding(self, arm: int, name: str, steps: list[Step],
+                 again: Callable[[], list[Step]]) -> list[Step]:
+        """Mark `steps` as carrying object `name`: if it slips out, drop them and start `again`."""
+        def lost(obs: Obs) -> None:
+            if self._on_floor(obs):
+                self._failed = True
+                return
+            self.attempts[name] = self.attempts.get(name, 0) + 1
+            if self.attempts[name] > MAX_RETRIES:
+                self._failed = True
+                return
+            script = self.scripts[arm]
+            while script.queue and script.queue[0].name.startswith(f"{name}_"):
+                script.queue.popleft()
+            script.interrupt([self._fixed(arm, -1.0, f"{name}_reopen", 6)] + again())
+
+        for step in steps:
+            step.abort = lambda o: not self.held(o, arm)
+            step.on_abort = lost
+        return steps
+
+    def _give_up(self) -> list[Step]:
+        """Re-plan for a hammer dropped on the partner's side: not attempted."""
+        self._failed = True
+        return []
+
+    def _on_floor(self, obs: Obs) -> bool:
+        return any(float(obs[k][2]) < TABLE_Z - 0.1 for k in ("payload_pos", "trash_pos"))
 
     def _transit(self, arm: int, name: str, gripper: float, mat: np.ndarray) -> Step:
         """Pass in front of the arm when crossing from one side of its table to the other.
@@ -249,7 +296,9 @@ class TransportDemonstrator(ScriptedDemonstrator):
         `on_held` runs once the grasp (and lift) is verified. The pre-grasp pose is at least at
         `min_z` (above bin walls), so the hand enters a bin from above.
         """
-        retry = (arm, name, grasp, lift_to, lifted, on_held, speed, min_z)
+        steps: list[Step] = []
+        own: list[Step] = []  # this attempt's steps, for `_regrasp` to drop
+        retry = (arm, name, grasp, lift_to, lifted, on_held, speed, min_z, own)
         prof = self.profiles[arm]
         attempt = self.attempts.get(name, 0)
         tol = 0.012 * prof.precision
@@ -264,7 +313,6 @@ class TransportDemonstrator(ScriptedDemonstrator):
                 return np.r_[q[:2], max(q[2], floor)], m
             return pose
 
-        steps: list[Step] = []
         if self.via[arm] and attempt == 0:
             side = np.array([self.rng.uniform(-0.1, 0.1), 0.0, self.rng.uniform(0.02, 0.06)])
 
@@ -308,7 +356,8 @@ class TransportDemonstrator(ScriptedDemonstrator):
 
         steps.append(self._close(arm, f"{name}_close", check_closed))
         if lift_to is None:
-            return steps
+            own.extend(steps)
+            return list(steps)
         anchor: dict[str, np.ndarray] = {}
 
         def enter(obs: Obs) -> None:
@@ -318,37 +367,45 @@ class TransportDemonstrator(ScriptedDemonstrator):
         steps.append(Step(f"{name}_lift", lambda o: (np.r_[anchor["p"][:2], lift_to], anchor["m"]),
                           1.0, tol=0.02, speed=0.6 * speed, on_enter=enter, on_done=check_lifted,
                           abort=lambda o: not self.held(o, arm)))
-        return steps
+        own.extend(steps)
+        return list(steps)
 
     def _regrasp(self, arm: int, name: str, grasp: PoseFn, lift_to: float | None,
                  lifted: Callable[[Obs], bool], on_held: Callable[[Obs], None] | None,
-                 speed: float, min_z: float) -> None:
+                 speed: float, min_z: float, failed: list[Step]) -> None:
+        """Open, back off and pick again (the rest of the `failed` attempt is dropped)."""
         self.attempts[name] = self.attempts.get(name, 0) + 1
         if self.attempts[name] > MAX_RETRIES:
             self._failed = True
             return
         script = self.scripts[arm]
-        while script.queue and script.queue[0].name.startswith(f"{name}_"):
-            script.queue.popleft()  # the rest of the failed attempt
+        while script.queue and any(script.queue[0] is step for step in failed):
+            script.queue.popleft()
         retry = [self._fixed(arm, -1.0, f"{name}_reopen", 6)]
         script.interrupt(retry + self._pick(arm, name, grasp, lift_to, lifted, on_held, speed, min_z))
 
     def _recover(self, script: ArmScript, obs: Obs, step: Step) -> None:
-        """Stall handler: back off up and toward the arm's well-conditioned home, then retry.
+        """Stall handler: go back to the arm's home pose, let it settle, then retry the step.
 
         Stalls come from joint limits (the elbow folds fully near the base, the arm stretches
-        far from it) or from contact; the home point (where the arm starts) is away from both.
+        far from it, noisy wrist motion twists the arm's redundant joints) or from contact. The
+        home point, where the arm starts, is well inside its range in every joint.
         """
         if script.stalls > MAX_STALLS:
             self._failed = True
             return
         arm = script.arm
         pos = self.eef_pos(obs, arm)
-        back = pos + 0.1 * horizontal(self.home[arm] - pos)
-        back[2] = max(pos[2] + 0.06, CARRY_Z)
-        retreat = Step(f"recover_{step.name}", lambda o: (back, None), step.gripper, tol=0.03,
-                       max_steps=60, timeout_ok=True)
-        script.interrupt([retreat], retry_current=True)
+        up = np.r_[pos[:2], max(pos[2] + 0.04, CARRY_Z)]
+        home = np.r_[self.home[arm][:2], max(CARRY_Z, pos[2])]
+        mat = self.closing_for(arm, self.neutral[arm])
+        script.interrupt([
+            Step(f"recover_up_{step.name}", lambda o: (up, None), step.gripper, tol=0.03,
+                 max_steps=20, timeout_ok=True),
+            Step(f"recover_home_{step.name}", lambda o: (home, mat), step.gripper, tol=0.04,
+                 rot_tol=0.3, max_steps=80, timeout_ok=True),
+            self._fixed(arm, step.gripper, f"recover_settle_{step.name}", 8),
+        ], retry_current=True)
 
     # ------------------------------------------------------------------ arm 0: lid and hammer
     def _plan_arm0(self) -> list[Step]:
@@ -356,6 +413,10 @@ class TransportDemonstrator(ScriptedDemonstrator):
         steps: list[Step] = []
         if self.order == "trash_first":  # let the partner get going on the trash first
             steps.append(self._wait(a, "wait_trash", self._noticed("trash_lifted"), -1))
+        return steps + self._lid_steps() + self._hammer_steps()
+
+    def _lid_steps(self) -> list[Step]:
+        a = 0
 
         def lid_grasp(o: Obs) -> Pose:
             m = T.quat2mat(np.asarray(o["lid_handle_quat"]))
@@ -367,14 +428,15 @@ class TransportDemonstrator(ScriptedDemonstrator):
         def lid_lifted(o: Obs) -> None:
             self._signal("lid_lifted")
 
-        steps += self._pick(a, "lid", lid_grasp, CARRY_Z, lid_up, on_held=lid_lifted)
+        steps = self._pick(a, "lid", lid_grasp, CARRY_Z, lid_up, on_held=lid_lifted)
         place = self.lid_place
         lid_mat = self.closing_for(a, np.array([1.0, 0.0, 0.0]))
-        steps.append(self._transit(a, "lid_transit", 1.0, lid_mat))
-        steps.append(Step("lid_carry", lambda o: (np.r_[place, CARRY_Z], lid_mat), 1,
-                          tol=0.02, rot_tol=0.2))
-        steps.append(Step("lid_lower", lambda o: (np.r_[place, TABLE_Z + 0.05], lid_mat), 1,
-                          tol=0.012, speed=0.7, max_steps=80, timeout_ok=True))
+        carry = [self._transit(a, "lid_transit", 1.0, lid_mat),
+                 Step("lid_carry", lambda o: (np.r_[place, CARRY_Z], lid_mat), 1, tol=0.02,
+                      rot_tol=0.2),
+                 Step("lid_lower", lambda o: (np.r_[place, TABLE_Z + 0.05], lid_mat), 1,
+                      tol=0.012, speed=0.7, max_steps=80, timeout_ok=True)]
+        steps += self._holding(a, "lid", carry, self._lid_steps)
 
         def lid_off(o: Obs) -> None:
             self._signal("lid_removed")
@@ -382,7 +444,11 @@ class TransportDemonstrator(ScriptedDemonstrator):
         steps.append(self._fixed(a, -1.0, "lid_release", 6, on_done=lid_off))
         steps.append(Step("lid_retreat", lambda o: (np.r_[place, 1.0], lid_mat), -1, tol=0.03,
                           max_steps=60, timeout_ok=True))
-        steps.append(self._transit(a, "hammer_transit", -1.0, lid_mat))
+        steps.append(self._transit(a, "lid_transit_back", -1.0, lid_mat))
+        return steps
+
+    def _hammer_steps(self) -> list[Step]:
+        a = 0
 
         def hammer_grasp(o: Obs) -> Pose:
             u = self.hammer_axis(o)
@@ -395,31 +461,30 @@ class TransportDemonstrator(ScriptedDemonstrator):
         def hammer_up(o: Obs) -> bool:
             return float(o["payload_pos"][2]) > 0.94
 
-        steps += self._pick(a, "hammer", hammer_grasp, 1.02, hammer_up, min_z=1.0)
+        steps = self._pick(a, "hammer", hammer_grasp, 1.02, hammer_up, min_z=1.0)
         toward = np.array([0.0, 1.0, 0.0])
         hand = self.handover
 
         def present(o: Obs) -> Pose:
             return hand, self.level_hold(o, a, toward)
 
-        steps.append(Step("hammer_present", present, 1, tol=0.012, rot_tol=0.08))
-
         def presented(o: Obs) -> None:
             self._signal("presented")
 
-        steps.append(Step("hammer_settle", present, 1, tol=0.015, min_steps=4, max_steps=25,
-                          until=lambda o: abs(float(self.hammer_axis(o)[2])) < 0.08,
-                          timeout_ok=True, on_done=presented))
-        steps.append(self._wait(a, "wait_receiver", self._noticed("received"), 1,
-                                pose=present))
+        hold = [Step("hammer_present", present, 1, tol=0.012, rot_tol=0.08),
+                Step("hammer_settle", present, 1, tol=0.015, min_steps=4, max_steps=25,
+                     until=lambda o: abs(float(self.hammer_axis(o)[2])) < 0.08,
+                     timeout_ok=True, on_done=presented),
+                self._wait(a, "hammer_wait_receiver", self._noticed("received"), 1, pose=present)]
+        steps += self._holding(a, "hammer", hold, self._hammer_steps)
 
         def released(o: Obs) -> None:
             self._signal("released")
 
         steps.append(self._fixed(a, -1.0, "hammer_release", 8))
         # straight up first: the hammer's face and claw stick out wider than the open fingers
-        steps.append(self._fixed(a, -1.0, "retract_up", 0, lift=0.07, on_done=released))
-        steps.append(Step("retract", lambda o: (hand + [0.0, -0.18, 0.09], None), -1, tol=0.03,
+        steps.append(self._fixed(a, -1.0, "hammer_retract_up", 0, lift=0.07, on_done=released))
+        steps.append(Step("hammer_retract", lambda o: (hand + [0.0, -0.18, 0.09], None), -1, tol=0.03,
                           max_steps=80, timeout_ok=True))
         return steps
 
@@ -457,14 +522,16 @@ class TransportDemonstrator(ScriptedDemonstrator):
             self._signal("trash_lifted")
 
         steps = self._pick(a, "trash", trash_grasp, CARRY_Z, trash_up, on_held=lifted, min_z=1.0)
-        drop = np.r_[np.asarray(self.env.env.transport.trash_bin_pos)[:2] + [self._u(-0.05, 0.05, a), 0],
-                     CARRY_Z]
+        # over the bin's half nearer the partner: further from the base, the arm is freer
+        drop = np.r_[np.asarray(self.env.env.transport.trash_bin_pos)[:2]
+                     + [self._u(-0.05, 0.05, a), -0.04], CARRY_Z]
         # turn the wrist back to neutral on the way: a free wrist drifts toward joint 7's limit
         neutral = self.closing_for(a, self.neutral[a])
-        steps.append(self._transit(a, "trash_transit", 1.0, neutral))
-        steps.append(Step("trash_carry", lambda o: (drop, neutral), 1, tol=0.02))
-        steps.append(Step("trash_lower", lambda o: (drop - [0, 0, 0.12], neutral), 1, tol=0.015,
-                          speed=0.5, max_steps=60, timeout_ok=True))
+        carry = [self._transit(a, "trash_transit", 1.0, neutral),
+                 Step("trash_carry", lambda o: (drop, neutral), 1, tol=0.02),
+                 Step("trash_lower", lambda o: (drop - [0, 0, 0.12], neutral), 1, tol=0.015,
+                      speed=0.5, max_steps=60, timeout_ok=True)]
+        steps += self._holding(a, "trash", carry, self._trash_steps)
         steps.append(self._fixed(a, -1.0, "trash_release", 6))
 
         def check(o: Obs) -> None:
@@ -504,8 +571,8 @@ class TransportDemonstrator(ScriptedDemonstrator):
         def pull(o: Obs) -> None:  # slide the hammer out along its axis, away from the giver
             withdraw["p"] = (self.eef_pos(o, a) + [0.0, 0.1, 0.02], self.eef_mat(o, a))
 
-        steps.append(Step("hammer_withdraw", lambda o: withdraw["p"], 1, tol=0.02, on_enter=pull,
-                          max_steps=60, timeout_ok=True))
+        withdrawing = Step("hammer_withdraw", lambda o: withdraw["p"], 1, tol=0.02, on_enter=pull,
+                           max_steps=60, timeout_ok=True)
         keep: dict[str, np.ndarray] = {}
 
         def enter(o: Obs) -> None:
@@ -521,9 +588,11 @@ class TransportDemonstrator(ScriptedDemonstrator):
                 return np.r_[xy, zz], keep["m"]
             return pose
 
-        steps.append(Step("hammer_carry", over_bin(CARRY_Z), 1, tol=0.015, on_enter=enter))
-        steps.append(Step("hammer_lower", over_bin(None), 1, tol=0.015, speed=0.6, max_steps=40,
-                          timeout_ok=True))
+        carry = [withdrawing,
+                 Step("hammer_carry", over_bin(CARRY_Z), 1, tol=0.015, on_enter=enter),
+                 Step("hammer_lower", over_bin(None), 1, tol=0.015, speed=0.6, max_steps=40,
+                      timeout_ok=True)]
+        steps += self._holding(a, "hammer", carry, self._give_up)
         steps.append(self._fixed(a, -1.0, "hammer_drop", 10))
         steps.append(self._fixed(a, -1.0, "final_retreat", 0, lift=0.1))
         return steps
@@ -534,9 +603,8 @@ class TransportDemonstrator(ScriptedDemonstrator):
             self.scripts[0].plan(self._plan_arm0())
             self.scripts[1].plan(self._plan_arm1())
             self._planned = True
-        for key in ("payload_pos", "trash_pos"):
-            if float(obs[key][2]) < TABLE_Z - 0.1:  # fell to the floor: unrecoverable
-                self._failed = True
+        if self._on_floor(obs):  # an object fell between the tables: unrecoverable
+            self._failed = True
         action = np.concatenate([self.scripts[0].act(obs), self.scripts[1].act(obs)])
         self.t += 1
         return action

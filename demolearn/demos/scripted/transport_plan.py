@@ -104,7 +104,9 @@ class Step:
     until: Callable[[Obs], bool] | None = None
     """Extra completion condition (e.g. the other arm has grasped the hammer)."""
     abort: Callable[[Obs], bool] | None = None
-    """Ends the step at once when true (e.g. the object slipped out during a lift)."""
+    """Ends the step at once when true (e.g. the object slipped out of the fingers)."""
+    on_abort: Callable[[Obs], None] | None = None
+    """Runs instead of `on_done` when `abort` fired (typically re-plans); None: `on_done`."""
     on_enter: Callable[[Obs], None] | None = None
     on_done: Callable[[Obs], None] | None = None
     """Runs when the step completes; it may re-plan (push steps in front of the queue)."""
@@ -185,8 +187,6 @@ class ArmScript:
         return dist, rot
 
     def _complete(self, step: Step, obs: Obs, pose: Pose) -> bool:
-        if step.abort is not None and step.abort(obs):
-            return True
         if self.t < step.min_steps:
             return False
         if step.tol is not None or step.rot_tol is not None:
@@ -211,6 +211,12 @@ class ArmScript:
                 self._enter(self.queue.popleft(), obs)
             assert self.step is not None
             step = self.step
+            if step.abort is not None and step.abort(obs):
+                self.step, pose = None, None
+                handler = step.on_abort or step.on_done
+                if handler is not None:
+                    handler(obs)
+                continue
             pose = step.pose(obs)
             if not self._complete(step, obs, pose):
                 break
