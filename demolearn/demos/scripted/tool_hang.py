@@ -5,7 +5,8 @@ lower its tip into the stand's tube; grasp the wrench's grip from above, carry i
 keeps the wrist on a good branch, tilt it 45 deg, bring its ring down over the hook post and down
 the post, turn it upright around the bar and let go. Targets close the loop on the held object's
 privileged pose (`tool_hang_plan`); stalls (joint limits, jams at the tube mouth or on the hook)
-show as lack of progress and are re-planned by backing off and trying again.
+show as lack of progress and are re-planned by backing off and trying again; a frame that
+slips out of the fingers in the tube is grasped again where it stands.
 
 The profile shapes the plan (`OperatorFilter` adds the action-level noise, lag and pauses):
 `strategy_spread` varies grasp points, hover and lift heights, the frame's yaw in the tube, the
@@ -15,6 +16,9 @@ and re-grasps; `precision` scales the alignment tolerances; lag lowers the servo
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 
@@ -39,19 +43,34 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         self._wp = plan.ring_plan(self._plan)
         self._gain = 1.0 / (1.0 + 0.5 * p.lag_steps)
         self._tol = p.precision
+        self._ring_tol = p.precision * max(1.0, (1.0 + 10.0 * p.action_noise) / 1.2)  # shaky hand
         self._servo = plan.Servo()
         self._t = self._phase_t = self._replans = self._grasps = 0
         self._phase, self._resume = Phase.F_APPROACH, Phase.F_APPROACH
         self._hold: tuple[np.ndarray, np.ndarray] | None = None
-        self._best, self._progress_t = np.inf, 0
+        self._best, self._progress_t, self._backoff_to = np.inf, 0, np.zeros(3)
         self._grasp: tuple[np.ndarray, np.ndarray] = (np.eye(3), np.zeros(3))
+        self._frame_rel = self._grasp  # grasp transforms: of the object held / of the frame's grip
         self._walk = plan.HookWalk()
-        self._backoff_to = np.zeros(3)
         self._hesitated: set[Phase] = set()
         self._miss = {g: bool(self.rng.random() < p.miss_grasp_prob) for g in (FRAME_GRIP, TOOL_GRIP)}
         self._obs: Obs | None = None
-        self._frame_done = False
+        self._frame_done = self._reached = False
         self.log: list[str] = []  # phase changes and re-plans with their step (diagnostics)
+        f, t, P = FRAME_GRIP, TOOL_GRIP, Phase
+        self._simple: dict[Phase, Callable[[Obs], np.ndarray]] = {  # the plain pick-and-place phases
+            P.F_APPROACH: partial(self._hover, grip=f, nxt=P.F_DESCEND),
+            P.F_DESCEND: partial(self._descend, grip=f, nxt=P.F_CLOSE),
+            P.F_CLOSE: partial(self._close, grip=f, nxt=P.F_LIFT, retry=P.F_APPROACH),
+            P.F_LIFT: partial(self._lift, grip=f, z=self._plan.lift_z, nxt=P.F_TURN, retry=P.F_APPROACH),
+            P.F_RECLOSE: partial(self._close, grip=f, nxt=P.F_INSERT, retry=P.F_REGRASP),
+            P.F_RELEASE: partial(self._release, back=0.09, up=0.04, nxt=P.T_APPROACH),
+            P.T_DESCEND: partial(self._descend, grip=t, nxt=P.T_CLOSE),
+            P.T_CLOSE: partial(self._close, grip=t, nxt=P.T_LIFT, retry=P.T_APPROACH),
+            P.T_LIFT: partial(self._lift, grip=t, z=plan.HOME_POS[2], nxt=P.T_CARRY, retry=P.T_APPROACH),
+            P.T_RELEASE: partial(self._release, back=0.10, up=0.0, nxt=P.DONE),
+            P.DONE: lambda obs: self.arm_action(obs, self.eef_pos(obs), None, OPEN),
+        }
 
     def _geom(self, name: str) -> np.ndarray:
         return np.array(self.env.sim.data.geom_xpos[self.env.sim.model.geom_name2id(name)])
@@ -63,19 +82,16 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         hang = self.site_pos("frame_hang_site")
         return hang, plan.unit(self.site_pos("frame_intersection_site") - hang)
 
-    def _opening(self, obs: Obs) -> float:
-        return float(obs["robot0_gripper_qpos"][0] - obs["robot0_gripper_qpos"][1])
-
     def _holds(self, obs: Obs, grip: str) -> bool:
         """The fingers are closed on something near the named grip geom."""
         near = float(np.linalg.norm(self._geom(grip) - self.eef_pos(obs))) < 0.035
-        return near and self._opening(obs) > 0.01
+        return near and plan.opening(obs) > 0.01
 
     def _enter(self, phase: Phase) -> None:
         self.log.append(f"{self._t}:{phase.value}")
         self._phase, self._phase_t = phase, -1
         self._servo.reset()
-        self._hold = None
+        self._hold, self._reached = None, False
         self._best, self._progress_t = np.inf, self._t
 
     def _progress(self, err: float) -> None:
@@ -91,19 +107,17 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         if phase in self._hesitated or self.rng.random() >= self.profile.hesitation_prob:
             return False
         self._hesitated.add(phase)
-        self._start_backoff(phase, backoff_to)
-        return True
-
-    def _start_backoff(self, resume: Phase, eef_target: np.ndarray) -> None:
-        self._resume, self._backoff_to = resume, eef_target
+        self._resume, self._backoff_to = phase, backoff_to
         self._enter(Phase.BACKOFF)
+        return True
 
     def _replan(self, resume: Phase, eef_target: np.ndarray) -> None:
         self._replans += 1
         self.log.append(f"replan{self._replans}")
-        self._start_backoff(resume, eef_target)
+        self._resume, self._backoff_to = resume, eef_target
+        self._enter(Phase.BACKOFF)
 
-    # ------------------------------------------------------------------ motion
+    # ------------------------------------------------------------------ motion and grasping
     def _drive(self, obs: Obs, pos: np.ndarray, mat: np.ndarray | None, grip: float,
                speed: float = 1.0, integral: bool = False) -> np.ndarray:
         """Eef toward a world pose; `integral` removes the steady-state error near the goal."""
@@ -138,17 +152,16 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
             self._hold = (self.eef_pos(obs), self.eef_mat(obs))
         return self._hold
 
-    # ------------------------------------------------------------------ act
     def act(self, obs: Obs) -> np.ndarray:
         self._obs = obs
         self._phase_t += 1
         if self._phase not in plan.SELF_TIMED and self._phase_t > plan.PHASE_LIMIT / self.profile.speed:
             self._replan(self._phase, self.eef_pos(obs) + Z * 0.05)  # stuck somewhere: up, retry
-        action = getattr(self, f"_{self._phase.name.lower()}")(obs)
+        handler = self._simple.get(self._phase) or getattr(self, f"_{self._phase.name.lower()}")
+        action = handler(obs)
         self._t += 1
         return action
 
-    # ------------------------------------------------------------------ grasping
     def _grasp_pose(self, grip: str) -> tuple[np.ndarray, np.ndarray]:
         """Grasp point on a grip and the top-down eef orientation closing across it."""
         if grip == FRAME_GRIP:
@@ -183,6 +196,10 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
             self._grasps += 1
             self._miss[grip] = False
             if self._holds(obs, grip):
+                if grip == FRAME_GRIP:  # remembered for a re-grasp in the tube
+                    rot = self.eef_mat(obs).T
+                    self._frame_rel = (rot @ self.body_mat("frame_root"),
+                                       rot @ (self._geom(grip) - self.eef_pos(obs)))
                 self._enter(nxt)
             else:
                 self._resume = retry
@@ -203,36 +220,41 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
             self._enter(nxt)
         return self._drive(obs, np.array([pos[0], pos[1], z]), mat, CLOSE)
 
-    def _release(self, obs: Obs, nxt: Phase) -> np.ndarray:
+    def _release(self, obs: Obs, back: float, up: float, nxt: Phase) -> np.ndarray:
+        """Open the fingers, then back straight off the released object (along -eef z) and up."""
         pos, mat = self._held_pose(obs)
-        if self._phase_t >= 8:
-            self._enter(nxt)
-        return self.arm_action(obs, pos, mat, OPEN)
-
-    def _retreat(self, obs: Obs, back: float, up: float, nxt: Phase) -> np.ndarray:
-        """Open fingers straight back off the released object (along -eef z), then up."""
-        pos, mat = self._held_pose(obs)
-        target = pos - back * mat[:, 2] + Z * up
-        if np.linalg.norm(target - self.eef_pos(obs)) < 0.02:
+        target = pos if self._phase_t < 8 else pos - back * mat[:, 2] + Z * up
+        if self._phase_t >= 8 and np.linalg.norm(target - self.eef_pos(obs)) < 0.02:
             self._enter(nxt)
         return self._drive(obs, target, mat, OPEN)
 
     # ------------------------------------------------------------------ frame
-    def _f_approach(self, obs: Obs) -> np.ndarray:
-        return self._hover(obs, FRAME_GRIP, Phase.F_DESCEND)
+    def _frame_retry(self) -> Phase:
+        """Where to re-grasp a lost frame: standing in the tube, or lying on the table."""
+        tip, tube = self.site_pos("frame_tip_site"), self._tube()
+        upright = self.body_mat("frame_root")[2, 2] > 0.95 and tip[2] < tube[2] + 0.075
+        in_tube = upright and float(np.linalg.norm((tip - tube)[:2])) < 0.008
+        return Phase.F_REGRASP if in_tube else Phase.F_APPROACH
 
-    def _f_descend(self, obs: Obs) -> np.ndarray:
-        return self._descend(obs, FRAME_GRIP, Phase.F_CLOSE)
-
-    def _f_close(self, obs: Obs) -> np.ndarray:
-        return self._close(obs, FRAME_GRIP, Phase.F_LIFT, Phase.F_APPROACH)
-
-    def _f_lift(self, obs: Obs) -> np.ndarray:
-        return self._lift(obs, FRAME_GRIP, self._plan.lift_z, Phase.F_TURN, Phase.F_APPROACH)
+    def _f_regrasp(self, obs: Obs) -> np.ndarray:
+        """The frame stands in the tube but left the fingers: grasp it again as before."""
+        if self.env.env._check_frame_assembled():  # it slid down on its own
+            self._enter(Phase.F_RELEASE)
+            return self.arm_action(obs, self.eef_pos(obs), None, OPEN)
+        rel_mat, rel_point = self._frame_rel
+        mat = self.body_mat("frame_root") @ rel_mat.T
+        grasp = self._geom(FRAME_GRIP) - mat @ rel_point
+        target = grasp if self._reached else grasp - 0.08 * mat[:, 2]
+        err = float(np.linalg.norm(target - self.eef_pos(obs)))
+        if err < (0.006 if self._reached else 0.01 * self._tol):
+            reached, self._reached = self._reached, True
+            if reached:
+                self._enter(Phase.F_RECLOSE)
+        return self._drive(obs, target, mat, OPEN, speed=0.5, integral=self._reached)
 
     def _tip_to(self, obs: Obs, target: np.ndarray, speed: float = 1.0,
                 damp: bool = True) -> np.ndarray:
-        self._kept(obs, FRAME_GRIP, Phase.F_APPROACH)
+        self._kept(obs, FRAME_GRIP, self._frame_retry())
         tip, frame = self.site_pos("frame_tip_site"), self.body_mat("frame_root")
         return self._carry(obs, tip, frame, target, plan.frame_mat(self._plan.frame_yaw), speed,
                            damp=damp)
@@ -262,6 +284,10 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         inside = tip[2] < mouth - 0.008
         step = 0.02 if inside else (0.03 if off < 0.003 * self._tol else 0.0)
         target = tube * [1, 1, 0] + Z * max(tip[2] - step, plan.TIP_DOWN_Z - 0.012)
+        action = self._tip_to(obs, target, speed=0.5 if inside else 1.0, damp=False)
+        self._progress(float(tip[2]) - plan.TIP_DOWN_Z)
+        if self._phase is not Phase.F_INSERT:  # the frame left the fingers
+            return action
         if tip[2] < plan.TIP_DOWN_Z and self.env.env._check_frame_assembled():
             self._enter(Phase.F_RELEASE)
         elif tip[2] < mouth - 0.004 and off > 0.006:  # beside the tube: lift it back to the mouth
@@ -269,34 +295,17 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
             self._enter(Phase.F_ALIGN)
         elif self._t - self._progress_t > 15 / self.profile.speed:  # jammed
             self._replan(Phase.F_ALIGN, self.eef_pos(obs) + Z * 0.04)
-        action = self._tip_to(obs, target, speed=0.5 if inside else 1.0, damp=False)
-        self._progress(float(tip[2]) - plan.TIP_DOWN_Z)
-        if not inside:  # waiting for a centred moment is not a jam
+        elif not inside:  # waiting for a centred moment is not a jam
             self._progress_t = self._t
         return action
 
-    def _f_release(self, obs: Obs) -> np.ndarray:
-        return self._release(obs, Phase.F_RETREAT)
-
-    def _f_retreat(self, obs: Obs) -> np.ndarray:
-        self._frame_done = True
-        return self._retreat(obs, 0.09, 0.04, Phase.T_APPROACH)
-
     # ------------------------------------------------------------------ tool
     def _t_approach(self, obs: Obs) -> np.ndarray:
+        self._frame_done = True
         mat = self._grasp_pose(TOOL_GRIP)[1]
         if rot_angle(mat, self.eef_mat(obs)) > 0.25 and self._phase_t < 60:  # wrist down first
             return self._drive(obs, self._held_pose(obs)[0], mat, OPEN)
         return self._hover(obs, TOOL_GRIP, Phase.T_DESCEND)
-
-    def _t_descend(self, obs: Obs) -> np.ndarray:
-        return self._descend(obs, TOOL_GRIP, Phase.T_CLOSE)
-
-    def _t_close(self, obs: Obs) -> np.ndarray:
-        return self._close(obs, TOOL_GRIP, Phase.T_LIFT, Phase.T_APPROACH)
-
-    def _t_lift(self, obs: Obs) -> np.ndarray:  # high enough for the wrench to clear the frame
-        return self._lift(obs, TOOL_GRIP, plan.HOME_POS[2], Phase.T_CARRY, Phase.T_APPROACH)
 
     def _t_carry(self, obs: Obs) -> np.ndarray:
         mat = plan.top_grasp_mat(np.array([0.0, -1.0, 0.0]))
@@ -325,7 +334,7 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         """Settle the ring on the threading line (lateral error costs a jam on the post)."""
         wp = self._wp["stage"].lerp(self._wp["pre"], min(1.0, self._phase_t / 10))
         action, _, rerr = self._ring_to(obs, wp, speed=0.6)
-        settled = np.linalg.norm(self._servo.err) < 0.0025 * self._tol and rerr < 0.04
+        settled = np.linalg.norm(self._servo.err) < 0.0025 * self._ring_tol and rerr < 0.04
         back = self.eef_pos(obs) + np.array([-0.03, 0.02, 0.04])
         if self._phase_t >= 10 and settled and not self._hesitate(Phase.T_PRE, back):
             self._walk = plan.HookWalk()
@@ -339,7 +348,7 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         action, err, rerr = self._ring_to(obs, a.lerp(b, walk.s), speed=0.5, frozen=True)
         hang, bar = self._bar()
         d = plan.unit(plan.ring_point(b, hang, bar) - plan.ring_point(a, hang, bar)) * walk.dir
-        lag, tol = -float(err @ d), 0.003 * self._tol * scale
+        lag, tol = -float(err @ d), 0.003 * self._ring_tol * scale
         dist = float(np.linalg.norm(err))
         self._progress(dist + 0.05 * walk.remaining())
         tracking = float(np.linalg.norm(err + lag * d)) < tol and lag < 2 * tol and rerr < 0.25
@@ -359,13 +368,6 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
             self._servo.reset()
         return action
 
-    def _t_release(self, obs: Obs) -> np.ndarray:
-        return self._release(obs, Phase.T_RETREAT)
-
-    def _t_retreat(self, obs: Obs) -> np.ndarray:
-        return self._retreat(obs, 0.10, 0.0, Phase.DONE)
-
-    # ------------------------------------------------------------------ recovery
     def _reopen(self, obs: Obs) -> np.ndarray:
         pos, mat = self._held_pose(obs)
         if self._phase_t >= 12:
@@ -374,27 +376,23 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
 
     def _backoff(self, obs: Obs) -> np.ndarray:
         mat = self._held_pose(obs)[1]
-        grip = OPEN if self._resume in (Phase.F_APPROACH, Phase.T_APPROACH) else CLOSE
+        grip = CLOSE if self._resume in plan.HOLDING else OPEN
         if np.linalg.norm(self._backoff_to - self.eef_pos(obs)) < 0.01 or self._phase_t > 40:
             self._enter(self._resume)
         return self._drive(obs, self._backoff_to, mat, grip, speed=0.6)
-
-    def _done(self, obs: Obs) -> np.ndarray:
-        return self.arm_action(obs, self.eef_pos(obs), None, OPEN)
 
     def gave_up(self) -> bool:
         """Too many stalls or grasps, or the frame or the wrench is where no re-grasp reaches it."""
         if self._replans > plan.MAX_REPLANS or self._grasps > plan.MAX_GRASPS:
             return True
-        held = self._obs is not None and self._opening(self._obs) > 0.01
+        held = self._obs is not None and plan.opening(self._obs) > 0.01
         assembled = bool(self.env.env._check_frame_assembled())
         if not self._frame_done:
             frame_flat = abs(self.body_mat("frame_root")[2, 1]) > 0.9
-            inserting = self._phase in (Phase.F_INSERT, Phase.F_RELEASE, Phase.F_RETREAT)
-            return not (held or frame_flat or inserting or assembled)
+            return not (held or frame_flat or assembled or self._frame_retry() is Phase.F_REGRASP)
         if not assembled:
             return True  # knocked out of the tube: the plan does not re-insert it
         if self._phase is Phase.DONE:
             return self._phase_t > 40 and not self.env.is_success()
         tool_flat = abs(self.body_mat("tool_root")[2, 2]) > 0.9
-        return not (held or tool_flat or self._phase in (Phase.T_RELEASE, Phase.T_RETREAT))
+        return not (held or tool_flat or self._phase is Phase.T_RELEASE)

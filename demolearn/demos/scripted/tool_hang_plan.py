@@ -59,8 +59,9 @@ class Phase(str, Enum):
     F_TURN = "frame_turn"          # turn it upright with its tip over the tube
     F_ALIGN = "frame_align"        # tip just above the tube mouth, centred
     F_INSERT = "frame_insert"      # lower it to the bottom of the tube
-    F_RELEASE = "frame_release"    # open
-    F_RETREAT = "frame_retreat"    # back off and turn the wrist down
+    F_REGRASP = "frame_regrasp"    # it stands in the tube, out of the fingers: reach for it again
+    F_RECLOSE = "frame_reclose"    # close on it there, then go on lowering
+    F_RELEASE = "frame_release"    # open, back off
     T_APPROACH = "tool_approach"   # hover above the wrench's grip
     T_DESCEND = "tool_descend"
     T_CLOSE = "tool_close"
@@ -69,13 +70,15 @@ class Phase(str, Enum):
     T_STAGE = "tool_stage"         # ring tilted, beside the hook
     T_PRE = "tool_pre"             # ring on the hook post's axis, above it
     T_HOOK = "tool_hook"           # over the post, down it, then upright around the bar
-    T_RELEASE = "tool_release"
-    T_RETREAT = "tool_retreat"
+    T_RELEASE = "tool_release"     # open, back off
     REOPEN = "reopen"              # empty or lost grasp: open, rise, re-approach
     BACKOFF = "backoff"            # hesitation or re-plan: back off, then resume a phase
     DONE = "done"
 
 
+HOLDING = frozenset({Phase.F_LIFT, Phase.F_TURN, Phase.F_ALIGN, Phase.F_INSERT, Phase.T_LIFT,
+                     Phase.T_CARRY, Phase.T_STAGE, Phase.T_PRE, Phase.T_HOOK})
+"""Phases in which the fingers hold the frame or the wrench."""
 SELF_TIMED = frozenset({Phase.F_INSERT, Phase.T_HOOK, Phase.DONE})
 """Phases with their own stall handling (the generic `PHASE_LIMIT` re-plan skips them)."""
 
@@ -244,6 +247,11 @@ class HookWalk:
         if self.dir < 0 and self.s <= 0.0 and back:
             self.dir, self.seg, self.s = (1, 0, 0.0) if self.seg == 0 else (-1, self.seg - 1, 1.0)
         return False
+
+
+def opening(obs: dict[str, np.ndarray]) -> float:
+    """Distance between the Panda's fingers (m)."""
+    return float(obs["robot0_gripper_qpos"][0] - obs["robot0_gripper_qpos"][1])
 
 
 def ring_on_bar(ring: np.ndarray, ring_axis: np.ndarray, hang: np.ndarray, bar: np.ndarray) -> bool:
