@@ -1,6 +1,6 @@
 """Training throughput: gradient steps per second (sampling included), low-dim or image.
 
-    python benchmarks/train_throughput.py --algo bc|bc_rnn --dataset FILE [--precision fp32|bf16]
+    python benchmarks/train_throughput.py --algo bc|bc_rnn|hbc|bcq|cql|iris --dataset FILE [--precision fp32|bf16]
     python benchmarks/train_throughput.py --algo bc_rnn --obs image --dataset IMAGE_FILE   # batch 16
 
 Measures what robomimic's `Time_Epoch` measures (batch gathering + forward/backward/step), on
@@ -50,8 +50,8 @@ def main() -> None:
     batch_size = args.batch_size or (100 if args.obs == "low_dim" else 16)
     cfg = resolve_config(algo=args.algo, dataset=args.dataset, obs_space=args.obs,
                          obs=ObsConfig(low_dim=keys[:3] if rgb else keys, rgb=rgb, image_encoder=args.image_encoder))
-    data = load_demo_arrays(args.dataset, keys, filter_key=fk)
     cls = get_algo(args.algo)
+    data = load_demo_arrays(args.dataset, keys, filter_key=fk, next_obs=cls.needs_next_obs)
     algo = cls(cfg.algo_config if rgb else cls.config_cls(), data.obs_specs(), data.action_dim, low_dim_stats(data),
                "cpu", image_encoder_factory=image_encoder_factory(cfg), bf16=args.precision == "bf16")
     sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=batch_size, seed=0)

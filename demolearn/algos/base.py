@@ -34,6 +34,9 @@ class Algo(ABC):
     presets: ClassVar[Presets] = {}
     train_presets: ClassVar[Presets] = {}
     """Paper values for `train.*` per (obs space, dataset type), e.g. CQL's batch size 1024."""
+    quick_train: ClassVar[dict[str, Any]] = {}
+    """`train.*` values the quick profile uses for this algorithm (after its presets), e.g. fewer
+    epochs where one step costs far more than BC's."""
     needs_next_obs: ClassVar[bool] = False
     """Batches carry `next_obs` (value-based algorithms)."""
 

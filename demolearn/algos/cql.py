@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import ClassVar, cast
+from typing import Any, ClassVar, cast
 
 import torch
 import torch.nn.functional as F
@@ -169,6 +169,9 @@ class CQL(Algo):
     config_cls = CQLConfig
     presets = CQL_PRESETS
     train_presets: ClassVar[Presets] = CQL_TRAIN_PRESETS
+    quick_train: ClassVar[dict[str, Any]] = {"num_epochs": 10}
+    """One CQL step at batch 1024 scores 31 actions per state with two critics: ~50 BC steps of
+    compute. The quick profile keeps the paper's batch and runs 10 x 100 steps (1M samples)."""
     needs_next_obs = True
     config: CQLConfig
 

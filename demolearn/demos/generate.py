@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from demolearn.data.hdf5_io import DatasetWriter, compute_dones
-from demolearn.demos.profiles import PROFILES
+from demolearn.demos.profiles import profile_for
 from demolearn.demos.rollout import Episode
 from demolearn.errors import DemolearnError
 from demolearn.progress import progress
@@ -72,14 +72,14 @@ def _run_job(args: tuple[DemoJob, str, int, int]) -> tuple[DemoJob, Episode | No
     from demolearn.demos.scripted.base import get_demonstrator
 
     cls = get_demonstrator(task)
-    profile = PROFILES[job.operator_id]
+    profile = profile_for(job.operator_id, task)
     for attempt in range(MAX_ATTEMPTS):
         s = demo_seed(seed, job.index, attempt)
         _ENV.seed(job.init_seed if job.init_seed is not None else s)
         rng = np.random.default_rng(s)
         kwargs = {}
         if job.partner_id is not None:
-            kwargs["partner"] = PROFILES[job.partner_id]
+            kwargs["partner"] = profile_for(job.partner_id, task)
         ep = record_episode(_ENV, cls, profile, rng, max_steps=max_steps, variant=job.variant,
                             fixed_length=job.fixed_length, demo_kwargs=kwargs, skill=job.skill)
         if job.fixed_length is not None or ep.achieved:

@@ -9,7 +9,7 @@ A profile is applied in two places. Task demonstrators read the task-level field
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 
 import numpy as np
@@ -62,6 +62,19 @@ class OperatorProfile:
         if self.lag_steps < 0 or self.pause_steps[0] > self.pause_steps[1]:
             raise ValueError("OperatorProfile: lag_steps must be >= 0 and pause_steps a (low, high) range")
 
+    def moderated(self, k: float) -> OperatorProfile:
+        """This operator with every deficit scaled by `k` (1: unchanged; 0: no slowness or noise).
+
+        Speed, noise, lag, sticky input, pauses, hesitations, missed grasps and sloppiness are
+        scaled toward a flawless operator; the strategy spread (multimodality) is kept.
+        """
+        if not 0.0 <= k <= 1.0:
+            raise ValueError(f"OperatorProfile.moderated(k={k}): use k in [0, 1]")
+        return replace(self, speed=1.0 - (1.0 - self.speed) * k, action_noise=self.action_noise * k,
+                       lag_steps=round(self.lag_steps * k), persistence=self.persistence * k,
+                       pause_prob=self.pause_prob * k, hesitation_prob=self.hesitation_prob * k,
+                       miss_grasp_prob=self.miss_grasp_prob * k, precision=1.0 + (self.precision - 1.0) * k)
+
 
 PROFICIENT = OperatorProfile("proficient", Tier.BETTER, speed=1.0, action_noise=0.02, persistence=0.05)
 """The single experienced operator of the PH datasets."""
@@ -88,7 +101,30 @@ MULTI_HUMAN: tuple[OperatorProfile, ...] = (
 )
 """The six MH operators, two per tier (paper section 3.2)."""
 
-PROFILES: dict[str, OperatorProfile] = {p.operator_id: p for p in (PROFICIENT, *MULTI_HUMAN)}
+MACHINE = OperatorProfile("machine", Tier.BETTER, speed=1.0)
+"""The MG datasets' policies: no human input artefacts (their suboptimality is `Exploration`)."""
+
+PROFILES: dict[str, OperatorProfile] = {p.operator_id: p for p in (PROFICIENT, MACHINE, *MULTI_HUMAN)}
+
+TASK_TIER_SCALE: dict[str, dict[Tier, float]] = {
+    "square": {Tier.OKAY: 0.92, Tier.WORSE: 0.75},
+    "transport": {Tier.OKAY: 0.6, Tier.WORSE: 0.4},
+}
+"""Per task and tier, how much of a profile's deficit applies (`OperatorProfile.moderated`).
+
+The profiles' deficits compound on long, precise tasks: unmoderated, the worse tier took 3.2x
+the better tier's time on Square (580 vs 182 steps) and the worse-worse pair 3.2x the
+better-better pair's on Transport (1690 vs 525), where the paper's operators took 1.9x and 1.7x
+(appendix, trajectory lengths). These factors, fitted on 8 (Square) and 3 (Transport) probe
+demos per setting, bring the tiers' mean lengths to the paper's; Lift and Can need none.
+"""
+
+
+def profile_for(operator_id: str, task: str) -> OperatorProfile:
+    """The profile of `operator_id` as it demonstrates `task` (calibrated per task and tier)."""
+    profile = PROFILES[operator_id]
+    k = TASK_TIER_SCALE.get(task, {}).get(profile.tier, 1.0)
+    return profile if k == 1.0 else profile.moderated(k)
 
 
 class OperatorFilter:

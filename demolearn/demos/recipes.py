@@ -20,7 +20,7 @@ from enum import Enum
 import numpy as np
 
 from demolearn.demos.generate import DemoJob
-from demolearn.demos.profiles import MULTI_HUMAN, PROFICIENT, Tier
+from demolearn.demos.profiles import MACHINE, MULTI_HUMAN, PROFICIENT, Tier
 from demolearn.errors import DemolearnError
 
 
@@ -31,7 +31,7 @@ class Recipe(str, Enum):
     PAIRED = "paired"
 
 
-MG_SKILLS = (0.0, 0.3, 0.55, 0.75, 0.9)
+MG_SKILLS = (0.6, 0.8, 0.9, 0.95, 1.0)
 """Skill of the MG policy sequence (the paper saved 5 Lift / 13 Can SAC checkpoints)."""
 MG_LENGTH = 150
 TRANSPORT_PAIRS = (("better_1", "better_2"), ("okay_1", "okay_2"), ("worse_1", "worse_2"),
@@ -82,7 +82,7 @@ def make_jobs(task: str, recipe: Recipe | str, num_demos: int | None = None, see
         return jobs
     if task not in ("lift", "can"):
         raise DemolearnError(f"the paper has MG datasets for Lift and Can only, not '{task}'", "use --task lift or can")
-    return [DemoJob(i, PROFICIENT.operator_id, fixed_length=MG_LENGTH, skill=MG_SKILLS[i * len(MG_SKILLS) // n])
+    return [DemoJob(i, MACHINE.operator_id, fixed_length=MG_LENGTH, skill=MG_SKILLS[i * len(MG_SKILLS) // n])
             for i in range(n)]
 
 
@@ -104,6 +104,8 @@ def make_masks(written: list[tuple[DemoJob, str]], recipe: Recipe | str, seed: i
         group = job.operator_id if job.partner_id is None else f"{job.operator_id}+{job.partner_id}"
         if recipe is Recipe.PAIRED:
             group = job.variant
+        elif recipe is Recipe.MG:  # subsets and splits keep the mix of policies
+            group = f"skill_{job.skill}"
         by_op[group].append(name)
     masks: dict[str, list[str]] = {}
     if recipe is Recipe.MH:

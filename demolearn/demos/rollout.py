@@ -42,14 +42,19 @@ class Exploration:
     """Degrades a competent controller into a policy of lower skill (for MG datasets).
 
     With `skill` s < 1, each step starts, with probability (1 - s) / 4, a burst of 2-10 steps of
-    a uniformly random action, and Gaussian noise of std 0.3 (1 - s) is added to the rest: a
-    stand-in for the paper's SAC checkpoints of increasing skill. s = 1 leaves actions unchanged.
+    a uniformly random arm motion (the gripper keeps its command), and Gaussian noise of std
+    0.3 (1 - s) is added to the arm part of the rest: a stand-in for the paper's SAC checkpoints of
+    increasing skill, which fail by wandering, missing grasps and running out of time rather than
+    by opening the hand at random. s = 1 leaves actions unchanged.
     """
 
-    def __init__(self, skill: float, rng: np.random.Generator, action_dim: int) -> None:
+    def __init__(self, skill: float, rng: np.random.Generator, action_dim: int,
+                 gripper: tuple[int, ...] = ()) -> None:
         if not 0.0 <= skill <= 1.0:
             raise ValueError(f"skill={skill}: use a value in [0, 1]")
         self.skill, self.rng, self.dim = skill, rng, action_dim
+        self.arm = np.ones(action_dim, dtype=bool)
+        self.arm[list(gripper)] = False
         self._burst = 0
         self._random = np.zeros(action_dim)
 
@@ -59,11 +64,13 @@ class Exploration:
         if self._burst == 0 and self.rng.random() < (1.0 - self.skill) / 4:
             self._burst = int(self.rng.integers(2, 11))
             self._random = self.rng.uniform(-1.0, 1.0, self.dim)
+        out = np.array(action, dtype=np.float64)
         if self._burst > 0:
             self._burst -= 1
-            return self._random.copy()
-        noisy = action + self.rng.normal(0.0, 0.3 * (1.0 - self.skill), self.dim)
-        return np.clip(noisy, -1.0, 1.0)
+            out[self.arm] = self._random[self.arm]
+            return out
+        out[self.arm] += self.rng.normal(0.0, 0.3 * (1.0 - self.skill), int(self.arm.sum()))
+        return np.clip(out, -1.0, 1.0)
 
 
 def _stack(frames: list[Obs]) -> dict[str, np.ndarray]:
@@ -94,8 +101,9 @@ def record_episode(
     # Record from the canonical restored state so that the stored first state replays exactly.
     obs = env.reset_to(env.get_state(), model_xml)
     demo = demonstrator_cls(env, profile, rng, variant, **(demo_kwargs or {}))
-    operator = OperatorFilter(profile, rng, gripper_dims(env.action_dim // 7))
-    explore = Exploration(skill, rng, env.action_dim)
+    grip = gripper_dims(env.action_dim // 7)
+    operator = OperatorFilter(profile, rng, grip)
+    explore = Exploration(skill, rng, env.action_dim, grip)
     keep = obs_keys or tuple(obs)
     states, actions, flags, frames = [], [], [], [{k: obs[k] for k in keep}]
     dense: list[float] = []
