@@ -101,6 +101,10 @@ class DemoRecord:
     length: int
     operator: str | None = None
     tier: str | None = None
+    skill: float | None = None
+    """The generating policy's skill (MG datasets made by `demolearn generate`)."""
+    success: bool | None = None
+    """The sparse reward reached 1 (None: the demo has no rewards)."""
 
 
 @dataclass
@@ -219,6 +223,7 @@ def scan(path: str | Path, *, full: bool = True, show_progress: bool = False) ->
                                 sc.problem(f"states are {states.shape[1]}-wide, earlier demos {ref_state_dim}-wide",
                                            "merge only datasets of one task and robosuite version", f"{where}/states")
                             ref_state_dim = ref_state_dim or states.shape[1]
+                success = None
                 for key in ("rewards", "dones"):
                     if key in demo:
                         arr = sc.read(demo, key, f"{where}/{key}")
@@ -226,15 +231,16 @@ def scan(path: str | Path, *, full: bool = True, show_progress: bool = False) ->
                             if arr.shape != (n,):
                                 sc.problem(f"has shape {arr.shape}, expected ({n},) like actions", _REGENERATE,
                                            f"{where}/{key}")
-                            else:
-                                sc.finite(arr, f"{where}/{key}")
+                            elif sc.finite(arr, f"{where}/{key}") and key == "rewards" and n:
+                                success = bool(arr.max() >= 1.0)
                 obs_here = _scan_obs(sc, demo, where, n)
                 if ref_obs is None:
                     ref_obs = obs_here
                 else:
                     _compare_obs(sc, ref_obs, obs_here, where)
+                skill = float(demo.attrs["skill"]) if "skill" in demo.attrs else None
                 out.demos.append(DemoRecord(name, n, _opt_attr(demo, "operator_id", "partner_id"),
-                                            _opt_attr(demo, "tier")))
+                                            _opt_attr(demo, "tier"), skill, success))
             except (OSError, RuntimeError, KeyError, ValueError) as exc:  # corrupt objects, odd attributes
                 sc.problem(f"cannot be read: the file is corrupt ({exc})", "regenerate or re-download the file", where)
         bar.close()
@@ -366,9 +372,14 @@ def dataset_info(path: str | Path, *, full: bool = True, show_progress: bool = F
             by_tier[d.tier].append(d.length)
         if d.operator is not None:
             by_op[d.operator].append(d.length)
+    by_skill: dict[str, list[bool]] = defaultdict(list)
+    for d in sc.demos:
+        if d.skill is not None and d.success is not None:
+            by_skill[f"{d.skill:g}"].append(d.success)
+    rewarded = [d.success for d in sc.demos if d.success is not None]
     env = sc.env_args or {}
     generation: dict[str, Any] = {}
-    if "generation_stats" in sc.attrs:  # written by `demolearn generate`: the demonstrators' success
+    if "generation_stats" in sc.attrs and not by_skill:  # MG keeps every rollout: success is per skill  # written by `demolearn generate`: the demonstrators' success
         try:
             generation = {op: {**v, "success_rate": v["kept"] / v["attempts"] if v["attempts"] else None}
                           for op, v in json.loads(_text(sc.attrs["generation_stats"])).items()}
@@ -394,6 +405,9 @@ def dataset_info(path: str | Path, *, full: bool = True, show_progress: bool = F
             "by_operator": {k: _length_stats(v) for k, v in sorted(by_op.items())},
         },
         "generation": generation,
+        "success": {"demos": len(rewarded), "successful": int(sum(rewarded)),
+                    "by_skill": {k: {"demos": len(v), "successful": int(sum(v))}
+                                 for k, v in sorted(by_skill.items(), key=lambda kv: float(kv[0]))}},
         "attrs": {k: v for k, v in sc.attrs.items()
                   if isinstance(v, (str, int, float, bool)) and k != "generation_stats"},
     }
@@ -440,4 +454,10 @@ def format_info(info: dict[str, Any]) -> str:
                 if gen and gen["attempts"]:
                     line += f"  (demonstrator success {gen['kept']}/{gen['attempts']} = {gen['success_rate']:.2f})"
                 lines.append(line)
+    succ = info["success"]
+    if succ["demos"]:
+        lines.append(f"successful demos (reward reaches 1): {succ['successful']}/{succ['demos']} "
+                     f"= {succ['successful'] / succ['demos']:.2f}")
+        for skill, v in succ["by_skill"].items():
+            lines.append(f"  skill {skill:<5} {v['successful']:>4}/{v['demos']} = {v['successful'] / v['demos']:.2f}")
     return "\n".join(lines)
