@@ -7,7 +7,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from demolearn.demos.profiles import PROFICIENT, PROFILES
+from demolearn.demos.profiles import PROFICIENT, profile_for
 from demolearn.demos.rollout import Episode, record_episode
 from demolearn.demos.scripted.base import DEMONSTRATORS, get_demonstrator
 from demolearn.demos.scripted.square import SquareDemonstrator
@@ -22,11 +22,11 @@ def square_env() -> Iterator[RobosuiteEnv]:
 
 
 def _run(env: RobosuiteEnv, profile: str, seeds: range, max_steps: int = 800) -> list[Episode]:
-    """One episode per initial-state seed; the demonstrator's randomness is seeded too."""
+    """One episode per initial-state seed, by the profile as `generate` calibrates it for Square."""
     episodes = []
     for seed in seeds:
         env.seed(seed)
-        episodes.append(record_episode(env, SquareDemonstrator, PROFILES[profile],
+        episodes.append(record_episode(env, SquareDemonstrator, profile_for(profile, "square"),
                                        np.random.default_rng(1000 + seed), max_steps=max_steps))
     return episodes
 
@@ -46,8 +46,10 @@ def test_proficient_succeeds_at_paper_length(square_env: RobosuiteEnv) -> None:
     assert all(ep.success_flags[-1] for ep in episodes if ep.success)
 
 
-def test_worse_operator_is_slower(square_env: RobosuiteEnv) -> None:
+def test_worse_operator_is_slower_by_the_papers_margin(square_env: RobosuiteEnv) -> None:
     proficient = _run(square_env, PROFICIENT.operator_id, range(20, 22))
     worse = _run(square_env, "worse_1", range(20, 22))
-    assert np.mean([ep.length for ep in worse]) > 1.5 * np.mean([ep.length for ep in proficient])
+    ratio = np.mean([ep.length for ep in worse]) / np.mean([ep.length for ep in proficient])
+    # paper: MH-worse 357 vs PH 151 steps (2.4x); unmoderated profiles took 3.8x
+    assert 1.5 < ratio < 3.0
     assert sum(ep.success for ep in worse) >= 1
