@@ -7,11 +7,12 @@ import torch
 from demolearn.models.heads import ActionHead, HeadConfig, HeadKind
 
 
+@torch.no_grad()
 def test_gmm_log_likelihood_matches_hand_computation() -> None:
     torch.manual_seed(0)
     head = ActionHead(3, 2, HeadConfig(kind=HeadKind.GMM, num_modes=2, min_std=0.01))
     feats = torch.randn(1, 3)
-    raw = head.out(feats)[0]
+    raw = head.out(feats)[0].detach()
     k, a = 2, 2
     means = torch.tanh(raw[: k * a].reshape(k, a))
     stds = torch.nn.functional.softplus(raw[k * a : 2 * k * a].reshape(k, a)) + 0.01
@@ -23,13 +24,13 @@ def test_gmm_log_likelihood_matches_hand_computation() -> None:
     for m in range(k):
         dens = 1.0
         for d in range(a):
-            mu, s, x = float(means[m, d]), float(stds[m, d]), float(action[d])
+            mu, s, x = means[m, d].item(), stds[m, d].item(), action[d].item()
             dens *= math.exp(-0.5 * ((x - mu) / s) ** 2) / (s * math.sqrt(2 * math.pi))
-        total += float(weights[m]) * dens
+        total += weights[m].item() * dens
     expected = math.log(total)
-    got = float(head.distribution(feats).log_prob(action[None]))
+    got = head.distribution(feats).log_prob(action[None]).item()
     assert abs(got - expected) < 1e-4
-    assert abs(float(head.loss(feats, action[None])) + expected) < 1e-4
+    assert abs(head.loss(feats, action[None]).item() + expected) < 1e-4
 
 
 def test_low_noise_eval_returns_a_mode_mean() -> None:
