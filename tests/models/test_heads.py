@@ -33,6 +33,7 @@ def test_gmm_log_likelihood_matches_hand_computation() -> None:
     assert abs(head.loss(feats, action[None]).item() + expected) < 1e-4
 
 
+@torch.no_grad()
 def test_low_noise_eval_returns_a_mode_mean() -> None:
     torch.manual_seed(1)
     head = ActionHead(4, 3, HeadConfig(num_modes=5))
