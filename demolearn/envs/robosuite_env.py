@@ -200,7 +200,22 @@ class RobosuiteEnv:
         return obs
 
     def get_observation(self) -> Obs:
-        return self._convert(self.env._get_observations(force_update=True))
+        return self._convert(self._fresh_observations())
+
+    def _fresh_observations(self) -> dict[str, Any]:
+        """robosuite's observations of the current sim state, with a consistent sensor cache.
+
+        Some sensors read others' cached values in dict order: `Can_to_robot0_eef_pos` reads
+        `world_pose_in_gripper`, which comes later. Stepping refreshes the cache every control
+        step, but after a reset it is empty (the object-to-gripper pose reads zeros) and after a
+        state restore it holds the previous state's pose. One pass over the non-image sensors
+        fills it; the forced pass then reads the current state everywhere (and renders once).
+        """
+        env = self.env
+        for observable in env._observables.values():
+            if observable.modality != "image":
+                observable.update(timestep=env.model_timestep, obs_cache=env._obs_cache, force=True)
+        return env._get_observations(force_update=True)
 
     # ------------------------------------------------------------------ episode
     def seed(self, seed: int) -> None:
@@ -215,10 +230,9 @@ class RobosuiteEnv:
         return True
 
     def reset(self) -> Obs:
-        raw = self.env.reset()
-        if self._apply_render_settings() and self.cameras:
-            raw = self.env._get_observations(force_update=True)  # re-render the first frames
-        self._obs = self._convert(raw)
+        self.env.reset()
+        self._apply_render_settings()
+        self._obs = self.get_observation()  # consistent sensors; frames rendered with the settings
         return self._obs
 
     def reset_to(self, state: np.ndarray, model_xml: str | None = None) -> Obs:
