@@ -379,7 +379,9 @@ def dataset_info(path: str | Path, *, full: bool = True, show_progress: bool = F
     rewarded = [d.success for d in sc.demos if d.success is not None]
     env = sc.env_args or {}
     generation: dict[str, Any] = {}
-    if "generation_stats" in sc.attrs and not by_skill:  # MG keeps every rollout: success is per skill  # written by `demolearn generate`: the demonstrators' success
+    # written by `demolearn generate`: the demonstrators' success (MG keeps every rollout, so there
+    # success is reported per skill instead)
+    if "generation_stats" in sc.attrs and not by_skill:
         try:
             generation = {op: {**v, "success_rate": v["kept"] / v["attempts"] if v["attempts"] else None}
                           for op, v in json.loads(_text(sc.attrs["generation_stats"])).items()}

@@ -205,11 +205,12 @@ class RobosuiteEnv:
     def _fresh_observations(self) -> dict[str, Any]:
         """robosuite's observations of the current sim state, with a consistent sensor cache.
 
-        Some sensors read others' cached values in dict order: `Can_to_robot0_eef_pos` reads
-        `world_pose_in_gripper`, which comes later. Stepping refreshes the cache every control
-        step, but after a reset it is empty (the object-to-gripper pose reads zeros) and after a
-        state restore it holds the previous state's pose. One pass over the non-image sensors
-        fills it; the forced pass then reads the current state everywhere (and renders once).
+        Some sensors read values that later sensors write to robosuite's cache: PickPlace's
+        `Can_to_robot0_eef_pos` reads `Can_pos` / `Can_quat`, which are updated after it. While
+        stepping, the cache is refreshed every physics substep (2 ms stale at most), but after a
+        reset it is empty (the object-to-gripper pose reads zeros) and after a state restore it
+        holds the previous state's object pose. One pass over the non-image sensors fills it; the
+        forced pass then reads the current state everywhere (and renders once).
         """
         env = self.env
         for observable in env._observables.values():
