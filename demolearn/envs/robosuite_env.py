@@ -207,9 +207,9 @@ class RobosuiteEnv:
 
         Some sensors read values that later sensors write to robosuite's cache: PickPlace's
         `Can_to_robot0_eef_pos` reads `Can_pos` / `Can_quat`, which are updated after it. While
-        stepping, the cache is refreshed every physics substep (2 ms stale at most), but after a
-        reset it is empty (the object-to-gripper pose reads zeros) and after a state restore it
-        holds the previous state's object pose. One pass over the non-image sensors fills it; the
+        stepping, the cache is refreshed as the physics steps (it matches the current pose to
+        1e-4), but after a reset it is empty (the object-to-gripper pose reads zeros) and after a
+        state restore it holds the previous state's object pose. One pass over the non-image sensors fills it; the
         forced pass then reads the current state everywhere (and renders once).
         """
         env = self.env
