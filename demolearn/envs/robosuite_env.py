@@ -123,6 +123,28 @@ def _upgrade_controller_config(env_kwargs: dict[str, Any]) -> None:
         )
 
 
+def robomimic_object_order(names: list[str]) -> list[str]:
+    """robosuite's object observables in the order robomimic's datasets store them.
+
+    robosuite 1.2-1.4, which made the paper's datasets, list each object's pose before its pose
+    in the gripper frame (`Can_pos, Can_quat, Can_to_robot0_eef_pos, Can_to_robot0_eef_quat`);
+    robosuite 1.5 lists the gripper-frame pose first for PickPlace, NutAssembly and ToolHang. Each
+    `<obj>_to_...` sensor whose object has its own `<obj>_pos` later in the list moves to just
+    after `<obj>_quat`; everything else (Lift, Transport) keeps robosuite's order.
+    """
+    out: list[str] = []
+    moved: dict[str, list[str]] = {}
+    for i, name in enumerate(names):
+        obj = name.split("_to_")[0] if "_to_" in name else None
+        if obj is not None and f"{obj}_pos" in names[i + 1:]:
+            moved.setdefault(obj, []).append(name)
+            continue
+        out.append(name)
+        if name.endswith("_quat") and name[: -len("_quat")] in moved:
+            out += moved.pop(name[: -len("_quat")])
+    return out + [n for group in moved.values() for n in group]
+
+
 class RobosuiteEnv:
     """A robosuite task with robomimic's observation names and exact state restore."""
 
@@ -168,6 +190,10 @@ class RobosuiteEnv:
         self.env = robosuite.make(self.env_name, **kwargs)
         self._apply_render_settings()
         self.action_dim: int = int(self.env.action_spec[0].shape[0])
+        self.object_keys: list[str] = robomimic_object_order(
+            [name for name, o in self.env._observables.items()
+             if o.modality == "object" and o.is_enabled() and o.is_active()])
+        """robosuite observables concatenated, in this order, into the `object` vector."""
         self._obs: Obs | None = None
 
     # ------------------------------------------------------------------ construction helpers
@@ -191,7 +217,8 @@ class RobosuiteEnv:
             if key.endswith("_image"):
                 obs[key] = np.ascontiguousarray(np.asarray(value)[::-1])  # OpenGL origin is bottom-left
             elif key == "object-state":
-                obs["object"] = np.asarray(value, dtype=np.float64)
+                obs["object"] = np.concatenate([np.asarray(raw[k], dtype=np.float64).reshape(-1)
+                                                for k in self.object_keys])
             else:
                 obs[key] = np.asarray(value, dtype=np.float64)
         for i, robot in enumerate(self.env.robots):  # for the paper's "+EEF vel" observation study
