@@ -27,6 +27,8 @@ from pathlib import Path
 
 import h5py
 
+from demolearn.data.hdf5_io import demo_sort_key
+
 MB = 1024 * 1024
 
 
@@ -72,7 +74,7 @@ def copy_first_demos(src: str, dst: Path, n: int) -> None:
         data = fout.create_group("data")
         for key, value in fin["data"].attrs.items():
             data.attrs[key] = value
-        names = sorted(fin["data"], key=lambda s: int(s.split("_")[-1]) if s.split("_")[-1].isdigit() else s)
+        names = sorted(fin["data"], key=demo_sort_key)
         for name in names[:n]:
             fin.copy(fin["data"][name], data, name=name)
         data.attrs["total"] = sum(int(data[name].attrs["num_samples"]) for name in data)
