@@ -38,6 +38,7 @@ from demolearn.data.info import (
     env_action_dim,
     env_metadata,
 )
+from demolearn.envs.object_layout import LAYOUT_FIELD, ObjectLayout, layout_of
 from demolearn.envs.robosuite_env import preload_torch_before_gl, relocate_model_xml
 from demolearn.errors import DemolearnError
 from demolearn.progress import progress
@@ -57,11 +58,14 @@ def parse_image_size(text: str | int) -> tuple[int, int]:
 
 
 def extraction_env_args(env_args: dict[str, Any], cameras: tuple[str, ...], image_hw: tuple[int, int],
-                        reflections: bool = False) -> dict[str, Any]:
+                        reflections: bool = False, layout: ObjectLayout | None = None) -> dict[str, Any]:
     """The source env with robomimic's data-processing settings and the requested cameras.
 
     Frames are rendered without table reflections unless `reflections` (see `make_env_args`).
+    `object` keeps the source's layout (`envs.object_layout`) unless `layout` names another; the
+    output records it explicitly, since its `env_version` becomes this robosuite's.
     """
+    out_layout = layout or layout_of(env_args)
     args = copy.deepcopy(env_args)
     args["render"] = {"reflections": reflections}
     kw = args.setdefault("env_kwargs", {})
@@ -81,6 +85,7 @@ def extraction_env_args(env_args: dict[str, Any], cameras: tuple[str, ...], imag
         args["env_version"] = version("robosuite")
     except PackageNotFoundError:
         args.setdefault("env_version", "unknown")
+    args[LAYOUT_FIELD] = out_layout.value
     return args
 
 
@@ -97,6 +102,8 @@ class ExtractOptions:
     filter_key: str | None = None
     num_demos: int | None = None
     """Only the first N demos (of the filter key)."""
+    layout: ObjectLayout | None = None
+    """Layout of the extracted `object` (None: the source's, read from its env_args)."""
 
 
 # ---------------------------------------------------------------------------------------- worker
@@ -234,7 +241,7 @@ def extract_obs(src: str | Path, out: str | Path, options: ExtractOptions = Extr
                 raise DemolearnError(f"--demos {options.num_demos}", "ask for at least 1 demo")
             names = names[: options.num_demos]
         env_args = extraction_env_args(read_replay_source(f, src, names), options.cameras, options.image_hw,
-                                       options.reflections)
+                                       options.reflections, options.layout)
         data_attrs = {k: v for k, v in f["data"].attrs.items() if k not in ("env_args", "env_info", "env", "total")}
         masks = {}
         if "mask" in f:

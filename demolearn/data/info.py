@@ -23,6 +23,7 @@ import h5py
 import numpy as np
 
 from demolearn.data.hdf5_io import demo_sort_key, list_filter_keys, open_dataset, read_env_args
+from demolearn.envs.object_layout import LAYOUT_FIELD, layout_of
 from demolearn.errors import DemolearnError
 from demolearn.progress import progress
 
@@ -391,6 +392,8 @@ def dataset_info(path: str | Path, *, full: bool = True, show_progress: bool = F
         "path": str(sc.path),
         "env_name": env.get("env_name"),
         "env_version": env.get("env_version"),
+        "object_layout": layout_of(env, path=sc.path).value if env else None,
+        "object_layout_from": (LAYOUT_FIELD if LAYOUT_FIELD in env else "env_version") if env else None,
         "action_dim": None if sc.action_min is None else int(sc.action_min.shape[0]),
         "num_demos": len(sc.demos),
         "num_samples": int(sum(lengths.values())),
@@ -425,6 +428,8 @@ def format_info(info: dict[str, Any]) -> str:
     lines = [f"file:     {info['path']}"]
     if info["env_name"]:
         lines.append(f"env:      {info['env_name']} (robosuite {info['env_version']}), action dim {info['action_dim']}")
+        how = "recorded" if info["object_layout_from"] == LAYOUT_FIELD else "from env_version"
+        lines.append(f"layout:   object in the {info['object_layout']} layout ({how}; see dataset convert-layout)")
     else:
         lines.append("env:      (no env metadata)")
     lines.append(f"demos:    {info['num_demos']}   samples: {info['num_samples']}   {stats(info['length']['all'])}")

@@ -81,14 +81,29 @@ def cmd_merge(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------------------------- extract
 def cmd_extract(args: argparse.Namespace) -> int:
     from demolearn.data.extract import ExtractOptions, extract_obs, parse_image_size
+    from demolearn.envs.object_layout import parse_layout
 
     options = ExtractOptions(cameras=tuple(c.strip() for c in args.cameras.split(",") if c.strip()),
                              image_hw=parse_image_size(args.image_size), done_mode=args.done_mode,
                              workers=args.workers, low_dim_extra=args.low_dim_extra, filter_key=args.filter_key,
-                             num_demos=args.demos, reflections=args.reflections)
+                             num_demos=args.demos, reflections=args.reflections,
+                             layout=parse_layout(args.layout, key="--layout") if args.layout else None)
     result = extract_obs(args.input, args.output, options, show_progress=_progress(args))
     print(f"wrote {result['path']}: {result['num_demos']} demos, obs keys: "
           + ", ".join(f"{k} {tuple(s)}" for k, s in result["obs"].items()))
+    return 0
+
+
+def cmd_convert_layout(args: argparse.Namespace) -> int:
+    from demolearn.data.layout import convert_layout
+    from demolearn.envs.object_layout import parse_layout
+
+    to = parse_layout(args.to, key="--to")
+    source = parse_layout(args.source, key="--from") if args.source else None
+    result = convert_layout(args.input, args.output, to, source=source, show_progress=_progress(args))
+    how = "rewrote obs/object and next_obs/object" if result["rewritten"] else "object unchanged"
+    print(f"wrote {result['path']}: {result['num_demos']} demos, layout {result['from']} -> {result['to']} ({how}; "
+          f"the input was stamped {result['stamped']})")
     return 0
 
 
@@ -108,7 +123,7 @@ def _file(p: argparse.ArgumentParser, name: str = "file", help: str = "dataset .
 
 
 def add_dataset_commands(sub: argparse._SubParsersAction) -> None:
-    """Register `demolearn dataset {info,validate,split,subset,merge,extract-obs,playback}`."""
+    """Register `demolearn dataset {info,validate,split,subset,merge,extract-obs,convert-layout,playback}`."""
     top = sub.add_parser("dataset", help="inspect, split, merge, convert and replay datasets",
                          description="Dataset tools. Files are never modified in place: edits go to a copy "
                                      "that is renamed over the original when complete.")
@@ -175,8 +190,23 @@ def add_dataset_commands(sub: argparse._SubParsersAction) -> None:
                    help="also store robosuite's per-object keys (e.g. cube_pos, gripper_to_cube_pos)")
     p.add_argument("--filter-key", default=None, help="only the demos of this filter key")
     p.add_argument("--demos", type=int, default=None, metavar="N", help="only the first N demos")
+    p.add_argument("--layout", default=None, help="object layout of the output: legacy (robosuite <= 1.4) or "
+                                                  "robosuite_1_5 (default: the input's)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_extract)
+
+    p = ds.add_parser("convert-layout", help="rewrite obs/object in another layout (robosuite <= 1.4 or 1.5)",
+                      description="robosuite 1.5 reordered the object observation (and negated Lift's "
+                                  "gripper_to_cube_pos). Rewrite obs/object and next_obs/object of every demo "
+                                  "from the input's layout (its env_args: object_layout, else env_version < 1.5 "
+                                  "is legacy) to --to, and record it. The input is not modified.")
+    _file(p, "input", "input .hdf5")
+    _file(p, "output", "output .hdf5 (a new file)")
+    p.add_argument("--to", required=True, help="legacy or robosuite_1_5")
+    p.add_argument("--from", dest="source", default=None,
+                   help="the input's real layout, where its stamp is wrong (legacy or robosuite_1_5)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_convert_layout)
 
     p = ds.add_parser("playback", help="replay demos by states (or actions) and report drift and success")
     _file(p)

@@ -3,7 +3,8 @@
 `RobosuiteEnv` is the only place that touches robosuite. It returns observations under
 robomimic's names (`object` for robosuite's `object-state`, images as uint8 HWC, upright),
 restores exact simulator states (the xml protocol: reset, `reset_from_xml_string`, set the
-flattened state), and reports task success.
+flattened state), and reports task success. `object` is built in the layout its `env_args` names
+(`envs.object_layout`: robosuite 1.5's own `object-state`, or the legacy order of robosuite <= 1.4).
 """
 
 from __future__ import annotations
@@ -16,6 +17,13 @@ from typing import Any
 
 import numpy as np
 
+from demolearn.envs.object_layout import (
+    FIELDS,
+    ObjectLayout,
+    build_object,
+    layout_of,
+    object_fields,
+)
 from demolearn.envs.tasks import TaskSpec, get_task
 from demolearn.errors import DemolearnError
 
@@ -105,6 +113,7 @@ def make_env_args(
         "env_version": robosuite.__version__,
         "env_kwargs": env_kwargs,
         "render": {"reflections": reflections},
+        "object_layout": layout_of({"env_version": robosuite.__version__}).value,  # robosuite's own object-state
     }
 
 
@@ -121,28 +130,6 @@ def _upgrade_controller_config(env_kwargs: dict[str, Any]) -> None:
         env_kwargs["controller_configs"] = refactor_composite_controller_config(
             cfg, robot, ["right"]
         )
-
-
-def robomimic_object_order(names: list[str]) -> list[str]:
-    """robosuite's object observables in the order robomimic's datasets store them.
-
-    robosuite 1.2-1.4, which made the paper's datasets, list each object's pose before its pose
-    in the gripper frame (`Can_pos, Can_quat, Can_to_robot0_eef_pos, Can_to_robot0_eef_quat`);
-    robosuite 1.5 lists the gripper-frame pose first for PickPlace, NutAssembly and ToolHang. Each
-    `<obj>_to_...` sensor whose object has its own `<obj>_pos` later in the list moves to just
-    after `<obj>_quat`; everything else (Lift, Transport) keeps robosuite's order.
-    """
-    out: list[str] = []
-    moved: dict[str, list[str]] = {}
-    for i, name in enumerate(names):
-        obj = name.split("_to_")[0] if "_to_" in name else None
-        if obj is not None and f"{obj}_pos" in names[i + 1:]:
-            moved.setdefault(obj, []).append(name)
-            continue
-        out.append(name)
-        if name.endswith("_quat") and name[: -len("_quat")] in moved:
-            out += moved.pop(name[: -len("_quat")])
-    return out + [n for group in moved.values() for n in group]
 
 
 class RobosuiteEnv:
@@ -190,7 +177,11 @@ class RobosuiteEnv:
         self.env = robosuite.make(self.env_name, **kwargs)
         self._apply_render_settings()
         self.action_dim: int = int(self.env.action_spec[0].shape[0])
-        self.object_keys: list[str] = robomimic_object_order(
+        self.object_layout: ObjectLayout = layout_of(env_args, path=source)
+        """The dataset's `object` layout (`envs.object_layout`): evaluation builds what training saw."""
+        self._own_object = self.object_layout is ObjectLayout.ROBOSUITE_1_5 or self.env_name not in FIELDS
+        self.object_keys: list[str] = (
+            [f.name for f in object_fields(self.env_name, self.object_layout)] if not self._own_object else
             [name for name, o in self.env._observables.items()
              if o.modality == "object" and o.is_enabled() and o.is_active()])
         """robosuite observables concatenated, in this order, into the `object` vector."""
@@ -217,8 +208,8 @@ class RobosuiteEnv:
             if key.endswith("_image"):
                 obs[key] = np.ascontiguousarray(np.asarray(value)[::-1])  # OpenGL origin is bottom-left
             elif key == "object-state":
-                obs["object"] = np.concatenate([np.asarray(raw[k], dtype=np.float64).reshape(-1)
-                                                for k in self.object_keys])
+                obs["object"] = (np.asarray(value, dtype=np.float64) if self._own_object
+                                 else build_object(self.env_name, self.object_layout, raw))
             else:
                 obs[key] = np.asarray(value, dtype=np.float64)
         for i, robot in enumerate(self.env.robots):  # for the paper's "+EEF vel" observation study

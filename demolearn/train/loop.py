@@ -22,6 +22,7 @@ from demolearn.algos.base import Algo, get_algo
 from demolearn.data.arrays import DemoArrays, load_demo_arrays, low_dim_stats
 from demolearn.data.hdf5_io import list_filter_keys, open_dataset, read_env_args
 from demolearn.data.sampler import SequenceSampler
+from demolearn.envs.object_layout import with_layout
 from demolearn.errors import DemolearnError
 from demolearn.fileio import atomic_write_text
 from demolearn.progress import progress
@@ -115,7 +116,8 @@ def train(config: RunConfig, *, resume: bool = False, show_progress: bool = True
                           bf16=config.train.precision is Precision.BF16)
     sampler = SequenceSampler(train_data, seq_length=algo.seq_length, batch_size=config.train.batch_size,
                               seed=config.seed, goal_offset=algo.goal_offset)
-    env_args = train_data.env_args
+    # the layout of `object` the policy trains on travels in its checkpoints (`envs.object_layout`)
+    env_args = with_layout(train_data.env_args) if train_data.env_args is not None else None
     no_rollout = _can_roll_out(env_args) if config.eval.every_epochs and config.eval.episodes else "rollouts off"
     if no_rollout and config.eval.every_epochs and config.eval.episodes:
         log.warning("rollouts disabled: %s; policies are selected by the last checkpoint", no_rollout)

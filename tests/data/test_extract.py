@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from demolearn.cli import main
+from demolearn.envs.object_layout import LAYOUT_FIELD, ObjectLayout, convert_object
 
 OLD_OSC_POSE = {  # robosuite 1.4's controllers/config/osc_pose.json, as robomimic 0.3 files store it
     "type": "OSC_POSE", "input_max": 1, "input_min": -1,
@@ -169,7 +170,10 @@ def _robomimic_v03_file(path: Path, src_path: Path, n_demos: int = 3) -> None:
             ep.create_dataset("dones", data=np.array(d["dones"][()]))
             for group in ("obs", "next_obs"):
                 for k in OLD_OBS_KEYS:
-                    ep.create_dataset(f"{group}/{k}", data=np.array(d[group][k][()]))
+                    value = np.array(d[group][k][()])
+                    if k == "object":  # robosuite 1.4 stored Lift's gripper_to_cube_pos as eef - cube
+                        value = convert_object(value, "Lift", ObjectLayout.ROBOSUITE_1_5, ObjectLayout.LEGACY)
+                    ep.create_dataset(f"{group}/{k}", data=value)
                 for cam in ("agentview_image", "robot0_eye_in_hand_image"):
                     ep.create_dataset(f"{group}/{cam}", data=rng.integers(0, 256, (n, 84, 84, 3), dtype=np.uint8))
             ep.attrs["model_file"] = _elsewhere(d.attrs["model_file"])
@@ -210,3 +214,23 @@ def test_robomimic_v03_file_works_unmodified(capsys: pytest.CaptureFixture[str],
     assert code == 0, err
     assert json.loads(out)["num_success"] == 1
     assert path.read_bytes() == before
+
+
+def test_extract_keeps_the_sources_layout(capsys: pytest.CaptureFixture[str], lift_dataset: Path,
+                                          tmp_path: Path) -> None:
+    """A robosuite 1.4 file re-extracted here keeps the legacy layout (and records it); --layout picks one."""
+    src = tmp_path / "v141.hdf5"
+    _robomimic_v03_file(src, lift_dataset, n_demos=1)
+    kept, new = tmp_path / "kept.hdf5", tmp_path / "new.hdf5"
+    assert _cli(capsys, "dataset", "extract-obs", src, kept)[0] == 0
+    code, _, err = _cli(capsys, "dataset", "extract-obs", src, new, "--layout", "robosuite_1_5")
+    assert code == 0, err
+    with h5py.File(src) as f, h5py.File(kept) as g, h5py.File(new) as h:
+        recorded = f["data/demo_0/obs/object"][()]
+        np.testing.assert_allclose(g["data/demo_0/obs/object"][()], recorded, atol=5e-3)
+        np.testing.assert_allclose(h["data/demo_0/obs/object"][()][:, 7:10], -recorded[:, 7:10], atol=5e-3)
+        assert json.loads(g["data"].attrs["env_args"])[LAYOUT_FIELD] == "legacy"
+        assert json.loads(h["data"].attrs["env_args"])[LAYOUT_FIELD] == "robosuite_1_5"
+    assert "legacy layout (recorded" in _cli(capsys, "dataset", "info", kept)[1]
+    code, _, err = _cli(capsys, "dataset", "extract-obs", src, tmp_path / "x.hdf5", "--layout", "v2")
+    assert code == 2 and "--layout" in err and len(err.strip().splitlines()) == 1
