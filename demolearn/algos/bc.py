@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from demolearn.algos.base import Algo, Presets, register_algo, squeeze_time
+from demolearn.algos.base import Algo, Presets, adam, register_algo, squeeze_time
 from demolearn.data.sampler import Batch
 from demolearn.models.heads import ActionHead, HeadConfig, HeadKind
 from demolearn.models.mlp import mlp, mlp_out_dim
@@ -70,7 +70,7 @@ class BC(Algo):
         enc = self.make_encoder()
         self.nets["policy"] = MLPPolicy(enc, enc.out_dim, self.config.actor_layers, self.action_dim, self.config.head,
                                           bf16=self.bf16)
-        self.optimizers["policy"] = torch.optim.Adam(self.nets["policy"].parameters(), lr=self.config.lr,
+        self.optimizers["policy"] = adam(self.nets["policy"].parameters(), lr=self.config.lr,
                                                      weight_decay=self.config.weight_decay)
 
     def compute_losses(self, batch: Batch) -> dict[str, torch.Tensor]:

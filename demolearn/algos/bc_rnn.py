@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from demolearn.algos.base import Algo, Presets, register_algo
+from demolearn.algos.base import Algo, Presets, adam, register_algo
 from demolearn.data.sampler import Batch
 from demolearn.models.heads import ActionHead, HeadConfig, HeadKind
 from demolearn.models.mlp import mlp, mlp_out_dim
@@ -129,7 +129,7 @@ class BCRNN(Algo):
     def build(self) -> None:
         enc = self.make_encoder()
         self.nets["policy"] = RNNPolicy(enc, enc.out_dim, self.config, self.action_dim, bf16=self.bf16)
-        self.optimizers["policy"] = torch.optim.Adam(self.nets["policy"].parameters(), lr=self.config.lr,
+        self.optimizers["policy"] = adam(self.nets["policy"].parameters(), lr=self.config.lr,
                                                      weight_decay=self.config.weight_decay)
         self._memory: RolloutMemory | None = None
 

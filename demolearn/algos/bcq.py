@@ -26,7 +26,7 @@ from typing import NamedTuple, cast
 import torch
 from torch import nn
 
-from demolearn.algos.base import Algo, Presets, register_algo, squeeze_time
+from demolearn.algos.base import Algo, Presets, adam, register_algo, squeeze_time
 from demolearn.algos.bc import MLPPolicy
 from demolearn.data.sampler import Batch
 from demolearn.models.critics import CriticEnsemble, QNetwork, soft_update, td_target
@@ -225,11 +225,11 @@ class BCQNetworks(nn.Module):
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         cfg = self.cfg
         opts: dict[str, torch.optim.Optimizer] = {
-            "action_sampler": torch.optim.Adam(self.action_sampler.parameters(), lr=cfg.action_sampler_lr),
-            "critic": torch.optim.Adam(self.critic.online_parameters(), lr=cfg.critic_lr),
+            "action_sampler": adam(self.action_sampler.parameters(), lr=cfg.action_sampler_lr),
+            "critic": adam(self.critic.online_parameters(), lr=cfg.critic_lr),
         }
         if self.actor is not None:
-            opts["actor"] = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
+            opts["actor"] = adam(self.actor.parameters(), lr=cfg.actor_lr)
         return opts
 
     def train(self, mode: bool = True) -> BCQNetworks:

@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from demolearn.algos.base import Algo, Presets, register_algo, squeeze_time
+from demolearn.algos.base import Algo, Presets, adam, register_algo, squeeze_time
 from demolearn.data.sampler import Batch
 from demolearn.models.critics import CriticEnsemble, QNetwork, td_target
 from demolearn.models.mlp import mlp, mlp_out_dim
@@ -189,11 +189,11 @@ class CQL(Algo):
         self.nets["log_alpha"] = LogScalar(0.0)
         self.nets["log_alpha_prime"] = LogScalar(0.0)
         self.nets["step"] = _StepCounter()
-        self.optimizers["actor"] = torch.optim.Adam(self.nets["actor"].parameters(), lr=cfg.actor_lr)
-        self.optimizers["critic"] = torch.optim.Adam(self.critic.online_parameters(), lr=cfg.critic_lr)
-        self.optimizers["alpha"] = torch.optim.Adam(self.nets["log_alpha"].parameters(), lr=cfg.actor_lr)
+        self.optimizers["actor"] = adam(self.nets["actor"].parameters(), lr=cfg.actor_lr)
+        self.optimizers["critic"] = adam(self.critic.online_parameters(), lr=cfg.critic_lr)
+        self.optimizers["alpha"] = adam(self.nets["log_alpha"].parameters(), lr=cfg.actor_lr)
         if cfg.lagrange_threshold is not None:
-            self.optimizers["alpha_prime"] = torch.optim.Adam(self.nets["log_alpha_prime"].parameters(),
+            self.optimizers["alpha_prime"] = adam(self.nets["log_alpha_prime"].parameters(),
                                                               lr=cfg.critic_lr)
 
     @property

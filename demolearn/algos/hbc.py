@@ -25,7 +25,7 @@ from typing import cast
 import torch
 from torch import nn
 
-from demolearn.algos.base import Algo, Presets, register_algo
+from demolearn.algos.base import Algo, Presets, adam, register_algo
 from demolearn.algos.bc_rnn import BCRNNConfig, RNNPolicy, RolloutMemory
 from demolearn.data.arrays import Modality
 from demolearn.data.sampler import Batch
@@ -148,9 +148,9 @@ class HBC(Algo):
         actor = RNNPolicy(enc, enc.out_dim, cfg.actor, self.action_dim, extra_in=planner.subgoal_dim, bf16=self.bf16)
         self.nets["planner"] = planner
         self.nets["actor"] = actor
-        self.optimizers["planner"] = torch.optim.Adam(planner.parameters(), lr=cfg.planner.lr,
+        self.optimizers["planner"] = adam(planner.parameters(), lr=cfg.planner.lr,
                                                       weight_decay=cfg.planner.weight_decay)
-        self.optimizers["actor"] = torch.optim.Adam(actor.parameters(), lr=cfg.actor.lr,
+        self.optimizers["actor"] = adam(actor.parameters(), lr=cfg.actor.lr,
                                                     weight_decay=cfg.actor.weight_decay)
         self._memory: RolloutMemory | None = None
         self._subgoals = torch.zeros(0, planner.subgoal_dim, device=self.device)

@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable, Mapping
+from typing import cast
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from demolearn.models.mlp import mlp
@@ -35,12 +37,22 @@ class QNetwork(nn.Module):
         return self.encoder(obs)
 
     def score(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Values of actions (B, A) -> (B,) or (B, N, A) -> (B, N) for features (B, F)."""
-        if actions.dim() == features.dim() + 1:
-            features = features.unsqueeze(-2).expand(*actions.shape[:-1], features.shape[-1])
-        x = torch.cat([features, actions.to(features.dtype)], dim=-1)
-        with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=self.bf16):
-            return self.trunk(x).float().squeeze(-1)
+        """Values of actions (B, A) -> (B,) or (B, N, A) -> (B, N) for features (B, F).
+
+        With N actions per state, the first layer W [f; a] + b is split into W_f f + b, computed
+        once per state, plus W_a a per action: the same value without tiling the features N
+        times (CQL scores 30 proposals per state at batch 1024).
+        """
+        actions = actions.to(features.dtype)
+        with torch.autocast(device_type=features.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            if actions.dim() == features.dim() + 1:
+                first = cast(nn.Linear, self.trunk[0])
+                f_dim = features.shape[-1]
+                per_state = F.linear(features, first.weight[:, :f_dim], first.bias).unsqueeze(-2)
+                x = self.trunk[1:](per_state + F.linear(actions, first.weight[:, f_dim:]))
+            else:
+                x = self.trunk(torch.cat([features, actions], dim=-1))
+            return x.float().squeeze(-1)
 
     def forward(self, obs: Mapping[str, torch.Tensor], actions: torch.Tensor) -> torch.Tensor:
         return self.score(self.encode(obs), actions)

@@ -7,6 +7,7 @@ replaces every mode's std by 1e-4 and so amounts to picking a mode and returning
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import Enum
 
@@ -47,6 +48,14 @@ class HeadConfig:
             raise ValueError(f"head.min_std={self.min_std}: must be >= 0")
 
 
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def _normal_log_prob(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """Elementwise log N(x; mean, std)."""
+    return -0.5 * ((x - mean) / std) ** 2 - torch.log(std) - _HALF_LOG_2PI
+
+
 class ActionHead(nn.Module):
     """Features (..., F) to actions (..., A)."""
 
@@ -84,12 +93,33 @@ class ActionHead(nn.Module):
         comp = D.Independent(D.Normal(means, std), 1)
         return D.MixtureSameFamily(D.Categorical(logits=logits), comp)
 
+    def log_prob(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """log pi(a | features), written out (the same value as `distribution(...).log_prob`).
+
+        For the GMM: logsumexp_k [log softmax(logits)_k + sum_d log N(a_d; mu_kd, s_kd)]. Written as
+        a few fused tensor ops instead of torch.distributions' objects, which validate arguments
+        and build a mixture on every call: the training loss runs this every step.
+        """
+        cfg, a = self.cfg, self.action_dim
+        raw = self.out(features)
+        if cfg.kind is HeadKind.DETERMINISTIC:
+            raise TypeError("a deterministic head has no likelihood")
+        if cfg.kind is HeadKind.GAUSSIAN:
+            mean_raw, std_raw = raw.split(a, dim=-1)
+            return _normal_log_prob(actions, torch.tanh(mean_raw), F.softplus(std_raw) + cfg.min_std).sum(-1)
+        shape = raw.shape[:-1]
+        means, std_raw, logits = raw.split([self.k * a, self.k * a, self.k], dim=-1)
+        means = torch.tanh(means.reshape(*shape, self.k, a))
+        std = F.softplus(std_raw.reshape(*shape, self.k, a)) + cfg.min_std
+        per_mode = _normal_log_prob(actions.unsqueeze(-2), means, std).sum(-1)
+        return torch.logsumexp(F.log_softmax(logits, dim=-1) + per_mode, dim=-1)
+
     def loss(self, features: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """Mean negative log-likelihood (L2 for the deterministic head) over all leading dims."""
         if self.cfg.kind is HeadKind.DETERMINISTIC:
             per = ((torch.tanh(self.out(features)) - actions) ** 2).sum(-1)
         else:
-            per = -self.distribution(features).log_prob(actions)
+            per = -self.log_prob(features, actions)
         if mask is None:
             return per.mean()
         return (per * mask).sum() / mask.sum().clamp_min(1.0)

@@ -31,6 +31,19 @@ class Precision(str, Enum):
 
     FP32 = "fp32"
     BF16 = "bf16"
+    AUTO = "auto"
+    """bf16 where the device has fast bf16 arithmetic (AMX / AVX512-BF16 CPUs, bf16 GPUs), else fp32;
+    resolved when the config is built, so `config.json` records what ran."""
+
+
+def fast_bf16(device: str) -> bool:
+    """Whether `device` runs bf16 matrix products natively (else autocast would be slower than fp32)."""
+    import torch
+
+    if device.startswith("cuda"):
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+    return any(bool(getattr(torch.cpu, name, lambda: False)()) for name in probes)
 
 
 class Profile(str, Enum):
@@ -72,6 +85,9 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.num_epochs < 1 or self.steps_per_epoch < 1 or self.batch_size < 1:
             raise ValueError("train.num_epochs, train.steps_per_epoch and train.batch_size must be >= 1")
+        self.precision = Precision(self.precision)
+        if self.precision is Precision.AUTO:
+            self.precision = Precision.BF16 if fast_bf16(self.device) else Precision.FP32
 
 
 @dataclass

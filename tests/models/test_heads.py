@@ -52,3 +52,14 @@ def test_deterministic_head_is_l2() -> None:
     target = torch.zeros(5, 2)
     pred = torch.tanh(head.out(feats))
     torch.testing.assert_close(head.loss(feats, target), (pred**2).sum(-1).mean())
+
+
+@torch.no_grad()
+def test_fused_log_prob_equals_torch_distributions() -> None:
+    """The training loss's written-out likelihood is torch.distributions' value, over (B, T) batches."""
+    torch.manual_seed(2)
+    for kind in (HeadKind.GMM, HeadKind.GAUSSIAN):
+        head = ActionHead(16, 7, HeadConfig(kind=kind, num_modes=5))
+        feats, actions = torch.randn(8, 10, 16), torch.rand(8, 10, 7) * 1.8 - 0.9
+        want = head.distribution(feats).log_prob(actions)
+        torch.testing.assert_close(head.log_prob(feats, actions), want, rtol=1e-5, atol=1e-4)
