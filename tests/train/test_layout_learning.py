@@ -26,10 +26,13 @@ from demolearn.train.evaluate_checkpoint import evaluate_checkpoint
 from demolearn.train.loop import rollout_env_args, train
 from demolearn.train.setup import default_obs
 
-SCHEDULE = {  # BC (MLP + GMM, the paper's PH hyperparameters) at a CI-sized schedule
-    "lift": (40, [("train.num_epochs", "6"), ("train.steps_per_epoch", "100")]),
-    "can": (60, [("train.num_epochs", "15"), ("train.steps_per_epoch", "100")]),
-}
+SCHEDULE = [  # BC-RNN at a CI-sized schedule: a smaller LSTM and a 10x larger learning rate than the
+    # paper's (400, 1e-4); measured on Can (54 demos, hidden 200): 0.95 of 20 rollouts after 1000 steps
+    ("algo_config.rnn_hidden", "200"),
+    ("train.lr", "1e-3"),
+    ("train.steps_per_epoch", "100"),
+]
+DEMOS_AND_EPOCHS = {"lift": (30, 6), "can": (60, 10)}
 EVAL = [("eval.every_epochs", "0"), ("eval.video_episodes", "0")]
 
 
@@ -50,16 +53,17 @@ def _legacy_1_4_file(task: str, num_demos: int, tmp_path: Path) -> Path:
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ["lift", "can"])
 def test_legacy_file_trains_and_evaluates(task: str, tmp_path: Path) -> None:
-    num_demos, schedule = SCHEDULE[task]
+    num_demos, epochs = DEMOS_AND_EPOCHS[task]
     dataset = _legacy_1_4_file(task, num_demos, tmp_path)
-    cfg = resolve_config(algo="bc", dataset=str(dataset), seed=0, out_dir=str(tmp_path / "run"), preset="ph",
-                         obs=default_obs(task, "low_dim"), overrides=schedule + EVAL)
+    cfg = resolve_config(algo="bc_rnn", dataset=str(dataset), seed=0, out_dir=str(tmp_path / "run"), preset="ph",
+                         obs=default_obs(task, "low_dim"),
+                         overrides=[*SCHEDULE, ("train.num_epochs", str(epochs)), *EVAL])
     result = train(cfg, show_progress=False)
     last = result.run_dir / "checkpoints" / "last.pt"
     ckpt = load_checkpoint(last)
     assert ckpt.env_args is not None and ckpt.env_args[LAYOUT_FIELD] == "legacy"  # the layout travels
     ev = evaluate_checkpoint(last, episodes=20, workers=2, seed=7000, show_progress=False)
-    assert ev.success_rate >= 0.8, f"BC on a legacy {task} file reached only {ev.success_rate:.2f}"
+    assert ev.success_rate >= 0.8, f"BC-RNN on a legacy {task} file reached only {ev.success_rate:.2f}"
     if task == "can":  # control: the same policy fed robosuite 1.5's field order
         config = RunConfig.from_json(ckpt.metadata["config"])
         torch.manual_seed(7000)
