@@ -117,6 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_dataset_commands(sub)
     add_collect_command(sub)
+    from demolearn.study.cli import add_study_command
+
+    add_study_command(sub)
     return parser
 
 

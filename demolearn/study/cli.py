@@ -1,0 +1,165 @@
+"""`demolearn study list | show | run | status | table`."""
+
+from __future__ import annotations
+
+import argparse
+from enum import Enum
+from pathlib import Path
+from typing import TypeVar
+
+from demolearn.configs import parse_overrides
+from demolearn.envs.tasks import DatasetType
+from demolearn.errors import DemolearnError
+from demolearn.study.spec import Criterion, ScaleOptions, StudySpec, load_spec, scale_spec
+from demolearn.train.config import ObsSpace, Profile
+
+
+def _csv(text: str | None) -> tuple[str, ...]:
+    return tuple(v.strip() for v in (text or "").split(",") if v.strip())
+
+
+E = TypeVar("E", bound=Enum)
+
+
+def _enums(text: str | None, enum: type[E], flag: str) -> tuple[E, ...]:
+    try:
+        return tuple(enum(v) for v in _csv(text))
+    except ValueError:
+        raise DemolearnError(f"{flag} {text}", f"use values among {[e.value for e in enum]}") from None
+
+
+def resolve_spec(args: argparse.Namespace) -> StudySpec:
+    """A built-in name or a TOML path, scaled by the command-line flags."""
+    from demolearn.study.builtin import BUILTINS, builtin_spec
+
+    name = args.spec
+    looks_like_file = name.endswith(".toml") or Path(name).exists()
+    spec = load_spec(Path(name)) if looks_like_file or name not in BUILTINS and "/" in name else builtin_spec(name)
+    opts = ScaleOptions(tasks=_csv(args.tasks), datasets=_enums(args.datasets, DatasetType, "--datasets"),
+                        algos=_csv(args.algos), obs_spaces=_enums(args.obs, ObsSpace, "--obs"), seeds=args.seeds,
+                        profile=Profile(args.profile) if args.profile else None, num_demos=args.num_demos,
+                        overrides=tuple(parse_overrides(args.set)))
+    return scale_spec(spec, opts)
+
+
+def _add_scale_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("spec", help="built-in study name (demolearn study list) or a study .toml")
+    p.add_argument("--tasks", help="keep these tasks, e.g. lift,can")
+    p.add_argument("--datasets", help="keep these dataset types, e.g. ph,mh,mg")
+    p.add_argument("--algos", help="use these algorithms, e.g. bc,bc_rnn")
+    p.add_argument("--obs", help="use these observation spaces: low_dim,image")
+    p.add_argument("--seeds", type=int, default=None, help="seeds 0..N-1")
+    p.add_argument("--profile", choices=[p.value for p in Profile], default=None, help="quick or paper")
+    p.add_argument("--num-demos", type=int, default=None, help="size of every generated dataset")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from demolearn.study.builtin import BUILTINS
+
+    for name, make in BUILTINS.items():
+        print(f"{name:15s} {make().description}")
+    return 0
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from demolearn.study.runner import plan_for_db
+
+    spec = resolve_spec(args)
+    runs = plan_for_db(spec, Path(args.db))
+    print(f"study {spec.name}: {len(runs)} runs, profile {spec.profile.value}, seeds {list(spec.seeds)}")
+    for ref in {r.dataset.path: r.dataset for r in runs}.values():
+        state = "cached" if ref.exists else "to generate"
+        source = "file"
+        if ref.recipe:
+            r = ref.recipe
+            source = f"recipe {r.recipe.value} x{r.num_demos} seed {r.seed}" + (
+                f", cameras {','.join(r.cameras)}" if r.cameras else "")
+        print(f"  dataset {ref.task} {ref.type.value}: {ref.path} ({source}, {state})")
+    for run in runs:
+        t = run.config.train
+        print(f"  {run.run_id}  {run.labels.describe():60s} {t.num_epochs} x {t.steps_per_epoch} steps")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from demolearn.study.runner import run_study
+
+    spec = resolve_spec(args)
+    report = run_study(spec, Path(args.db), max_parallel=args.max_parallel, retry_failed=args.retry_failed,
+                       show_progress=not args.quiet)
+    return 1 if report.failed or report.skipped_failed else 0
+
+
+def _fmt_s(seconds: float | None) -> str:
+    return "-" if seconds is None else f"{seconds:.0f}s"
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    from demolearn.study.plan import RunLabels
+    from demolearn.study.store import ResultStore
+
+    with ResultStore(Path(args.db), readonly=True) as store:
+        name = store.resolve_study(args.study)
+        rows = store.runs(name)
+    counts: dict[str, int] = {}
+    print(f"{'run':16s}  {'status':7s} {'node':22s} {'tries':>5s} {'wall':>7s} {'best':>6s}  run")
+    for r in rows:
+        counts[r.status] = counts.get(r.status, 0) + 1
+        best = "-" if r.best_success_rate is None else f"{100 * r.best_success_rate:.1f}"
+        line = (f"{r.run_id:16s}  {r.status:7s} {(r.node or '-')[:22]:22s} {r.attempts:5d} {_fmt_s(r.wall_s):>7s} "
+                f"{best:>6s}  {RunLabels(**r.labels).describe()}")
+        print(line + (f"  ({r.error})" if r.error else ""))
+    print(f"study {name}: " + ", ".join(f"{counts.get(s, 0)} {s}" for s in ("done", "running", "pending", "failed")))
+    return 0
+
+
+def cmd_table(args: argparse.Namespace) -> int:
+    from demolearn.study.paper import paper_for_table
+    from demolearn.study.store import ResultStore
+    from demolearn.study.table import build_table, render
+
+    with ResultStore(Path(args.db), readonly=True) as store:
+        name = store.resolve_study(args.study)
+        if args.criterion:
+            criteria = _enums(args.criterion, Criterion, "--criterion")
+        else:
+            criteria = tuple(Criterion(c) for c in store.study_spec(name).get("criteria", ["best"]))
+        labels = [r.labels for r in store.runs(name)]
+        values = {c: store.criterion_values(name, c) for c in criteria}
+    table = build_table(labels, values)
+    print(render(table, args.format, paper=paper_for_table if args.with_paper else None), end="")
+    return 0
+
+
+def add_study_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("study", help="the paper's studies: expand, run, resume, tabulate")
+    ssub = p.add_subparsers(dest="study_command", required=True)
+    ssub.add_parser("list", help="the built-in studies").set_defaults(func=cmd_list)
+
+    show = ssub.add_parser("show", help="print a study's expanded runs without running anything")
+    _add_scale_flags(show)
+    show.add_argument("--db", default="study.sqlite", help="where datasets / runs would go (default ./study.sqlite)")
+    show.set_defaults(func=cmd_show)
+
+    run = ssub.add_parser("run", help="train a study's runs not yet done (resumable)")
+    _add_scale_flags(run)
+    run.add_argument("--db", required=True, help="results database (SQLite); datasets/ and runs/ go next to it")
+    run.add_argument("--max-parallel", type=int, default=1, help="runs training at once (default 1)")
+    run.add_argument("--retry-failed", action="store_true", help="rerun runs recorded as failed")
+    run.add_argument("--quiet", action="store_true", help="no progress bars")
+    run.set_defaults(func=cmd_run)
+
+    status = ssub.add_parser("status", help="per-run state, node, wall time, best success")
+    status.add_argument("db")
+    status.add_argument("--study", default=None, help="study name (default: the database's only one)")
+    status.set_defaults(func=cmd_status)
+
+    table = ssub.add_parser("table", help="the paper's table layout: mean ± std over seeds")
+    table.add_argument("db")
+    table.add_argument("--study", default=None, help="study name (default: the database's only one)")
+    table.add_argument("--criterion", default=None,
+                       help="best, lowest_valid_loss, last, or a comma list (default: the study's)")
+    table.add_argument("--format", choices=["md", "csv", "latex"], default="md")
+    table.add_argument("--with-paper", action="store_true", help="show the paper's number beside each cell")
+    table.set_defaults(func=cmd_table)

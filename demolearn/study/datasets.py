@@ -1,0 +1,136 @@
+"""Datasets of a study: where each file is, and the fingerprint that enters the run hashes.
+
+Two kinds of fingerprint, chosen so that a run's identity is known before any work is done:
+
+- a **recipe** dataset (task, recipe, size, seed, cameras) is fingerprinted by the sha256 of that
+  recipe. It is known before the file exists, so `study show` prints the run hashes of a study
+  whose datasets take hours to generate, and the generated file is cached under
+  `<cache dir>/datasets/<recipe hash>.hdf5`: a second study asking for the same recipe reuses it.
+  (The bytes of a generated file are not a good identity anyway: HDF5 files carry timestamps.)
+- a **user file** is fingerprinted by the sha256 of its bytes: moving or renaming it keeps its
+  runs, editing it (e.g. `dataset filter`) gives new ones. Hashing streams at disk speed and is
+  memoized per (path, size, mtime) within a process.
+
+Image runs get a recipe with the task's cameras, low-dim runs one without, so a low-dim run's hash
+does not depend on whether its study also has image runs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+from demolearn.demos.recipes import Recipe, default_num_demos
+from demolearn.envs.tasks import DatasetType, get_task
+from demolearn.errors import DemolearnError
+from demolearn.study.spec import DatasetEntry
+from demolearn.train.config import ObsSpace
+
+RECIPE_VERSION = 1
+"""Bump when the generators change what a recipe produces (invalidates cached files and run hashes)."""
+
+
+@dataclass(frozen=True)
+class DatasetRecipe:
+    """Everything `build_dataset` needs to make a dataset again."""
+
+    task: str
+    recipe: Recipe
+    num_demos: int
+    seed: int
+    cameras: tuple[str, ...]
+    image_size: int | None
+
+    def to_json(self) -> dict[str, object]:
+        return {"version": RECIPE_VERSION, "task": self.task, "recipe": self.recipe.value,
+                "num_demos": self.num_demos, "seed": self.seed, "cameras": list(self.cameras),
+                "image_size": self.image_size}
+
+
+@dataclass(frozen=True)
+class DatasetRef:
+    """A resolved dataset: its path (existing or to be generated) and its fingerprint."""
+
+    path: Path
+    fingerprint: str
+    task: str
+    type: DatasetType
+    recipe: DatasetRecipe | None = None
+    """Set for generated datasets (None: a user's file)."""
+
+    @property
+    def exists(self) -> bool:
+        return self.path.is_file()
+
+
+def sha256_json(data: object) -> str:
+    """sha256 of canonical JSON (sorted keys, no spaces): the same in every process."""
+    return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+@lru_cache(maxsize=256)
+def _file_sha256(path: str, size: int, mtime_ns: int) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def file_fingerprint(path: Path) -> str:
+    """`sha256:<hex>` of a file's bytes."""
+    st = os.stat(path)
+    return "sha256:" + _file_sha256(str(Path(path).resolve()), st.st_size, st.st_mtime_ns)
+
+
+def dataset_ref(entry: DatasetEntry, obs_space: ObsSpace, cache_dir: Path) -> DatasetRef:
+    """Where `entry`'s file is (or will be) for runs in `obs_space`, and its fingerprint."""
+    if entry.path:
+        path = Path(entry.path)
+        if not path.is_file():
+            raise DemolearnError("dataset file not found", "fix the path or use a recipe (task + type)",
+                                 path=path, key="datasets.path")
+        task = entry.task
+        if not task:
+            from demolearn.train.setup import dataset_facts
+
+            task = dataset_facts(path)[0] or ""
+            if not task:
+                raise DemolearnError("the file does not record its task", "add task = \"...\" to the entry",
+                                     path=path, key="datasets.task")
+        return DatasetRef(path, file_fingerprint(path), get_task(task).name, entry.type)
+    if not entry.task:
+        raise DemolearnError("a dataset entry needs a path or a task", "add task = \"lift\" (or path = ...)",
+                             key="datasets")
+    spec = get_task(entry.task)
+    recipe = Recipe(entry.type.value)
+    image = obs_space is ObsSpace.IMAGE
+    r = DatasetRecipe(task=spec.name, recipe=recipe,
+                num_demos=entry.num_demos or default_num_demos(spec.name, recipe), seed=entry.seed,
+                cameras=spec.cameras if image else (), image_size=spec.image_size if image else None)
+    digest = sha256_json(r.to_json())
+    return DatasetRef(Path(cache_dir) / "datasets" / f"{digest[:16]}.hdf5", f"recipe:{digest}", spec.name,
+                      entry.type, recipe=r)
+
+
+def ensure_dataset(ref: DatasetRef, *, workers: int = 1, show_progress: bool = True) -> Path:
+    """The dataset's path, generating a recipe dataset first if it is not cached yet.
+
+    `build_dataset` writes a temp file and renames it, so a driver killed mid-generation leaves
+    no half file behind and the next run generates it again.
+    """
+    if ref.exists:
+        return ref.path
+    if ref.recipe is None:
+        raise DemolearnError("dataset file not found", "restore it or change the spec", path=ref.path)
+    from demolearn.demos.dataset_build import build_dataset
+
+    r = ref.recipe
+    build_dataset(task=r.task, recipe=r.recipe.value, num_demos=r.num_demos, out=ref.path, seed=r.seed,
+                  workers=workers, cameras=r.cameras, image_size=r.image_size, show_progress=show_progress)
+    ref.path.with_suffix(".json").write_text(json.dumps(r.to_json(), indent=2))
+    return ref.path

@@ -1,0 +1,150 @@
+"""The study driver: plan, prepare datasets, hand runs to an executor, record what comes back.
+
+Idempotent and resumable, with the database as the only memory:
+
+- a run recorded `done` is skipped;
+- a run recorded `running` was interrupted (the driver died): it continues from its
+  `checkpoints/last.pt` when it has one (`train(cfg, resume=True)`), else starts again;
+- a run recorded `failed` keeps its one-line error and is rerun, from scratch, only with
+  `retry_failed`;
+- a run that starts from scratch gets an empty folder (`<db dir>/runs/<run id>/`), so files of an
+  earlier attempt cannot mix with its own.
+
+Only this module (in the driver process) writes the database; workers return plain outcomes.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+from demolearn.data.hdf5_io import list_filter_keys, open_dataset
+from demolearn.errors import DemolearnError
+from demolearn.progress import progress
+from demolearn.study.datasets import DatasetRef, ensure_dataset
+from demolearn.study.executor import Executor, make_executor
+from demolearn.study.outcome import RunOutcome, RunTask
+from demolearn.study.plan import PlannedRun, expand
+from demolearn.study.spec import StudySpec
+from demolearn.study.store import ResultStore
+
+
+@dataclass
+class StudyReport:
+    """What one `study run` did."""
+
+    total: int = 0
+    already_done: int = 0
+    skipped_failed: int = 0
+    trained: int = 0
+    failed: int = 0
+    resumed: int = 0
+
+
+def plan_for_db(spec: StudySpec, db_path: Path) -> list[PlannedRun]:
+    """The study's runs with datasets cached and run folders placed next to the database."""
+    root = Path(db_path).resolve().parent
+    return expand(spec, cache_dir=root, runs_dir=root / "runs")
+
+
+def prepare_datasets(runs: list[PlannedRun], *, workers: int, show_progress: bool,
+                     echo: Callable[[str], None]) -> None:
+    """Generate missing recipe datasets once each, then check every subset's filter keys exist.
+
+    The check matters because training falls back to the whole file when a filter key is
+    missing, which would silently turn a 20% run into a 100% one.
+    """
+    refs: dict[Path, DatasetRef] = {r.dataset.path: r.dataset for r in runs}
+    for ref in refs.values():
+        if not ref.exists:
+            assert ref.recipe is not None
+            echo(f"generating {ref.recipe.num_demos} {ref.task} {ref.recipe.recipe.value} demos -> {ref.path}")
+        ensure_dataset(ref, workers=workers, show_progress=show_progress)
+    keys: dict[Path, set[str]] = {}
+    for path in refs:
+        with open_dataset(path) as f:
+            keys[path] = set(list_filter_keys(f))
+    for run in runs:
+        cfg = run.config.train
+        for key in (cfg.filter_key, cfg.valid_filter_key):
+            if run.labels.subset and key not in keys[run.dataset.path]:
+                raise DemolearnError(f"filter key '{key}' is missing (run {run.labels.describe()})",
+                                     "use a subset the file has (demolearn dataset info)",
+                                     path=run.dataset.path, key="datasets.subsets")
+
+
+def _task_for(run: PlannedRun, status: str | None) -> RunTask:
+    run_dir = Path(run.config.out_dir)
+    resume = status == "running" and (run_dir / "checkpoints" / "last.pt").is_file()
+    if not resume and run_dir.is_dir():
+        shutil.rmtree(run_dir)
+    return RunTask(run.run_id, run.config.to_json(), resume)
+
+
+def _line(run: PlannedRun, outcome: RunOutcome, done: int, total: int) -> str:
+    head = f"[{done}/{total}] {run.run_id} {run.labels.describe()}"
+    if not outcome.ok:
+        return f"{head}: FAILED after {outcome.wall_s:.0f} s: {outcome.error}"
+    best = (outcome.summary or {}).get("best_success_rate")
+    shown = "n/a (no rollouts)" if best is None else f"{100 * best:.1f}%"
+    return f"{head}: best success {shown}, {outcome.wall_s:.0f} s"
+
+
+def run_study(spec: StudySpec, db_path: Path, *, max_parallel: int = 1, retry_failed: bool = False,
+              show_progress: bool = True, executor: Executor | None = None, out: TextIO | None = None) -> StudyReport:
+    """Train every run of `spec` not yet done, recording each into the database at `db_path`."""
+    stream = out or sys.stdout
+
+    def echo(text: str) -> None:
+        print(text, file=stream, flush=True)
+
+    if max_parallel < 1:
+        raise DemolearnError(f"--max-parallel {max_parallel}", "use at least 1")
+    runs = plan_for_db(spec, db_path)
+    prepare_datasets(runs, workers=max_parallel, show_progress=show_progress, echo=echo)
+    report = StudyReport(total=len(runs))
+    with ResultStore(db_path) as store:
+        store.register_study(spec.name, spec.to_json(), runs)
+        todo: list[tuple[PlannedRun, str | None]] = []
+        for run in runs:
+            status = store.status_of(run.run_id)
+            if status == "done":
+                report.already_done += 1
+            elif status == "failed" and not retry_failed:
+                report.skipped_failed += 1
+            else:
+                todo.append((run, status))
+        finished = report.already_done + report.skipped_failed
+        echo(f"study {spec.name}: {len(runs)} runs, {report.already_done} done, {report.skipped_failed} failed "
+             f"(kept), {len(todo)} to train")
+        bar = progress(total=len(runs), initial=finished, desc=f"study {spec.name}", enabled=show_progress,
+                       unit="run")
+        ex = executor or make_executor(max_parallel)
+        inflight: dict[object, PlannedRun] = {}
+        try:
+            while todo or inflight:
+                while todo and len(inflight) < max_parallel:
+                    run, status = todo.pop(0)
+                    task = _task_for(run, status)
+                    report.resumed += task.resume
+                    store.mark_running(run.run_id)
+                    inflight[ex.submit(task)] = run
+                for handle, outcome in ex.wait(list(inflight), timeout=5.0):
+                    run = inflight.pop(handle)
+                    store.record(outcome)
+                    report.trained += outcome.ok
+                    report.failed += not outcome.ok
+                    finished += 1
+                    bar.update(1)
+                    bar.write(_line(run, outcome, finished, len(runs)), file=stream)
+        finally:
+            ex.close()
+            bar.close()
+    echo(f"study {spec.name}: {report.trained} trained ({report.resumed} resumed), {report.failed} failed now, "
+         f"{report.already_done} were done, {report.skipped_failed} failed kept"
+         + (" (rerun with --retry-failed)" if report.skipped_failed else ""))
+    return report

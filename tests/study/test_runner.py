@@ -1,0 +1,137 @@
+"""The driver with real training: recording, skipping, failures, --retry-failed, and a SIGKILLed driver."""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from demolearn.cli import main
+from demolearn.study.plan import expand
+from demolearn.study.runner import run_study
+from demolearn.study.spec import load_spec
+from demolearn.study.store import ResultStore
+from tests.study.conftest import tiny_toml
+
+
+def _rows(db: Path) -> dict[int, tuple[str, int, float | None]]:
+    """seed -> (status, attempts, finished_at), read through a plain SQLite connection."""
+    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+    try:
+        rows = con.execute("SELECT sr.seed, r.status, r.attempts, r.finished_at FROM runs r "
+                           "JOIN study_runs sr ON sr.run_id = r.run_id").fetchall()
+    finally:
+        con.close()
+    return {seed: (status, attempts, finished) for seed, status, attempts, finished in rows}
+
+
+def test_failed_run_is_recorded_kept_and_retried(tiny_spec: Path, tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    db = tmp_path / "study" / "s.sqlite"
+    spec = load_spec(tiny_spec)
+    runs = expand(spec, cache_dir=db.parent, runs_dir=db.parent / "runs")
+    blocker = Path(runs[1].config.out_dir)  # a file where seed 1's run folder must go: a real failure
+    blocker.parent.mkdir(parents=True)
+    blocker.write_text("in the way")
+
+    report = run_study(spec, db, show_progress=False, out=io.StringIO())
+    assert (report.trained, report.failed) == (1, 1)
+    with ResultStore(db, readonly=True) as store:
+        ok, bad = store.runs("tiny")
+        assert ok.status == "done" and ok.best_success_rate is not None and ok.node
+        assert len(store.epochs(ok.run_id)) == 2
+        kinds = {kind for kind, _ in store.artifacts(ok.run_id)}
+        assert kinds == {"run_dir", "checkpoint"}
+        assert bad.status == "failed" and bad.error is not None and "\n" not in bad.error
+        assert bad.error.split(":")[0] in ("FileExistsError", "NotADirectoryError")
+
+    blocker.unlink()
+    report = run_study(spec, db, show_progress=False, out=io.StringIO())  # no --retry-failed: nothing to do
+    assert (report.trained, report.already_done, report.skipped_failed) == (0, 1, 1)
+    assert _rows(db)[1][:2] == ("failed", 1)
+
+    assert main(["study", "run", str(tiny_spec), "--db", str(db), "--retry-failed", "--quiet"]) == 0
+    assert _rows(db)[0][:2] == ("done", 1) and _rows(db)[1][:2] == ("done", 2)
+    capsys.readouterr()
+    assert main(["study", "status", str(db)]) == 0
+    status = capsys.readouterr().out
+    assert "study tiny: 2 done, 0 running, 0 pending, 0 failed" in status
+    assert main(["study", "table", str(db)]) == 0
+    table = capsys.readouterr().out
+    assert table.startswith("| Algorithm | Lift (PH) |\n|---|---|\n| BC | ") and "(2)" in table
+
+
+KILL_SCHEDULE = {"train.num_epochs": "8", "train.steps_per_epoch": "20"}
+"""Longer than the tiny schedule, so the driver can be killed inside a run."""
+
+
+def _losses(db: Path) -> dict[str, list[tuple[int, float, float]]]:
+    with ResultStore(db, readonly=True) as store:
+        return {r.run_id: [(e["epoch"], e["train/loss"], e["valid/loss"]) for e in store.epochs(r.run_id)]
+                for r in store.runs("tiny")}
+
+
+def _table(db: Path) -> str:
+    from demolearn.study.spec import Criterion
+    from demolearn.study.table import build_table, render
+
+    with ResultStore(db, readonly=True) as store:
+        labels = [r.labels for r in store.runs("tiny")]
+        values = {c: store.criterion_values("tiny", c) for c in Criterion}
+    return render(build_table(labels, values), "md")
+
+
+def _wait_for_kill_point(proc: subprocess.Popen[bytes], db: Path, timeout: float = 900) -> None:
+    """Until one run is done and another, running, has written `checkpoints/last.pt`."""
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None:
+        if db.exists():
+            try:
+                con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+                rows = con.execute("SELECT status, run_dir FROM runs").fetchall()
+                con.close()
+            except sqlite3.OperationalError:  # the driver is creating the schema
+                rows = []
+            done = [d for s, d in rows if s == "done"]
+            running = [d for s, d in rows if s == "running" and (Path(d) / "checkpoints" / "last.pt").exists()]
+            if done and running:
+                return
+        time.sleep(0.02)
+    raise AssertionError("the study finished (or hung) before the kill point; make its runs longer")
+
+
+def test_sigkilled_driver_resumes_without_rerunning_done_runs(lift_dataset: Path, tmp_path: Path) -> None:
+    spec_path = tmp_path / "tiny.toml"
+    spec_path.write_text(tiny_toml(lift_dataset, seeds=3, extra=KILL_SCHEDULE))
+    killed_db, clean_db = tmp_path / "killed" / "s.sqlite", tmp_path / "clean" / "s.sqlite"
+    env = {**os.environ, "DEMOLEARN_NO_PROGRESS": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "demolearn.cli", "study", "run", str(spec_path),
+                             "--db", str(killed_db), "--quiet"], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    try:
+        _wait_for_kill_point(proc, killed_db)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    before = _rows(killed_db)  # the database is readable after the kill
+    done_seeds = [s for s, (status, _, _) in before.items() if status == "done"]
+    assert len(done_seeds) == 1 and sorted(st for st, _, _ in before.values()) == ["done", "pending", "running"]
+
+    report = run_study(load_spec(spec_path), killed_db, show_progress=False, out=io.StringIO())
+    assert (report.already_done, report.trained, report.resumed, report.failed) == (1, 2, 1, 0)
+    after = _rows(killed_db)
+    assert after[done_seeds[0]] == before[done_seeds[0]], "a done run was trained again"
+    resumed = next(s for s, (status, _, _) in before.items() if status == "running")
+    assert after[resumed][:2] == ("done", 2)
+
+    run_study(load_spec(spec_path), clean_db, show_progress=False, out=io.StringIO())
+    assert _losses(killed_db) == _losses(clean_db)  # run ids match, and every epoch's losses too
+    assert all(len(epochs) == 8 for epochs in _losses(clean_db).values())
+    assert _table(killed_db) == _table(clean_db)
