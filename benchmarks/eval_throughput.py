@@ -11,16 +11,18 @@ from __future__ import annotations
 
 import argparse
 
-import torch
-
-from demolearn.envs.pool import EnvPool
-from demolearn.train.checkpoint import build_algo, load_checkpoint
-from demolearn.train.config import RunConfig
-from demolearn.train.evaluate import run_rollouts
-from demolearn.train.loop import rollout_env_args
-
 
 def main() -> None:
+    # Imported here, not at module level: spawned rollout workers re-import this script as
+    # `__mp_main__`, and torch at module level would put it back into every worker.
+    import torch
+
+    from demolearn.envs.pool import EnvPool
+    from demolearn.train.checkpoint import build_algo, load_checkpoint
+    from demolearn.train.config import RunConfig
+    from demolearn.train.evaluate import run_rollouts
+    from demolearn.train.loop import rollout_env_args
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoint")
     ap.add_argument("--episodes", type=int, default=50)

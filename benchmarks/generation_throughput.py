@@ -4,7 +4,8 @@
 
 Each setting generates the same demos (same seed) into a temporary file; the time includes
 worker start-up. Prints one line per (task, workers):
-`generation: task=<t> workers=<w> demos=<n> wall_s=<s> demos_per_min=<x> attempts=<a>`.
+`generation: task=<t> workers=<w> demos=<n> wall_s=<s> first_demo_s=<f> demos_per_min=<x> attempts=<a>`
+(`first_demo_s`: from the start of generation, worker start-up included, to the first demo written).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ def main() -> None:
                                          workers=w, show_progress=False)
                 dt = time.time() - t0
                 print(f"generation: task={task} workers={w} demos={stats['kept']} wall_s={dt:.1f} "
+                      f"first_demo_s={stats['first_demo_s']:.1f} "
                       f"demos_per_min={60 * stats['kept'] / dt:.1f} attempts={stats['attempts']}", flush=True)
 
 

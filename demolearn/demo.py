@@ -14,22 +14,24 @@ from pathlib import Path
 from demolearn.configs import parse_overrides
 
 DEMO_OVERRIDES = [
-    ("train.num_epochs", "40"),
+    ("train.num_epochs", "20"),
     ("train.steps_per_epoch", "100"),
-    ("eval.every_epochs", "20"),
+    ("train.precision", "auto"),
+    ("eval.every_epochs", "10"),
     ("eval.episodes", "20"),
     ("eval.workers", "2"),
 ]
-"""The demo's schedule on top of the quick profile (8000 steps would be 4 min at 33 steps/s)."""
+"""The demo's schedule on top of the quick profile: 2000 steps, bf16 where the CPU has it.
+
+Measured on Lift PH (200 demos, paper PH hyperparameters, 3 seeds each): fp32 and bf16 both
+reach 1.00 by epoch 20 (`benchmarks/precision_check.py`, `benchmarks/RESULTS.md`); bf16 trains
+2x faster on an AMX CPU. `--set train.precision=fp32` gives the fp32 path."""
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    # torch is imported only after generation: a parent without torch forks its generation
+    # workers (they start with robosuite loaded) instead of spawning fresh interpreters
     from demolearn.demos.dataset_build import build_dataset
-    from demolearn.envs.tasks import get_task
-    from demolearn.train.config import ObsSpace, resolve_config
-    from demolearn.train.evaluate_checkpoint import evaluate_checkpoint
-    from demolearn.train.loop import train
-    from demolearn.train.setup import default_obs
 
     t0 = time.time()
     work = Path(args.workdir)
@@ -41,6 +43,12 @@ def run_demo(args: argparse.Namespace) -> int:
     else:
         print(f"[1/3] using existing dataset {dataset}")
     t_gen = time.time() - t0
+    from demolearn.envs.tasks import get_task
+    from demolearn.train.config import ObsSpace, resolve_config
+    from demolearn.train.evaluate_checkpoint import evaluate_checkpoint
+    from demolearn.train.loop import train
+    from demolearn.train.setup import default_obs
+
     print("[2/3] training BC-RNN (paper PH low-dim hyperparameters)")
     overrides = DEMO_OVERRIDES + parse_overrides(args.set)
     cfg = resolve_config(algo="bc_rnn", dataset=str(dataset), seed=args.seed, out_dir=str(work / "run"),

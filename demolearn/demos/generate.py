@@ -9,6 +9,8 @@ written to a temp sibling and renamed at the end, so an interrupted run leaves n
 from __future__ import annotations
 
 import multiprocessing as mp
+import sys
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,14 +58,35 @@ def demo_seed(seed: int, index: int, attempt: int) -> int:
 _ENV: Any = None
 
 
-def _init_worker(env_args: dict[str, Any]) -> None:
+def _init_worker(env_args: dict[str, Any], torch_in_process: bool = False) -> None:
+    """Build this process's env. A worker process never imports torch (generation runs no
+    network); run in the caller's process (`workers=1`), torch may come later."""
     global _ENV
-    import torch
-
     from demolearn.envs.robosuite_env import RobosuiteEnv
 
-    torch.set_num_threads(1)
-    _ENV = RobosuiteEnv(env_args)
+    _ENV = RobosuiteEnv(env_args, torch_in_process=torch_in_process)
+
+
+def renders(env_args: dict[str, Any]) -> bool:
+    """Whether an env built from `env_args` creates an offscreen GL context (cameras)."""
+    kwargs = env_args.get("env_kwargs", {})
+    return bool(kwargs.get("has_offscreen_renderer") or kwargs.get("use_camera_obs"))
+
+
+def start_method(env_args: dict[str, Any]) -> str:
+    """`fork` where it is safe, else `spawn`.
+
+    A spawned worker starts a fresh interpreter and imports robosuite and the demonstrators
+    again before its first demo (~2 s of CPU on this machine, per worker). A forked one has
+    them already. Forking is safe here only when the parent holds neither a GL context (each
+    renderer needs its own: cameras keep `spawn`) nor torch, whose intra-op thread pool may hold
+    locks that a forked child would wait on forever; `demolearn generate` imports neither.
+    (A Python thread such as tqdm's monitor is harmless: the child runs only the pool's worker
+    loop and leaves through `os._exit`.)
+    """
+    if renders(env_args) or "torch" in sys.modules:
+        return "spawn"
+    return "fork"
 
 
 def _run_job(args: tuple[DemoJob, str, int, int]) -> tuple[DemoJob, Episode | None, int]:
@@ -92,11 +115,11 @@ def run_jobs(jobs: list[DemoJob], *, task: str, env_args: dict[str, Any], seed: 
     """Yield (job, episode or None, attempts) in job order."""
     payload = [(j, task, seed, max_steps) for j in jobs]
     if workers <= 1:
-        _init_worker(env_args)
+        _init_worker(env_args, torch_in_process=True)
         for item in payload:
             yield _run_job(item)
         return
-    ctx = mp.get_context("spawn")
+    ctx = mp.get_context(start_method(env_args))
     with ctx.Pool(workers, initializer=_init_worker, initargs=(env_args,)) as pool:
         yield from pool.imap(_run_job, payload, chunksize=1)
 
@@ -124,6 +147,8 @@ def generate(*, task: str, jobs: list[DemoJob], out: Path, env_args: dict[str, A
     attempts = 0
     by_operator: dict[str, dict[str, int]] = {}
     keys: tuple[str, ...] | None = None
+    t0 = time.perf_counter()
+    first_demo_s: float | None = None
     bar = progress(total=len(jobs), desc=f"generate {task}", enabled=show_progress)
     try:
         for job, ep, n in run_jobs(jobs, task=task, env_args=env_args, seed=seed, max_steps=max_steps,
@@ -137,6 +162,7 @@ def generate(*, task: str, jobs: list[DemoJob], out: Path, env_args: dict[str, A
                                      f"{MAX_ATTEMPTS} attempts", "check the demonstrator for this task", path=out)
             keys = keys or stored_obs_keys(ep.obs)
             written.append((job, write_episode(writer, ep, job, keys)))
+            first_demo_s = first_demo_s if first_demo_s is not None else time.perf_counter() - t0
             bar.update(1)
             bar.set_postfix(kept=f"{len(written)}/{attempts}")
     except BaseException:
@@ -144,4 +170,5 @@ def generate(*, task: str, jobs: list[DemoJob], out: Path, env_args: dict[str, A
         writer.abort()
         raise
     bar.close()
-    return writer, written, {"attempts": attempts, "kept": len(written), "by_operator": by_operator}
+    return writer, written, {"attempts": attempts, "kept": len(written), "by_operator": by_operator,
+                             "first_demo_s": first_demo_s}

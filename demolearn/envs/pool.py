@@ -30,8 +30,10 @@ class StepResult:
 class _LocalEnv:
     """The env with the worker protocol, run in this process."""
 
-    def __init__(self, env_args: dict[str, Any], render: tuple[str, int] | None) -> None:
-        self.env = RobosuiteEnv(env_args, render_size=render[1] if render else None)
+    def __init__(self, env_args: dict[str, Any], render: tuple[str, int] | None,
+                 torch_in_process: bool = True) -> None:
+        self.env = RobosuiteEnv(env_args, render_size=render[1] if render else None,
+                                torch_in_process=torch_in_process)
         self.render = render
 
     def _frame(self, want: bool) -> np.ndarray | None:
@@ -59,11 +61,9 @@ class _LocalEnv:
 
 
 def _worker(conn: Connection, env_args: dict[str, Any], render: tuple[str, int] | None) -> None:
-    import torch
-
-    torch.set_num_threads(1)
+    """Serve one env. No torch in here: the parent runs the policy, a worker only steps."""
     try:
-        env = _LocalEnv(env_args, render)
+        env = _LocalEnv(env_args, render, torch_in_process=False)
         conn.send(("ready", env.env.action_dim))
     except Exception:  # noqa: BLE001 - report construction failures to the parent
         conn.send(("error", traceback.format_exc()))

@@ -141,7 +141,11 @@ class RobosuiteEnv:
         *,
         render_size: int | None = None,
         source: str = "env_args",
+        torch_in_process: bool = True,
     ) -> None:
+        """`torch_in_process=False` where this process never imports torch (rollout and generation
+        workers): an env that renders then skips `preload_torch_before_gl`, whose import of
+        torch's compiler stack is most of such a worker's start-up time and memory."""
         if "env_name" not in env_args:
             raise DemolearnError("env metadata has no 'env_name'", "regenerate the dataset", path=source, key="env_args")
         env_type = env_args.get("type", env_args.get("env_type", ROBOSUITE_ENV_TYPE))
@@ -160,7 +164,7 @@ class RobosuiteEnv:
         self.render_size = render_size
         if render_size:
             kwargs["has_offscreen_renderer"] = True
-        if kwargs.get("has_offscreen_renderer"):
+        if kwargs.get("has_offscreen_renderer") and torch_in_process:
             preload_torch_before_gl()
         kwargs["ignore_done"] = True
         import robosuite
@@ -257,14 +261,38 @@ class RobosuiteEnv:
     def reset_to(self, state: np.ndarray, model_xml: str | None = None) -> Obs:
         """Restore a recorded state exactly (robosuite's xml protocol when `model_xml` is given)."""
         if model_xml is not None:
-            self.env.reset()
-            self.env.reset_from_xml_string(relocate_model_xml(model_xml))
+            self._load_model_xml(relocate_model_xml(model_xml))
             self.env.sim.reset()
         self._apply_render_settings()
         self.env.sim.set_state_from_flattened(np.asarray(state, dtype=np.float64))
         self.env.sim.forward()
         self._obs = self.get_observation()
         return self._obs
+
+    def _load_model_xml(self, xml: str) -> None:
+        """Rebuild the sim from `xml`: robosuite's `reset_from_xml_string`, minus two costs.
+
+        robomimic's protocol (hard `reset()`, then `reset_from_xml_string`) compiled two MuJoCo
+        models only to throw them away (the hard reset's robot and scene), and
+        `reset_from_xml_string` starts with `close()`, whose `MjSim.free` runs a full
+        `gc.collect()` (0.15 s in a process holding torch). In a profile of Lift generation
+        the two took ~0.45 s per demo, more than its 49 physics steps. What remains is what
+        robosuite does: the xml goes through the env's xml processors into a new sim, then a
+        deterministic reset (no placement sampling, no initialization noise) sets up robots,
+        references and observables. The old sim is dropped as robosuite's own hard reset drops
+        it; one holding an offscreen GL context is freed explicitly, so that contexts never
+        wait for the garbage collector.
+        """
+        env = self.env
+        env._destroy_viewer()
+        if env.sim is not None and env.sim._render_context_offscreen is not None:
+            env._destroy_sim()
+        env.deterministic_reset = True
+        try:
+            env._initialize_sim(xml_string=xml)
+            env.reset()
+        finally:
+            env.deterministic_reset = False
 
     def step(self, action: np.ndarray) -> tuple[Obs, float, bool, dict[str, Any]]:
         action = np.asarray(action, dtype=np.float64)

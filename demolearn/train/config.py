@@ -13,7 +13,6 @@ from enum import Enum
 from pathlib import Path
 from typing import Any
 
-from demolearn.algos.base import get_algo
 from demolearn.configs import apply_override, from_dict, merge_dict, to_dict
 from demolearn.envs.tasks import DatasetType
 from demolearn.errors import DemolearnError
@@ -180,6 +179,8 @@ class RunConfig:
         data = dict(data)
         algo_data = data.pop("algo_config", None) or {}
         cfg = from_dict(cls, data)
+        from demolearn.algos.base import get_algo  # torch: not needed to parse a config
+
         algo_cls = get_algo(cfg.algo)
         return dataclasses.replace(cfg, algo_config=from_dict(algo_cls.config_cls, algo_data, "algo_config."))
 
@@ -225,6 +226,8 @@ def resolve_config(*, algo: str, dataset: str, seed: int = 0, out_dir: str = "",
                    profile: Profile | str = Profile.QUICK, horizon: int = 400,
                    obs: ObsConfig | None = None, overrides: list[tuple[str, str]] | None = None) -> RunConfig:
     """Build a RunConfig: algorithm defaults + paper preset + profile + overrides."""
+    from demolearn.algos.base import get_algo
+
     algo_cls = get_algo(algo)
     preset, obs_space, profile = DatasetType(preset), ObsSpace(obs_space), Profile(profile)
     preset_key = DatasetType.PH if preset is DatasetType.PAIRED else preset
