@@ -4,9 +4,25 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.demolearn-installed
 
-.PHONY: setup demo test lint typecheck bench clean
+BROWSERS := chromium-headless-shell chromium chromium-browser google-chrome
 
-setup: $(STAMP)
+.PHONY: setup browser demo test lint typecheck bench clean
+
+setup: $(STAMP) browser
+
+# The report test opens the HTML report in a real headless browser. As root with apt (CI), install
+# one; elsewhere, or if apt fails, say so and go on: that test then skips its browser checks.
+browser:
+	@for b in $(BROWSERS); do command -v $$b >/dev/null 2>&1 && exit 0; done; \
+	if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	  echo "installing chromium-headless-shell (apt) for tests/study/test_report.py"; \
+	  { apt-get update -qq && { DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+	      chromium-headless-shell || DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+	      --no-install-recommends chromium; }; } >/dev/null \
+	    || echo "warning: could not install a headless browser; the report test will skip its browser checks"; \
+	else \
+	  echo "note: no headless browser (as root: apt-get install chromium-headless-shell); the report test skips it"; \
+	fi
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)

@@ -117,9 +117,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_dataset_commands(sub)
     add_collect_command(sub)
-    from demolearn.study.cli import add_study_command
+    from demolearn.study.cli import add_report_command, add_study_command
 
     add_study_command(sub)
+    add_report_command(sub)
     return parser
 
 

@@ -1,8 +1,9 @@
-"""`demolearn study list | show | run | status | table`."""
+"""`demolearn study list | show | run | status | table` and `demolearn report`."""
 
 from __future__ import annotations
 
 import argparse
+import os
 from enum import Enum
 from pathlib import Path
 from typing import TypeVar
@@ -10,6 +11,7 @@ from typing import TypeVar
 from demolearn.configs import parse_overrides
 from demolearn.envs.tasks import DatasetType
 from demolearn.errors import DemolearnError
+from demolearn.study.executor import EXECUTORS
 from demolearn.study.spec import Criterion, ScaleOptions, StudySpec, load_spec, scale_spec
 from demolearn.train.config import ObsSpace, Profile
 
@@ -83,11 +85,19 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from demolearn.study.executor import executor_named
     from demolearn.study.runner import run_study
 
     spec = resolve_spec(args)
-    report = run_study(spec, Path(args.db), max_parallel=args.max_parallel, retry_failed=args.retry_failed,
-                       show_progress=not args.quiet)
+    kind = args.executor
+    if args.address is not None and kind != "ray":
+        raise DemolearnError(f"--address {args.address} with --executor {kind}", "--address needs --executor ray")
+    # Ray schedules by each run's declared CPUs / GPUs, so it needs no cap; the local pools do.
+    cap = args.max_parallel if args.max_parallel is not None or kind == "ray" else (
+        1 if kind == "inline" else os.cpu_count() or 1)
+    report = run_study(spec, Path(args.db), max_parallel=cap, retry_failed=args.retry_failed,
+                       show_progress=not args.quiet,
+                       executor=lambda: executor_named(kind, max_parallel=cap or 1, address=args.address))
     return 1 if report.failed or report.skipped_failed else 0
 
 
@@ -103,11 +113,12 @@ def cmd_status(args: argparse.Namespace) -> int:
         name = store.resolve_study(args.study)
         rows = store.runs(name)
     counts: dict[str, int] = {}
-    print(f"{'run':16s}  {'status':7s} {'node':22s} {'tries':>5s} {'wall':>7s} {'best':>6s}  run")
+    width = max([22, *(len(r.node or "") for r in rows)])  # a Ray node id must show whole: it names the node
+    print(f"{'run':16s}  {'status':7s} {'node':{width}s} {'tries':>5s} {'wall':>7s} {'best':>6s}  run")
     for r in rows:
         counts[r.status] = counts.get(r.status, 0) + 1
         best = "-" if r.best_success_rate is None else f"{100 * r.best_success_rate:.1f}"
-        line = (f"{r.run_id:16s}  {r.status:7s} {(r.node or '-')[:22]:22s} {r.attempts:5d} {_fmt_s(r.wall_s):>7s} "
+        line = (f"{r.run_id:16s}  {r.status:7s} {(r.node or '-'):{width}s} {r.attempts:5d} {_fmt_s(r.wall_s):>7s} "
                 f"{best:>6s}  {RunLabels(**r.labels).describe()}")
         print(line + (f"  ({r.error})" if r.error else ""))
     print(f"study {name}: " + ", ".join(f"{counts.get(s, 0)} {s}" for s in ("done", "running", "pending", "failed")))
@@ -145,7 +156,14 @@ def add_study_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     run = ssub.add_parser("run", help="train a study's runs not yet done (resumable)")
     _add_scale_flags(run)
     run.add_argument("--db", required=True, help="results database (SQLite); datasets/ and runs/ go next to it")
-    run.add_argument("--max-parallel", type=int, default=1, help="runs training at once (default 1)")
+    run.add_argument("--executor", choices=list(EXECUTORS), default="ray",
+                     help="ray (default: a local Ray, or the cluster at --address), process (spawned "
+                          "processes) or inline (this process, one run at a time: for debugging)")
+    run.add_argument("--address", default=None, metavar="auto|HOST:PORT",
+                     help="join this Ray cluster instead of starting a local Ray")
+    run.add_argument("--max-parallel", type=int, default=None,
+                     help="at most K runs handed out at once (default: Ray packs runs by their CPUs/GPUs; "
+                          "process: one per CPU; inline: 1)")
     run.add_argument("--retry-failed", action="store_true", help="rerun runs recorded as failed")
     run.add_argument("--quiet", action="store_true", help="no progress bars")
     run.set_defaults(func=cmd_run)
@@ -163,3 +181,19 @@ def add_study_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     table.add_argument("--format", choices=["md", "csv", "latex"], default="md")
     table.add_argument("--with-paper", action="store_true", help="show the paper's number beside each cell")
     table.set_defaults(func=cmd_table)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from demolearn.study.report import write_report
+
+    path = write_report(Path(args.db), Path(args.out), args.study)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB): open it in a browser, offline")
+    return 0
+
+
+def add_report_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("report", help="one self-contained HTML page: tables beside the paper's, curves, videos")
+    p.add_argument("db", help="results database of `demolearn study run`")
+    p.add_argument("--out", default="report.html", help="HTML file to write (default ./report.html)")
+    p.add_argument("--study", default=None, help="study name (default: the database's only one)")
+    p.set_defaults(func=cmd_report)

@@ -1,9 +1,8 @@
 """Executors: where runs train. The driver only calls `submit(task) -> handle` and `wait(handles, timeout)`.
 
 The interface is Ray's fan-out pattern (`ray.remote` tasks, `ray.wait` for the first finished),
-so a `RayExecutor` drops in later: `submit` becomes `execute_run.remote(task)` (with `num_cpus` /
-`num_gpus` from the config), `wait` becomes `ray.wait(refs, num_returns=1, timeout=...)` then
-`ray.get` on the ready refs. Two local executors exist now:
+and `study.ray_executor.RayExecutor` is that pattern itself (`study run`'s default). Two local
+executors, for tests and debugging:
 
 - `InlineExecutor`: trains in the driver's own process, one run at a time (`--max-parallel 1`);
   nothing to pickle, tracebacks stay readable.
@@ -19,10 +18,12 @@ import concurrent.futures as cf
 import multiprocessing
 import os
 import socket
+import sys
 import time
 from collections.abc import Sequence
 from typing import Protocol
 
+from demolearn.errors import DemolearnError
 from demolearn.study.outcome import (
     RunOutcome,
     RunTask,
@@ -33,13 +34,26 @@ from demolearn.study.outcome import (
 )
 
 
+def worker_node() -> str:
+    """Where this worker runs: `host:pid`, or `host:ray-<node id>` inside a Ray task.
+
+    The Ray node id, not the host, because two Ray nodes can share one machine (and one IP);
+    its first 12 hex digits tell the nodes of a cluster apart.
+    """
+    host = socket.gethostname()
+    ray = sys.modules.get("ray")  # imported by the Ray worker itself; never imported here
+    if ray is not None and ray.is_initialized():
+        return f"{host}:ray-{ray.get_runtime_context().get_node_id()[:12]}"
+    return f"{host}:{os.getpid()}"
+
+
 def execute_run(task: RunTask) -> RunOutcome:
     """Train one run (or resume it) and read its folder back: the function a worker runs."""
     from demolearn.train.config import RunConfig
     from demolearn.train.loop import train
 
     t0 = time.time()
-    node = f"{socket.gethostname()}:{os.getpid()}"
+    node = worker_node()
     run_dir = task.config.get("out_dir", "")
     steps = task.config.get("train", {}).get("steps_per_epoch")
     try:
@@ -120,3 +134,27 @@ class ProcessExecutor:
 def make_executor(max_parallel: int) -> Executor:
     """The local executor for `--max-parallel K`."""
     return InlineExecutor() if max_parallel <= 1 else ProcessExecutor(max_parallel)
+
+
+EXECUTORS = ("ray", "process", "inline")
+"""`study run --executor`: Ray (default), spawned processes, or this process."""
+
+
+def executor_named(kind: str, *, max_parallel: int, address: str | None = None) -> Executor:
+    """The executor `study run --executor KIND` uses; `address` (a Ray cluster's) is for Ray only.
+
+    Ray is imported here, not at the top: it takes a second to import and the local executors
+    do not need it.
+    """
+    if kind == "ray":
+        from demolearn.study.ray_executor import RayExecutor
+
+        return RayExecutor(address)
+    if kind == "process":
+        return ProcessExecutor(max_parallel)
+    if kind == "inline":
+        if max_parallel > 1:
+            raise DemolearnError(f"--max-parallel {max_parallel} with --executor inline",
+                                 "use --executor process or ray to train runs at once")
+        return InlineExecutor()
+    raise DemolearnError(f"--executor {kind}", f"use one of {list(EXECUTORS)}")

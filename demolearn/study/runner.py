@@ -15,6 +15,7 @@ Only this module (in the driver process) writes the database; workers return pla
 
 from __future__ import annotations
 
+import os
 import shutil
 import sys
 from collections.abc import Callable
@@ -94,18 +95,28 @@ def _line(run: PlannedRun, outcome: RunOutcome, done: int, total: int) -> str:
     return f"{head}: best success {shown}, {outcome.wall_s:.0f} s"
 
 
-def run_study(spec: StudySpec, db_path: Path, *, max_parallel: int = 1, retry_failed: bool = False,
-              show_progress: bool = True, executor: Executor | None = None, out: TextIO | None = None) -> StudyReport:
-    """Train every run of `spec` not yet done, recording each into the database at `db_path`."""
+def run_study(spec: StudySpec, db_path: Path, *, max_parallel: int | None = 1, retry_failed: bool = False,
+              show_progress: bool = True, executor: Executor | Callable[[], Executor] | None = None,
+              out: TextIO | None = None) -> StudyReport:
+    """Train every run of `spec` not yet done, recording each into the database at `db_path`.
+
+    `max_parallel` caps the runs handed to the executor at once; None hands it every run at once,
+    for an executor that schedules by resources itself (Ray). `executor` may be a factory, called
+    only when there is something to train (starting Ray takes seconds); without one, runs train in
+    this process (K = 1) or in K spawned processes.
+    """
     stream = out or sys.stdout
 
     def echo(text: str) -> None:
         print(text, file=stream, flush=True)
 
-    if max_parallel < 1:
+    if max_parallel is not None and max_parallel < 1:
         raise DemolearnError(f"--max-parallel {max_parallel}", "use at least 1")
+    if executor is None and max_parallel is None:
+        raise DemolearnError("max_parallel=None without an executor", "pass an executor that schedules runs itself")
     runs = plan_for_db(spec, db_path)
-    prepare_datasets(runs, workers=max_parallel, show_progress=show_progress, echo=echo)
+    workers = max_parallel or os.cpu_count() or 1
+    prepare_datasets(runs, workers=workers, show_progress=show_progress, echo=echo)
     report = StudyReport(total=len(runs))
     with ResultStore(db_path) as store:
         store.register_study(spec.name, spec.to_json(), runs)
@@ -123,16 +134,20 @@ def run_study(spec: StudySpec, db_path: Path, *, max_parallel: int = 1, retry_fa
              f"(kept), {len(todo)} to train")
         bar = progress(total=len(runs), initial=finished, desc=f"study {spec.name}", enabled=show_progress,
                        unit="run")
-        ex = executor or make_executor(max_parallel)
+        ex: Executor | None = None
+        if todo:  # only now: starting Ray takes seconds
+            ex = make_executor(workers) if executor is None else executor() if callable(executor) else executor
+        cap = max_parallel or len(todo)
         inflight: dict[object, PlannedRun] = {}
         try:
-            while todo or inflight:
-                while todo and len(inflight) < max_parallel:
+            while ex is not None and (todo or inflight):
+                while todo and len(inflight) < cap:
                     run, status = todo.pop(0)
                     task = _task_for(run, status)
+                    handle = ex.submit(task)  # first: a run no node can hold is refused before it is marked
                     report.resumed += task.resume
                     store.mark_running(run.run_id)
-                    inflight[ex.submit(task)] = run
+                    inflight[handle] = run
                 for handle, outcome in ex.wait(list(inflight), timeout=5.0):
                     run = inflight.pop(handle)
                     store.record(outcome)
@@ -142,7 +157,8 @@ def run_study(spec: StudySpec, db_path: Path, *, max_parallel: int = 1, retry_fa
                     bar.update(1)
                     bar.write(_line(run, outcome, finished, len(runs)), file=stream)
         finally:
-            ex.close()
+            if ex is not None:
+                ex.close()
             bar.close()
     echo(f"study {spec.name}: {report.trained} trained ({report.resumed} resumed), {report.failed} failed now, "
          f"{report.already_done} were done, {report.skipped_failed} failed kept"

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any, Self
 
 from demolearn.errors import DemolearnError
-from demolearn.study.outcome import RunOutcome
+from demolearn.study.outcome import Artifact, RunOutcome
 from demolearn.study.plan import PlannedRun
 from demolearn.study.spec import LABEL_KEYS, Criterion
 
@@ -240,3 +240,20 @@ class ResultStore:
 
     def artifacts(self, run_id: str) -> list[tuple[str, str]]:
         return [(r[0], r[1]) for r in self._db.execute("SELECT kind, path FROM artifacts WHERE run_id=?", (run_id,))]
+
+    def criteria(self, study: str) -> dict[str, dict[Criterion, tuple[int | None, float | None]]]:
+        """run id -> criterion -> (selected epoch, its success rate), for the study's done runs."""
+        rows = self._db.execute(
+            "SELECT c.run_id, c.criterion, c.epoch, c.success_rate FROM criteria c "
+            "JOIN study_runs sr ON sr.run_id = c.run_id JOIN studies s ON s.id = sr.study_id "
+            "JOIN runs r ON r.run_id = c.run_id WHERE s.name = ? AND r.status = 'done' ORDER BY sr.position",
+            (study,)).fetchall()
+        out: dict[str, dict[Criterion, tuple[int | None, float | None]]] = {}
+        for r in rows:
+            out.setdefault(r["run_id"], {})[Criterion(r["criterion"])] = (r["epoch"], r["success_rate"])
+        return out
+
+    def artifact_files(self, run_id: str) -> list[Artifact]:
+        """The run's artifacts with their sizes (`artifacts` without them)."""
+        rows = self._db.execute("SELECT kind, path, bytes FROM artifacts WHERE run_id=? ORDER BY path", (run_id,))
+        return [Artifact(r[0], r[1], r[2]) for r in rows]

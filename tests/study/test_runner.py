@@ -112,9 +112,10 @@ def test_sigkilled_driver_resumes_without_rerunning_done_runs(lift_dataset: Path
     spec_path.write_text(tiny_toml(lift_dataset, seeds=3, extra=KILL_SCHEDULE))
     killed_db, clean_db = tmp_path / "killed" / "s.sqlite", tmp_path / "clean" / "s.sqlite"
     env = {**os.environ, "DEMOLEARN_NO_PROGRESS": "1"}
+    # inline: one run at a time, so the kill finds one run done, one running and one pending
     proc = subprocess.Popen([sys.executable, "-m", "demolearn.cli", "study", "run", str(spec_path),
-                             "--db", str(killed_db), "--quiet"], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)
+                             "--db", str(killed_db), "--quiet", "--executor", "inline"], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         _wait_for_kill_point(proc, killed_db)
     finally:
