@@ -72,6 +72,13 @@ class ActionHead(nn.Module):
         else:
             self.out = nn.Linear(in_dim, k * (2 * action_dim + 1))
 
+    def _gmm_params(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Mode means (..., K, A) in [-1, 1], stds (..., K, A) and mixture logits (..., K)."""
+        shape, a = raw.shape[:-1], self.action_dim
+        means, std_raw, logits = raw.split([self.k * a, self.k * a, self.k], dim=-1)
+        means = torch.tanh(means.reshape(*shape, self.k, a))
+        return means, F.softplus(std_raw.reshape(*shape, self.k, a)) + self.cfg.min_std, logits
+
     def distribution(self, features: torch.Tensor, *, low_noise: bool = False) -> D.Distribution:
         """The action distribution (GMM or Gaussian); not defined for the deterministic head."""
         cfg, a = self.cfg, self.action_dim
@@ -84,10 +91,7 @@ class ActionHead(nn.Module):
             if low_noise:
                 std = torch.full_like(std, cfg.eval_std)
             return D.Independent(D.Normal(torch.tanh(mean), std), 1)
-        shape = raw.shape[:-1]
-        means, std_raw, logits = raw.split([self.k * a, self.k * a, self.k], dim=-1)
-        means = torch.tanh(means.reshape(*shape, self.k, a))
-        std = F.softplus(std_raw.reshape(*shape, self.k, a)) + cfg.min_std
+        means, std, logits = self._gmm_params(raw)
         if low_noise:
             std = torch.full_like(std, cfg.eval_std)
         comp = D.Independent(D.Normal(means, std), 1)
@@ -107,10 +111,7 @@ class ActionHead(nn.Module):
         if cfg.kind is HeadKind.GAUSSIAN:
             mean_raw, std_raw = raw.split(a, dim=-1)
             return _normal_log_prob(actions, torch.tanh(mean_raw), F.softplus(std_raw) + cfg.min_std).sum(-1)
-        shape = raw.shape[:-1]
-        means, std_raw, logits = raw.split([self.k * a, self.k * a, self.k], dim=-1)
-        means = torch.tanh(means.reshape(*shape, self.k, a))
-        std = F.softplus(std_raw.reshape(*shape, self.k, a)) + cfg.min_std
+        means, std, logits = self._gmm_params(raw)
         per_mode = _normal_log_prob(actions.unsqueeze(-2), means, std).sum(-1)
         return torch.logsumexp(F.log_softmax(logits, dim=-1) + per_mode, dim=-1)
 

@@ -11,10 +11,32 @@ from typing import TypeVar
 from demolearn.configs import parse_overrides
 from demolearn.envs.tasks import DatasetType
 from demolearn.errors import DemolearnError
-from demolearn.study.executor import EXECUTORS
+from demolearn.study.executor import Executor, InlineExecutor, ProcessExecutor
 from demolearn.study.spec import Criterion, ScaleOptions, StudySpec, load_spec, scale_spec
 from demolearn.train.config import ObsSpace, Profile
 
+EXECUTORS = ("ray", "process", "inline")
+"""`study run --executor`: Ray (default), spawned processes, or this process."""
+
+
+def executor_named(kind: str, *, max_parallel: int, address: str | None = None) -> Executor:
+    """The executor `study run --executor KIND` uses; `address` (a Ray cluster's) is for Ray only.
+
+    Ray is imported here, not at the top: it takes a second to import and the local executors
+    do not need it.
+    """
+    if kind == "ray":
+        from demolearn.study.ray_executor import RayExecutor
+
+        return RayExecutor(address)
+    if kind == "process":
+        return ProcessExecutor(max_parallel)
+    if kind == "inline":
+        if max_parallel > 1:
+            raise DemolearnError(f"--max-parallel {max_parallel} with --executor inline",
+                                 "use --executor process or ray to train runs at once")
+        return InlineExecutor()
+    raise DemolearnError(f"--executor {kind}", f"use one of {list(EXECUTORS)}")
 
 def _csv(text: str | None) -> tuple[str, ...]:
     return tuple(v.strip() for v in (text or "").split(",") if v.strip())
@@ -85,7 +107,6 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from demolearn.study.executor import executor_named
     from demolearn.study.runner import run_study
 
     spec = resolve_spec(args)

@@ -23,7 +23,6 @@ import time
 from collections.abc import Sequence
 from typing import Protocol
 
-from demolearn.errors import DemolearnError
 from demolearn.study.outcome import (
     RunOutcome,
     RunTask,
@@ -134,27 +133,3 @@ class ProcessExecutor:
 def make_executor(max_parallel: int) -> Executor:
     """The local executor for `--max-parallel K`."""
     return InlineExecutor() if max_parallel <= 1 else ProcessExecutor(max_parallel)
-
-
-EXECUTORS = ("ray", "process", "inline")
-"""`study run --executor`: Ray (default), spawned processes, or this process."""
-
-
-def executor_named(kind: str, *, max_parallel: int, address: str | None = None) -> Executor:
-    """The executor `study run --executor KIND` uses; `address` (a Ray cluster's) is for Ray only.
-
-    Ray is imported here, not at the top: it takes a second to import and the local executors
-    do not need it.
-    """
-    if kind == "ray":
-        from demolearn.study.ray_executor import RayExecutor
-
-        return RayExecutor(address)
-    if kind == "process":
-        return ProcessExecutor(max_parallel)
-    if kind == "inline":
-        if max_parallel > 1:
-            raise DemolearnError(f"--max-parallel {max_parallel} with --executor inline",
-                                 "use --executor process or ray to train runs at once")
-        return InlineExecutor()
-    raise DemolearnError(f"--executor {kind}", f"use one of {list(EXECUTORS)}")
