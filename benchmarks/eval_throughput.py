@@ -17,11 +17,12 @@ def main() -> None:
     # `__mp_main__`, and torch at module level would put it back into every worker.
     import torch
 
+    from demolearn.envs.env_args import for_rollouts
     from demolearn.envs.pool import EnvPool
-    from demolearn.train.checkpoint import build_algo, load_checkpoint
+    from demolearn.train.build import algo_from_checkpoint
+    from demolearn.train.checkpoint import load_checkpoint
     from demolearn.train.config import RunConfig
     from demolearn.train.evaluate import run_rollouts
-    from demolearn.train.loop import rollout_env_args
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoint")
@@ -32,11 +33,11 @@ def main() -> None:
     torch.set_num_threads(1)
     ckpt = load_checkpoint(args.checkpoint)
     cfg = RunConfig.from_json(ckpt.metadata["config"])
-    algo = build_algo(ckpt)
+    algo = algo_from_checkpoint(ckpt)
     horizon = args.horizon or cfg.eval.horizon
     serial = None
     for w in [int(x) for x in args.workers.split(",")]:
-        with EnvPool(rollout_env_args(ckpt.env_args, cfg), w) as pool:
+        with EnvPool(for_rollouts(ckpt.env_args, cfg.obs.rgb), w) as pool:
             torch.manual_seed(0)
             r = run_rollouts(algo, pool, episodes=args.episodes, horizon=horizon, seed=777, show_progress=False)
         if w == 1:

@@ -40,12 +40,11 @@ def measure(dataset: str, algo_name: str, steps: int, batch_size: int) -> dict[s
     """Load, build, train `steps` steps in this process; RSS figures in MB."""
     import torch
 
-    from demolearn.algos.base import get_algo
     from demolearn.data.arrays import load_demo_arrays, low_dim_stats
     from demolearn.data.hdf5_io import list_filter_keys, open_dataset
     from demolearn.data.sampler import SequenceSampler
+    from demolearn.train.build import build_algo
     from demolearn.train.config import ObsConfig, resolve_config
-    from demolearn.train.loop import image_encoder_factory
 
     torch.set_num_threads(2)
     with open_dataset(dataset) as f:
@@ -57,8 +56,7 @@ def measure(dataset: str, algo_name: str, steps: int, batch_size: int) -> dict[s
     base = rss_mb()
     data = load_demo_arrays(dataset, low + rgb, filter_key=fk)
     loaded = rss_mb()
-    algo = get_algo(algo_name)(cfg.algo_config, data.obs_specs(), data.action_dim, low_dim_stats(data),
-                               image_encoder_factory=image_encoder_factory(cfg))
+    algo = build_algo(cfg, data.obs_specs(), data.action_dim, low_dim_stats(data), "cpu")
     sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=batch_size, seed=0)
     for _ in range(steps):
         algo.train_step(sampler.sample())

@@ -12,6 +12,7 @@ Last line: `throughput: algo=<a> steps_per_s=<x>`.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import resource
 import time
 
@@ -21,8 +22,8 @@ from demolearn.algos.base import get_algo
 from demolearn.data.arrays import load_demo_arrays, low_dim_stats
 from demolearn.data.hdf5_io import list_filter_keys, open_dataset
 from demolearn.data.sampler import SequenceSampler
+from demolearn.train.build import build_algo
 from demolearn.train.config import ObsConfig, resolve_config
-from demolearn.train.loop import image_encoder_factory
 
 KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")
 
@@ -49,11 +50,13 @@ def main() -> None:
     keys = KEYS if args.obs == "low_dim" else KEYS[:3] + rgb
     batch_size = args.batch_size or (100 if args.obs == "low_dim" else 16)
     cfg = resolve_config(algo=args.algo, dataset=args.dataset, obs_space=args.obs,
-                         obs=ObsConfig(low_dim=keys[:3] if rgb else keys, rgb=rgb, image_encoder=args.image_encoder))
+                         obs=ObsConfig(low_dim=keys[:3] if rgb else keys, rgb=rgb, image_encoder=args.image_encoder),
+                         overrides=[("train.precision", args.precision)])
     cls = get_algo(args.algo)
+    if not rgb:  # low-dim: the algorithm's defaults (the shapes the targets name)
+        cfg = dataclasses.replace(cfg, algo_config=cls.config_cls())
     data = load_demo_arrays(args.dataset, keys, filter_key=fk, next_obs=cls.needs_next_obs)
-    algo = cls(cfg.algo_config if rgb else cls.config_cls(), data.obs_specs(), data.action_dim, low_dim_stats(data),
-               "cpu", image_encoder_factory=image_encoder_factory(cfg), bf16=args.precision == "bf16")
+    algo = build_algo(cfg, data.obs_specs(), data.action_dim, low_dim_stats(data), "cpu")
     sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=batch_size, seed=0)
     steps = args.steps or (20 if rgb else 1000 if args.algo == "bc" else 300)
     for _ in range(args.warmup):

@@ -48,6 +48,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
     p.add_argument("--config", type=Path, default=None, help="rerun from RUN_DIR/config.json")
     p.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR", help="continue a run")
+    p.add_argument("--force", action="store_true", help="replace the run already in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_train)
 
@@ -57,7 +58,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from demolearn.train.setup import config_from_args
 
     config, resume = config_from_args(args)
-    result = train(config, resume=resume, show_progress=not args.quiet)
+    result = train(config, resume=resume, force=args.force, show_progress=not args.quiet)
     s = result.summary
     print(json.dumps({k: s[k] for k in ("best_success_rate", "best_epoch", "last_success_rate",
                                          "lowest_valid_loss_success_rate", "lowest_valid_loss_epoch")}))

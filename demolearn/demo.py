@@ -55,7 +55,7 @@ def run_demo(args: argparse.Namespace) -> int:
                          preset="ph", obs_space="low_dim", profile="quick", horizon=get_task("lift").horizon("ph"),
                          obs=default_obs("lift", ObsSpace.LOW_DIM),
                          overrides=overrides)
-    result = train(cfg)
+    result = train(cfg, force=True)  # the demo's run folder is its own: a rerun replaces it
     t_train = time.time() - t0 - t_gen
     print("[3/3] evaluating the best checkpoint with 50 rollouts")
     video = work / "rollout.mp4"

@@ -1,31 +1,74 @@
-"""Atomic file writes: write a temp sibling, then rename over the target."""
+"""Atomic, durable file writes: write a temp sibling, fsync it, rename it over the target, fsync the folder.
+
+After a crash (a kill, a power cut) the target holds either its old bytes or the complete new
+ones, and a finished write is on disk: the data is flushed before the rename, and the folder's
+entry after it (POSIX makes a rename durable only once the directory is synced).
+"""
 
 from __future__ import annotations
 
+import hashlib
 import os
+import shutil
 from collections.abc import Callable
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, p)
-    return p
+def fsync_path(path: str | os.PathLike[str]) -> None:
+    """Flush a file's (or a folder's) data and metadata to disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def temp_sibling(path: Path) -> Path:
+    """The temp name a write to `path` goes through: hidden, per process, in the same folder, and
+    ending in `path`'s suffix (writers such as imageio pick the format from it)."""
+    return path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
 
 
 def atomic_save(path: str | os.PathLike[str], save: Callable[[Path], Any]) -> Path:
-    """Call `save(tmp_path)` then rename the result onto `path`."""
+    """Call `save(tmp_path)`, then make the result durable and rename it onto `path`.
+
+    A failure (or an interrupt) inside `save` removes the temp file and leaves `path` untouched.
+    """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.tmp-{os.getpid()}")
+    tmp = temp_sibling(p)
     try:
         save(tmp)
+        fsync_path(tmp)
         os.replace(tmp, p)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+    fsync_path(p.parent)
     return p
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
+    return atomic_save(path, lambda tmp: tmp.write_text(text))
+
+
+def atomic_copy(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Path:
+    """Copy `src` to `dst` atomically and durably (`dst` is never seen half-written)."""
+    return atomic_save(dst, lambda tmp: shutil.copyfile(src, tmp))
+
+
+@lru_cache(maxsize=256)
+def _sha256(path: str, size: int, mtime_ns: int) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def sha256_file(path: str | os.PathLike[str]) -> str:
+    """Hex sha256 of a file's bytes (streamed at disk speed; memoized per path, size and mtime)."""
+    st = os.stat(path)
+    return _sha256(str(Path(path).resolve()), st.st_size, st.st_mtime_ns)

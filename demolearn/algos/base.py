@@ -19,7 +19,7 @@ from torch import nn
 from demolearn.data.arrays import ObsKeySpec
 from demolearn.data.sampler import Batch
 from demolearn.errors import DemolearnError
-from demolearn.models.encoders import ObsEncoder
+from demolearn.models.encoders import ImageEncoderFactory, ObsEncoder
 
 Stats = Mapping[str, tuple[Sequence[float], Sequence[float]]]
 Presets = dict[tuple[str, str], dict[str, Any]]
@@ -41,7 +41,7 @@ class Algo(ABC):
     """Batches carry `next_obs` (value-based algorithms)."""
 
     def __init__(self, config: Any, obs_specs: Sequence[ObsKeySpec], action_dim: int, obs_stats: Stats,
-                 device: torch.device | str = "cpu", image_encoder_factory: object = None,
+                 device: torch.device | str = "cpu", image_encoder_factory: ImageEncoderFactory | None = None,
                  bf16: bool = False) -> None:
         self.config = config
         self.bf16 = bf16

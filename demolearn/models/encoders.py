@@ -6,19 +6,22 @@ them) and concatenated in a fixed order; image keys go through one encoder per c
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import torch
 from torch import nn
 
 from demolearn.data.arrays import Modality, ObsKeySpec
 
+ImageEncoderFactory = Callable[[ObsKeySpec], nn.Module]
+"""Builds the encoder of one image key (`models.vision.ImageEncoderConfig.build`)."""
+
 
 class ObsEncoder(nn.Module):
     """Encodes (..., *shape) observation tensors into (..., out_dim) features."""
 
     def __init__(self, specs: Sequence[ObsKeySpec], stats: Mapping[str, tuple[Sequence[float], Sequence[float]]],
-                 image_encoder_factory: object = None) -> None:
+                 image_encoder_factory: ImageEncoderFactory | None = None) -> None:
         super().__init__()
         self.specs = list(specs)
         self.low_dim_keys = [s.key for s in self.specs if s.modality is Modality.LOW_DIM]
@@ -40,7 +43,7 @@ class ObsEncoder(nn.Module):
                 raise ValueError("ObsEncoder: image keys need an image encoder factory")
             for s in self.specs:
                 if s.modality is Modality.RGB:
-                    self.image_encoders[s.key] = image_encoder_factory(s)  # type: ignore[operator]
+                    self.image_encoders[s.key] = image_encoder_factory(s)
         self.out_dim = sum(dims) + sum(int(e.out_dim) for e in self.image_encoders.values())
 
     def forward(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:

@@ -8,18 +8,14 @@ No pretrained weights are loaded: nothing is downloaded at run time.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from dataclasses import dataclass
 from enum import Enum
-from typing import TYPE_CHECKING
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from demolearn.data.arrays import ObsKeySpec
-
-if TYPE_CHECKING:
-    from demolearn.train.config import RunConfig
 
 
 class ImageEncoderKind(str, Enum):
@@ -121,11 +117,21 @@ class ImageEncoder(nn.Module):
         return self.fc(self.keypoints(features.float())).reshape(*lead, self.out_dim)
 
 
-def make_image_encoder_factory(config: RunConfig) -> Callable[[ObsKeySpec], ImageEncoder]:
-    obs = config.obs
+@dataclass(frozen=True)
+class ImageEncoderConfig:
+    """How every camera is encoded; `build` is the factory an `ObsEncoder` calls per image key."""
 
-    def factory(spec: ObsKeySpec) -> ImageEncoder:
-        return ImageEncoder(spec, ImageEncoderKind(obs.image_encoder), obs.num_keypoints, obs.image_feature_dim,
-                            obs.random_crop, bf16=config.train.precision.value == "bf16")
+    kind: ImageEncoderKind = ImageEncoderKind.RESNET18
+    """Conv trunk."""
+    num_keypoints: int = 64
+    """Spatial-softmax keypoints per camera."""
+    feature_dim: int = 64
+    """Feature size of each camera's encoding."""
+    random_crop: bool = True
+    """Pixel-shift randomization (random crops in training, center crop at evaluation)."""
+    bf16: bool = False
+    """Conv trunk under bf16 autocast."""
 
-    return factory
+    def build(self, spec: ObsKeySpec) -> ImageEncoder:
+        return ImageEncoder(spec, ImageEncoderKind(self.kind), self.num_keypoints, self.feature_dim,
+                            self.random_crop, bf16=self.bf16)

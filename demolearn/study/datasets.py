@@ -19,14 +19,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 
 from demolearn.demos.recipes import Recipe, default_num_demos
 from demolearn.envs.tasks import DatasetType, get_task
 from demolearn.errors import DemolearnError
+from demolearn.fileio import sha256_file
 from demolearn.study.spec import DatasetEntry
 from demolearn.train.config import ObsSpace
 
@@ -72,19 +71,9 @@ def sha256_json(data: object) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
-@lru_cache(maxsize=256)
-def _file_sha256(path: str, size: int, mtime_ns: int) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def file_fingerprint(path: Path) -> str:
     """`sha256:<hex>` of a file's bytes."""
-    st = os.stat(path)
-    return "sha256:" + _file_sha256(str(Path(path).resolve()), st.st_size, st.st_mtime_ns)
+    return "sha256:" + sha256_file(path)
 
 
 def dataset_ref(entry: DatasetEntry, obs_space: ObsSpace, cache_dir: Path) -> DatasetRef:

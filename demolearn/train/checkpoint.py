@@ -14,8 +14,7 @@ from typing import Any
 
 import torch
 
-from demolearn.algos.base import Algo, get_algo
-from demolearn.data.arrays import ObsKeySpec
+from demolearn.algos.base import Algo
 from demolearn.errors import DemolearnError
 from demolearn.fileio import atomic_save
 
@@ -43,7 +42,8 @@ class Checkpoint:
 
 def save_checkpoint(path: Path, algo: Algo, *, config: dict[str, Any], env_args: dict[str, Any] | None,
                     epoch: int, with_optimizers: bool = True, trainer_state: dict[str, Any] | None = None,
-                    extra: dict[str, Any] | None = None) -> Path:
+                    extra: dict[str, Any] | None = None, dataset_sha256: str | None = None) -> Path:
+    """Write a checkpoint atomically; `dataset_sha256` names the bytes it was trained on."""
     state = algo.state_dict()
     if not with_optimizers:
         state = {"nets": state["nets"]}
@@ -55,6 +55,7 @@ def save_checkpoint(path: Path, algo: Algo, *, config: dict[str, Any], env_args:
         "action_dim": algo.action_dim,
         "env_args": env_args,
         "epoch": epoch,
+        "dataset_sha256": dataset_sha256,
         **(extra or {}),
     }
     payload: dict[str, Any] = {"format": FORMAT, "version": VERSION, "metadata": json.dumps(metadata),
@@ -81,19 +82,3 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         raise DemolearnError(f"checkpoint version {payload['version']} is newer than this demolearn ({VERSION})",
                              "upgrade demolearn", path=p, key="version")
     return Checkpoint(p, json.loads(payload["metadata"]), payload["algo_state"], payload.get("trainer_state"))
-
-
-def build_algo(ckpt: Checkpoint, device: str = "cpu", *, with_optimizers: bool = False) -> Algo:
-    """Rebuild the algorithm (and its policy) from a checkpoint alone."""
-    from demolearn.train.config import Precision, RunConfig
-    from demolearn.train.loop import image_encoder_factory
-
-    meta = ckpt.metadata
-    cfg = RunConfig.from_json(meta["config"])
-    algo_cls = get_algo(meta["algo"])
-    specs = [ObsKeySpec.from_json(s) for s in meta["obs_specs"]]
-    stats = {k: (v[0], v[1]) for k, v in meta["obs_stats"].items()}
-    algo = algo_cls(cfg.algo_config, specs, int(meta["action_dim"]), stats, device,
-                    image_encoder_factory=image_encoder_factory(cfg), bf16=cfg.train.precision is Precision.BF16)
-    algo.load_state_dict(ckpt.algo_state, with_optimizers=with_optimizers)
-    return algo

@@ -242,11 +242,16 @@ def resolve_config(*, algo: str, dataset: str, seed: int = 0, out_dir: str = "",
     ev = from_dict(EvalConfig, merge_dict(to_dict(EvalConfig()), values["eval"]), "eval.")
     cfg = RunConfig(algo=algo, dataset=dataset, seed=seed, out_dir=out_dir, preset=preset, obs_space=obs_space,
                     profile=profile, train=train, eval=ev, obs=obs or ObsConfig(), algo_config=algo_cfg)
-    for key, value in overrides or []:
+    return with_overrides(cfg, overrides or [])
+
+
+def with_overrides(cfg: RunConfig, overrides: list[tuple[str, str]]) -> RunConfig:
+    """`cfg` with `--set key=value` overrides applied, `train.lr` carried into the algorithm's config."""
+    for key, value in overrides:
         cfg = apply_override(cfg, key, value)
     if cfg.train.lr is not None:
         if not hasattr(cfg.algo_config, "lr"):
-            raise DemolearnError(f"train.lr does not apply to '{algo}', which has several learning rates",
+            raise DemolearnError(f"train.lr does not apply to '{cfg.algo}', which has several learning rates",
                                  "set them with algo_config.<part>.lr", key="train.lr")
         cfg = dataclasses.replace(cfg, algo_config=dataclasses.replace(cfg.algo_config, lr=cfg.train.lr))
     return cfg

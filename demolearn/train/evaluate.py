@@ -13,6 +13,7 @@ import torch
 
 from demolearn.algos.base import Algo
 from demolearn.envs.pool import EnvPool, StepResult
+from demolearn.fileio import atomic_save
 from demolearn.progress import progress
 
 log = logging.getLogger(__name__)
@@ -128,16 +129,12 @@ def run_rollouts(algo: Algo, pool: EnvPool, *, episodes: int, horizon: int, seed
 
 
 def write_video(path: Path, frames: list[np.ndarray], fps: int = 20) -> Path:
-    """Write frames to an mp4 atomically (temp file, then rename)."""
-    import os
-
+    """Write frames to an mp4 atomically and durably (`fileio.atomic_save`)."""
     import imageio
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-    with imageio.get_writer(tmp, fps=fps, macro_block_size=1) as writer:
-        for frame in frames:
-            writer.append_data(frame)
-    os.replace(tmp, path)
-    return path
+    def save(tmp: Path) -> None:
+        with imageio.get_writer(tmp, fps=fps, macro_block_size=1) as writer:
+            for frame in frames:
+                writer.append_data(frame)
+
+    return atomic_save(path, save)

@@ -6,12 +6,13 @@ from pathlib import Path
 
 import torch
 
+from demolearn.envs.env_args import for_rollouts
 from demolearn.envs.pool import EnvPool
 from demolearn.errors import DemolearnError
-from demolearn.train.checkpoint import build_algo, load_checkpoint
+from demolearn.train.build import algo_from_checkpoint
+from demolearn.train.checkpoint import load_checkpoint
 from demolearn.train.config import RunConfig
 from demolearn.train.evaluate import EvalResult, run_rollouts
-from demolearn.train.loop import rollout_env_args
 
 
 def evaluate_checkpoint(path: Path, *, episodes: int = 50, horizon: int | None = None, workers: int = 1,
@@ -22,10 +23,10 @@ def evaluate_checkpoint(path: Path, *, episodes: int = 50, horizon: int | None =
         raise DemolearnError("checkpoint has no env metadata (trained without a simulator)",
                              "use it for inference only", path=ckpt.path, key="env_args")
     config = RunConfig.from_json(ckpt.metadata["config"])
-    algo = build_algo(ckpt)
+    algo = algo_from_checkpoint(ckpt)
     torch.manual_seed(seed)
     render = (config.eval.video_camera, config.eval.video_size) if video else None
-    with EnvPool(rollout_env_args(ckpt.env_args, config), workers, render=render) as pool:
+    with EnvPool(for_rollouts(ckpt.env_args, config.obs.rgb), workers, render=render) as pool:
         if pool.action_dim != algo.action_dim:
             raise DemolearnError(f"policy outputs {algo.action_dim}-dim actions, the env takes {pool.action_dim}",
                                  "evaluate on the task the policy was trained on", path=ckpt.path,

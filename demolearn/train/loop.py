@@ -3,13 +3,17 @@
 `train(config)` loads the dataset into memory, builds the algorithm, runs N epochs of M gradient
 steps, logs train / validation loss, evaluates every E epochs with rollouts, keeps checkpoints
 (best success, last, every evaluated epoch) and writes `summary.json`. It can run in a worker
-process; `train(config, resume=True)` continues a killed run from its last checkpoint.
+process; `train(config, resume=True)` continues a killed run from its last checkpoint, bit for
+bit (`TrainerState`), refusing a changed config or dataset.
+
+Each epoch: gradient steps (a non-finite loss stops the run, `last.pt` keeps the last good
+epoch) -> validation loss -> rollouts and the evaluated checkpoint -> log line -> `last.pt`.
 """
 
 from __future__ import annotations
 
-import json
 import logging
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,19 +23,32 @@ import numpy as np
 import torch
 
 from demolearn.algos.base import Algo, get_algo
-from demolearn.data.arrays import DemoArrays, load_demo_arrays, low_dim_stats
-from demolearn.data.hdf5_io import list_filter_keys, open_dataset, read_env_args
+from demolearn.configs import to_dict
+from demolearn.data.arrays import DemoArrays, low_dim_stats
 from demolearn.data.sampler import SequenceSampler
+from demolearn.envs.env_args import for_rollouts, rollouts_unavailable
 from demolearn.envs.object_layout import with_layout
 from demolearn.errors import DemolearnError
-from demolearn.fileio import atomic_write_text
+from demolearn.fileio import atomic_copy, atomic_write_text, sha256_file
 from demolearn.progress import progress
+from demolearn.train import faults
+from demolearn.train.build import build_algo
 from demolearn.train.checkpoint import load_checkpoint, save_checkpoint
-from demolearn.train.config import Precision, RunConfig
+from demolearn.train.config import RunConfig
+from demolearn.train.inputs import load_split, preflight
 from demolearn.train.logger import RunLogger
+from demolearn.train.run_folder import RunFolder
 from demolearn.train.selection import summarize
+from demolearn.train.state import History, TrainerState, strict_json
 
 log = logging.getLogger(__name__)
+
+CHANGEABLE_ON_RESUME = ("out_dir", "train.num_epochs", "train.num_threads", "eval.workers")
+"""Config keys a resumed run may change: how long it runs and where, not what it computes."""
+
+
+class TrainingDiverged(DemolearnError):
+    """A loss became NaN or infinite."""
 
 
 @dataclass
@@ -46,172 +63,218 @@ class RunResult:
         return self.run_dir / "checkpoints" / "best.pt"
 
 
-def image_encoder_factory(config: RunConfig) -> object:
-    """Per-camera image encoder builder for configs with image keys (None for low-dim runs)."""
-    if not config.obs.rgb:
-        return None
-    from demolearn.models.vision import make_image_encoder_factory
+@dataclass
+class _Run:
+    """What the epochs work on (built once per process)."""
 
-    return make_image_encoder_factory(config)
-
-
-def _load_split(config: RunConfig, keys: tuple[str, ...], next_obs: bool) -> tuple[DemoArrays, DemoArrays | None]:
-    with open_dataset(config.dataset) as f:
-        masks = list_filter_keys(f)
-    train_key = config.train.filter_key if config.train.filter_key in masks else None
-    valid_key = config.train.valid_filter_key if config.train.valid_filter_key in masks else None
-    train = load_demo_arrays(config.dataset, keys, filter_key=train_key, next_obs=next_obs)
-    valid = load_demo_arrays(config.dataset, keys, filter_key=valid_key, next_obs=next_obs) if valid_key else None
-    return train, valid
+    config: RunConfig
+    folder: RunFolder
+    algo: Algo
+    sampler: SequenceSampler
+    valid_data: DemoArrays | None
+    env_args: dict[str, Any] | None
+    no_rollout: str | None
+    """Why rollouts are off (None: they are on)."""
+    meta: dict[str, Any]
+    """Checkpoint metadata of every save: the config and the dataset's sha256."""
 
 
-def _can_roll_out(env_args: dict[str, Any] | None) -> str | None:
-    """None if rollouts are possible, else the reason they are not."""
-    if env_args is None:
-        return "the dataset has no env metadata"
+def train(config: RunConfig, *, resume: bool = False, force: bool = False, show_progress: bool = True) -> RunResult:
+    """Run (or resume) one training run and return its summary.
+
+    A new run needs an empty (or missing) `config.out_dir`; `force` clears an existing one.
+    """
+    folder = RunFolder(Path(config.out_dir), resume=resume, force=force)
     try:
-        import robosuite
-    except ImportError:
-        return "robosuite is not installed"
-    if env_args.get("env_name") not in robosuite.ALL_ENVIRONMENTS:
-        return f"env '{env_args.get('env_name')}' is not a robosuite env"
-    return None
+        return _train(config, folder, resume, show_progress)
+    finally:
+        folder.release()
 
 
-def rollout_env_args(env_args: dict[str, Any], config: RunConfig) -> dict[str, Any]:
-    """The dataset's env, with cameras on only if the policy needs them."""
-    import copy
-
-    args = copy.deepcopy(env_args)
-    kw = args.setdefault("env_kwargs", {})
-    cams = [k[: -len("_image")] for k in config.obs.rgb]
-    kw["use_camera_obs"] = bool(cams)
-    kw["has_offscreen_renderer"] = bool(cams)
-    if cams:
-        kw["camera_names"] = cams
-    return args
-
-
-def train(config: RunConfig, *, resume: bool = False, show_progress: bool = True) -> RunResult:
-    """Run (or resume) one training run and return its summary."""
-    from demolearn.envs.pool import EnvPool
-    from demolearn.train.evaluate import run_rollouts
-
-    run_dir = Path(config.out_dir)
-    ckpt_dir = run_dir / "checkpoints"
-    ckpt_dir.mkdir(parents=True, exist_ok=True)
+def _train(config: RunConfig, folder: RunFolder, resume: bool, show_progress: bool) -> RunResult:
     torch.set_num_threads(config.train.num_threads)
     if config.train.deterministic:
         torch.use_deterministic_algorithms(True)
     torch.manual_seed(config.seed)
-    keys = tuple(config.obs.low_dim) + tuple(config.obs.rgb)
-    algo_cls = get_algo(config.algo)
-
-    # ------------------------------------------------------------------ data and model
     preflight(config)
-    train_data, valid_data = _load_split(config, keys, algo_cls.needs_next_obs)
+    run = _setup(config, folder)
+    state = _start(run, resume)
+    config.save(folder.path / "config.json")
+    logger = RunLogger(folder.path, first_epoch=state.epoch + 1)
+    evaluator = _Evaluator(run, show_progress)
+    try:
+        for epoch in range(state.epoch + 1, config.train.num_epochs + 1):
+            metrics = _train_epoch(run, state.history, epoch, show_progress)
+            metrics.update(evaluator.evaluate_and_checkpoint(state.history, epoch))
+            logger.log(epoch, metrics)
+            faults.kill_point(epoch, "logged")
+            state = TrainerState.capture(epoch, state.history, run.sampler.state_dict())
+            save_checkpoint(folder.last, run.algo, env_args=run.env_args, epoch=epoch,
+                            trainer_state=state.to_checkpoint(), **run.meta)
+            faults.kill_point(epoch, "saved")
+    finally:
+        evaluator.close()
+        logger.close()
+    return _summarise(run, state.history)
+
+
+def _setup(config: RunConfig, folder: RunFolder) -> _Run:
+    """Data in memory, the algorithm, the sampler, and whether rollouts can run."""
+    keys = tuple(config.obs.low_dim) + tuple(config.obs.rgb)
+    train_data, valid_data = load_split(config, keys, get_algo(config.algo).needs_next_obs)
     stats = low_dim_stats(train_data) if config.obs.normalize else {}
-    algo: Algo = algo_cls(config.algo_config, train_data.obs_specs(), train_data.action_dim, stats,
-                          config.train.device, image_encoder_factory=image_encoder_factory(config),
-                          bf16=config.train.precision is Precision.BF16)
+    algo = build_algo(config, train_data.obs_specs(), train_data.action_dim, stats)
     sampler = SequenceSampler(train_data, seq_length=algo.seq_length, batch_size=config.train.batch_size,
                               seed=config.seed, goal_offset=algo.goal_offset)
     # the layout of `object` the policy trains on travels in its checkpoints (`envs.object_layout`)
     env_args = with_layout(train_data.env_args) if train_data.env_args is not None else None
-    no_rollout = _can_roll_out(env_args) if config.eval.every_epochs and config.eval.episodes else "rollouts off"
-    if no_rollout and config.eval.every_epochs and config.eval.episodes:
+    wants = bool(config.eval.every_epochs and config.eval.episodes)
+    no_rollout = rollouts_unavailable(env_args) if wants else "rollouts off"
+    if no_rollout and wants:
         log.warning("rollouts disabled: %s; policies are selected by the last checkpoint", no_rollout)
-    if env_args is not None and not no_rollout:
-        from demolearn.envs.robosuite_env import RobosuiteEnv  # noqa: F401  (validates importability early)
+    meta = {"config": config.to_json(), "dataset_sha256": sha256_file(config.dataset)}
+    return _Run(config, folder, algo, sampler, valid_data, env_args, no_rollout, meta)
 
-    history: dict[str, Any] = {"train_loss": {}, "valid_loss": {}, "success": {}, "eval": {}}
-    start_epoch = 1
-    if resume and (ckpt_dir / "last.pt").exists():
-        ck = load_checkpoint(ckpt_dir / "last.pt")
-        algo.load_state_dict(ck.algo_state, with_optimizers=True)
-        assert ck.trainer_state is not None
-        ts = ck.trainer_state
-        sampler.load_state_dict({"rng": json.loads(ts["sampler_rng"]), "perm": ts["sampler_perm"],
-                                 "pos": int(ts["sampler_pos"])})
-        torch.set_rng_state(ts["torch_rng"])
-        history = json.loads(ts["history"])
-        start_epoch = ck.epoch + 1
-    config.save(run_dir / "config.json")
-    logger = RunLogger(run_dir, resume=resume)
 
-    pool = None
-    best = max(history["success"].values(), default=-1.0)
-    cfg_json = config.to_json()
-    try:
-        for epoch in range(start_epoch, config.train.num_epochs + 1):
-            t0 = time.time()
-            totals: dict[str, float] = {}
-            bar = progress(total=config.train.steps_per_epoch, desc=f"epoch {epoch}/{config.train.num_epochs}",
-                           enabled=show_progress, leave=False)
-            for _ in range(config.train.steps_per_epoch):
-                for k, v in algo.train_step(sampler.sample().to(algo.device)).items():
-                    totals[k] = totals.get(k, 0.0) + v
-                bar.update(1)
-            bar.close()
-            metrics = {f"train/{k}": v / config.train.steps_per_epoch for k, v in totals.items()}
-            train_s = time.time() - t0
-            metrics["train/steps_per_s"] = config.train.steps_per_epoch / train_s
-            history.setdefault("train_s", {})[str(epoch)] = train_s
-            history["train_loss"][str(epoch)] = metrics["train/loss"]
-            if valid_data is not None:
-                vloss = validation_loss(algo, valid_data, config)
-                metrics["valid/loss"] = vloss
-                history["valid_loss"][str(epoch)] = vloss
+def _start(run: _Run, resume: bool) -> TrainerState:
+    """A fresh state, or the one in `last.pt` (after checking the run is the same run)."""
+    folder = run.folder
+    if not (resume and folder.last.is_file()):
+        folder.rewind(0, None)
+        return TrainerState(0, History(), run.sampler.state_dict(), torch.get_rng_state())
+    ckpt = load_checkpoint(folder.last)
+    _check_same_run(run, ckpt.metadata)
+    if ckpt.trainer_state is None:
+        raise DemolearnError("has no trainer state", "resume from a last.pt written by train", path=folder.last)
+    state = TrainerState.from_checkpoint(ckpt.trainer_state, ckpt.epoch)
+    run.algo.load_state_dict(ckpt.algo_state, with_optimizers=True)
+    run.sampler.load_state_dict(state.sampler)
+    state.restore_rng()
+    folder.rewind(state.epoch, state.history.best_epoch)
+    return state
 
-            evaluate_now = not no_rollout and (epoch % config.eval.every_epochs == 0 or epoch == config.train.num_epochs)
-            if evaluate_now:
-                assert env_args is not None
-                if pool is None:
-                    pool = EnvPool(rollout_env_args(env_args, config), config.eval.workers,
-                                   render=(config.eval.video_camera, config.eval.video_size)
-                                   if config.eval.video_episodes else None)
-                with torch.random.fork_rng():
-                    torch.manual_seed(config.seed * 100003 + epoch)
-                    result = run_rollouts(algo, pool, episodes=config.eval.episodes, horizon=config.eval.horizon,
-                                          seed=config.seed * 100003, video_episodes=config.eval.video_episodes,
-                                          video_path=run_dir / "videos" / f"epoch_{epoch}.mp4",
-                                          desc=f"eval epoch {epoch}", show_progress=show_progress)
-                metrics["eval/success_rate"] = result.success_rate
-                metrics["eval/wall_s"] = result.wall_s
-                history["success"][str(epoch)] = result.success_rate
-                history["eval"][str(epoch)] = result.to_json()
-                save_checkpoint(ckpt_dir / f"epoch_{epoch}.pt", algo, config=cfg_json, env_args=env_args,
-                                epoch=epoch, with_optimizers=False, extra={"success_rate": result.success_rate})
-                if result.success_rate > best:
-                    best = result.success_rate
-                    save_checkpoint(ckpt_dir / "best.pt", algo, config=cfg_json, env_args=env_args, epoch=epoch,
-                                    with_optimizers=False, extra={"success_rate": result.success_rate})
-            if config.train.save_every_epochs and epoch % config.train.save_every_epochs == 0:
-                save_checkpoint(ckpt_dir / f"epoch_{epoch}.pt", algo, config=cfg_json, env_args=env_args,
-                                epoch=epoch, with_optimizers=False)
-            logger.log(epoch, metrics)
-            sstate = sampler.state_dict()
-            trainer_state = {"sampler_rng": json.dumps(sstate["rng"]), "sampler_perm": sstate["perm"],
-                             "sampler_pos": sstate["pos"], "torch_rng": torch.get_rng_state(),
-                             "history": json.dumps(history)}
-            save_checkpoint(ckpt_dir / "last.pt", algo, config=cfg_json, env_args=env_args, epoch=epoch,
-                            trainer_state=trainer_state)
-    finally:
-        if pool is not None:
-            pool.close()
-        logger.close()
-    if no_rollout:  # no simulator: the last checkpoint is the selected policy
-        import shutil
 
-        shutil.copyfile(ckpt_dir / "last.pt", ckpt_dir / "best.pt")
-    summary = summarize(history, rollouts=no_rollout is None)
-    train_s = sum(history.get("train_s", {}).values())
-    summary.update({"algo": config.algo, "dataset": config.dataset, "seed": config.seed,
-                    "num_epochs": config.train.num_epochs, "rollouts_disabled_reason": no_rollout,
+def _flat(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _check_same_run(run: _Run, saved_meta: dict[str, Any]) -> None:
+    """A resumed run must train on the same bytes with the same settings as the run it continues."""
+    path = run.folder.last
+    saved_sha = saved_meta.get("dataset_sha256")
+    if saved_sha is not None and saved_sha != run.meta["dataset_sha256"]:
+        raise DemolearnError(f"the dataset {run.config.dataset} changed since this run started (sha256 "
+                             f"{saved_sha[:12]} -> {run.meta['dataset_sha256'][:12]})",
+                             "train a new run on it (another --out), or restore the original file",
+                             path=path, key="dataset_sha256")
+    old, new = _flat(to_dict(RunConfig.from_json(saved_meta["config"]))), _flat(run.config.to_json())
+    for key in sorted(set(old) | set(new)):
+        if key not in CHANGEABLE_ON_RESUME and old.get(key) != new.get(key):
+            raise DemolearnError(f"resuming with {key}={new.get(key)!r}, but the run was trained with "
+                                 f"{old.get(key)!r}", f"resume without changing it (a resumed run may change "
+                                 f"only {', '.join(CHANGEABLE_ON_RESUME[1:])}), or train a new run",
+                                 path=path, key=key)
+
+
+def _train_epoch(run: _Run, history: History, epoch: int, show_progress: bool) -> dict[str, float]:
+    """M gradient steps, then the validation loss; stops at the first non-finite loss."""
+    cfg = run.config.train
+    t0 = time.time()
+    totals: dict[str, float] = {}
+    bar = progress(total=cfg.steps_per_epoch, desc=f"epoch {epoch}/{cfg.num_epochs}", enabled=show_progress,
+                   leave=False)
+    for step in range(1, cfg.steps_per_epoch + 1):
+        faults.kill_point(epoch, f"step{step}")
+        batch = faults.poison(run.sampler.sample().to(run.algo.device), epoch, step)
+        for k, v in run.algo.train_step(batch).items():
+            if not math.isfinite(v):
+                raise TrainingDiverged(f"training diverged at epoch {epoch}, step {step}: {k} is {v}",
+                                       f"lower the learning rate or check the dataset; checkpoints/last.pt holds "
+                                       f"epoch {epoch - 1}", path=run.folder.path)
+            totals[k] = totals.get(k, 0.0) + v
+        bar.update(1)
+    bar.close()
+    train_s = time.time() - t0
+    metrics = {f"train/{k}": v / cfg.steps_per_epoch for k, v in totals.items()}
+    metrics["train/steps_per_s"] = cfg.steps_per_epoch / train_s
+    history.train_s[epoch] = train_s
+    history.train_loss[epoch] = metrics["train/loss"]
+    if run.valid_data is not None:
+        vloss = validation_loss(run.algo, run.valid_data, run.config)
+        metrics["valid/loss"] = history.valid_loss[epoch] = vloss
+    return metrics
+
+
+class _Evaluator:
+    """Rollouts of the current weights at evaluated epochs, over one env pool kept for the run."""
+
+    def __init__(self, run: _Run, show_progress: bool) -> None:
+        self.run, self.show_progress = run, show_progress
+        self._pool: Any = None
+
+    def evaluate_and_checkpoint(self, history: History, epoch: int) -> dict[str, float]:
+        run, cfg = self.run, self.run.config
+        folder = run.folder
+        metrics: dict[str, float] = {}
+        if not run.no_rollout and (epoch % cfg.eval.every_epochs == 0 or epoch == cfg.train.num_epochs):
+            from demolearn.train.evaluate import run_rollouts
+
+            with torch.random.fork_rng():  # sampling actions must not move the training generator
+                torch.manual_seed(cfg.seed * 100003 + epoch)
+                result = run_rollouts(run.algo, self._env_pool(), episodes=cfg.eval.episodes,
+                                      horizon=cfg.eval.horizon, seed=cfg.seed * 100003,
+                                      video_episodes=cfg.eval.video_episodes, video_path=folder.video(epoch),
+                                      desc=f"eval epoch {epoch}", show_progress=self.show_progress)
+            metrics = {"eval/success_rate": result.success_rate, "eval/wall_s": result.wall_s}
+            previous_best = history.best_epoch
+            history.success[epoch] = result.success_rate
+            history.eval[epoch] = result.to_json()
+            save_checkpoint(folder.epoch_checkpoint(epoch), run.algo, env_args=run.env_args, epoch=epoch,
+                            with_optimizers=False, extra={"success_rate": result.success_rate}, **run.meta)
+            faults.kill_point(epoch, "evaluated")
+            if previous_best is None or result.success_rate > history.success[previous_best]:
+                atomic_copy(folder.epoch_checkpoint(epoch), folder.best)
+                faults.kill_point(epoch, "best")
+        elif cfg.train.save_every_epochs and epoch % cfg.train.save_every_epochs == 0:
+            save_checkpoint(folder.epoch_checkpoint(epoch), run.algo, env_args=run.env_args, epoch=epoch,
+                            with_optimizers=False, **run.meta)
+        return metrics
+
+    def _env_pool(self) -> Any:
+        if self._pool is None:
+            from demolearn.envs.pool import EnvPool
+
+            cfg, env_args = self.run.config, self.run.env_args
+            assert env_args is not None
+            render = (cfg.eval.video_camera, cfg.eval.video_size) if cfg.eval.video_episodes else None
+            self._pool = EnvPool(for_rollouts(env_args, cfg.obs.rgb), cfg.eval.workers, render=render)
+        return self._pool
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+
+def _summarise(run: _Run, history: History) -> RunResult:
+    """`summary.json`; without rollouts the last checkpoint is the selected policy (`best.pt`)."""
+    cfg, folder = run.config, run.folder
+    if run.no_rollout:
+        atomic_copy(folder.last, folder.best)
+    summary = summarize(history, rollouts=run.no_rollout is None)
+    train_s = sum(history.train_s.values())
+    summary.update({"algo": cfg.algo, "dataset": cfg.dataset, "seed": cfg.seed,
+                    "num_epochs": cfg.train.num_epochs, "rollouts_disabled_reason": run.no_rollout,
                     "train_s": train_s, "train_steps_per_s":
-                        config.train.num_epochs * config.train.steps_per_epoch / train_s if train_s else None})
-    atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2))
-    return RunResult(run_dir, summary)
+                        cfg.train.num_epochs * cfg.train.steps_per_epoch / train_s if train_s else None})
+    atomic_write_text(folder.path / "summary.json", strict_json(summary, indent=2))
+    return RunResult(folder.path, summary)
 
 
 @torch.no_grad()
@@ -222,39 +285,3 @@ def validation_loss(algo: Algo, data: DemoArrays, config: RunConfig) -> float:
     n = max(1, min(config.train.valid_batches, len(sampler) // config.train.batch_size or 1))
     losses = [algo.validation_losses(sampler.sample().to(algo.device))["loss"] for _ in range(n)]
     return float(np.mean(losses))
-
-
-def env_action_dim(env_args: dict[str, Any] | None) -> int | None:
-    """Action size of a robosuite env from its metadata: 7 per arm (6 OSC deltas + gripper)."""
-    if not env_args or env_args.get("type", 1) != 1:
-        return None
-    robots = env_args.get("env_kwargs", {}).get("robots", ["Panda"])
-    return 7 * (len(robots) if isinstance(robots, list) else 1)
-
-
-def preflight(config: RunConfig) -> None:
-    """Fail early, with one line, on a missing observation key or a wrong action dimension."""
-    keys = tuple(config.obs.low_dim) + tuple(config.obs.rgb)
-    with open_dataset(config.dataset) as f:
-        demos = list(f["data"].keys())
-        if not demos:
-            raise DemolearnError("has no demos", "regenerate the dataset", path=config.dataset, key="data")
-        first = f["data"][demos[0]]
-        if "obs" not in first:
-            raise DemolearnError("has no observations", "run `demolearn dataset extract-obs`",
-                                 path=config.dataset, key=f"data/{demos[0]}/obs")
-        for k in keys:
-            if k not in first["obs"]:
-                raise DemolearnError(f"observation key missing (has {sorted(first['obs'].keys())})",
-                                     "pick keys the dataset has with --set obs.low_dim=..., or re-extract",
-                                     path=config.dataset, key=f"data/{demos[0]}/obs/{k}")
-        want = env_action_dim(read_env_args(f))
-        for name in demos:
-            if "actions" not in f["data"][name]:
-                raise DemolearnError("is missing", "regenerate the demo", path=config.dataset,
-                                     key=f"data/{name}/actions")
-            shape = f["data"][name]["actions"].shape
-            if want is not None and (len(shape) != 2 or shape[1] != want):
-                raise DemolearnError(f"actions are {shape[-1]}-dim but the env '{read_env_args(f)['env_name']}' "
-                                     f"takes {want}", "use a dataset recorded on this task, or fix env_args",
-                                     path=config.dataset, key=f"data/{name}/actions")

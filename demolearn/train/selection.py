@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
+from demolearn.train.state import History
 
-def summarize(history: dict[str, Any], *, rollouts: bool) -> dict[str, Any]:
-    """The summary of a run's history: each criterion's selected epoch and its success rate."""
-    success = {int(k): float(v) for k, v in history["success"].items()}
-    valid = {int(k): float(v) for k, v in history["valid_loss"].items()}
-    train_loss = {int(k): float(v) for k, v in history["train_loss"].items()}
+
+def summarize(history: History, *, rollouts: bool) -> dict[str, Any]:
+    """The summary of a run's history: each criterion's selected epoch and its success rate.
+
+    A non-finite validation loss is never the lowest (it is reported as null)."""
+    success = {k: float(v) for k, v in history.success.items()}
+    valid = {k: float(v) for k, v in history.valid_loss.items()}
+    train_loss = {k: float(v) for k, v in history.train_loss.items()}
     out: dict[str, Any] = {
         "success_by_epoch": {str(k): v for k, v in sorted(success.items())},
         "valid_loss_by_epoch": {str(k): v for k, v in sorted(valid.items())},
@@ -21,7 +26,7 @@ def summarize(history: dict[str, Any], *, rollouts: bool) -> dict[str, Any]:
         last_epoch = max(success)
         out.update(best_success_rate=success[best_epoch], best_epoch=best_epoch,
                    last_success_rate=success[last_epoch], last_eval_epoch=last_epoch)
-        evaluated_with_loss = [e for e in success if e in valid]
+        evaluated_with_loss = [e for e in success if e in valid and math.isfinite(valid[e])]
         if evaluated_with_loss:
             low = min(evaluated_with_loss, key=lambda e: (valid[e], e))
             out.update(lowest_valid_loss_success_rate=success[low], lowest_valid_loss_epoch=low)

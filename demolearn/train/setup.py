@@ -7,11 +7,11 @@ import dataclasses
 from enum import Enum
 from pathlib import Path
 
-from demolearn.configs import apply_override, parse_overrides
+from demolearn.configs import parse_overrides
 from demolearn.data.hdf5_io import open_dataset, read_env_args
 from demolearn.envs.tasks import ENV_NAME_TO_TASK, DatasetType, get_task
 from demolearn.errors import DemolearnError
-from demolearn.train.config import ObsConfig, ObsSpace, RunConfig, resolve_config
+from demolearn.train.config import ObsConfig, ObsSpace, RunConfig, resolve_config, with_overrides
 
 
 def dataset_facts(path: Path) -> tuple[str | None, str | None]:
@@ -64,14 +64,10 @@ def default_obs(task: str | None, obs_space: ObsSpace | str, variant: ObsVariant
 def config_from_args(args: argparse.Namespace) -> tuple[RunConfig, bool]:
     """(config, resume?) for `demolearn train`."""
     if args.resume is not None:
-        cfg = RunConfig.load(Path(args.resume) / "config.json")
-        for key, value in parse_overrides(args.set):
-            cfg = apply_override(cfg, key, value)
+        cfg = with_overrides(RunConfig.load(Path(args.resume) / "config.json"), parse_overrides(args.set))
         return dataclasses.replace(cfg, out_dir=str(args.resume)), True
     if args.config is not None:
-        cfg = RunConfig.load(args.config)
-        for key, value in parse_overrides(args.set):
-            cfg = apply_override(cfg, key, value)
+        cfg = with_overrides(RunConfig.load(args.config), parse_overrides(args.set))
         if args.out is not None:
             cfg = dataclasses.replace(cfg, out_dir=str(args.out))
         return cfg, False
@@ -86,7 +82,7 @@ def config_from_args(args: argparse.Namespace) -> tuple[RunConfig, bool]:
     cfg = resolve_config(algo=args.algo, dataset=str(dataset), seed=args.seed, out_dir=str(out), preset=preset,
                          obs_space=obs_space, profile=args.profile, horizon=horizon,
                          obs=default_obs(task, obs_space, args.obs_variant), overrides=parse_overrides(args.set))
-    from demolearn.train.loop import preflight
+    from demolearn.train.inputs import preflight
 
     preflight(cfg)
     return cfg, False

@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 import torch
 
-from demolearn.algos.base import Algo, algo_names, get_algo
+from demolearn.algos.base import Algo, algo_names
 from demolearn.configs import apply_override
 from demolearn.data.arrays import DemoArrays, low_dim_stats
 from demolearn.data.sampler import SequenceSampler
-from demolearn.train.checkpoint import build_algo, load_checkpoint, save_checkpoint
+from demolearn.train.build import algo_from_checkpoint, build_algo
+from demolearn.train.checkpoint import load_checkpoint, save_checkpoint
 from demolearn.train.config import ObsConfig, resolve_config
-from demolearn.train.loop import image_encoder_factory
 
 SIDE = 48
 """Image side for the image variant (crop 42)."""
@@ -86,8 +86,7 @@ def test_train_save_reload_act_identically(name: str, obs_space: str, tmp_path: 
     data = synthetic(image=obs_space == "image")
     cfg = config(name, obs_space)
     torch.manual_seed(0)
-    algo = get_algo(name)(cfg.algo_config, data.obs_specs(), data.action_dim, low_dim_stats(data),
-                          image_encoder_factory=image_encoder_factory(cfg))
+    algo = build_algo(cfg, data.obs_specs(), data.action_dim, low_dim_stats(data))
     sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=8, seed=0, goal_offset=algo.goal_offset)
     before = {k: v.detach().clone() for k, v in algo.nets.state_dict().items()}
     for _ in range(3):
@@ -97,7 +96,7 @@ def test_train_save_reload_act_identically(name: str, obs_space: str, tmp_path: 
     assert changed, "three training steps changed no weight"
 
     path = save_checkpoint(tmp_path / "ckpt.pt", algo, config=cfg.to_json(), env_args=None, epoch=1)
-    restored = build_algo(load_checkpoint(path))
+    restored = algo_from_checkpoint(load_checkpoint(path))
     assert type(restored) is type(algo)
 
     rng = np.random.default_rng(9)

@@ -17,13 +17,15 @@ import torch
 
 from demolearn.data.layout import convert_layout, dataset_layout
 from demolearn.demos.dataset_build import build_dataset
+from demolearn.envs.env_args import for_rollouts
 from demolearn.envs.object_layout import LAYOUT_FIELD, ObjectLayout
 from demolearn.envs.pool import EnvPool
-from demolearn.train.checkpoint import build_algo, load_checkpoint
+from demolearn.train.build import algo_from_checkpoint
+from demolearn.train.checkpoint import load_checkpoint
 from demolearn.train.config import RunConfig, resolve_config
 from demolearn.train.evaluate import run_rollouts
 from demolearn.train.evaluate_checkpoint import evaluate_checkpoint
-from demolearn.train.loop import rollout_env_args, train
+from demolearn.train.loop import train
 from demolearn.train.setup import default_obs
 
 SCHEDULE = [  # BC-RNN at a CI-sized schedule: a smaller LSTM and a 10x larger learning rate than the
@@ -68,7 +70,7 @@ def test_legacy_file_trains_and_evaluates(task: str, tmp_path: Path) -> None:
         config = RunConfig.from_json(ckpt.metadata["config"])
         torch.manual_seed(7000)
         wrong = {**ckpt.env_args, LAYOUT_FIELD: ObjectLayout.ROBOSUITE_1_5.value}
-        with EnvPool(rollout_env_args(wrong, config), 2) as pool:
-            bad = run_rollouts(build_algo(ckpt), pool, episodes=20, horizon=config.eval.horizon, seed=7000,
+        with EnvPool(for_rollouts(wrong, config.obs.rgb), 2) as pool:
+            bad = run_rollouts(algo_from_checkpoint(ckpt), pool, episodes=20, horizon=config.eval.horizon, seed=7000,
                                show_progress=False)
         assert bad.success_rate <= ev.success_rate - 0.4, (ev.success_rate, bad.success_rate)

@@ -14,7 +14,8 @@ import torch
 
 from demolearn.algos.base import get_algo
 from demolearn.envs.pool import EnvPool
-from demolearn.train.checkpoint import build_algo, load_checkpoint
+from demolearn.train.build import algo_from_checkpoint
+from demolearn.train.checkpoint import load_checkpoint
 from demolearn.train.config import resolve_config
 from demolearn.train.evaluate import run_rollouts
 from demolearn.train.loop import train
@@ -46,7 +47,7 @@ def test_run_folder_checkpoint_reload_and_identical_actions(lift_dataset: Path, 
 
     ckpt = load_checkpoint(run)  # a folder means its best checkpoint
     assert ckpt.path.name == "best.pt" and ckpt.env_args["env_name"] == "Lift"
-    a, b = build_algo(ckpt), build_algo(load_checkpoint(run / "checkpoints" / "best.pt"))
+    a, b = algo_from_checkpoint(ckpt), algo_from_checkpoint(load_checkpoint(run / "checkpoints" / "best.pt"))
     obs = {"robot0_eef_pos": torch.randn(3, 3), "robot0_eef_quat": torch.randn(3, 4),
            "robot0_gripper_qpos": torch.randn(3, 2), "object": torch.randn(3, 10)}
     a.reset(3)
@@ -104,7 +105,7 @@ def test_dataset_without_simulator_trains_with_last_checkpoint(lift_dataset: Pat
     assert "env metadata" in s["rollouts_disabled_reason"]
     ckpt = load_checkpoint(result.run_dir)
     assert ckpt.env_args is None and ckpt.epoch == 2
-    algo = build_algo(ckpt)
+    algo = algo_from_checkpoint(ckpt)
     act = algo.act({"robot0_eef_pos": torch.zeros(1, 3), "robot0_eef_quat": torch.zeros(1, 4),
                     "robot0_gripper_qpos": torch.zeros(1, 2), "object": torch.zeros(1, 10)})
     assert act.shape == (1, 7) and np.isfinite(act.numpy()).all()

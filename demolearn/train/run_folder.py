@@ -1,0 +1,111 @@
+"""A run's folder: owned by one trainer at a time, never mixed with another run, consistent after a kill.
+
+Layout: `config.json`, `log.jsonl`, `tb/`, `checkpoints/{last,best,epoch_N}.pt`, `videos/epoch_N.mp4`,
+`summary.json`, and `.lock` (held with `flock` while a trainer works in the folder).
+
+The checkpoint `last.pt` is the timeline: a run killed anywhere resumes from it, and whatever the
+killed process wrote after it (a log line, an evaluated checkpoint, a new `best.pt`, a video) is
+cut back on resume (`rewind`), so the resumed run rewrites those epochs exactly once.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import re
+import shutil
+from pathlib import Path
+
+from demolearn.errors import DemolearnError
+from demolearn.fileio import atomic_copy, atomic_write_text
+
+_EPOCH_FILE = re.compile(r"epoch_(\d+)\.(pt|mp4)$")
+
+
+class RunFolder:
+    """Holds the folder's lock from construction to `release()`."""
+
+    def __init__(self, path: Path, *, resume: bool, force: bool = False) -> None:
+        self.path = Path(path)
+        if not resume and self.path.is_dir() and any(self.path.iterdir()):
+            if not force:
+                raise DemolearnError("run folder already holds a run", "continue it with --resume, pick another "
+                                     "--out, or replace it with --force", path=self.path)
+            self._lock_or_fail()  # never clear a folder another trainer is writing
+            for child in self.path.iterdir():
+                if child.name != ".lock":
+                    shutil.rmtree(child) if child.is_dir() and not child.is_symlink() else child.unlink()
+        else:
+            self._lock_or_fail()
+        self.checkpoints.mkdir(exist_ok=True)
+
+    def _lock_or_fail(self) -> None:
+        self.path.mkdir(parents=True, exist_ok=True)
+        self._lock = open(self.path / ".lock", "a+")  # noqa: SIM115 - held until release()
+        try:
+            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._lock.seek(0)
+            holder = self._lock.read().strip() or "?"
+            self._lock.close()
+            raise DemolearnError(f"another trainer (pid {holder}) is using this run folder",
+                                 "wait for it to finish, or train into another --out", path=self.path) from None
+        self._lock.seek(0)
+        self._lock.truncate()
+        self._lock.write(str(os.getpid()))
+        self._lock.flush()
+
+    def release(self) -> None:
+        if not self._lock.closed:
+            fcntl.flock(self._lock, fcntl.LOCK_UN)
+            self._lock.close()
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.path / "checkpoints"
+
+    @property
+    def last(self) -> Path:
+        return self.checkpoints / "last.pt"
+
+    @property
+    def best(self) -> Path:
+        return self.checkpoints / "best.pt"
+
+    def epoch_checkpoint(self, epoch: int) -> Path:
+        return self.checkpoints / f"epoch_{epoch}.pt"
+
+    def video(self, epoch: int) -> Path:
+        return self.path / "videos" / f"epoch_{epoch}.mp4"
+
+    def rewind(self, epoch: int, best_epoch: int | None) -> None:
+        """Cut the folder back to the state after `epoch` (0: nothing trained).
+
+        Drops log lines, evaluated checkpoints and videos of later epochs, and points `best.pt`
+        at `best_epoch`'s checkpoint (the resumed timeline's best), or removes it.
+        """
+        log = self.path / "log.jsonl"
+        if log.is_file():
+            kept = []
+            for line in log.read_text().splitlines():
+                try:
+                    row = json.loads(line)
+                except json.JSONDecodeError:
+                    continue  # a line torn by the kill
+                if isinstance(row, dict) and isinstance(row.get("epoch"), int) and row["epoch"] <= epoch:
+                    kept.append(line)
+            atomic_write_text(log, "".join(line + "\n" for line in kept))
+        for folder in (self.checkpoints, self.path / "videos"):
+            for p in folder.glob("epoch_*") if folder.is_dir() else ():
+                m = _EPOCH_FILE.search(p.name)
+                if m and int(m.group(1)) > epoch:
+                    p.unlink()
+            for p in folder.glob(".*.tmp-*") if folder.is_dir() else ():
+                p.unlink()  # temp files of writes the kill interrupted
+        if best_epoch is not None and self.epoch_checkpoint(best_epoch).is_file():
+            atomic_copy(self.epoch_checkpoint(best_epoch), self.best)
+        else:
+            self.best.unlink(missing_ok=True)
+        if epoch == 0:
+            shutil.rmtree(self.path / "tb", ignore_errors=True)
