@@ -72,3 +72,15 @@ def sha256_file(path: str | os.PathLike[str]) -> str:
     """Hex sha256 of a file's bytes (streamed at disk speed; memoized per path, size and mtime)."""
     st = os.stat(path)
     return _sha256(str(Path(path).resolve()), st.st_size, st.st_mtime_ns)
+
+
+def write_video(path: str | os.PathLike[str], frames: list[Any], fps: int = 20) -> Path:
+    """RGB frames (H, W, 3 uint8) to an mp4, atomically and durably (ffmpeg through imageio)."""
+    import imageio
+
+    def save(tmp: Path) -> None:
+        with imageio.get_writer(tmp, fps=fps, macro_block_size=1) as writer:
+            for frame in frames:
+                writer.append_data(frame)
+
+    return atomic_save(path, save)

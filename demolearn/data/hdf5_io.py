@@ -25,6 +25,7 @@ import h5py
 import numpy as np
 
 from demolearn.errors import DemolearnError
+from demolearn.fileio import fsync_path
 
 DONE_MODES = (0, 1, 2)
 """robomimic's done modes: 0 = task success, 1 = end of trajectory, 2 = either (the paper's)."""
@@ -119,7 +120,9 @@ class DatasetWriter:
             for key, demos in self.masks.items():
                 mask.create_dataset(key, data=np.array(demos, dtype="S"))
         self.file.close()
+        fsync_path(self.tmp)
         os.replace(self.tmp, self.path)
+        fsync_path(self.path.parent)
         return self.path
 
     def abort(self) -> None:
@@ -158,7 +161,9 @@ def write_masks(path: str | os.PathLike[str], masks: Mapping[str, Iterable[str]]
                 if key in grp:
                     del grp[key]
                 grp.create_dataset(key, data=np.array(names, dtype="S"))
+        fsync_path(tmp)
         os.replace(tmp, path)
+        fsync_path(path.parent)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

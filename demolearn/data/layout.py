@@ -20,20 +20,13 @@ import h5py
 from demolearn.data.hdf5_io import list_demos, open_dataset, read_env_args
 from demolearn.envs.object_layout import LAYOUT_FIELD, ObjectLayout, conversion, layout_of
 from demolearn.errors import DemolearnError
+from demolearn.fileio import fsync_path
 from demolearn.progress import progress
 
 
 def dataset_layout(path: str | Path) -> ObjectLayout:
     with open_dataset(Path(path)) as f:
         return layout_of(read_env_args(f), path=path)
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def convert_layout(src: str | Path, out: str | Path, to: ObjectLayout, *, source: ObjectLayout | None = None,
@@ -75,10 +68,9 @@ def convert_layout(src: str | Path, out: str | Path, to: ObjectLayout, *, source
                 bar.update(1)
             f["data"].attrs["env_args"] = json.dumps({**env_args, LAYOUT_FIELD: to.value})
             f.flush()
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
+        fsync_path(tmp)
         os.replace(tmp, out)
-        _fsync_dir(out.parent)
+        fsync_path(out.parent)
     except BaseException:
         bar.close()
         tmp.unlink(missing_ok=True)

@@ -9,7 +9,6 @@ demo's drift (0 for files this robosuite/MuJoCo wrote; larger for files from oth
 
 from __future__ import annotations
 
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -20,6 +19,7 @@ from demolearn.data.extract import read_replay_source
 from demolearn.data.hdf5_io import list_demos, open_dataset
 from demolearn.envs.robosuite_env import preload_torch_before_gl, relocate_model_xml
 from demolearn.errors import DemolearnError
+from demolearn.fileio import write_video
 from demolearn.progress import progress
 
 
@@ -79,24 +79,6 @@ def replay_demo(env: Any, name: str, states: np.ndarray, actions: np.ndarray, mo
     return DemoReplay(name=name, length=n, success=any(solved), final_success=solved[-1], recorded_success=recorded,
                       drift=float(errors.max()) if use_actions else None,
                       drift_step=int(errors.argmax()) if use_actions else None)
-
-
-def write_video(path: Path, frames: list[np.ndarray], fps: int = 20) -> Path:
-    """Frames to an mp4, atomically (the temp name keeps the suffix: ffmpeg picks the format by it)."""
-    import imageio
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix or '.mp4'}")
-    try:
-        with imageio.get_writer(tmp, fps=fps, macro_block_size=1) as writer:
-            for frame in frames:
-                writer.append_data(frame)  # type: ignore[attr-defined]
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
 
 
 def playback(path: str | Path, *, use_actions: bool = False, num_demos: int | None = None,

@@ -163,11 +163,17 @@ def collect_demos(env: Any, device: Any, *, out: str | Path, env_args: dict[str,
                   tier: str | None = None, device_name: str = "device", render: Callable[[], None] | None = None,
                   show_progress: bool = True, log: Callable[[str], None] = print, seed: int = 0,
                   max_rate_hz: float | None = None, max_attempts: int | None = None) -> dict[str, Any]:
-    """Record until `num_demos` successful attempts are kept (or `max_attempts` were made); write them to `out`."""
+    """Record until `num_demos` successful attempts are kept (or `max_attempts` were made).
+
+    Every kept demo is committed at once: `out` is rewritten atomically and durably with all the
+    demos kept so far (and their train / valid split), so a crash, a kill or an error in a later
+    attempt loses nothing already kept. Low-dim demos are small; the rewrite takes well under a
+    second against the tens of seconds a person spends on an attempt.
+    """
     if num_demos < 1:
         raise DemolearnError(f"--num-demos {num_demos}", "ask for at least 1 demo")
-    writer = DatasetWriter(out, env_args, attrs={"task": task, "generator": f"demolearn collect ({device_name})"})
-    kept: list[str] = []
+    attrs = {"task": task, "generator": f"demolearn collect ({device_name})"}
+    kept: list[dict[str, Any]] = []
     attempts, interrupted = 0, False
     bar = progress(total=num_demos, desc=f"collect {task}", enabled=show_progress)
     try:
@@ -181,37 +187,53 @@ def collect_demos(env: Any, device: Any, *, out: str | Path, env_args: dict[str,
             if not att.actions or not any(att.success):
                 log(f"attempt {attempts}: not solved ({att.ended_by} after {len(att.actions)} steps), discarded")
                 continue
-            stacked = {k: np.stack([fr[k] for fr in att.frames]) for k in att.frames[0]}
-            flags = np.asarray(att.success, dtype=bool)
-            attrs: dict[str, Any] = {"operator_id": operator_id, "success": True, "device": device_name}
-            if tier is not None:
-                attrs["tier"] = tier
-            kept.append(writer.add(actions=np.asarray(att.actions), states=np.asarray(att.states),
-                                   obs={k: v[:-1] for k, v in stacked.items()},
-                                   next_obs={k: v[1:] for k, v in stacked.items()}, rewards=flags.astype(np.float64),
-                                   dones=compute_dones(flags, 2), model_xml=att.model_xml, attrs=attrs))
-            log(f"attempt {attempts}: solved in {len(att.actions)} steps, kept as {kept[-1]}")
+            kept.append(_demo_record(att, operator_id, device_name, tier))
+            _commit(out, env_args, attrs, kept, operator_id, seed)
+            log(f"attempt {attempts}: solved in {len(att.actions)} steps, kept as demo_{len(kept) - 1}")
             bar.update(1)
     except KeyboardInterrupt:
         interrupted = True
         if not kept:
-            bar.close()
-            writer.abort()
             raise
     except BaseException:
+        if kept:
+            log(f"stopped by an error; the {len(kept)} demos kept so far are in {out}")
+        raise
+    finally:
         bar.close()
+    return {"path": Path(out), "num_demos": len(kept), "attempts": attempts, "interrupted": interrupted}
+
+
+def _demo_record(att: Attempt, operator_id: str, device_name: str, tier: str | None) -> dict[str, Any]:
+    """`DatasetWriter.add` arguments of one solved attempt."""
+    stacked = {k: np.stack([fr[k] for fr in att.frames]) for k in att.frames[0]}
+    flags = np.asarray(att.success, dtype=bool)
+    attrs: dict[str, Any] = {"operator_id": operator_id, "success": True, "device": device_name}
+    if tier is not None:
+        attrs["tier"] = tier
+    return {"actions": np.asarray(att.actions), "states": np.asarray(att.states),
+            "obs": {k: v[:-1] for k, v in stacked.items()}, "next_obs": {k: v[1:] for k, v in stacked.items()},
+            "rewards": flags.astype(np.float64), "dones": compute_dones(flags, 2), "model_xml": att.model_xml,
+            "attrs": attrs}
+
+
+def _commit(out: str | Path, env_args: dict[str, Any], attrs: dict[str, Any], demos: list[dict[str, Any]],
+            operator_id: str, seed: int) -> Path:
+    """Write all `demos` to `out` (temp file, fsync, rename): `out` is always a complete dataset."""
+    writer = DatasetWriter(out, env_args, attrs=attrs)
+    try:
+        names = [writer.add(**demo) for demo in demos]
+        if len(names) >= 2:
+            from demolearn.data.edit import sample_per_group
+
+            rng = np.random.default_rng(np.random.SeedSequence([seed, 1717]))
+            valid = set(sample_per_group({operator_id: names}, 0.1, rng, keep_rest=True))
+            writer.set_mask("train", [n for n in names if n not in valid])
+            writer.set_mask("valid", sorted(valid))
+        return writer.commit()
+    except BaseException:
         writer.abort()
         raise
-    bar.close()
-    if len(kept) >= 2:
-        from demolearn.data.edit import sample_per_group
-
-        rng = np.random.default_rng(np.random.SeedSequence([seed, 1717]))
-        valid = set(sample_per_group({operator_id: kept}, 0.1, rng, keep_rest=True))
-        writer.set_mask("train", [n for n in kept if n not in valid])
-        writer.set_mask("valid", sorted(valid))
-    path = writer.commit()
-    return {"path": path, "num_demos": len(kept), "attempts": attempts, "interrupted": interrupted}
 
 
 def viewer_env_args(env_args: dict[str, Any]) -> dict[str, Any]:

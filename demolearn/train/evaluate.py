@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -13,7 +15,7 @@ import torch
 
 from demolearn.algos.base import Algo
 from demolearn.envs.pool import EnvPool, StepResult
-from demolearn.fileio import atomic_save
+from demolearn.fileio import write_video
 from demolearn.progress import progress
 
 log = logging.getLogger(__name__)
@@ -128,13 +130,17 @@ def run_rollouts(algo: Algo, pool: EnvPool, *, episodes: int, horizon: int, seed
                       lengths=lengths, crashes=crashes, wall_s=time.time() - t0, env_steps=env_steps, videos=videos)
 
 
-def write_video(path: Path, frames: list[np.ndarray], fps: int = 20) -> Path:
-    """Write frames to an mp4 atomically and durably (`fileio.atomic_save`)."""
-    import imageio
+@contextmanager
+def rollout_threads(pool: EnvPool) -> Iterator[None]:
+    """One torch thread for the policy while worker processes step the envs.
 
-    def save(tmp: Path) -> None:
-        with imageio.get_writer(tmp, fps=fps, macro_block_size=1) as writer:
-            for frame in frames:
-                writer.append_data(frame)
-
-    return atomic_save(path, save)
+    The policy's forward pass is small, and torch's idle OpenMP threads spin-wait after each one,
+    taking the cores the rollout workers need (2 workers + a 2-thread parent on 2 cores).
+    """
+    before = torch.get_num_threads()
+    if pool.num_workers > 1:
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

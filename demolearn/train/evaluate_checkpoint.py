@@ -12,7 +12,7 @@ from demolearn.errors import DemolearnError
 from demolearn.train.build import algo_from_checkpoint
 from demolearn.train.checkpoint import load_checkpoint
 from demolearn.train.config import RunConfig
-from demolearn.train.evaluate import EvalResult, run_rollouts
+from demolearn.train.evaluate import EvalResult, rollout_threads, run_rollouts
 
 
 def evaluate_checkpoint(path: Path, *, episodes: int = 50, horizon: int | None = None, workers: int = 1,
@@ -26,7 +26,7 @@ def evaluate_checkpoint(path: Path, *, episodes: int = 50, horizon: int | None =
     algo = algo_from_checkpoint(ckpt)
     torch.manual_seed(seed)
     render = (config.eval.video_camera, config.eval.video_size) if video else None
-    with EnvPool(for_rollouts(ckpt.env_args, config.obs.rgb), workers, render=render) as pool:
+    with EnvPool(for_rollouts(ckpt.env_args, config.obs.rgb), workers, render=render) as pool, rollout_threads(pool):
         if pool.action_dim != algo.action_dim:
             raise DemolearnError(f"policy outputs {algo.action_dim}-dim actions, the env takes {pool.action_dim}",
                                  "evaluate on the task the policy was trained on", path=ckpt.path,

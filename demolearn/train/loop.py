@@ -223,11 +223,12 @@ class _Evaluator:
         folder = run.folder
         metrics: dict[str, float] = {}
         if not run.no_rollout and (epoch % cfg.eval.every_epochs == 0 or epoch == cfg.train.num_epochs):
-            from demolearn.train.evaluate import run_rollouts
+            from demolearn.train.evaluate import rollout_threads, run_rollouts
 
-            with torch.random.fork_rng():  # sampling actions must not move the training generator
+            pool = self._env_pool()
+            with torch.random.fork_rng(), rollout_threads(pool):  # the training generator stays put
                 torch.manual_seed(cfg.seed * 100003 + epoch)
-                result = run_rollouts(run.algo, self._env_pool(), episodes=cfg.eval.episodes,
+                result = run_rollouts(run.algo, pool, episodes=cfg.eval.episodes,
                                       horizon=cfg.eval.horizon, seed=cfg.seed * 100003,
                                       video_episodes=cfg.eval.video_episodes, video_path=folder.video(epoch),
                                       desc=f"eval epoch {epoch}", show_progress=self.show_progress)
