@@ -28,6 +28,12 @@ from demolearn.train.config import ObsSpace, RunConfig, resolve_config
 from demolearn.train.setup import ObsVariant, default_obs
 
 IMAGE_ONLY_VARIANTS = (ObsVariant.NO_RAND, ObsVariant.NO_WRIST)
+STUDY_DEFAULTS: tuple[tuple[str, str], ...] = (("train.num_threads", "1"),)
+"""Settings of every study run unless the spec or `--set` says otherwise: one torch thread per
+run, so the executor packs one run per core. Networks of this size scale poorly across threads,
+and a two-thread run on a busy machine loses far more than two one-thread runs do: a thread
+descheduled by any other process stalls its partner at every barrier (BC on Lift PH fell to
+3-22 steps/s with two threads on a loaded 2-core machine; `benchmarks/RESULTS.md`)."""
 
 
 @dataclass(frozen=True)
@@ -116,7 +122,7 @@ def expand(spec: StudySpec, *, cache_dir: Path, runs_dir: Path) -> list[PlannedR
                                    obs_space=obs_space.value, variant=variant.name, grid=grid_label, seed=seed)
                 if _excluded(labels, spec.exclude):
                     continue
-                overrides = (subset_overrides(subset) + list(variant.set.items())
+                overrides = (list(STUDY_DEFAULTS) + subset_overrides(subset) + list(variant.set.items())
                              + list(zip(grid_keys, point, strict=True)) + list(spec.overrides.items()))
                 try:
                     cfg = resolve_config(algo=algo, dataset=str(ref.path), seed=seed, preset=ref.type,
