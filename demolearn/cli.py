@@ -8,6 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
+from demolearn.argtypes import Parser, int_at_least, natural_int, positive_int, values_of
 from demolearn.errors import DemolearnError
 
 
@@ -15,12 +16,13 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("generate", help="make a dataset with scripted demonstrators")
     p.add_argument("--task", required=True, help="lift, can, square, transport, tool_hang")
     p.add_argument("--recipe", default="ph", help="ph, mh, mg or paired (default ph)")
-    p.add_argument("--num-demos", type=int, default=None, help="default: the recipe's paper size")
-    p.add_argument("--out", required=True, type=Path, help="output .hdf5")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    p.add_argument("--num-demos", type=positive_int, default=None, help="default: the recipe's paper size")
+    p.add_argument("--out", required=True, type=Path, help="output .hdf5 (a new file, unless --force)")
+    p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    p.add_argument("--seed", type=natural_int, default=0)
+    p.add_argument("--workers", type=positive_int, default=1, help="parallel worker processes")
     p.add_argument("--cameras", default="", help="comma-separated cameras to record images from (default none)")
-    p.add_argument("--image-size", type=int, default=None, help="image side (default: the task's)")
+    p.add_argument("--image-size", type=int_at_least(8), default=None, help="image side (default: the task's)")
     p.set_defaults(func=cmd_generate)
 
 
@@ -28,23 +30,30 @@ def cmd_generate(args: argparse.Namespace) -> int:
     from demolearn.demos.dataset_build import build_dataset
 
     path, stats = build_dataset(task=args.task, recipe=args.recipe, num_demos=args.num_demos, out=args.out,
-                                seed=args.seed, workers=args.workers,
+                                seed=args.seed, workers=args.workers, force=args.force,
                                 cameras=tuple(c for c in args.cameras.split(",") if c), image_size=args.image_size)
     print(f"wrote {path}: {stats['kept']} demos ({stats['attempts']} attempts, {stats['wall_s']:.0f} s)")
     return 0
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
+    from demolearn.envs.tasks import DatasetType
+    from demolearn.train.config import ObsSpace, Profile
+    from demolearn.train.setup import ObsVariant
+
     p = sub.add_parser("train", help="train a policy")
     p.add_argument("--algo", default="bc_rnn", help="bc, bc_rnn, hbc, bcq, cql, iris")
     p.add_argument("--dataset", type=Path, help="robomimic-layout .hdf5")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<algo>_<dataset>_s<seed>)")
-    p.add_argument("--preset", default=None, help="ph, mh or mg hyperparameters (default: the dataset's type)")
-    p.add_argument("--obs", default="low_dim", help="low_dim or image")
-    p.add_argument("--obs-variant", default="default",
+    p.add_argument("--seed", type=natural_int, default=0)
+    p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<algo>_<dataset>_s<seed>; "
+                                                          "a new one, unless --force)")
+    p.add_argument("--force", action="store_true", help="train into --out even if it holds a run")
+    p.add_argument("--preset", default=None, choices=values_of(DatasetType),
+                   help="ph, mh or mg hyperparameters (default: the dataset's type)")
+    p.add_argument("--obs", default="low_dim", choices=values_of(ObsSpace), help="low_dim or image")
+    p.add_argument("--obs-variant", default="default", choices=values_of(ObsVariant),
                    help="observation study: default, eef_vel, joint, no_rand, no_wrist")
-    p.add_argument("--profile", default="quick", help="quick or paper")
+    p.add_argument("--profile", default="quick", choices=values_of(Profile), help="quick or paper")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
     p.add_argument("--config", type=Path, default=None, help="rerun from RUN_DIR/config.json")
     p.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR", help="continue a run")
@@ -69,16 +78,21 @@ def cmd_train(args: argparse.Namespace) -> int:
 def _add_eval(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="evaluate a checkpoint (or a run folder's best) with rollouts")
     p.add_argument("checkpoint", type=Path)
-    p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--horizon", type=int, default=None, help="default: the run's eval.horizon")
-    p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--seed", type=int, default=1000)
-    p.add_argument("--video", type=Path, default=None, help="write the first episodes to this mp4")
-    p.add_argument("--video-episodes", type=int, default=2)
+    p.add_argument("--episodes", type=positive_int, default=50)
+    p.add_argument("--horizon", type=positive_int, default=None, help="default: the run's eval.horizon")
+    p.add_argument("--workers", type=positive_int, default=1)
+    p.add_argument("--seed", type=natural_int, default=1000)
+    p.add_argument("--video", type=Path, default=None, help="write the first episodes to this mp4 (a new file)")
+    p.add_argument("--video-episodes", type=natural_int, default=2)
+    p.add_argument("--force", action="store_true", help="overwrite --video if it exists")
     p.set_defaults(func=cmd_eval)
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    if args.video is not None:
+        from demolearn.fileio import check_output
+
+        check_output(args.video, force=args.force, what="--video")
     from demolearn.train.evaluate_checkpoint import evaluate_checkpoint
 
     result = evaluate_checkpoint(args.checkpoint, episodes=args.episodes, horizon=args.horizon,
@@ -92,9 +106,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="generate Lift demos, train BC-RNN, evaluate 50 rollouts")
     p.add_argument("--workdir", type=Path, default=Path("runs/demo"))
-    p.add_argument("--num-demos", type=int, default=200)
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--num-demos", type=positive_int, default=200)
+    p.add_argument("--workers", type=positive_int, default=2)
+    p.add_argument("--seed", type=natural_int, default=0)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.set_defaults(func=cmd_demo)
 
@@ -106,7 +120,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="demolearn", description=__doc__)
+    parser = Parser(prog="demolearn", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_generate(sub)

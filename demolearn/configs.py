@@ -32,6 +32,15 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
+def _json(text: str, where: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DemolearnError(f"{text!r} is not valid JSON ({exc.msg} at column {exc.colno})",
+                             "quote it as JSON, e.g. [\"a\", \"b\"] or {\"k\": 1}, or give a comma list",
+                             key=where) from None
+
+
 def _coerce(tp: Any, value: Any, where: str) -> Any:
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
@@ -65,13 +74,18 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
     if origin in (tuple, list):
         if isinstance(value, str):
             text = value.strip()
-            value = json.loads(text) if text.startswith("[") else [v for v in text.split(",") if v.strip()]
+            value = _json(text, where) if text.startswith("[") else [v for v in text.split(",") if v.strip()]
+        if not isinstance(value, (list, tuple)):
+            raise DemolearnError(f"expected a list, got {type(value).__name__}", "give a JSON list or a comma list",
+                                 key=where)
         item = args[0] if args else Any
         seq = [_coerce(item, v, where) for v in value]
         return tuple(seq) if origin is tuple else seq
     if origin is dict:
         if isinstance(value, str):
-            value = json.loads(value)
+            value = _json(value, where)
+        if not isinstance(value, dict):
+            raise DemolearnError(f"expected a mapping, got {type(value).__name__}", "give a JSON object", key=where)
         return dict(value)
     if tp is bool:
         if isinstance(value, bool):

@@ -26,6 +26,7 @@ from demolearn.data.hdf5_io import (
     open_dataset,
     write_masks,
 )
+from demolearn.fileio import check_output
 from demolearn.data.info import OBS_GROUPS, STANDARD_DATASETS, scan
 from demolearn.errors import DemolearnError
 from demolearn.progress import progress
@@ -71,12 +72,26 @@ def _check_fraction(value: float, flag: str) -> None:
         raise DemolearnError(f"{flag} {value} is not between 0 and 1", f"pass e.g. {flag} 0.1")
 
 
-def split(path: str | Path, *, filter_key: str | None = None, ratio: float = 0.1, seed: int = 0
-          ) -> dict[str, list[str]]:
-    """Write `<K>_train` / `<K>_valid` (or `train` / `valid`): `ratio` of each operator's demos validate."""
+def _refuse_existing_keys(f: h5py.File, keys: Sequence[str], path: str | Path, force: bool) -> None:
+    if force:
+        return
+    for key in keys:
+        if key in list_filter_keys(f):
+            raise DemolearnError(f"filter key '{key}' exists", "pass --force to replace it, or choose another name",
+                                 path=path, key=f"mask/{key}")
+
+
+def split(path: str | Path, *, filter_key: str | None = None, ratio: float = 0.1, seed: int = 0,
+          force: bool = False) -> dict[str, list[str]]:
+    """Write `<K>_train` / `<K>_valid` (or `train` / `valid`): `ratio` of each operator's demos validate.
+
+    Existing keys of those names are an error unless `force`.
+    """
     _check_fraction(ratio, "--ratio")
+    prefix = f"{filter_key}_" if filter_key else ""
     with open_dataset(path) as f:
         names = list_demos(f, filter_key)
+        _refuse_existing_keys(f, (f"{prefix}train", f"{prefix}valid"), path, force)
         if len(names) < 2:
             raise DemolearnError(f"has {len(names)} demo(s) under {filter_key or 'data/'}: cannot split",
                                  "split a filter key with at least 2 demos", path=path,
@@ -84,7 +99,6 @@ def split(path: str | Path, *, filter_key: str | None = None, ratio: float = 0.1
         groups = operator_groups(f, names)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1717]))
     valid = set(sample_per_group(groups, ratio, rng, keep_rest=True))
-    prefix = f"{filter_key}_" if filter_key else ""
     masks = {f"{prefix}train": [n for n in names if n not in valid], f"{prefix}valid": sorted(valid, key=demo_sort_key)}
     write_masks(path, masks)
     return masks
@@ -92,8 +106,11 @@ def split(path: str | Path, *, filter_key: str | None = None, ratio: float = 0.1
 
 def subset(path: str | Path, *, fraction: float | None = None, tier: str | None = None,
            exclude: Sequence[str] | None = None, name: str | None = None, filter_key: str | None = None,
-           seed: int = 0) -> tuple[str, list[str]]:
-    """Write a filter key: `fraction` of the demos (per operator), one operator tier, or all but `exclude`."""
+           seed: int = 0, force: bool = False) -> tuple[str, list[str]]:
+    """Write a filter key: `fraction` of the demos (per operator), one operator tier, or all but `exclude`.
+
+    An existing key of that name is an error unless `force`.
+    """
     if sum(x is not None for x in (fraction, tier, exclude)) != 1:
         raise DemolearnError("give exactly one of --fraction, --tier and --exclude",
                              "e.g. --fraction 0.2, --tier better or --exclude demo_3,demo_7")
@@ -126,8 +143,9 @@ def subset(path: str | Path, *, fraction: float | None = None, tier: str | None 
             rng = np.random.default_rng(np.random.SeedSequence([seed, 2323]))
             picked = sample_per_group(operator_groups(f, names), fraction, rng)
             key = name or (f"{filter_key}_" if filter_key else "") + f"{round(fraction * 100)}_percent"
-    if not key or "/" in key:
-        raise DemolearnError(f"filter key name '{key}' is not usable", "pass --name without '/'")
+        if not key or "/" in key:
+            raise DemolearnError(f"filter key name '{key}' is not usable", "pass --name without '/'")
+        _refuse_existing_keys(f, (key,), path, force)
     write_masks(path, {key: picked})
     return key, picked
 
@@ -145,8 +163,12 @@ def _env_diff(a: Any, b: Any, where: str = "env_args") -> str | None:
     return None if a == b else where
 
 
-def merge(out: str | Path, inputs: Sequence[str | Path], *, show_progress: bool = True) -> dict[str, Any]:
-    """Concatenate datasets of one env: demos renumbered, filter keys carried over (renamed demos)."""
+def merge(out: str | Path, inputs: Sequence[str | Path], *, force: bool = False,
+          show_progress: bool = True) -> dict[str, Any]:
+    """Concatenate datasets of one env: demos renumbered, filter keys carried over (renamed demos).
+
+    `out` must be new unless `force`; it is never one of the inputs.
+    """
     out = Path(out)
     if len(inputs) < 2:
         raise DemolearnError("merge needs at least two input files", "pass OUT IN1 IN2 [IN3 ...]")
@@ -154,6 +176,7 @@ def merge(out: str | Path, inputs: Sequence[str | Path], *, show_progress: bool 
     for p in paths:
         if p.resolve() == out.resolve():
             raise DemolearnError("the output is also an input", "write the merge to a new file", path=p)
+    check_output(out, force=force)
     scans = []
     for p in paths:  # every input fully validated before anything is written
         sc = scan(p)

@@ -20,6 +20,7 @@ import h5py
 from demolearn.data.hdf5_io import list_demos, open_dataset, read_env_args
 from demolearn.envs.object_layout import LAYOUT_FIELD, ObjectLayout, conversion, layout_of
 from demolearn.errors import DemolearnError
+from demolearn.fileio import check_output
 from demolearn.progress import progress
 
 
@@ -37,13 +38,12 @@ def _fsync_dir(path: Path) -> None:
 
 
 def convert_layout(src: str | Path, out: str | Path, to: ObjectLayout, *, source: ObjectLayout | None = None,
-                   show_progress: bool = True) -> dict[str, Any]:
+                   force: bool = False, show_progress: bool = True) -> dict[str, Any]:
     """Write `out`: `src` with `object` in layout `to`. `source` overrides the layout `src` is stamped with."""
     src, out = Path(src), Path(out)
     if src.exists() and out.exists() and src.resolve() == out.resolve():
         raise DemolearnError("the output is the input", "write the converted dataset to a new file", path=out)
-    if out.exists():
-        raise DemolearnError("already exists", "pass a new output path (the input is never modified)", path=out)
+    check_output(out, force=force)
     with open_dataset(src) as f:
         env_args = read_env_args(f)
         if env_args is None or "env_name" not in env_args:

@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from demolearn.argtypes import int_at_least, natural_float, natural_int, positive_float, positive_int
 from demolearn.errors import DemolearnError
 
 
@@ -51,7 +52,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_split(args: argparse.Namespace) -> int:
     from demolearn.data.edit import split
 
-    masks = split(args.file, filter_key=args.filter_key, ratio=args.ratio, seed=args.seed)
+    masks = split(args.file, filter_key=args.filter_key, ratio=args.ratio, seed=args.seed, force=args.force)
     print(", ".join(f"{k}: {len(v)} demos" for k, v in masks.items()) + f"  (written to {args.file})")
     return 0
 
@@ -61,7 +62,7 @@ def cmd_subset(args: argparse.Namespace) -> int:
 
     exclude = [n.strip() for n in args.exclude.split(",") if n.strip()] if args.exclude is not None else None
     key, names = subset(args.file, fraction=args.fraction, tier=args.tier, exclude=exclude, name=args.name,
-                        filter_key=args.filter_key, seed=args.seed)
+                        filter_key=args.filter_key, seed=args.seed, force=args.force)
     print(f"filter key '{key}': {len(names)} demos  (written to {args.file})")
     return 0
 
@@ -69,7 +70,7 @@ def cmd_subset(args: argparse.Namespace) -> int:
 def cmd_merge(args: argparse.Namespace) -> int:
     from demolearn.data.edit import merge
 
-    result = merge(args.out, args.inputs, show_progress=_progress(args))
+    result = merge(args.out, args.inputs, force=args.force, show_progress=_progress(args))
     print(f"wrote {result['path']}: {result['num_demos']} demos from {len(args.inputs)} files; filter keys: "
           + (", ".join(f"{k} ({n})" for k, n in result["filter_keys"].items()) or "none"))
     if result["partial_filter_keys"]:
@@ -88,7 +89,7 @@ def cmd_extract(args: argparse.Namespace) -> int:
                              workers=args.workers, low_dim_extra=args.low_dim_extra, filter_key=args.filter_key,
                              num_demos=args.demos, reflections=args.reflections,
                              layout=parse_layout(args.layout, key="--layout") if args.layout else None)
-    result = extract_obs(args.input, args.output, options, show_progress=_progress(args))
+    result = extract_obs(args.input, args.output, options, force=args.force, show_progress=_progress(args))
     print(f"wrote {result['path']}: {result['num_demos']} demos, obs keys: "
           + ", ".join(f"{k} {tuple(s)}" for k, s in result["obs"].items()))
     return 0
@@ -100,7 +101,7 @@ def cmd_convert_layout(args: argparse.Namespace) -> int:
 
     to = parse_layout(args.to, key="--to")
     source = parse_layout(args.source, key="--from") if args.source else None
-    result = convert_layout(args.input, args.output, to, source=source, show_progress=_progress(args))
+    result = convert_layout(args.input, args.output, to, source=source, force=args.force, show_progress=_progress(args))
     how = "rewrote obs/object and next_obs/object" if result["rewritten"] else "object unchanged"
     print(f"wrote {result['path']}: {result['num_demos']} demos, layout {result['from']} -> {result['to']} ({how}; "
           f"the input was stamped {result['stamped']})")
@@ -109,6 +110,10 @@ def cmd_convert_layout(args: argparse.Namespace) -> int:
 
 def cmd_playback(args: argparse.Namespace) -> int:
     from demolearn.data.playback import format_playback, playback
+    from demolearn.fileio import check_output
+
+    if args.video is not None:
+        check_output(args.video, force=args.force, what="--video")
 
     summary = playback(args.file, use_actions=args.use_actions, num_demos=args.demos, filter_key=args.filter_key,
                        video=args.video, camera=args.camera, video_size=args.video_size,
@@ -149,7 +154,8 @@ def add_dataset_commands(sub: argparse._SubParsersAction) -> None:
     _file(p)
     p.add_argument("--filter-key", default=None, help="split this filter key instead of all demos")
     p.add_argument("--ratio", type=float, default=0.1, help="validation fraction (default 0.1)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=natural_int, default=0)
+    p.add_argument("--force", action="store_true", help="replace the filter keys if the file has them")
     p.set_defaults(func=cmd_split)
 
     p = ds.add_parser("subset", help="write a filter key: a fraction of the demos, one tier, or all but some")
@@ -160,14 +166,16 @@ def add_dataset_commands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--exclude", help="all demos but these (comma-separated names; needs --name)")
     p.add_argument("--name", default=None, help="filter key name (default: N_percent or the tier)")
     p.add_argument("--filter-key", default=None, help="take the subset of this filter key")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=natural_int, default=0)
+    p.add_argument("--force", action="store_true", help="replace the filter key if the file has it")
     p.set_defaults(func=cmd_subset)
 
     p = ds.add_parser("merge", help="concatenate datasets of one env into a new file",
                       description="Demos are renumbered demo_0.. in input order; filter keys are carried over "
                                   "with the new demo names; env_args and obs keys must match.")
-    _file(p, "out", "output .hdf5 (a new file)")
+    _file(p, "out", "output .hdf5 (a new file, unless --force)")
     p.add_argument("inputs", nargs="+", type=Path, help="input datasets")
+    p.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_merge)
 
@@ -177,19 +185,20 @@ def add_dataset_commands(sub: argparse._SubParsersAction) -> None:
                                   "and dones. Also converts raw robosuite demonstration files and robomimic "
                                   "convert_robosuite.py output. The output is written atomically.")
     _file(p, "input", "input .hdf5 (robomimic layout, or raw robosuite demonstrations)")
-    _file(p, "output", "output .hdf5 (a new file)")
+    _file(p, "output", "output .hdf5 (a new file, unless --force)")
+    p.add_argument("--force", action="store_true", help="overwrite OUTPUT if it exists")
     p.add_argument("--cameras", default="", help="comma-separated cameras, e.g. agentview,robot0_eye_in_hand "
                                                  "(default none: low-dim only)")
     p.add_argument("--image-size", default="84", help="image side, or HxW (default 84)")
     p.add_argument("--done-mode", type=int, default=2, choices=(0, 1, 2),
                    help="0: done on success, 1: at the end of each demo, 2: either (default)")
-    p.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    p.add_argument("--workers", type=positive_int, default=1, help="parallel worker processes (default 1)")
     p.add_argument("--reflections", action="store_true",
                    help="render table reflections (robosuite's default look; 2.4x slower on a CPU renderer)")
     p.add_argument("--low-dim-extra", action="store_true",
                    help="also store robosuite's per-object keys (e.g. cube_pos, gripper_to_cube_pos)")
     p.add_argument("--filter-key", default=None, help="only the demos of this filter key")
-    p.add_argument("--demos", type=int, default=None, metavar="N", help="only the first N demos")
+    p.add_argument("--demos", type=positive_int, default=None, metavar="N", help="only the first N demos")
     p.add_argument("--layout", default=None, help="object layout of the output: legacy (robosuite <= 1.4) or "
                                                   "robosuite_1_5 (default: the input's)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -201,7 +210,8 @@ def add_dataset_commands(sub: argparse._SubParsersAction) -> None:
                                   "from the input's layout (its env_args: object_layout, else env_version < 1.5 "
                                   "is legacy) to --to, and record it. The input is not modified.")
     _file(p, "input", "input .hdf5")
-    _file(p, "output", "output .hdf5 (a new file)")
+    _file(p, "output", "output .hdf5 (a new file, unless --force)")
+    p.add_argument("--force", action="store_true", help="overwrite OUTPUT if it exists")
     p.add_argument("--to", required=True, help="legacy or robosuite_1_5")
     p.add_argument("--from", dest="source", default=None,
                    help="the input's real layout, where its stamp is wrong (legacy or robosuite_1_5)")
@@ -212,11 +222,12 @@ def add_dataset_commands(sub: argparse._SubParsersAction) -> None:
     _file(p)
     p.add_argument("--use-actions", action="store_true",
                    help="restore the first state and step the recorded actions; report state drift")
-    p.add_argument("--demos", type=int, default=None, metavar="N", help="only the first N demos")
+    p.add_argument("--demos", type=positive_int, default=None, metavar="N", help="only the first N demos")
     p.add_argument("--filter-key", default=None, help="only the demos of this filter key")
-    p.add_argument("--video", type=Path, default=None, help="write the replay to this .mp4")
+    p.add_argument("--video", type=Path, default=None, help="write the replay to this .mp4 (a new file)")
+    p.add_argument("--force", action="store_true", help="overwrite --video if it exists")
     p.add_argument("--camera", default="agentview", help="video camera (default agentview)")
-    p.add_argument("--video-size", type=int, default=256, help="video frame side (default 256)")
+    p.add_argument("--video-size", type=int_at_least(16), default=256, help="video frame side (default 256)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_playback)
@@ -228,6 +239,9 @@ def cmd_collect(args: argparse.Namespace) -> int:
 
     from demolearn.demos.teleop import require_display
 
+    from demolearn.fileio import check_output
+
+    check_output(args.out, force=args.force, what="--out")  # before the display and the env
     require_display()
     if "mujoco" not in sys.modules:  # robosuite's on-screen viewer needs an on-screen GL backend
         os.environ.setdefault("MUJOCO_GL", "glfw")
@@ -245,7 +259,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
         result = collect_demos(env, device, out=args.out, env_args=env_args, task=spec.name,
                                num_demos=args.num_demos, max_steps=args.max_steps, operator_id=args.operator,
                                tier=args.tier, device_name=args.device, render=env.env.render, seed=args.seed,
-                               max_rate_hz=args.max_fr or None)
+                               max_rate_hz=args.max_fr or None, force=args.force)
     finally:
         env.close()
     print(f"wrote {result['path']}: {result['num_demos']} demos ({result['attempts']} attempts)"
@@ -261,14 +275,15 @@ def add_collect_command(sub: argparse._SubParsersAction) -> None:
                                    "add images later with `demolearn dataset extract-obs`).")
     p.add_argument("--task", required=True, help="lift, can, square, transport, tool_hang")
     p.add_argument("--device", default="keyboard", choices=("keyboard", "spacemouse"))
-    p.add_argument("--out", required=True, type=Path, help="output .hdf5")
-    p.add_argument("--num-demos", type=int, default=1)
-    p.add_argument("--max-steps", type=int, default=2000, help="steps per attempt before it is abandoned")
+    p.add_argument("--out", required=True, type=Path, help="output .hdf5 (a new file, unless --force)")
+    p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    p.add_argument("--num-demos", type=positive_int, default=1)
+    p.add_argument("--max-steps", type=positive_int, default=2000, help="steps per attempt before it is abandoned")
     p.add_argument("--operator", default="human", help="operator id stored with each demo")
     p.add_argument("--tier", default=None, help="operator tier stored with each demo (worse, okay, better)")
-    p.add_argument("--pos-sensitivity", type=float, default=1.0)
-    p.add_argument("--rot-sensitivity", type=float, default=1.0)
-    p.add_argument("--max-fr", type=float, default=20.0,
+    p.add_argument("--pos-sensitivity", type=positive_float, default=1.0)
+    p.add_argument("--rot-sensitivity", type=positive_float, default=1.0)
+    p.add_argument("--max-fr", type=natural_float, default=20.0,
                    help="at most this many steps a second (20 = real time at 20 Hz control; 0: unlimited)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the train/valid split")
+    p.add_argument("--seed", type=natural_int, default=0, help="seed of the train/valid split")
     p.set_defaults(func=cmd_collect)

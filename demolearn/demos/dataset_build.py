@@ -15,8 +15,12 @@ from demolearn.errors import DemolearnError
 
 def build_dataset(*, task: str, recipe: str = "ph", num_demos: int | None = None, out: Path, seed: int = 0,
                   workers: int = 1, cameras: tuple[str, ...] = (), image_size: int | None = None,
-                  show_progress: bool = True) -> tuple[Path, dict[str, Any]]:
+                  show_progress: bool = True, force: bool = False) -> tuple[Path, dict[str, Any]]:
+    """Generate the recipe's demos into `out` (refused up front if it exists, unless `force`)."""
     from demolearn.envs.robosuite_env import make_env_args
+    from demolearn.fileio import check_output
+
+    check_output(out, force=force, what="--out")
 
     spec = get_task(task)
     try:

@@ -162,10 +162,14 @@ def collect_demos(env: Any, device: Any, *, out: str | Path, env_args: dict[str,
                   num_demos: int = 1, max_steps: int = 2000, hold_steps: int = 10, operator_id: str = "human",
                   tier: str | None = None, device_name: str = "device", render: Callable[[], None] | None = None,
                   show_progress: bool = True, log: Callable[[str], None] = print, seed: int = 0,
-                  max_rate_hz: float | None = None, max_attempts: int | None = None) -> dict[str, Any]:
+                  max_rate_hz: float | None = None, max_attempts: int | None = None,
+                  force: bool = False) -> dict[str, Any]:
     """Record until `num_demos` successful attempts are kept (or `max_attempts` were made); write them to `out`."""
     if num_demos < 1:
         raise DemolearnError(f"--num-demos {num_demos}", "ask for at least 1 demo")
+    from demolearn.fileio import check_output
+
+    check_output(out, force=force, what="--out")
     writer = DatasetWriter(out, env_args, attrs={"task": task, "generator": f"demolearn collect ({device_name})"})
     kept: list[str] = []
     attempts, interrupted = 0, False

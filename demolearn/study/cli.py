@@ -8,6 +8,7 @@ from enum import Enum
 from pathlib import Path
 from typing import TypeVar
 
+from demolearn.argtypes import positive_int
 from demolearn.configs import parse_overrides
 from demolearn.envs.tasks import DatasetType
 from demolearn.errors import DemolearnError
@@ -72,9 +73,9 @@ def _add_scale_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--datasets", help="keep these dataset types, e.g. ph,mh,mg")
     p.add_argument("--algos", help="use these algorithms, e.g. bc,bc_rnn")
     p.add_argument("--obs", help="use these observation spaces: low_dim,image")
-    p.add_argument("--seeds", type=int, default=None, help="seeds 0..N-1")
+    p.add_argument("--seeds", type=positive_int, default=None, help="seeds 0..N-1")
     p.add_argument("--profile", choices=[p.value for p in Profile], default=None, help="quick or paper")
-    p.add_argument("--num-demos", type=int, default=None, help="size of every generated dataset")
+    p.add_argument("--num-demos", type=positive_int, default=None, help="size of every generated dataset")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
 
 
@@ -182,7 +183,7 @@ def add_study_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
                           "processes) or inline (this process, one run at a time: for debugging)")
     run.add_argument("--address", default=None, metavar="auto|HOST:PORT",
                      help="join this Ray cluster instead of starting a local Ray")
-    run.add_argument("--max-parallel", type=int, default=None,
+    run.add_argument("--max-parallel", type=positive_int, default=None,
                      help="at most K runs handed out at once (default: Ray packs runs by their CPUs/GPUs; "
                           "process: one per CPU; inline: 1)")
     run.add_argument("--retry-failed", action="store_true", help="rerun runs recorded as failed")
@@ -205,8 +206,10 @@ def add_study_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    from demolearn.fileio import check_output
     from demolearn.study.report import write_report
 
+    check_output(args.out, force=args.force, what="--out")
     path = write_report(Path(args.db), Path(args.out), args.study)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB): open it in a browser, offline")
     return 0
@@ -215,6 +218,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 def add_report_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("report", help="one self-contained HTML page: tables beside the paper's, curves, videos")
     p.add_argument("db", help="results database of `demolearn study run`")
-    p.add_argument("--out", default="report.html", help="HTML file to write (default ./report.html)")
+    p.add_argument("--out", default="report.html", help="HTML file to write (default ./report.html; a new file, "
+                                                        "unless --force)")
+    p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.add_argument("--study", default=None, help="study name (default: the database's only one)")
     p.set_defaults(func=cmd_report)

@@ -11,7 +11,7 @@ import json
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from demolearn.configs import apply_override, from_dict, merge_dict, to_dict
 from demolearn.envs.tasks import DatasetType
@@ -221,6 +221,16 @@ IMAGE_BATCH = 16
 """Image runs use a smaller batch on CPU."""
 
 
+E = TypeVar("E", bound=Enum)
+
+
+def _choice(enum: type[E], value: E | str, key: str) -> E:
+    try:
+        return enum(value)
+    except ValueError:
+        raise DemolearnError(f"{value!r} is not a {key}", f"use one of {[e.value for e in enum]}", key=key) from None
+
+
 def resolve_config(*, algo: str, dataset: str, seed: int = 0, out_dir: str = "",
                    preset: DatasetType | str = DatasetType.PH, obs_space: ObsSpace | str = ObsSpace.LOW_DIM,
                    profile: Profile | str = Profile.QUICK, horizon: int = 400,
@@ -229,7 +239,8 @@ def resolve_config(*, algo: str, dataset: str, seed: int = 0, out_dir: str = "",
     from demolearn.algos.base import get_algo
 
     algo_cls = get_algo(algo)
-    preset, obs_space, profile = DatasetType(preset), ObsSpace(obs_space), Profile(profile)
+    preset, obs_space, profile = (_choice(DatasetType, preset, "preset"), _choice(ObsSpace, obs_space, "obs_space"),
+                                  _choice(Profile, profile, "profile"))
     preset_key = DatasetType.PH if preset is DatasetType.PAIRED else preset
     algo_data = merge_dict(to_dict(algo_cls.config_cls()), algo_cls.presets.get((obs_space.value, preset_key.value), {}))
     algo_cfg = from_dict(algo_cls.config_cls, algo_data, "algo_config.")

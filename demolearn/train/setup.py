@@ -42,7 +42,12 @@ class ObsVariant(str, Enum):
 def default_obs(task: str | None, obs_space: ObsSpace | str, variant: ObsVariant | str = ObsVariant.DEFAULT) -> ObsConfig:
     """The paper's observation keys for a task, observation space and study variant."""
     spec = get_task(task) if task else get_task("lift")
-    variant, obs_space = ObsVariant(variant), ObsSpace(obs_space)
+    try:
+        variant, obs_space = ObsVariant(variant), ObsSpace(obs_space)
+    except ValueError:
+        raise DemolearnError(f"observation variant {variant!r} / space {obs_space!r} is unknown",
+                             f"use a variant of {[v.value for v in ObsVariant]} and a space of "
+                             f"{[s.value for s in ObsSpace]}", key="--obs-variant") from None
     arms = range(spec.num_arms)
     extra: tuple[str, ...] = ()
     if variant is ObsVariant.EEF_VEL:
@@ -61,6 +66,21 @@ def default_obs(task: str | None, obs_space: ObsSpace | str, variant: ObsVariant
                      random_crop=variant is not ObsVariant.NO_RAND)
 
 
+def check_run_dir(out: Path, *, force: bool = False) -> None:
+    """Refuse, before any work, a run folder that is a file or already holds a run (unless `force`)."""
+    if out.exists() and not out.is_dir():
+        raise DemolearnError("the run folder is a file", "pass a folder path as --out", path=out)
+    if (out / "config.json").exists() and not force:
+        raise DemolearnError("already holds a run", "pass --force to train over it, `--resume` it to continue, "
+                             "or choose a new --out", path=out)
+    ancestor = out.absolute()
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise DemolearnError(f"cannot create the run folder: {ancestor} is not a directory", "pass a folder path",
+                             path=out)
+
+
 def config_from_args(args: argparse.Namespace) -> tuple[RunConfig, bool]:
     """(config, resume?) for `demolearn train`."""
     if args.resume is not None:
@@ -74,15 +94,21 @@ def config_from_args(args: argparse.Namespace) -> tuple[RunConfig, bool]:
             cfg = apply_override(cfg, key, value)
         if args.out is not None:
             cfg = dataclasses.replace(cfg, out_dir=str(args.out))
+        check_run_dir(Path(cfg.out_dir), force=getattr(args, "force", False))
         return cfg, False
     if args.dataset is None:
         raise DemolearnError("no dataset given", "pass --dataset FILE.hdf5 (or --config / --resume)")
     dataset = Path(args.dataset)
-    task, dtype = dataset_facts(dataset)
-    preset = DatasetType(args.preset or ("ph" if dtype in (None, "paired") else dtype))
-    obs_space = ObsSpace(args.obs)
-    horizon = get_task(task).horizon(preset) if task else 400
     out = args.out or Path("runs") / f"{args.algo}_{dataset.stem}_s{args.seed}"
+    check_run_dir(Path(out), force=getattr(args, "force", False))
+    task, dtype = dataset_facts(dataset)
+    try:
+        preset = DatasetType(args.preset or ("ph" if dtype in (None, "paired") else dtype))
+    except ValueError:
+        raise DemolearnError(f"dataset_type {dtype!r} is not a known type", "pass --preset ph, mh or mg",
+                             path=dataset, key="data/dataset_type") from None
+    obs_space = ObsSpace(args.obs)  # argparse's choices checked it
+    horizon = get_task(task).horizon(preset) if task else 400
     cfg = resolve_config(algo=args.algo, dataset=str(dataset), seed=args.seed, out_dir=str(out), preset=preset,
                          obs_space=obs_space, profile=args.profile, horizon=horizon,
                          obs=default_obs(task, obs_space, args.obs_variant), overrides=parse_overrides(args.set))
