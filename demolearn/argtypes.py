@@ -9,6 +9,7 @@ meets a negative worker count or seed.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Callable
 from enum import Enum
@@ -35,7 +36,7 @@ def _float(text: str) -> float:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if value != value or value in (float("inf"), float("-inf")):
+    if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
     return value
 

@@ -16,6 +16,7 @@ import h5py
 import numpy as np
 
 from demolearn.data.hdf5_io import compute_dones, list_demos, open_dataset, read_env_args
+from demolearn.data.validate import require_valid
 from demolearn.errors import DemolearnError
 
 
@@ -78,19 +79,6 @@ class DemoArrays:
         return int(sum(a.nbytes for a in arrays))
 
 
-def _check_finite(arr: np.ndarray, path: Path, key: str) -> None:
-    if arr.dtype != np.uint8 and not np.isfinite(arr).all():
-        raise DemolearnError("contains NaN or inf", "regenerate this demo or drop it with `demolearn dataset subset`",
-                             path=path, key=key)
-
-
-def _read(grp: h5py.Group, name: str, path: Path, where: str) -> np.ndarray:
-    if name not in grp:
-        raise DemolearnError("is missing", "regenerate the dataset or extract it with `demolearn dataset extract-obs`",
-                             path=path, key=f"{where}/{name}")
-    return np.asarray(grp[name][()])
-
-
 def load_demo_arrays(
     path: str | Path,
     obs_keys: tuple[str, ...] | list[str],
@@ -99,13 +87,19 @@ def load_demo_arrays(
     next_obs: bool = False,
     done_mode: int | None = None,
     action_dim: int | None = None,
+    checked: bool = False,
 ) -> DemoArrays:
     """Read the selected demos; every inconsistency becomes one `DemolearnError` line.
 
-    `done_mode` recomputes dones from rewards (robomimic's modes 0/1/2) instead of reading them.
-    `action_dim`, when given, is checked against the stored actions.
+    The file is first checked by the validator `dataset validate` runs (`data.validate`; images by
+    shape and dtype, they are decompressed here), unless `checked` says the caller has just done
+    so. What is checked here is what the selection adds: the filter key, the observation keys
+    and `action_dim`. `done_mode` recomputes dones from rewards (robomimic's modes 0/1/2)
+    instead of reading them.
     """
     p = Path(path)
+    if not checked:
+        require_valid(p, full=False)
     with open_dataset(p, chunk_cache=False) as f:  # every chunk is read once
         env_args = read_env_args(f)
         names = list_demos(f, filter_key)
@@ -115,26 +109,16 @@ def load_demo_arrays(
         for name in names:
             demo = f["data"][name]
             where = f"data/{name}"
-            actions = _read(demo, "actions", p, where)
-            if actions.ndim != 2:
-                raise DemolearnError(f"has shape {actions.shape}, expected (T, action_dim)", "regenerate the dataset",
-                                     path=p, key=f"{where}/actions")
+            actions = np.asarray(demo["actions"][()])
             n = actions.shape[0]
             if action_dim is not None and actions.shape[1] != action_dim:
                 raise DemolearnError(f"actions are {actions.shape[1]}-dim but the env takes {action_dim}",
                                      "use a dataset recorded on this task", path=p, key=f"{where}/actions")
-            if "num_samples" in demo.attrs and int(demo.attrs["num_samples"]) != n:
-                raise DemolearnError(f"num_samples={int(demo.attrs['num_samples'])} but actions has {n} rows",
-                                     "fix the attribute or regenerate the demo", path=p, key=f"{where}/num_samples")
-            _check_finite(actions, p, f"{where}/actions")
-            rewards = _read(demo, "rewards", p, where).astype(np.float32) if "rewards" in demo else np.zeros(n, np.float32)
-            if rewards.shape[0] != n:
-                raise DemolearnError(f"has {rewards.shape[0]} rows, actions has {n}", "regenerate the dataset",
-                                     path=p, key=f"{where}/rewards")
+            rewards = demo["rewards"][()].astype(np.float32) if "rewards" in demo else np.zeros(n, np.float32)
             if done_mode is not None or "dones" not in demo:
                 dones = compute_dones(rewards > 0, 2 if done_mode is None else done_mode)
             else:
-                dones = _read(demo, "dones", p, where)
+                dones = demo["dones"][()]
             for group_name, parts in (("obs", obs_parts), ("next_obs", next_parts)):
                 if not parts:
                     continue
@@ -147,16 +131,8 @@ def load_demo_arrays(
                         raise DemolearnError(f"observation key missing (has {sorted(g.keys())})",
                                              "choose keys the dataset has, or re-extract with `demolearn dataset extract-obs`",
                                              path=p, key=f"{where}/{group_name}/{key}")
-                    ds = g[key]
-                    if ds.shape[0] != n:
-                        raise DemolearnError(f"has {ds.shape[0]} steps but actions has {n}",
-                                             "regenerate the demo", path=p, key=f"{where}/{group_name}/{key}")
-                    if key.endswith("_image") and (ds.dtype != np.uint8 or ds.ndim != 4 or ds.shape[-1] != 3):
-                        raise DemolearnError(f"images must be uint8 HWC, got {ds.dtype} {ds.shape[1:]}",
-                                             "re-extract images with `demolearn dataset extract-obs`",
-                                             path=p, key=f"{where}/{group_name}/{key}")
-                    parts[key].append(ds)
-            acts.append(actions.astype(np.float32))
+                    parts[key].append(g[key])
+            acts.append(_check_float32(actions.astype(np.float32), p, f"{where}/actions"))
             rews.append(rewards)
             dns.append(np.asarray(dones, dtype=np.float32))
             lengths.append(n)
@@ -171,9 +147,21 @@ def load_demo_arrays(
     )
 
 
+def _check_float32(arr: np.ndarray, path: Path, key: str) -> np.ndarray:
+    """Finite values beyond float32's range (the validator checks float64) become inf in training."""
+    if not np.isfinite(arr).all():
+        raise DemolearnError("holds values beyond float32's range (|x| > 3.4e38)", "regenerate this demo",
+                             path=path, key=key)
+    return arr
+
+
 def _fill(parts: dict[str, list[h5py.Dataset]], starts: np.ndarray, lengths: np.ndarray,
           path: Path) -> dict[str, np.ndarray]:
-    """Read each key's per-demo datasets straight into one preallocated array (one copy in RAM)."""
+    """Read each key's per-demo datasets straight into one preallocated array (one copy in RAM).
+
+    Shapes, dtypes and finiteness were checked by the validator; what is left to fail here is a
+    compressed chunk that does not decompress (the validator's `full=False` does not read images).
+    """
     total = int(lengths.sum())
     out: dict[str, np.ndarray] = {}
     for key, datasets in parts.items():
@@ -182,21 +170,16 @@ def _fill(parts: dict[str, list[h5py.Dataset]], starts: np.ndarray, lengths: np.
         step_shape = tuple(first.shape[1:]) if image else (int(np.prod(first.shape[1:], dtype=np.int64)),)
         buf = np.empty((total, *step_shape), dtype=np.uint8 if image else np.float32)
         for ds, start, n in zip(datasets, starts, lengths):
-            where = f"{ds.name.lstrip('/')}"
-            got = tuple(ds.shape[1:]) if image else (int(np.prod(ds.shape[1:], dtype=np.int64)),)
-            if got != step_shape:
-                raise DemolearnError(f"has per-step shape {ds.shape[1:]}, other demos have {first.shape[1:]}",
-                                     "regenerate the demo", path=path, key=where)
             try:
                 if image:
                     ds.read_direct(buf, dest_sel=np.s_[start : start + n])
-                    continue
-                block = np.asarray(ds[()], dtype=np.float32).reshape(n, -1)
+                else:
+                    buf[start : start + n] = np.asarray(ds[()], dtype=np.float32).reshape(n, -1)
             except OSError as exc:
                 raise DemolearnError(f"cannot be read ({exc})", "the file is corrupt: regenerate or re-download it",
-                                     path=path, key=where) from exc
-            _check_finite(block, path, where)
-            buf[start : start + n] = block
+                                     path=path, key=ds.name.lstrip("/")) from exc
+            if not image:
+                _check_float32(buf[start : start + n], path, ds.name.lstrip("/"))
         out[key] = buf
     return out
 

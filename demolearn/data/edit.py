@@ -26,9 +26,9 @@ from demolearn.data.hdf5_io import (
     open_dataset,
     write_masks,
 )
-from demolearn.fileio import check_output
-from demolearn.data.info import OBS_GROUPS, STANDARD_DATASETS, scan
+from demolearn.data.validate import OBS_GROUPS, STANDARD_DATASETS, require_valid
 from demolearn.errors import DemolearnError
+from demolearn.fileio import check_output
 from demolearn.progress import progress
 
 
@@ -179,9 +179,7 @@ def merge(out: str | Path, inputs: Sequence[str | Path], *, force: bool = False,
     check_output(out, force=force)
     scans = []
     for p in paths:  # every input fully validated before anything is written
-        sc = scan(p)
-        if sc.problems:
-            raise sc.problems[0]
+        sc = require_valid(p)
         if sc.raw:
             raise DemolearnError("has no observations", "run `demolearn dataset extract-obs` on it first, then merge",
                                  path=p, key=f"data/{sc.demos[0].name}/obs")

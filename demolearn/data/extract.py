@@ -31,12 +31,14 @@ from demolearn.data.hdf5_io import (
     list_demos,
     open_dataset,
 )
-from demolearn.data.info import (
+from demolearn.data.validate import (
     OBS_GROUPS,
     STANDARD_DATASETS,
+    Part,
     check_env_name,
     env_action_dim,
     env_metadata,
+    require_valid,
 )
 from demolearn.envs.object_layout import LAYOUT_FIELD, ObjectLayout, layout_of
 from demolearn.envs.robosuite_env import preload_torch_before_gl, relocate_model_xml
@@ -236,6 +238,7 @@ def extract_obs(src: str | Path, out: str | Path, options: ExtractOptions = Extr
     if src.exists() and out.exists() and src.resolve() == out.resolve():
         raise DemolearnError("the output is the input", "write the extracted dataset to a new file", path=out)
     check_output(out, force=force)
+    require_valid(src, part=Part.REPLAY)  # its obs, rewards and dones are replaced: they are not checked
     with open_dataset(src) as f:
         names = list_demos(f, options.filter_key)
         if options.num_demos is not None:

@@ -182,11 +182,51 @@ def open_dataset(path: str | os.PathLike[str], *, chunk_cache: bool = True) -> h
         f = h5py.File(p, "r") if chunk_cache else h5py.File(p, "r", rdcc_nbytes=0, rdcc_nslots=1)
     except OSError as exc:
         raise DemolearnError(f"cannot be opened as HDF5 ({exc})", "regenerate or re-download it", path=p) from exc
-    if "data" not in f:
+    try:
+        if not isinstance(f.get("data", getlink=True), h5py.HardLink) or not isinstance(f["data"], h5py.Group):
+            what = "has no 'data' group" if "data" not in f else "has 'data' but it is not a group in this file"
+            raise DemolearnError(f"{what}: not a robomimic-layout dataset",
+                                 "pass a robomimic / robosuite demonstration file", path=p, key="data")
+        refuse_outside_storage(f, p)
+    except BaseException:
         f.close()
-        raise DemolearnError("has no 'data' group: not a robomimic-layout dataset",
-                             "pass a robomimic / robosuite demonstration file", path=p, key="data")
+        raise
     return f
+
+
+def refuse_outside_storage(f: h5py.File, path: Path) -> None:
+    """Refuse external links, external storage and virtual datasets anywhere in the file.
+
+    Each makes reading the file read other files, named by the file itself: a dataset would not
+    be the self-contained thing its hash and checks describe, and a crafted one could make a
+    command read (or, with links followed by writers, copy) arbitrary files.
+    """
+    fix = "copy the data into the file (h5py: read it and write it as a plain dataset), or pass a plain file"
+    groups: list[h5py.Group] = [f]
+    try:
+        while groups:
+            grp = groups.pop()
+            for name in grp:
+                where = f"{grp.name.rstrip('/')}/{name}".lstrip("/")
+                link = grp.get(name, getlink=True)
+                if isinstance(link, h5py.ExternalLink):
+                    raise DemolearnError(f"is an external link to {link.filename}:{link.path}", fix, path=path,
+                                         key=where)
+                if isinstance(link, h5py.SoftLink):
+                    raise DemolearnError(f"is a soft link to {link.path}", fix, path=path, key=where)
+                obj = grp.get(name)
+                if isinstance(obj, h5py.Group):
+                    groups.append(obj)
+                elif isinstance(obj, h5py.Dataset):
+                    if obj.is_virtual:
+                        raise DemolearnError("is a virtual dataset (its data lives in other files)", fix, path=path,
+                                             key=where)
+                    if obj.external:
+                        raise DemolearnError(f"keeps its data in external file(s) {obj.external[0][0]!r}", fix,
+                                             path=path, key=where)
+    except (OSError, RuntimeError, KeyError, ValueError) as exc:
+        raise DemolearnError(f"cannot be read: the file is corrupt ({exc})", "regenerate or re-download it",
+                             path=path) from exc
 
 
 def read_env_args(f: h5py.File) -> dict[str, Any] | None:
@@ -204,6 +244,16 @@ def read_env_args(f: h5py.File) -> dict[str, Any] | None:
     if not isinstance(value, dict):
         raise DemolearnError("env_args is not a JSON object", "rewrite data.attrs['env_args']",
                              path=f.filename, key="data/env_args")
+    for field, types, what in (("env_name", (str,), "a string"), ("type", (int,), "an integer"),
+                               ("env_kwargs", (dict,), "a JSON object"), ("env_version", (str,), "a string")):
+        if field in value and (not isinstance(value[field], types) or isinstance(value[field], bool)):
+            raise DemolearnError(f"env_args '{field}' is {value[field]!r}, expected {what}",
+                                 "rewrite data.attrs['env_args']", path=f.filename, key=f"data/env_args/{field}")
+    robots = value.get("env_kwargs", {}).get("robots")
+    if robots is not None and not (isinstance(robots, str) or isinstance(robots, list)
+                                   and all(isinstance(r, str) for r in robots)):
+        raise DemolearnError(f"env_args robots is {robots!r}, expected a robot name or a list of names",
+                             "rewrite data.attrs['env_args']", path=f.filename, key="data/env_args/env_kwargs/robots")
     return value
 
 
@@ -214,12 +264,15 @@ def list_demos(f: h5py.File, filter_key: str | None = None) -> list[str]:
         if not demos:
             raise DemolearnError("has no demos under data/", "regenerate the dataset", path=f.filename, key="data")
         return demos
-    masks = f.get("mask", {})
+    masks = _mask_group(f)
     if filter_key not in masks:
         raise DemolearnError(f"no filter key '{filter_key}'",
                              f"use one of {sorted(masks) or '(none)'} or `demolearn dataset split`",
                              path=f.filename, key=f"mask/{filter_key}")
-    names = [n.decode() if isinstance(n, bytes) else str(n) for n in masks[filter_key][()]]
+    if not isinstance(masks[filter_key], h5py.Dataset):
+        raise DemolearnError("is a group, expected an array of demo names", "rebuild it with `demolearn dataset split`",
+                             path=f.filename, key=f"mask/{filter_key}")
+    names = [n.decode() if isinstance(n, bytes) else str(n) for n in np.atleast_1d(masks[filter_key][()])]
     if not names:
         raise DemolearnError(f"filter key '{filter_key}' selects no demos", "use a larger filter key or dataset",
                              path=f.filename, key=f"mask/{filter_key}")
@@ -231,5 +284,13 @@ def list_demos(f: h5py.File, filter_key: str | None = None) -> list[str]:
     return sorted(names, key=demo_sort_key)
 
 
+def _mask_group(f: h5py.File) -> h5py.Group | dict[str, Any]:
+    masks = f.get("mask", {})
+    if not isinstance(masks, (h5py.Group, dict)):
+        raise DemolearnError("'mask' is an array, expected a group of filter keys",
+                             "rebuild the filter keys with `demolearn dataset split`", path=f.filename, key="mask")
+    return masks
+
+
 def list_filter_keys(f: h5py.File) -> list[str]:
-    return sorted(f["mask"].keys()) if "mask" in f else []
+    return sorted(_mask_group(f).keys())

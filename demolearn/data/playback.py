@@ -18,6 +18,7 @@ import numpy as np
 
 from demolearn.data.extract import read_replay_source
 from demolearn.data.hdf5_io import list_demos, open_dataset
+from demolearn.data.validate import Part, require_valid
 from demolearn.envs.robosuite_env import preload_torch_before_gl, relocate_model_xml
 from demolearn.errors import DemolearnError
 from demolearn.progress import progress
@@ -108,6 +109,7 @@ def playback(path: str | Path, *, use_actions: bool = False, num_demos: int | No
     p = Path(path)
     if num_demos is not None and num_demos < 1:
         raise DemolearnError(f"--demos {num_demos}", "ask for at least 1 demo")
+    require_valid(p, part=Part.REPLAY)
     with open_dataset(p) as f:
         names = list_demos(f, filter_key)[:num_demos]
         env_args = read_replay_source(f, p, names)

@@ -1,6 +1,6 @@
 """`demolearn dataset ...` and `demolearn collect`: argument parsing and thin handlers.
 
-The work is done in `data.info`, `data.edit`, `data.extract`, `data.playback` and
+The work is done in `data.validate`, `data.info`, `data.edit`, `data.extract`, `data.playback` and
 `demos.teleop`; every bad input there is a `DemolearnError` (one line, exit code 2).
 """
 
@@ -12,7 +12,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from demolearn.argtypes import int_at_least, natural_float, natural_int, positive_float, positive_int
+from demolearn.argtypes import (
+    int_at_least,
+    natural_float,
+    natural_int,
+    positive_float,
+    positive_int,
+)
 from demolearn.errors import DemolearnError
 
 
@@ -36,7 +42,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from demolearn.data.info import validate
+    from demolearn.data.validate import validate
 
     problems = validate(args.file, show_progress=_progress(args))
     for p in problems:
@@ -238,7 +244,6 @@ def cmd_collect(args: argparse.Namespace) -> int:
     import os
 
     from demolearn.demos.teleop import require_display
-
     from demolearn.fileio import check_output
 
     check_output(args.out, force=args.force, what="--out")  # before the display and the env

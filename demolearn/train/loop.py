@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import logging
 import time
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,14 +21,14 @@ import torch
 
 from demolearn.algos.base import Algo, get_algo
 from demolearn.data.arrays import DemoArrays, load_demo_arrays, low_dim_stats
-from demolearn.data.hdf5_io import list_filter_keys, open_dataset, read_env_args
 from demolearn.data.sampler import SequenceSampler
+from demolearn.data.validate import Scan, require_valid
 from demolearn.envs.object_layout import with_layout
 from demolearn.errors import DemolearnError
 from demolearn.fileio import atomic_write_text
 from demolearn.progress import progress
 from demolearn.train.checkpoint import load_checkpoint, save_checkpoint
-from demolearn.train.config import Precision, RunConfig
+from demolearn.train.config import Precision, RunConfig, TrainConfig
 from demolearn.train.logger import RunLogger
 from demolearn.train.selection import summarize
 
@@ -55,13 +56,12 @@ def image_encoder_factory(config: RunConfig) -> object:
     return make_image_encoder_factory(config)
 
 
-def _load_split(config: RunConfig, keys: tuple[str, ...], next_obs: bool) -> tuple[DemoArrays, DemoArrays | None]:
-    with open_dataset(config.dataset) as f:
-        masks = list_filter_keys(f)
-    train_key = config.train.filter_key if config.train.filter_key in masks else None
-    valid_key = config.train.valid_filter_key if config.train.valid_filter_key in masks else None
-    train = load_demo_arrays(config.dataset, keys, filter_key=train_key, next_obs=next_obs)
-    valid = load_demo_arrays(config.dataset, keys, filter_key=valid_key, next_obs=next_obs) if valid_key else None
+def _load_split(config: RunConfig, scanned: Scan, keys: tuple[str, ...],
+                next_obs: bool) -> tuple[DemoArrays, DemoArrays | None]:
+    train_key, valid_key = split_keys(config.train, scanned.masks, config.dataset)
+    train = load_demo_arrays(config.dataset, keys, filter_key=train_key, next_obs=next_obs, checked=True)
+    valid = (load_demo_arrays(config.dataset, keys, filter_key=valid_key, next_obs=next_obs, checked=True)
+             if valid_key else None)
     return train, valid
 
 
@@ -99,6 +99,7 @@ def train(config: RunConfig, *, resume: bool = False, show_progress: bool = True
 
     run_dir = Path(config.out_dir)
     ckpt_dir = run_dir / "checkpoints"
+    scanned = preflight(config)  # before anything is written
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(config.train.num_threads)
     if config.train.deterministic:
@@ -108,8 +109,7 @@ def train(config: RunConfig, *, resume: bool = False, show_progress: bool = True
     algo_cls = get_algo(config.algo)
 
     # ------------------------------------------------------------------ data and model
-    preflight(config)
-    train_data, valid_data = _load_split(config, keys, algo_cls.needs_next_obs)
+    train_data, valid_data = _load_split(config, scanned, keys, algo_cls.needs_next_obs)
     stats = low_dim_stats(train_data) if config.obs.normalize else {}
     algo: Algo = algo_cls(config.algo_config, train_data.obs_specs(), train_data.action_dim, stats,
                           config.train.device, image_encoder_factory=image_encoder_factory(config),
@@ -224,37 +224,44 @@ def validation_loss(algo: Algo, data: DemoArrays, config: RunConfig) -> float:
     return float(np.mean(losses))
 
 
-def env_action_dim(env_args: dict[str, Any] | None) -> int | None:
-    """Action size of a robosuite env from its metadata: 7 per arm (6 OSC deltas + gripper)."""
-    if not env_args or env_args.get("type", 1) != 1:
-        return None
-    robots = env_args.get("env_kwargs", {}).get("robots", ["Panda"])
-    return 7 * (len(robots) if isinstance(robots, list) else 1)
+def preflight(config: RunConfig) -> Scan:
+    """Validate the dataset with the validator `dataset validate` runs, then check the config's keys.
+
+    Stops with one line on the first problem of any demo (train and validation demos alike), a
+    file without observations, or an observation key the dataset lacks. Images are checked by
+    shape and dtype here and decompressed by the loader.
+    """
+    sc = require_valid(config.dataset, full=False)
+    if sc.raw:
+        raise DemolearnError("has no observations", "run `demolearn dataset extract-obs`",
+                             path=config.dataset, key=f"data/{sc.demos[0].name}/obs")
+    for k in tuple(config.obs.low_dim) + tuple(config.obs.rgb):
+        if k not in sc.obs:
+            raise DemolearnError(f"observation key missing (has {sorted(sc.obs)})",
+                                 "pick keys the dataset has with --set obs.low_dim=..., or re-extract",
+                                 path=config.dataset, key=f"data/{sc.demos[0].name}/obs/{k}")
+    return sc
 
 
-def preflight(config: RunConfig) -> None:
-    """Fail early, with one line, on a missing observation key or a wrong action dimension."""
-    keys = tuple(config.obs.low_dim) + tuple(config.obs.rgb)
-    with open_dataset(config.dataset) as f:
-        demos = list(f["data"].keys())
-        if not demos:
-            raise DemolearnError("has no demos", "regenerate the dataset", path=config.dataset, key="data")
-        first = f["data"][demos[0]]
-        if "obs" not in first:
-            raise DemolearnError("has no observations", "run `demolearn dataset extract-obs`",
-                                 path=config.dataset, key=f"data/{demos[0]}/obs")
-        for k in keys:
-            if k not in first["obs"]:
-                raise DemolearnError(f"observation key missing (has {sorted(first['obs'].keys())})",
-                                     "pick keys the dataset has with --set obs.low_dim=..., or re-extract",
-                                     path=config.dataset, key=f"data/{demos[0]}/obs/{k}")
-        want = env_action_dim(read_env_args(f))
-        for name in demos:
-            if "actions" not in f["data"][name]:
-                raise DemolearnError("is missing", "regenerate the demo", path=config.dataset,
-                                     key=f"data/{name}/actions")
-            shape = f["data"][name]["actions"].shape
-            if want is not None and (len(shape) != 2 or shape[1] != want):
-                raise DemolearnError(f"actions are {shape[-1]}-dim but the env '{read_env_args(f)['env_name']}' "
-                                     f"takes {want}", "use a dataset recorded on this task, or fix env_args",
-                                     path=config.dataset, key=f"data/{name}/actions")
+def split_keys(train: TrainConfig, masks: Collection[str], path: str) -> tuple[str | None, str | None]:
+    """The (train, validation) filter keys to load, or one line saying why the file does not fit.
+
+    A filter key that is set and missing is an error, except the defaults (`train` / `valid`) on a
+    file that has no train key: then every demo trains and nothing validates, as robomimic does for
+    a file without filter keys, unless the file has the validation key (training on all demos would
+    train on the validation demos).
+    """
+    default = TrainConfig()
+    train_key, valid_key = train.filter_key, train.valid_filter_key
+    fix = f"use one of {sorted(masks) or '(none)'}, or make them with `demolearn dataset split`"
+    for name, key, field in (("train", train_key, "filter_key"), ("validation", valid_key, "valid_filter_key")):
+        if key is not None and key not in masks and key != getattr(default, field):
+            raise DemolearnError(f"no {name} filter key '{key}' (train.{field})", fix, path=path, key=f"mask/{key}")
+    if train_key is not None and train_key not in masks:
+        if valid_key is not None and valid_key in masks:
+            raise DemolearnError(f"has the validation filter key '{valid_key}' but no train key '{train_key}': "
+                                 "training on all demos would train on the validation demos", fix, path=path,
+                                 key=f"mask/{train_key}")
+        log.warning("%s has no filter key '%s': training on all demos, no validation loss", path, train_key)
+        return None, None
+    return train_key, valid_key if valid_key in masks else None

@@ -112,7 +112,4 @@ def config_from_args(args: argparse.Namespace) -> tuple[RunConfig, bool]:
     cfg = resolve_config(algo=args.algo, dataset=str(dataset), seed=args.seed, out_dir=str(out), preset=preset,
                          obs_space=obs_space, profile=args.profile, horizon=horizon,
                          obs=default_obs(task, obs_space, args.obs_variant), overrides=parse_overrides(args.set))
-    from demolearn.train.loop import preflight
-
-    preflight(cfg)
-    return cfg, False
+    return cfg, False  # `train` validates the dataset against it before writing anything

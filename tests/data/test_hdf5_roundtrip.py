@@ -87,7 +87,7 @@ def test_dones_modes() -> None:
 
 def test_missing_key_names_file_demo_and_key(tmp_path: Path) -> None:
     path = tmp_path / "d.hdf5"
-    _write(path, [3])
+    _write(path, [3, 2, 4])  # three demos: its filter keys name demo_0 .. demo_2
     with pytest.raises(DemolearnError, match=r"d\.hdf5: key 'data/demo_0/obs/robot0_eef_pos'"):
         load_demo_arrays(path, ["robot0_eef_pos"])
     with pytest.raises(DemolearnError, match=r"mask/nope"):
