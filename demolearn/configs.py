@@ -128,22 +128,23 @@ def from_dict(cls: type[C], data: dict[str, Any], where: str = "") -> C:
         raise DemolearnError(str(exc), "change that value", key=where.rstrip(".") or cls.__name__) from exc
 
 
-def apply_override(obj: Any, dotted: str, value: Any) -> Any:
+def apply_override(obj: Any, dotted: str, value: Any, _above: str = "") -> Any:
     """A copy of `obj` with the field at `dotted` (e.g. `train.num_epochs`) set from `value`."""
     head, _, rest = dotted.partition(".")
+    full = _above + dotted  # errors name the whole key given to --set
     if not dataclasses.is_dataclass(obj):
-        raise DemolearnError(f"'{dotted}' goes below a plain value", "check the key", key=dotted)
+        raise DemolearnError(f"'{full}' goes below a plain value", "check the key", key=full)
     names = {f.name for f in dataclasses.fields(obj)}
     if head not in names:
         raise DemolearnError(f"unknown config key '{head}' in {type(obj).__name__}",
-                             f"use one of {sorted(names)}", key=dotted)
+                             f"use one of {sorted(names)}", key=full)
     hints = typing.get_type_hints(type(obj))
     current = getattr(obj, head)
-    new = apply_override(current, rest, value) if rest else _coerce(hints[head], value, dotted)
+    new = apply_override(current, rest, value, f"{_above}{head}.") if rest else _coerce(hints[head], value, full)
     try:
         return dataclasses.replace(obj, **{head: new})
     except ValueError as exc:
-        raise DemolearnError(str(exc), "change that value", key=dotted) from exc
+        raise DemolearnError(str(exc), "change that value", key=full) from exc
 
 
 def parse_overrides(pairs: list[str] | None) -> list[tuple[str, str]]:

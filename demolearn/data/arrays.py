@@ -132,7 +132,7 @@ def load_demo_arrays(
                                              "choose keys the dataset has, or re-extract with `demolearn dataset extract-obs`",
                                              path=p, key=f"{where}/{group_name}/{key}")
                     parts[key].append(g[key])
-            acts.append(_check_float32(actions.astype(np.float32), p, f"{where}/actions"))
+            acts.append(actions.astype(np.float32))
             rews.append(rewards)
             dns.append(np.asarray(dones, dtype=np.float32))
             lengths.append(n)
@@ -145,14 +145,6 @@ def load_demo_arrays(
         actions=np.concatenate(acts), rewards=np.concatenate(rews), dones=np.concatenate(dns),
         env_args=env_args, next_obs=nxt,
     )
-
-
-def _check_float32(arr: np.ndarray, path: Path, key: str) -> np.ndarray:
-    """Finite values beyond float32's range (the validator checks float64) become inf in training."""
-    if not np.isfinite(arr).all():
-        raise DemolearnError("holds values beyond float32's range (|x| > 3.4e38)", "regenerate this demo",
-                             path=path, key=key)
-    return arr
 
 
 def _fill(parts: dict[str, list[h5py.Dataset]], starts: np.ndarray, lengths: np.ndarray,
@@ -178,8 +170,6 @@ def _fill(parts: dict[str, list[h5py.Dataset]], starts: np.ndarray, lengths: np.
             except OSError as exc:
                 raise DemolearnError(f"cannot be read ({exc})", "the file is corrupt: regenerate or re-download it",
                                      path=path, key=ds.name.lstrip("/")) from exc
-            if not image:
-                _check_float32(buf[start : start + n], path, ds.name.lstrip("/"))
         out[key] = buf
     return out
 

@@ -129,11 +129,14 @@ def _storage_problem(ds: h5py.Dataset) -> str | None:
     if declared == 0:
         return None
     stored = ds.id.get_storage_size()
-    filtered = ds.compression is not None or bool(ds.chunks and ds._filters)
+    filtered = ds.compression is not None or ds.shuffle or ds.fletcher32 or ds.scaleoffset is not None
     if stored == 0 or (not filtered and stored < declared) or (filtered and declared > 2**30 and declared > 1000 * stored):
         return (f"declares shape {ds.shape} ({declared} bytes) but stores {stored} bytes: it was never written "
                 "in full")
     return None
+
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 @dataclass
@@ -191,9 +194,16 @@ class _Scanner:
             return None
 
     def finite(self, arr: np.ndarray, key: str) -> bool:
+        """Numeric, without NaN or inf, and within float32's range (training computes in float32)."""
         if arr.dtype.kind in "fc" and not np.isfinite(arr).all():
             t = int(np.argwhere(~np.isfinite(arr.reshape(len(arr), -1)).all(axis=1))[0][0]) if arr.ndim else 0
             self.problem(f"contains NaN or inf (first at step {t})", _REGENERATE, key)
+            return False
+        if arr.dtype.kind == "f" and arr.dtype.itemsize > 4 and arr.size and np.abs(arr).max() > _FLOAT32_MAX:
+            big = np.abs(arr.reshape(len(arr), -1)) > _FLOAT32_MAX if arr.ndim else np.array([[True]])
+            t = int(np.argwhere(big.any(axis=1))[0][0])
+            self.problem(f"has values beyond float32's range, |x| > 3.4e38 (first at step {t}): training would "
+                         "see inf", _REGENERATE, key)
             return False
         if arr.dtype.kind not in "fciub":
             self.problem(f"has non-numeric dtype {arr.dtype}", _REGENERATE, key)

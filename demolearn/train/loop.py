@@ -56,9 +56,9 @@ def image_encoder_factory(config: RunConfig) -> object:
     return make_image_encoder_factory(config)
 
 
-def _load_split(config: RunConfig, scanned: Scan, keys: tuple[str, ...],
+def _load_split(config: RunConfig, split: tuple[str | None, str | None], keys: tuple[str, ...],
                 next_obs: bool) -> tuple[DemoArrays, DemoArrays | None]:
-    train_key, valid_key = split_keys(config.train, scanned.masks, config.dataset)
+    train_key, valid_key = split
     train = load_demo_arrays(config.dataset, keys, filter_key=train_key, next_obs=next_obs, checked=True)
     valid = (load_demo_arrays(config.dataset, keys, filter_key=valid_key, next_obs=next_obs, checked=True)
              if valid_key else None)
@@ -99,7 +99,7 @@ def train(config: RunConfig, *, resume: bool = False, show_progress: bool = True
 
     run_dir = Path(config.out_dir)
     ckpt_dir = run_dir / "checkpoints"
-    scanned = preflight(config)  # before anything is written
+    split = split_keys(config.train, preflight(config).masks, config.dataset)  # before anything is written
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(config.train.num_threads)
     if config.train.deterministic:
@@ -109,7 +109,7 @@ def train(config: RunConfig, *, resume: bool = False, show_progress: bool = True
     algo_cls = get_algo(config.algo)
 
     # ------------------------------------------------------------------ data and model
-    train_data, valid_data = _load_split(config, scanned, keys, algo_cls.needs_next_obs)
+    train_data, valid_data = _load_split(config, split, keys, algo_cls.needs_next_obs)
     stats = low_dim_stats(train_data) if config.obs.normalize else {}
     algo: Algo = algo_cls(config.algo_config, train_data.obs_specs(), train_data.action_dim, stats,
                           config.train.device, image_encoder_factory=image_encoder_factory(config),
