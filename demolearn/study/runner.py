@@ -56,8 +56,8 @@ def prepare_datasets(runs: list[PlannedRun], *, workers: int, show_progress: boo
                      echo: Callable[[str], None]) -> None:
     """Generate missing recipe datasets once each, then check every subset's filter keys exist.
 
-    The check matters because training falls back to the whole file when a filter key is
-    missing, which would silently turn a 20% run into a 100% one.
+    Training refuses a subset's missing filter key too (`train.loop.split_keys`); checking here
+    says so once, before any run is handed out, instead of once per failed run.
     """
     refs: dict[Path, DatasetRef] = {r.dataset.path: r.dataset for r in runs}
     for ref in refs.values():

@@ -67,7 +67,11 @@ def test_info_text_and_json(capsys: pytest.CaptureFixture[str], lift_dataset: Pa
 
 def test_split_is_per_operator(capsys: pytest.CaptureFixture[str], three_operators: Path) -> None:
     old = _masks(three_operators)
-    code, out, _ = _run(capsys, "dataset", "split", three_operators, "--ratio", "0.25", "--seed", "4")
+    before = three_operators.read_bytes()
+    code, _, err = _run(capsys, "dataset", "split", three_operators, "--ratio", "0.25", "--seed", "4")
+    assert code == 2 and "filter key 'train' exists" in err and "--force" in err  # generated: it has a split
+    assert three_operators.read_bytes() == before
+    code, out, _ = _run(capsys, "dataset", "split", three_operators, "--ratio", "0.25", "--seed", "4", "--force")
     assert code == 0 and "train: 9 demos" in out and "valid: 3 demos" in out
     masks = _masks(three_operators)
     train, valid = set(masks["train"]), set(masks["valid"])
