@@ -32,6 +32,15 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
+def _json(text: str, where: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DemolearnError(f"{text!r} is not valid JSON ({exc.msg} at column {exc.colno})",
+                             "quote it as JSON, e.g. [\"a\", \"b\"] or {\"k\": 1}, or give a comma list",
+                             key=where) from None
+
+
 def _coerce(tp: Any, value: Any, where: str) -> Any:
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
@@ -65,13 +74,18 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
     if origin in (tuple, list):
         if isinstance(value, str):
             text = value.strip()
-            value = json.loads(text) if text.startswith("[") else [v for v in text.split(",") if v.strip()]
+            value = _json(text, where) if text.startswith("[") else [v for v in text.split(",") if v.strip()]
+        if not isinstance(value, (list, tuple)):
+            raise DemolearnError(f"expected a list, got {type(value).__name__}", "give a JSON list or a comma list",
+                                 key=where)
         item = args[0] if args else Any
         seq = [_coerce(item, v, where) for v in value]
         return tuple(seq) if origin is tuple else seq
     if origin is dict:
         if isinstance(value, str):
-            value = json.loads(value)
+            value = _json(value, where)
+        if not isinstance(value, dict):
+            raise DemolearnError(f"expected a mapping, got {type(value).__name__}", "give a JSON object", key=where)
         return dict(value)
     if tp is bool:
         if isinstance(value, bool):
@@ -114,22 +128,23 @@ def from_dict(cls: type[C], data: dict[str, Any], where: str = "") -> C:
         raise DemolearnError(str(exc), "change that value", key=where.rstrip(".") or cls.__name__) from exc
 
 
-def apply_override(obj: Any, dotted: str, value: Any) -> Any:
+def apply_override(obj: Any, dotted: str, value: Any, _above: str = "") -> Any:
     """A copy of `obj` with the field at `dotted` (e.g. `train.num_epochs`) set from `value`."""
     head, _, rest = dotted.partition(".")
+    full = _above + dotted  # errors name the whole key given to --set
     if not dataclasses.is_dataclass(obj):
-        raise DemolearnError(f"'{dotted}' goes below a plain value", "check the key", key=dotted)
+        raise DemolearnError(f"'{full}' goes below a plain value", "check the key", key=full)
     names = {f.name for f in dataclasses.fields(obj)}
     if head not in names:
         raise DemolearnError(f"unknown config key '{head}' in {type(obj).__name__}",
-                             f"use one of {sorted(names)}", key=dotted)
+                             f"use one of {sorted(names)}", key=full)
     hints = typing.get_type_hints(type(obj))
     current = getattr(obj, head)
-    new = apply_override(current, rest, value) if rest else _coerce(hints[head], value, dotted)
+    new = apply_override(current, rest, value, f"{_above}{head}.") if rest else _coerce(hints[head], value, full)
     try:
         return dataclasses.replace(obj, **{head: new})
     except ValueError as exc:
-        raise DemolearnError(str(exc), "change that value", key=dotted) from exc
+        raise DemolearnError(str(exc), "change that value", key=full) from exc
 
 
 def parse_overrides(pairs: list[str] | None) -> list[tuple[str, str]]:

@@ -162,7 +162,8 @@ def collect_demos(env: Any, device: Any, *, out: str | Path, env_args: dict[str,
                   num_demos: int = 1, max_steps: int = 2000, hold_steps: int = 10, operator_id: str = "human",
                   tier: str | None = None, device_name: str = "device", render: Callable[[], None] | None = None,
                   show_progress: bool = True, log: Callable[[str], None] = print, seed: int = 0,
-                  max_rate_hz: float | None = None, max_attempts: int | None = None) -> dict[str, Any]:
+                  max_rate_hz: float | None = None, max_attempts: int | None = None,
+                  force: bool = False) -> dict[str, Any]:
     """Record until `num_demos` successful attempts are kept (or `max_attempts` were made).
 
     Every kept demo is committed at once: `out` is rewritten atomically and durably with all the
@@ -172,6 +173,9 @@ def collect_demos(env: Any, device: Any, *, out: str | Path, env_args: dict[str,
     """
     if num_demos < 1:
         raise DemolearnError(f"--num-demos {num_demos}", "ask for at least 1 demo")
+    from demolearn.fileio import check_output
+
+    check_output(out, force=force, what="--out")
     attrs = {"task": task, "generator": f"demolearn collect ({device_name})"}
     kept: list[dict[str, Any]] = []
     attempts, interrupted = 0, False

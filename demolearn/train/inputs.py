@@ -1,54 +1,69 @@
 """The dataset side of a run: checks before any work, then the train / validation arrays.
 
-`preflight` fails fast, with one line naming the file and key, on what would otherwise fail
-minutes into a run: no demos, a missing observation key, actions of the wrong size for the env.
+`preflight` runs the validator `dataset validate` runs (`data.validate`), once per run, and then
+checks the config against the file: a missing observation key, a filter key that is not there.
+Everything stops with one line naming the file and the key, before the run folder is touched.
 """
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Collection
+
 from demolearn.data.arrays import DemoArrays, load_demo_arrays
-from demolearn.data.hdf5_io import list_filter_keys, open_dataset, read_env_args
-from demolearn.envs.env_args import action_dim
+from demolearn.data.validate import require_valid
 from demolearn.errors import DemolearnError
-from demolearn.train.config import RunConfig
+from demolearn.train.config import RunConfig, TrainConfig
+
+log = logging.getLogger(__name__)
+
+Split = tuple[str | None, str | None]
+"""(train, validation) filter keys to load; None: all demos / no validation."""
 
 
-def preflight(config: RunConfig) -> None:
-    """Fail early, with one line, on a missing observation key or a wrong action dimension."""
-    keys = tuple(config.obs.low_dim) + tuple(config.obs.rgb)
-    with open_dataset(config.dataset) as f:
-        demos = list(f["data"].keys())
-        if not demos:
-            raise DemolearnError("has no demos", "regenerate the dataset", path=config.dataset, key="data")
-        first = f["data"][demos[0]]
-        if "obs" not in first:
-            raise DemolearnError("has no observations", "run `demolearn dataset extract-obs`",
-                                 path=config.dataset, key=f"data/{demos[0]}/obs")
-        for k in keys:
-            if k not in first["obs"]:
-                raise DemolearnError(f"observation key missing (has {sorted(first['obs'].keys())})",
-                                     "pick keys the dataset has with --set obs.low_dim=..., or re-extract",
-                                     path=config.dataset, key=f"data/{demos[0]}/obs/{k}")
-        env_args = read_env_args(f)
-        want = action_dim(env_args)
-        for name in demos:
-            if "actions" not in f["data"][name]:
-                raise DemolearnError("is missing", "regenerate the demo", path=config.dataset,
-                                     key=f"data/{name}/actions")
-            shape = f["data"][name]["actions"].shape
-            if want is not None and (len(shape) != 2 or shape[1] != want):
-                assert env_args is not None
-                raise DemolearnError(f"actions are {shape[-1]}-dim but the env '{env_args['env_name']}' "
-                                     f"takes {want}", "use a dataset recorded on this task, or fix env_args",
-                                     path=config.dataset, key=f"data/{name}/actions")
+def preflight(config: RunConfig) -> Split:
+    """Validate the dataset, check the config's observation keys, and pick the filter keys."""
+    sc = require_valid(config.dataset, full=False)
+    if sc.raw:
+        raise DemolearnError("has no observations", "run `demolearn dataset extract-obs`",
+                             path=config.dataset, key=f"data/{sc.demos[0].name}/obs")
+    for k in tuple(config.obs.low_dim) + tuple(config.obs.rgb):
+        if k not in sc.obs:
+            raise DemolearnError(f"observation key missing (has {sorted(sc.obs)})",
+                                 "pick keys the dataset has with --set obs.low_dim=..., or re-extract",
+                                 path=config.dataset, key=f"data/{sc.demos[0].name}/obs/{k}")
+    return split_keys(config.train, sc.masks, config.dataset)
 
 
-def load_split(config: RunConfig, keys: tuple[str, ...], next_obs: bool) -> tuple[DemoArrays, DemoArrays | None]:
-    """The training demos (`train.filter_key`) and the validation demos (`train.valid_filter_key`)."""
-    with open_dataset(config.dataset) as f:
-        masks = list_filter_keys(f)
-    train_key = config.train.filter_key if config.train.filter_key in masks else None
-    valid_key = config.train.valid_filter_key if config.train.valid_filter_key in masks else None
-    train = load_demo_arrays(config.dataset, keys, filter_key=train_key, next_obs=next_obs)
-    valid = load_demo_arrays(config.dataset, keys, filter_key=valid_key, next_obs=next_obs) if valid_key else None
+def split_keys(train: TrainConfig, masks: Collection[str], path: str) -> Split:
+    """The (train, validation) filter keys to load, or one line saying why the file does not fit.
+
+    A filter key that is set and missing is an error, except the defaults (`train` / `valid`) on a
+    file that has no train key: then every demo trains and nothing validates, as robomimic does for
+    a file without filter keys, unless the file has the validation key (training on all demos would
+    train on the validation demos).
+    """
+    default = TrainConfig()
+    train_key, valid_key = train.filter_key, train.valid_filter_key
+    fix = f"use one of {sorted(masks) or '(none)'}, or make them with `demolearn dataset split`"
+    for name, key, field in (("train", train_key, "filter_key"), ("validation", valid_key, "valid_filter_key")):
+        if key is not None and key not in masks and key != getattr(default, field):
+            raise DemolearnError(f"no {name} filter key '{key}' (train.{field})", fix, path=path, key=f"mask/{key}")
+    if train_key is not None and train_key not in masks:
+        if valid_key is not None and valid_key in masks:
+            raise DemolearnError(f"has the validation filter key '{valid_key}' but no train key '{train_key}': "
+                                 "training on all demos would train on the validation demos", fix, path=path,
+                                 key=f"mask/{train_key}")
+        log.warning("%s has no filter key '%s': training on all demos, no validation loss", path, train_key)
+        return None, None
+    return train_key, valid_key if valid_key in masks else None
+
+
+def load_split(config: RunConfig, split: Split, keys: tuple[str, ...],
+               next_obs: bool) -> tuple[DemoArrays, DemoArrays | None]:
+    """The training demos and the validation demos (the file was validated by `preflight`)."""
+    train_key, valid_key = split
+    train = load_demo_arrays(config.dataset, keys, filter_key=train_key, next_obs=next_obs, checked=True)
+    valid = (load_demo_arrays(config.dataset, keys, filter_key=valid_key, next_obs=next_obs, checked=True)
+             if valid_key else None)
     return train, valid

@@ -35,7 +35,7 @@ from demolearn.train import faults
 from demolearn.train.build import build_algo
 from demolearn.train.checkpoint import load_checkpoint, save_checkpoint
 from demolearn.train.config import RunConfig
-from demolearn.train.inputs import load_split, preflight
+from demolearn.train.inputs import Split, load_split, preflight
 from demolearn.train.logger import RunLogger
 from demolearn.train.run_folder import RunFolder
 from demolearn.train.selection import summarize
@@ -84,20 +84,20 @@ def train(config: RunConfig, *, resume: bool = False, force: bool = False, show_
 
     A new run needs an empty (or missing) `config.out_dir`; `force` clears an existing one.
     """
+    split = preflight(config)  # the dataset and the config agree, before anything is written
     folder = RunFolder(Path(config.out_dir), resume=resume, force=force)
     try:
-        return _train(config, folder, resume, show_progress)
+        return _train(config, split, folder, resume, show_progress)
     finally:
         folder.release()
 
 
-def _train(config: RunConfig, folder: RunFolder, resume: bool, show_progress: bool) -> RunResult:
+def _train(config: RunConfig, split: Split, folder: RunFolder, resume: bool, show_progress: bool) -> RunResult:
     torch.set_num_threads(config.train.num_threads)
     if config.train.deterministic:
         torch.use_deterministic_algorithms(True)
     torch.manual_seed(config.seed)
-    preflight(config)
-    run = _setup(config, folder)
+    run = _setup(config, split, folder)
     state = _start(run, resume)
     config.save(folder.path / "config.json")
     logger = RunLogger(folder.path, first_epoch=state.epoch + 1)
@@ -118,10 +118,10 @@ def _train(config: RunConfig, folder: RunFolder, resume: bool, show_progress: bo
     return _summarise(run, state.history)
 
 
-def _setup(config: RunConfig, folder: RunFolder) -> _Run:
+def _setup(config: RunConfig, split: Split, folder: RunFolder) -> _Run:
     """Data in memory, the algorithm, the sampler, and whether rollouts can run."""
     keys = tuple(config.obs.low_dim) + tuple(config.obs.rgb)
-    train_data, valid_data = load_split(config, keys, get_algo(config.algo).needs_next_obs)
+    train_data, valid_data = load_split(config, split, keys, get_algo(config.algo).needs_next_obs)
     stats = low_dim_stats(train_data) if config.obs.normalize else {}
     algo = build_algo(config, train_data.obs_specs(), train_data.action_dim, stats)
     sampler = SequenceSampler(train_data, seq_length=algo.seq_length, batch_size=config.train.batch_size,

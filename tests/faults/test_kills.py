@@ -57,7 +57,7 @@ def _cli(args: list[str], fault: str | None = None) -> subprocess.CompletedProce
     if fault:
         env["DEMOLEARN_FAULT_KILL_AT"] = fault
     return subprocess.run([sys.executable, "-m", "demolearn.cli", "train", "--quiet", *args], env=env,
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=600, check=False)
 
 
 def _args(case: str, dataset: Path, out: Path) -> list[str]:
