@@ -19,3 +19,10 @@ class DemolearnError(Exception):
         if fix:
             msg += f" (fix: {fix})"
         super().__init__(msg)
+
+
+class WorkerError(DemolearnError):
+    """A worker process died, crashed or hung. The message names the worker, its task and what happened;
+    the CLI prints it as one line and exits with 1 (the input was fine, the run failed)."""
+
+    exit_code = 1

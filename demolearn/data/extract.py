@@ -5,7 +5,8 @@ protocol (`reset_to(state, model_xml)`), every later state with `reset_to(state)
 next observation comes from stepping the last action. `obs[t]` is the observation of
 `states[t]`, `next_obs[t]` the one after `actions[t]`; `rewards[t]` is task success in that next
 state and `dones` follow the done mode. Demos run in parallel worker processes (spawned, one env
-each) and are written in order to a temp file renamed into place at the end.
+each) and are written in order to a temp file renamed into place at the end; a worker that dies
+or hangs (`ExtractOptions.timeout_s` for one demo) stops the run with a `WorkerError`.
 
 Inputs: any robomimic-layout file (obs are replaced), robosuite's raw
 `collect_human_demonstrations.py` files (`data.attrs` `env` + `env_info`, demos with `states`,
@@ -16,8 +17,7 @@ from __future__ import annotations
 
 import copy
 import json
-import multiprocessing as mp
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,6 +42,7 @@ from demolearn.envs.object_layout import LAYOUT_FIELD, ObjectLayout, layout_of
 from demolearn.envs.robosuite_env import preload_torch_before_gl, relocate_model_xml
 from demolearn.errors import DemolearnError
 from demolearn.progress import progress
+from demolearn.workers import ordered_map
 
 
 def parse_image_size(text: str | int) -> tuple[int, int]:
@@ -104,6 +105,8 @@ class ExtractOptions:
     """Only the first N demos (of the filter key)."""
     layout: ObjectLayout | None = None
     """Layout of the extracted `object` (None: the source's, read from its env_args)."""
+    timeout_s: float = 600.0
+    """Seconds a worker may take over one demo before it counts as hung and extraction stops."""
 
 
 # ---------------------------------------------------------------------------------------- worker
@@ -167,8 +170,8 @@ def _run(job: tuple[str, np.ndarray, np.ndarray, str, bool]) -> tuple[str, Any]:
                       "task and robosuite version, or leave it out with --filter-key)")
 
 
-def _results(jobs: Iterator[tuple[str, np.ndarray, np.ndarray, str, bool]], env_args: dict[str, Any],
-             workers: int) -> Iterator[tuple[str, Any]]:
+def _results(jobs: Sequence[tuple[str, np.ndarray, np.ndarray, str, bool]], env_args: dict[str, Any],
+             workers: int, timeout_s: float) -> Iterator[tuple[str, Any]]:
     if workers <= 1:
         if env_args.get("env_kwargs", {}).get("has_offscreen_renderer"):
             preload_torch_before_gl()
@@ -176,9 +179,9 @@ def _results(jobs: Iterator[tuple[str, np.ndarray, np.ndarray, str, bool]], env_
         for job in jobs:
             yield _run(job)
         return
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=_init_worker, initargs=(env_args,)) as pool:
-        yield from pool.imap(_run, jobs, chunksize=1)
+    yield from ordered_map(_run, jobs, workers=workers, start_method="spawn", initializer=_init_worker,
+                           initargs=(env_args,), timeout_s=timeout_s, name="extraction",
+                           label=lambda job: f"replaying {job[0]}")
 
 
 # ---------------------------------------------------------------------------------------- parent
@@ -258,7 +261,7 @@ def extract_obs(src: str | Path, out: str | Path, options: ExtractOptions = Extr
         with open_dataset(src) as f:
             jobs = [(n, f["data"][n]["states"][()], f["data"][n]["actions"][()],
                      _text(f["data"][n].attrs["model_file"]), options.low_dim_extra) for n in names]
-            for name, result in _results(iter(jobs), env_args, min(options.workers, len(names))):
+            for name, result in _results(jobs, env_args, min(options.workers, len(names)), options.timeout_s):
                 if isinstance(result, str):
                     raise DemolearnError(result, path=src, key=f"data/{name}")
                 obs, next_obs, success = result

@@ -2,13 +2,15 @@
 
 Each demo `i` is made from its own seed (derived from the run seed and `i`), so a dataset is
 reproducible from its seed whatever the number of workers. Failed attempts are retried with the
-next attempt seed; only demos that show what was asked (usually: success) are kept. The file is
-written to a temp sibling and renamed at the end, so an interrupted run leaves nothing half-written.
+next attempt seed; only demos that show what was asked (usually: success) are kept. An attempt
+whose simulation becomes unstable (`SimulationError`) is a failed attempt, logged as a warning.
+The file is written to a temp sibling and renamed at the end, so an interrupted run leaves
+nothing half-written; a worker that dies or hangs stops the run with a `WorkerError`.
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
+import logging
 import sys
 import time
 from collections.abc import Iterator
@@ -21,11 +23,18 @@ import numpy as np
 from demolearn.data.hdf5_io import DatasetWriter, compute_dones
 from demolearn.demos.profiles import profile_for
 from demolearn.demos.rollout import Episode
+from demolearn.envs.robosuite_env import SimulationError
 from demolearn.errors import DemolearnError
 from demolearn.progress import progress
+from demolearn.workers import ordered_map
+
+log = logging.getLogger(__name__)
 
 MAX_ATTEMPTS = 20
 """Attempts per demo before generation gives up on it."""
+
+DEMO_TIMEOUT_S = 1800.0
+"""Seconds a worker may take over one demo (all its attempts) before it counts as hung."""
 
 
 @dataclass(frozen=True)
@@ -89,13 +98,24 @@ def start_method(env_args: dict[str, Any]) -> str:
     return "fork"
 
 
-def _run_job(args: tuple[DemoJob, str, int, int]) -> tuple[DemoJob, Episode | None, int]:
+@dataclass(frozen=True)
+class JobResult:
+    job: DemoJob
+    episode: Episode | None
+    """The kept demo; None when no attempt showed what was asked."""
+    attempts: int
+    unstable: tuple[str, ...] = ()
+    """One line per attempt whose simulation became unstable."""
+
+
+def _run_job(args: tuple[DemoJob, str, int, int]) -> JobResult:
     job, task, seed, max_steps = args
     from demolearn.demos.rollout import record_episode
     from demolearn.demos.scripted.base import get_demonstrator
 
     cls = get_demonstrator(task)
     profile = profile_for(job.operator_id, task)
+    unstable: list[str] = []
     for attempt in range(MAX_ATTEMPTS):
         s = demo_seed(seed, job.index, attempt)
         _ENV.seed(job.init_seed if job.init_seed is not None else s)
@@ -103,25 +123,30 @@ def _run_job(args: tuple[DemoJob, str, int, int]) -> tuple[DemoJob, Episode | No
         kwargs = {}
         if job.partner_id is not None:
             kwargs["partner"] = profile_for(job.partner_id, task)
-        ep = record_episode(_ENV, cls, profile, rng, max_steps=max_steps, variant=job.variant,
-                            fixed_length=job.fixed_length, demo_kwargs=kwargs, skill=job.skill)
+        try:
+            ep = record_episode(_ENV, cls, profile, rng, max_steps=max_steps, variant=job.variant,
+                                fixed_length=job.fixed_length, demo_kwargs=kwargs, skill=job.skill)
+        except SimulationError as exc:
+            unstable.append(f"attempt {attempt + 1}: {exc}")
+            continue
         if job.fixed_length is not None or ep.achieved:
-            return job, ep, attempt + 1
-    return job, None, MAX_ATTEMPTS
+            return JobResult(job, ep, attempt + 1, tuple(unstable))
+    return JobResult(job, None, MAX_ATTEMPTS, tuple(unstable))
 
 
 def run_jobs(jobs: list[DemoJob], *, task: str, env_args: dict[str, Any], seed: int, max_steps: int,
-             workers: int) -> Iterator[tuple[DemoJob, Episode | None, int]]:
-    """Yield (job, episode or None, attempts) in job order."""
+             workers: int, timeout_s: float = DEMO_TIMEOUT_S) -> Iterator[JobResult]:
+    """Yield each job's result in job order; a worker that dies or hangs (`timeout_s` for one
+    demo) raises `WorkerError`."""
     payload = [(j, task, seed, max_steps) for j in jobs]
     if workers <= 1:
         _init_worker(env_args, torch_in_process=True)
         for item in payload:
             yield _run_job(item)
         return
-    ctx = mp.get_context(start_method(env_args))
-    with ctx.Pool(workers, initializer=_init_worker, initargs=(env_args,)) as pool:
-        yield from pool.imap(_run_job, payload, chunksize=1)
+    yield from ordered_map(_run_job, payload, workers=workers, start_method=start_method(env_args),
+                           initializer=_init_worker, initargs=(env_args,), timeout_s=timeout_s,
+                           name="generation", label=lambda item: f"making demo {item[0].index}")
 
 
 def write_episode(writer: DatasetWriter, ep: Episode, job: DemoJob, keys: tuple[str, ...]) -> str:
@@ -139,27 +164,34 @@ def write_episode(writer: DatasetWriter, ep: Episode, job: DemoJob, keys: tuple[
 
 
 def generate(*, task: str, jobs: list[DemoJob], out: Path, env_args: dict[str, Any], seed: int,
-             max_steps: int, workers: int, attrs: dict[str, Any], show_progress: bool = True
+             max_steps: int, workers: int, attrs: dict[str, Any], show_progress: bool = True,
+             timeout_s: float = DEMO_TIMEOUT_S
              ) -> tuple[DatasetWriter, list[tuple[DemoJob, str]], dict[str, Any]]:
     """Run all jobs and write the demos; returns the open writer (masks still to set) and stats."""
     writer = DatasetWriter(out, env_args, attrs=attrs)
     written: list[tuple[DemoJob, str]] = []
-    attempts = 0
+    attempts = unstable = 0
     by_operator: dict[str, dict[str, int]] = {}
     keys: tuple[str, ...] | None = None
     t0 = time.perf_counter()
     first_demo_s: float | None = None
     bar = progress(total=len(jobs), desc=f"generate {task}", enabled=show_progress)
     try:
-        for job, ep, n in run_jobs(jobs, task=task, env_args=env_args, seed=seed, max_steps=max_steps,
-                                   workers=workers):
+        for res in run_jobs(jobs, task=task, env_args=env_args, seed=seed, max_steps=max_steps,
+                            workers=workers, timeout_s=timeout_s):
+            job, ep, n = res.job, res.episode, res.attempts
+            for line in res.unstable:
+                log.warning("demo %d (%s): unstable simulation, retried with the next seed: %s",
+                            job.index, job.operator_id, line)
+            unstable += len(res.unstable)
             attempts += n
             op = by_operator.setdefault(job.operator_id, {"attempts": 0, "kept": 0})
             op["attempts"] += n
             op["kept"] += ep is not None
             if ep is None:
+                why = f", {len(res.unstable)} of them unstable" if res.unstable else ""
                 raise DemolearnError(f"demo {job.index} ({job.operator_id}, {job.variant}) failed "
-                                     f"{MAX_ATTEMPTS} attempts", "check the demonstrator for this task", path=out)
+                                     f"{MAX_ATTEMPTS} attempts{why}", "check the demonstrator for this task", path=out)
             keys = keys or stored_obs_keys(ep.obs)
             written.append((job, write_episode(writer, ep, job, keys)))
             first_demo_s = first_demo_s if first_demo_s is not None else time.perf_counter() - t0
@@ -171,4 +203,4 @@ def generate(*, task: str, jobs: list[DemoJob], out: Path, env_args: dict[str, A
         raise
     bar.close()
     return writer, written, {"attempts": attempts, "kept": len(written), "by_operator": by_operator,
-                             "first_demo_s": first_demo_s}
+                             "unstable_attempts": unstable, "first_demo_s": first_demo_s}

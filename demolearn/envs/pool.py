@@ -2,21 +2,28 @@
 
 The parent keeps the policy and batches inference across workers; workers only step their
 env. Workers are started with the `spawn` method so each gets a fresh offscreen GL context.
-A simulation that raises (MuJoCo instability) is reported as a crashed step, never an
-exception in the parent. `workers=1` runs the env in-process with the same interface.
+A simulation that becomes unstable (`SimulationError`: MuJoCo's warnings, a non-finite state, a
+failed reset) is reported as a crashed step, never an exception in the parent; any other
+exception in a worker (a programming error) is raised in the parent. A worker that dies or
+sends nothing for `timeout_s` raises `WorkerError` (`demolearn.workers`). `workers=1` runs the
+env in-process with the same interface.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
-import traceback
+from collections.abc import Mapping
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any, Self
 
 import numpy as np
 
-from demolearn.envs.robosuite_env import Obs, RobosuiteEnv
+from demolearn.envs.robosuite_env import Obs, RobosuiteEnv, SimulationError
+from demolearn.workers import Worker, pack_exception, replies
+
+REPLY_TIMEOUT_S = 300.0
+"""Seconds a rollout worker may take to answer one command before it counts as hung."""
 
 
 @dataclass
@@ -55,8 +62,8 @@ class _LocalEnv:
                 action, want_frame = arg
                 obs, _, success, _ = self.env.step(action)
                 return StepResult(obs, success, frame=self._frame(want_frame))
-        except Exception as exc:  # noqa: BLE001 - an unstable simulation ends the episode, not the run
-            return StepResult(None, False, crashed=f"{type(exc).__name__}: {exc}")
+        except SimulationError as exc:  # an unstable simulation ends the episode, not the run
+            return StepResult(None, False, crashed=str(exc))
         raise ValueError(f"unknown command {cmd}")
 
 
@@ -64,70 +71,77 @@ def _worker(conn: Connection, env_args: dict[str, Any], render: tuple[str, int] 
     """Serve one env. No torch in here: the parent runs the policy, a worker only steps."""
     try:
         env = _LocalEnv(env_args, render, torch_in_process=False)
-        conn.send(("ready", env.env.action_dim))
-    except Exception:  # noqa: BLE001 - report construction failures to the parent
-        conn.send(("error", traceback.format_exc()))
+    except Exception as exc:  # noqa: BLE001 - raised in the parent
+        conn.send(("init_error", pack_exception(exc)))
         return
-    while True:
-        cmd, arg = conn.recv()
-        if cmd == "close":
-            env.env.close()
-            return
-        conn.send(env.handle(cmd, arg))
+    conn.send(("ok", env.env.action_dim))
+    while (msg := conn.recv()) is not None:
+        cmd, arg = msg
+        try:
+            reply = ("ok", env.handle(cmd, arg))
+        except Exception as exc:  # noqa: BLE001 - a programming error, raised in the parent
+            reply = ("error", pack_exception(exc))
+        conn.send(reply)
+    env.env.close()
 
 
 class EnvPool:
     """`num_workers` envs of one task, addressed by index."""
 
-    def __init__(self, env_args: dict[str, Any], num_workers: int = 1, render: tuple[str, int] | None = None):
+    def __init__(self, env_args: dict[str, Any], num_workers: int = 1, render: tuple[str, int] | None = None,
+                 timeout_s: float = REPLY_TIMEOUT_S):
         if num_workers < 1:
             raise ValueError("EnvPool: num_workers must be >= 1")
         self.num_workers = num_workers
+        self.timeout_s = timeout_s
         self._local: _LocalEnv | None = None
-        self._conns: list[Connection] = []
-        self._procs: list[mp.process.BaseProcess] = []
+        self._workers: list[Worker] = []
         if num_workers == 1:
             self._local = _LocalEnv(env_args, render)
             self.action_dim = self._local.env.action_dim
             return
         ctx = mp.get_context("spawn")
-        for _ in range(num_workers):
-            parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_worker, args=(child, env_args, render), daemon=True)
-            proc.start()
-            self._conns.append(parent)
-            self._procs.append(proc)
-        dims = []
-        for conn in self._conns:
-            status, payload = conn.recv()
-            if status != "ready":
-                self.close()
-                raise RuntimeError(f"rollout worker failed to build its env:\n{payload}")
-            dims.append(payload)
+        self._workers = [Worker(ctx, _worker, (env_args, render), f"rollout worker {k}") for k in range(num_workers)]
+        try:
+            dims = self._gather(dict(enumerate(self._workers)))
+        except BaseException:
+            self.close()
+            raise
         self.action_dim = dims[0]
 
-    def call(self, jobs: dict[int, tuple[str, Any]]) -> dict[int, StepResult]:
-        """Send one command to each listed worker, then gather all replies (they run in parallel)."""
+    def _gather(self, waiting: dict[int, Worker]) -> dict[int, Any]:
+        """The reply of every worker in `waiting` (each holding a task)."""
+        index = {w: i for i, w in waiting.items()}
+        out: dict[int, Any] = {}
+        while len(out) < len(index):
+            for w, (_, payload) in replies([w for w, i in index.items() if i not in out]):
+                out[index[w]] = payload
+        return out
+
+    def call(self, jobs: dict[int, tuple[str, Any]], labels: Mapping[int, str] | None = None
+             ) -> dict[int, StepResult]:
+        """Send one command to each listed worker, then gather all replies (they run in parallel).
+
+        `labels[i]` names worker i's job in errors (e.g. "episode 3").
+        """
         if self._local is not None:
             return {i: self._local.handle(c, a) for i, (c, a) in jobs.items()}
-        for i, (cmd, arg) in jobs.items():
-            self._conns[i].send((cmd, arg))
-        return {i: self._conns[i].recv() for i in jobs}
+        try:
+            for i, (cmd, arg) in jobs.items():
+                label = f" ({labels[i]})" if labels and i in labels else ""
+                self._workers[i].send((cmd, arg), f"running '{cmd}'{label}", self.timeout_s)
+            return self._gather({i: self._workers[i] for i in jobs})
+        except BaseException:
+            self.close()  # a dead or hung worker ends the pool: nothing waits on it later
+            raise
 
     def close(self) -> None:
         if self._local is not None:
             self._local.env.close()
             self._local = None
-        for conn in self._conns:
-            try:
-                conn.send(("close", None))
-            except (BrokenPipeError, OSError):
-                pass
-        for proc in self._procs:
-            proc.join(timeout=5)
-            if proc.is_alive():
-                proc.terminate()
-        self._conns, self._procs = [], []
+        for w in self._workers:
+            w.stop()
+        self._workers = []
 
     def __enter__(self) -> Self:
         return self

@@ -10,9 +10,12 @@ flattened state), and reports task success. `object` is built in the layout its 
 from __future__ import annotations
 
 import copy
+import ctypes
 import json
 import os
 import re
+import signal
+import time
 from typing import Any
 
 import numpy as np
@@ -66,7 +69,33 @@ def preload_torch_before_gl() -> None:
 
 
 class SimulationError(RuntimeError):
-    """The simulation became unstable (MuJoCo reset it) or was given a non-finite action."""
+    """The simulation became unstable: MuJoCo warned of a bad position, velocity, acceleration or
+    control (and reset it), the state is not finite, robosuite raised one of its runtime errors
+    (e.g. it could not place the objects at a reset), or the action was not finite. An episode
+    that meets one fails; the run goes on."""
+
+
+UNSTABLE_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC", "mjWARN_BADCTRL")
+"""MuJoCo warnings that mean the simulation blew up (MuJoCo resets the state on the first three)."""
+
+FAULT_ENV = "DEMOLEARN_FAULT_SIM"
+"""Test-only fault injection, read when an env is built: `KIND:AT` makes the env, once, at step AT
+of an episode (steps since the last reset) or at the end of its first reset (`AT` = `reset`),
+die by SIGKILL (`kill`), segfault (`segv`), hang (`hang`), or get NaN velocities (`nan`: an
+instability, found by the step's or the reset's checks)."""
+
+FAULT_KINDS = ("kill", "segv", "hang", "nan")
+
+
+def _fault_from_environ() -> tuple[str, int | None] | None:
+    """(kind, step, or None for a reset) of `FAULT_ENV`, if set."""
+    spec = os.environ.get(FAULT_ENV)
+    if not spec:
+        return None
+    kind, _, at = spec.partition(":")
+    if kind not in FAULT_KINDS or not (at.isdigit() or at == "reset"):
+        raise DemolearnError(f"{FAULT_ENV}={spec!r}", f"use KIND:STEP or KIND:reset, KIND one of {', '.join(FAULT_KINDS)}")
+    return kind, int(at) if at.isdigit() else None
 
 
 def make_env_args(
@@ -190,6 +219,12 @@ class RobosuiteEnv:
              if o.modality == "object" and o.is_enabled() and o.is_active()])
         """robosuite observables concatenated, in this order, into the `object` vector."""
         self._obs: Obs | None = None
+        self._t = 0
+        """Steps since the last reset."""
+        self._fault = _fault_from_environ()
+        import mujoco
+
+        self._unstable = [int(getattr(mujoco.mjtWarning, w)) for w in UNSTABLE_WARNINGS]
 
     # ------------------------------------------------------------------ construction helpers
     @classmethod
@@ -253,7 +288,17 @@ class RobosuiteEnv:
         return True
 
     def reset(self) -> Obs:
-        self.env.reset()
+        from robosuite.utils.errors import RandomizationError
+        from robosuite.utils.errors import SimulationError as RobosuiteSimulationError
+
+        try:
+            self.env.reset()
+        except (RandomizationError, RobosuiteSimulationError) as exc:
+            raise SimulationError(f"reset failed ({type(exc).__name__}: {exc})") from exc
+        self._t = 0
+        if self._fault is not None and self._fault[1] is None:
+            self._inject_fault(self._fault[0])
+        self._check_stable(None, "reset")
         self._apply_render_settings()
         self._obs = self.get_observation()  # consistent sensors; frames rendered with the settings
         return self._obs
@@ -266,6 +311,7 @@ class RobosuiteEnv:
         self._apply_render_settings()
         self.env.sim.set_state_from_flattened(np.asarray(state, dtype=np.float64))
         self.env.sim.forward()
+        self._t = 0
         self._obs = self.get_observation()
         return self._obs
 
@@ -303,16 +349,51 @@ class RobosuiteEnv:
             )
         if not np.isfinite(action).all():
             raise SimulationError(f"non-finite action {action.tolist()}")
-        import mujoco
+        if self._fault is not None and self._fault[1] == self._t:
+            self._inject_fault(self._fault[0])
+        self._t += 1
+        before = self._warnings()
+        from robosuite.utils.errors import SimulationError as RobosuiteSimulationError
 
-        warnings = self.env.sim.data._data.warning
-        bad_before = int(warnings[mujoco.mjtWarning.mjWARN_BADQACC].number)
-        raw, _, _, info = self.env.step(action)
-        if int(warnings[mujoco.mjtWarning.mjWARN_BADQACC].number) > bad_before:
-            raise SimulationError("MuJoCo reported an unstable simulation (bad qacc) and reset it")
+        try:
+            raw, _, _, info = self.env.step(action)
+        except RobosuiteSimulationError as exc:
+            raise SimulationError(f"robosuite: {exc}") from exc
+        self._check_stable(before, f"step {self._t - 1}")
         self._obs = self._convert(raw)
         success = self.is_success()
         return self._obs, float(success), success, info
+
+    def _warnings(self) -> list[int]:
+        data = self.env.sim.data._data
+        return [int(data.warning[w].number) for w in self._unstable]
+
+    def _check_stable(self, before: list[int] | None, where: str) -> None:
+        """Raise `SimulationError` if MuJoCo warned of instability since the counts `before` (None:
+        do not look), or the state is not finite.
+
+        Counts are compared for change, not growth: MuJoCo's reset of an unstable state clears
+        them before counting the warning that caused it.
+        """
+        if before is not None and (after := self._warnings()) != before:
+            bad = [name.removeprefix("mjWARN_") for name, b, a in zip(UNSTABLE_WARNINGS, before, after, strict=True)
+                   if a != b]
+            raise SimulationError(f"MuJoCo reported an unstable simulation ({', '.join(bad)}) at {where} and reset it")
+        data = self.env.sim.data
+        if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+            raise SimulationError(f"the simulator state is not finite at {where}")
+
+    def _inject_fault(self, kind: str) -> None:
+        """The test-only fault of `FAULT_ENV`, once."""
+        self._fault = None
+        if kind == "kill":
+            os.kill(os.getpid(), signal.SIGKILL)
+        elif kind == "segv":
+            ctypes.string_at(0)  # a real invalid read
+        elif kind == "hang":
+            time.sleep(3600)
+        else:
+            self.env.sim.data.qvel[:] = np.nan
 
     def dense_reward(self) -> float:
         """robosuite's shaped reward for the current state (kept beside MG's sparse reward)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -12,7 +13,7 @@ import numpy as np
 import torch
 
 from demolearn.algos.base import Algo
-from demolearn.envs.pool import EnvPool, StepResult
+from demolearn.envs.pool import EnvPool
 from demolearn.progress import progress
 
 log = logging.getLogger(__name__)
@@ -48,7 +49,12 @@ def _batch_obs(obs_list: list[dict[str, np.ndarray]], keys: list[str]) -> dict[s
 def run_rollouts(algo: Algo, pool: EnvPool, *, episodes: int, horizon: int, seed: int = 0,
                  video_path: Path | None = None, video_episodes: int = 0, desc: str = "eval",
                  show_progress: bool = True) -> EvalResult:
-    """Run `episodes` episodes of at most `horizon` steps; an episode ends at first success."""
+    """Run `episodes` episodes of at most `horizon` steps; an episode ends at first success.
+
+    An episode whose simulation becomes unstable, at its reset or at a step, is a failed episode
+    counted in `crashes` (with a warning); the slot goes on with the next episode. A dead or hung
+    worker, or a programming error in one, ends the evaluation with an error.
+    """
     keys = [s.key for s in algo.obs_specs]
     n = min(pool.num_workers, episodes)
     t0 = time.time()
@@ -61,32 +67,58 @@ def run_rollouts(algo: Algo, pool: EnvPool, *, episodes: int, horizon: int, seed
     frames: dict[int, list[np.ndarray]] = {}
     crashes = 0
     env_steps = 0
-
-    def start(slot: int, result: StepResult) -> None:
-        ep = slot_ep[slot]
-        assert ep is not None and result.obs is not None
-        last_obs[slot] = result.obs
-        if result.frame is not None:
-            frames.setdefault(ep, []).append(result.frame)
-
-    algo.reset(n)
-    jobs = {}
-    for slot in range(n):
-        slot_ep[slot] = next_ep
-        jobs[slot] = ("reset", (seed + next_ep, next_ep < video_episodes))
-        next_ep += 1
-    for slot, res in pool.call(jobs).items():
-        if res.crashed:
-            raise RuntimeError(f"env reset failed: {res.crashed}")
-        start(slot, res)
     bar = progress(total=episodes, desc=desc, enabled=show_progress)
     done_count = 0
+
+    def finish(slot: int, success: bool) -> None:
+        nonlocal done_count
+        ep = slot_ep[slot]
+        assert ep is not None
+        successes[ep] = success
+        lengths[ep] = slot_t[slot]
+        done_count += 1
+        bar.update(1)
+        bar.set_postfix(success=f"{sum(successes)}/{done_count}")
+
+    def labels(slots: Iterable[int]) -> dict[int, str]:
+        return {s: f"episode {slot_ep[s]}" for s in slots}
+
+    def begin(slots: list[int], first: bool = False) -> None:
+        """Reset `slots` onto the next episodes; a slot whose reset crashes fails that episode and takes the next."""
+        nonlocal next_ep, crashes
+        while slots:
+            jobs = {}
+            for slot in slots:
+                if next_ep >= episodes:
+                    slot_ep[slot] = None
+                    continue
+                slot_ep[slot], slot_t[slot] = next_ep, 0
+                jobs[slot] = ("reset", (seed + next_ep, next_ep < video_episodes))
+                if not first:
+                    algo.reset_env(slot)
+                next_ep += 1
+            slots = []
+            for slot, res in pool.call(jobs, labels(jobs)).items():
+                if res.crashed:
+                    crashes += 1
+                    log.warning("episode %d: reset failed (%s); counted as a failure", slot_ep[slot], res.crashed)
+                    finish(slot, False)
+                    slots.append(slot)
+                    continue
+                assert res.obs is not None
+                last_obs[slot] = res.obs
+                if res.frame is not None:
+                    frames.setdefault(slot_ep[slot], []).append(res.frame)  # type: ignore[arg-type]
+            first = False
+
+    algo.reset(n)
+    begin(list(range(n)), first=True)
     while any(e is not None for e in slot_ep):
         actions = algo.act(_batch_obs(last_obs, keys)).cpu().numpy().astype(np.float64)
         jobs = {s: ("step", (actions[s], slot_ep[s] is not None and slot_ep[s] < video_episodes))  # type: ignore[operator]
                 for s in range(n) if slot_ep[s] is not None}
-        results = pool.call(jobs)
-        resets = {}
+        results = pool.call(jobs, labels(jobs))
+        ended = []
         for slot, res in results.items():
             ep = slot_ep[slot]
             assert ep is not None
@@ -99,26 +131,10 @@ def run_rollouts(algo: Algo, pool: EnvPool, *, episodes: int, horizon: int, seed
                 last_obs[slot] = res.obs  # type: ignore[assignment]
                 if res.frame is not None:
                     frames.setdefault(ep, []).append(res.frame)
-            finished = res.crashed is not None or res.success or slot_t[slot] >= horizon
-            if not finished:
-                continue
-            successes[ep] = bool(res.success and not res.crashed)
-            lengths[ep] = slot_t[slot]
-            done_count += 1
-            bar.update(1)
-            bar.set_postfix(success=f"{sum(successes)}/{done_count}")
-            if next_ep < episodes:
-                slot_ep[slot] = next_ep
-                slot_t[slot] = 0
-                resets[slot] = ("reset", (seed + next_ep, next_ep < video_episodes))
-                algo.reset_env(slot)
-                next_ep += 1
-            else:
-                slot_ep[slot] = None
-        for slot, res in pool.call(resets).items():
-            if res.crashed:
-                raise RuntimeError(f"env reset failed: {res.crashed}")
-            start(slot, res)
+            if res.crashed is not None or res.success or slot_t[slot] >= horizon:
+                finish(slot, bool(res.success and not res.crashed))
+                ended.append(slot)
+        begin(ended)
     bar.close()
     videos = []
     if video_path is not None and frames:
