@@ -31,7 +31,7 @@ from multiprocessing.connection import Connection, wait
 from multiprocessing.context import BaseContext
 from typing import Any
 
-from demolearn.errors import WorkerError
+from demolearn.errors import DemolearnError, WorkerError
 
 STOP = None
 """What the parent sends a worker to make it leave its loop."""
@@ -147,6 +147,8 @@ def replies(workers: Sequence[Worker]) -> list[tuple[Worker, Any]]:
     for w, (status, payload) in out:
         if status == "init_error":
             exc, tb = payload
+            if isinstance(exc, DemolearnError):  # bad input: its message already says what to fix
+                raise exc
             raise WorkerError(f"{w} could not start: {type(exc).__name__}: {' '.join(str(exc).split())}",
                               "check the env metadata and the simulator / GL set-up (MUJOCO_GL)") from exc
         if status == "error":
