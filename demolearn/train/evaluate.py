@@ -114,7 +114,9 @@ def run_rollouts(algo: Algo, pool: EnvPool, *, episodes: int, horizon: int, seed
     algo.reset(n)
     begin(list(range(n)), first=True)
     while any(e is not None for e in slot_ep):
-        actions = algo.act(_batch_obs(last_obs, keys)).cpu().numpy().astype(np.float64)
+        # a slot that is done (or whose every reset failed) repeats a live slot's obs: act wants all n
+        live = next(last_obs[s] for s in range(n) if slot_ep[s] is not None)
+        actions = algo.act(_batch_obs([o or live for o in last_obs], keys)).cpu().numpy().astype(np.float64)
         jobs = {s: ("step", (actions[s], slot_ep[s] is not None and slot_ep[s] < video_episodes))  # type: ignore[operator]
                 for s in range(n) if slot_ep[s] is not None}
         results = pool.call(jobs, labels(jobs))

@@ -77,13 +77,13 @@ def test_unstable_step_is_a_crashed_episode(workers: int, tiny_lift: Path, monke
     assert len(crashed) == workers and all("BADQVEL" in m for m in crashed)
 
 
-@pytest.mark.parametrize("workers", [1, 2])
-def test_failed_reset_is_a_failed_episode_and_evaluation_goes_on(workers: int, tiny_lift: Path,
+@pytest.mark.parametrize(("workers", "episodes"), [(1, 4), (2, 3)])  # (2, 3): one slot has no episode left
+def test_failed_reset_is_a_failed_episode_and_evaluation_goes_on(workers: int, episodes: int, tiny_lift: Path,
                                                                  monkeypatch: pytest.MonkeyPatch,
                                                                  caplog: pytest.LogCaptureFixture) -> None:
     monkeypatch.setenv(FAULT_ENV, "nan:reset")  # each env's first reset ends in a non-finite state
     with caplog.at_level(logging.WARNING):
-        res, err = within(BOUND_S, _evaluate, tiny_lift, workers)
+        res, err = within(BOUND_S, _evaluate, tiny_lift, workers, episodes)
     assert err is None, err  # it used to stop evaluation with "env reset failed"
     assert res.crashes == workers and res.lengths[:workers] == [0] * workers
     assert all(n > 0 for n in res.lengths[workers:])  # the next episodes ran
