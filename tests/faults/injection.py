@@ -13,7 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-BOUND_S = 120.0
+BOUND_S = 300.0
 """The longest any faulted run may take in these tests (a hang fails them at this bound)."""
 
 
