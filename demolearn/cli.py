@@ -8,7 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
-from demolearn.argtypes import Parser, int_at_least, natural_int, positive_int, values_of
+from demolearn.configs import Parser, int_at_least, natural_int, positive_int, values_of
 from demolearn.errors import DemolearnError
 
 
@@ -127,7 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_eval(sub)
     _add_demo(sub)
-    from demolearn.data.tools import add_collect_command, add_dataset_commands
+    from demolearn.data.tools import add_dataset_commands
+    from demolearn.demos.collect import add_collect_command
 
     add_dataset_commands(sub)
     add_collect_command(sub)

@@ -120,7 +120,7 @@ class Attempt:
 def record_attempt(env: Any, device: Any, *, max_steps: int, hold_steps: int = 10,
                    render: Callable[[], None] | None = None, max_rate_hz: float | None = None) -> Attempt:
     """One teleoperated attempt on a freshly reset scene (at most `max_rate_hz` steps a second)."""
-    from demolearn.demos.generate import stored_obs_keys
+    from demolearn.envs.robosuite_env import stored_obs_keys
 
     env.reset()
     xml = env.model_xml()

@@ -8,8 +8,7 @@ from enum import Enum
 from pathlib import Path
 from typing import TypeVar
 
-from demolearn.argtypes import positive_int
-from demolearn.configs import parse_overrides
+from demolearn.configs import parse_overrides, positive_int
 from demolearn.envs.tasks import DatasetType
 from demolearn.errors import DemolearnError
 from demolearn.study.executor import Executor, InlineExecutor, ProcessExecutor

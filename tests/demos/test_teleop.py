@@ -94,7 +94,7 @@ def test_collect_with_scripted_device(capsys: pytest.CaptureFixture[str], tmp_pa
 
 def _with_collect(build_parser: Callable[[], argparse.ArgumentParser]) -> Callable[[], argparse.ArgumentParser]:
     """`demolearn`'s parser with `collect` registered (until cli.py registers it itself)."""
-    from demolearn.data.tools import add_collect_command
+    from demolearn.demos.collect import add_collect_command
 
     def build() -> argparse.ArgumentParser:
         parser = build_parser()
