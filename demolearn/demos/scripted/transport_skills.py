@@ -1,0 +1,245 @@
+"""Arm skills of the scripted Transport demonstrator, with their re-planning.
+
+`ArmSkills` builds the `Step`s (`transport_plan`) that the sub-tasks are made of, for either
+arm: hold still, wait for a cue, close the fingers, pass in front of the arm, pick an object
+up. The skills re-plan while they run: a missed grasp opens, backs off and picks again; an
+object that slips out of the fingers while carried is picked up again where it lies; a
+stalled arm goes home and retries its step. Each has a budget (`MAX_RETRIES` per object,
+`MAX_STALLS` per arm) after which the demonstration is given up (`ArmSkills.failed`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from demolearn.demos.profiles import OperatorProfile
+from demolearn.demos.scripted.base import ScriptedDemonstrator
+from demolearn.demos.scripted.transport_geometry import CARRY_Z, Scene, closing_for, held, on_floor
+from demolearn.demos.scripted.transport_plan import DOWN, ArmScript, Pose, PoseFn, Step
+from demolearn.envs.robosuite_env import Obs
+
+MAX_RETRIES = 5
+"""Grasp attempts per object after the first before giving up."""
+MAX_STALLS = 5
+"""Stall recoveries per arm before giving up."""
+
+
+class ArmSkills:
+    """Step builders of both arms; owns their `ArmScript`s and the retry and give-up state."""
+
+    def __init__(self, demo: ScriptedDemonstrator,
+                 profiles: tuple[OperatorProfile, OperatorProfile], rng: np.random.Generator,
+                 scene: Scene, cruise: list[float], approach_h: tuple[float, float],
+                 via: tuple[bool, bool]) -> None:
+        self.eef_pos, self.eef_mat = demo.eef_pos, demo.eef_mat
+        self.profiles = profiles
+        self.rng = rng
+        self.scene = scene
+        self.approach_h = approach_h
+        """Per arm, height of the pre-grasp pose above the grasp (along the approach direction)."""
+        self.via = via
+        """Per arm, whether its first approach to each object detours from one side."""
+        self.attempts: dict[str, int] = {}
+        """Re-grasps so far per object (lid, hammer, trash, receive)."""
+        self.failed = False
+        """Set once the demonstration cannot succeed (retries or stalls used up, object lost)."""
+        # the recorder's operator filter delays both arms by the (arm 0) profile's lag
+        self.scripts = [ArmScript(demo, arm, cruise[arm], self._recover, profiles[0].lag_steps)
+                        for arm in range(2)]
+
+    # ------------------------------------------------------------------ generic skills
+    def fixed(self, arm: int, gripper: float, name: str, steps: int,
+              on_done: Callable[[Obs], None] | None = None, lift: float = 0.0) -> Step:
+        """Stay at (or `lift` above) the pose held when the step starts, for `steps` steps."""
+        anchor: dict[str, Pose] = {}
+
+        def enter(obs: Obs) -> None:
+            anchor["p"] = (self.eef_pos(obs, arm) + [0.0, 0.0, lift], self.eef_mat(obs, arm))
+
+        return Step(name, lambda o: anchor["p"], gripper, tol=None if lift == 0 else 0.015,
+                    min_steps=steps, max_steps=steps + 60, on_enter=enter, on_done=on_done,
+                    timeout_ok=True, speed=0.6)
+
+    def wait(self, arm: int, name: str, cond: Callable[[], bool], gripper: float,
+             pose: PoseFn | None = None) -> Step:
+        """Hold (or move to `pose`) until `cond()` holds."""
+        anchor: dict[str, Pose] = {}
+
+        def enter(obs: Obs) -> None:
+            anchor["p"] = (self.eef_pos(obs, arm), self.eef_mat(obs, arm))
+
+        return Step(name, pose or (lambda o: anchor["p"]), gripper, tol=None,
+                    until=lambda o: cond(), max_steps=2000, on_enter=enter, timeout_ok=True)
+
+    def close(self, arm: int, name: str, on_done: Callable[[Obs], None]) -> Step:
+        """Close the gripper in place until the fingers stop (on the object or on each other)."""
+        anchor: dict[str, Pose] = {}
+        lag = self.profiles[arm].lag_steps
+
+        def enter(obs: Obs) -> None:
+            anchor["p"] = (self.eef_pos(obs, arm), self.eef_mat(obs, arm))
+
+        def still(obs: Obs) -> bool:
+            return float(np.max(np.abs(obs[f"robot{arm}_gripper_qvel"]))) < 0.02
+
+        return Step(name, lambda o: anchor["p"], 1.0, tol=None, min_steps=6 + lag, until=still,
+                    max_steps=30 + lag, on_enter=enter, on_done=on_done, timeout_ok=True)
+
+    def transit(self, arm: int, name: str, gripper: float, mat: np.ndarray) -> Step:
+        """Pass in front of the arm when crossing from one side of its table to the other.
+
+        The straight line between the two bins runs ~0.36 m from the base, where a hand held
+        level at carrying height folds the elbow onto its joint limit; the arm's home point is
+        ~0.45 m out.
+        """
+        via = np.r_[self.scene.home[arm][:2], CARRY_Z]
+        return Step(name, lambda o: (via, mat), gripper, tol=0.06, max_steps=80, timeout_ok=True)
+
+    def holding(self, arm: int, name: str, steps: list[Step],
+                again: Callable[[], list[Step]]) -> list[Step]:
+        """Mark `steps` as carrying object `name`: if it slips out, drop them and start `again`."""
+        def lost(obs: Obs) -> None:
+            if on_floor(obs):
+                self.failed = True
+                return
+            self.attempts[name] = self.attempts.get(name, 0) + 1
+            if self.attempts[name] > MAX_RETRIES:
+                self.failed = True
+                return
+            script = self.scripts[arm]
+            while script.queue and script.queue[0].name.startswith(f"{name}_"):
+                script.queue.popleft()
+            script.interrupt([self.fixed(arm, -1.0, f"{name}_reopen", 6)] + again())
+
+        for step in steps:
+            step.abort = lambda o: not held(o, arm)
+            step.on_abort = lost
+        return steps
+
+    def give_up(self) -> list[Step]:
+        """Re-plan for a hammer dropped on the partner's side: not attempted."""
+        self.failed = True
+        return []
+
+    # ------------------------------------------------------------------ pick, regrasp, recover
+    def pick(self, arm: int, name: str, grasp: PoseFn, lift_to: float | None,
+             lifted: Callable[[Obs], bool], on_held: Callable[[Obs], None] | None = None,
+             speed: float = 1.0, min_z: float = 0.0) -> list[Step]:
+        """Approach above, descend, close, lift; re-grasp on a miss (closed-loop on `grasp`).
+
+        Without `lift_to` the object stays where it is grasped (taking the handed-over hammer).
+        `on_held` runs once the grasp (and lift) is verified. The pre-grasp pose is at least at
+        `min_z` (above bin walls), so the hand enters a bin from above.
+        """
+        steps: list[Step] = []
+        own: list[Step] = []  # this attempt's steps, for `_regrasp` to drop
+        retry = (arm, name, grasp, lift_to, lifted, on_held, speed, min_z, own)
+        prof = self.profiles[arm]
+        attempt = self.attempts.get(name, 0)
+        tol = 0.012 * prof.precision
+        slow = 1.0 / max(0.3, prof.speed)  # step budgets grow for slower operators
+        h = self.approach_h[arm]
+
+        def above(dz: float, floor: float = 0.0) -> PoseFn:
+            """`dz` back along the approach direction (straight up for a top-down grasp)."""
+            def pose(o: Obs) -> Pose:
+                p, m = grasp(o)
+                q = p - dz * (m[:, 2] if m is not None else DOWN)
+                return np.r_[q[:2], max(q[2], floor)], m
+            return pose
+
+        if self.via[arm] and attempt == 0:
+            side = np.array([self.rng.uniform(-0.1, 0.1), 0.0, self.rng.uniform(0.02, 0.06)])
+
+            def via(o: Obs) -> Pose:  # a detour: come in from one side, a little higher
+                p, m = above(h, min_z)(o)
+                return p + side, m
+
+            steps.append(Step(f"{name}_via", via, -1, tol=0.04, speed=speed, max_steps=120,
+                              timeout_ok=True))
+        steps.append(Step(f"{name}_approach", above(h, min_z), -1, tol=tol, rot_tol=0.15 * prof.precision,
+                          speed=speed, max_steps=250))
+        if self.rng.random() < prof.hesitation_prob:
+            back = np.array([self.rng.uniform(-0.03, 0.03), self.rng.uniform(-0.03, 0.03),
+                             self.rng.uniform(0.04, 0.09)])
+            steps.append(Step(f"{name}_hesitate", lambda o: (above(h, min_z)(o)[0] + back, None),
+                              -1, tol=0.02, speed=0.5, max_steps=60, timeout_ok=True))
+            steps.append(Step(f"{name}_reapproach", above(h, min_z), -1, tol=tol, rot_tol=0.15, speed=0.6))
+        miss = attempt == 0 and self.rng.random() < prof.miss_grasp_prob
+        dz = float(self.rng.uniform(0.03, 0.045)) if miss else 0.0
+        descend = above(dz)
+
+        def check_aligned(obs: Obs) -> None:  # ran out of patience far off: back up, try again
+            if np.linalg.norm(descend(obs)[0] - self.eef_pos(obs, arm)) > 0.02 * prof.precision:
+                self._regrasp(*retry)
+
+        steps.append(Step(f"{name}_descend", descend, -1, tol=0.006 * prof.precision,
+                          rot_tol=0.1 * prof.precision, speed=0.6, max_steps=int(50 * slow),
+                          timeout_ok=True, gain=1.0, on_done=check_aligned))
+
+        def check_closed(obs: Obs) -> None:
+            if not held(obs, arm):
+                self._regrasp(*retry)
+            elif lift_to is None and on_held is not None:
+                on_held(obs)
+
+        def check_lifted(obs: Obs) -> None:
+            if not (held(obs, arm) and lifted(obs)):
+                self._regrasp(*retry)
+            elif on_held is not None:
+                on_held(obs)
+
+        steps.append(self.close(arm, f"{name}_close", check_closed))
+        if lift_to is None:
+            own.extend(steps)
+            return list(steps)
+        anchor: dict[str, np.ndarray] = {}
+
+        def enter(obs: Obs) -> None:
+            anchor["p"] = self.eef_pos(obs, arm)
+            anchor["m"] = self.eef_mat(obs, arm)
+
+        steps.append(Step(f"{name}_lift", lambda o: (np.r_[anchor["p"][:2], lift_to], anchor["m"]),
+                          1.0, tol=0.02, speed=0.6 * speed, on_enter=enter, on_done=check_lifted,
+                          abort=lambda o: not held(o, arm)))
+        own.extend(steps)
+        return list(steps)
+
+    def _regrasp(self, arm: int, name: str, grasp: PoseFn, lift_to: float | None,
+                 lifted: Callable[[Obs], bool], on_held: Callable[[Obs], None] | None,
+                 speed: float, min_z: float, failed: list[Step]) -> None:
+        """Open, back off and pick again (the rest of the `failed` attempt is dropped)."""
+        self.attempts[name] = self.attempts.get(name, 0) + 1
+        if self.attempts[name] > MAX_RETRIES:
+            self.failed = True
+            return
+        script = self.scripts[arm]
+        while script.queue and any(script.queue[0] is step for step in failed):
+            script.queue.popleft()
+        retry = [self.fixed(arm, -1.0, f"{name}_reopen", 6)]
+        script.interrupt(retry + self.pick(arm, name, grasp, lift_to, lifted, on_held, speed, min_z))
+
+    def _recover(self, script: ArmScript, obs: Obs, step: Step) -> None:
+        """Stall handler: go back to the arm's home pose, let it settle, then retry the step.
+
+        Stalls come from joint limits (the elbow folds fully near the base, the arm stretches
+        far from it, noisy wrist motion twists the arm's redundant joints) or from contact. The
+        home point, where the arm starts, is well inside its range in every joint.
+        """
+        if script.stalls > MAX_STALLS:
+            self.failed = True
+            return
+        arm = script.arm
+        pos = self.eef_pos(obs, arm)
+        up = np.r_[pos[:2], max(pos[2] + 0.04, CARRY_Z)]
+        home = np.r_[self.scene.home[arm][:2], max(CARRY_Z, pos[2])]
+        mat = closing_for(self.scene.neutral[arm], self.scene.neutral[arm])
+        script.interrupt([
+            Step(f"recover_up_{step.name}", lambda o: (up, None), step.gripper, tol=0.03,
+                 max_steps=20, timeout_ok=True),
+            Step(f"recover_home_{step.name}", lambda o: (home, mat), step.gripper, tol=0.04,
+                 rot_tol=0.3, max_steps=80, timeout_ok=True),
+            self.fixed(arm, step.gripper, f"recover_settle_{step.name}", 8),
+        ], retry_current=True)
