@@ -81,7 +81,7 @@ def write_video(path: str | os.PathLike[str], frames: list[Any], fps: int = 20) 
     def save(tmp: Path) -> None:
         with imageio.get_writer(tmp, fps=fps, macro_block_size=1) as writer:
             for frame in frames:
-                writer.append_data(frame)
+                writer.append_data(frame)  # type: ignore[attr-defined]
 
     return atomic_save(path, save)
 

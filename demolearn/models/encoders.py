@@ -44,7 +44,8 @@ class ObsEncoder(nn.Module):
             for s in self.specs:
                 if s.modality is Modality.RGB:
                     self.image_encoders[s.key] = image_encoder_factory(s)
-        self.out_dim = sum(dims) + sum(int(e.out_dim) for e in self.image_encoders.values())
+        image_dims = [int(getattr(e, "out_dim")) for e in self.image_encoders.values()]  # noqa: B009 - nn.Module attr
+        self.out_dim = sum(dims) + sum(image_dims)
 
     def forward(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         parts = []
