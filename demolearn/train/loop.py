@@ -43,8 +43,9 @@ from demolearn.train.state import History, TrainerState, strict_json
 
 log = logging.getLogger(__name__)
 
-CHANGEABLE_ON_RESUME = ("out_dir", "train.num_epochs", "train.num_threads", "eval.workers")
-"""Config keys a resumed run may change: how long it runs and where, not what it computes."""
+CHANGEABLE_ON_RESUME = ("out_dir", "dataset", "train.num_epochs", "train.num_threads", "eval.workers")
+"""Config keys a resumed run may change: how long it runs and where, not what it computes (the
+dataset may move: its bytes are checked by sha256 instead)."""
 
 
 class TrainingDiverged(DemolearnError):
@@ -178,7 +179,7 @@ def _check_same_run(run: _Run, saved_meta: dict[str, Any]) -> None:
         if key not in CHANGEABLE_ON_RESUME and old.get(key) != new.get(key):
             raise DemolearnError(f"resuming with {key}={new.get(key)!r}, but the run was trained with "
                                  f"{old.get(key)!r}", f"resume without changing it (a resumed run may change "
-                                 f"only {', '.join(CHANGEABLE_ON_RESUME[1:])}), or train a new run",
+                                 f"only {', '.join(CHANGEABLE_ON_RESUME[2:])}), or train a new run",
                                  path=path, key=key)
 
 

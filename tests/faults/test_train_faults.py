@@ -72,6 +72,11 @@ def test_resume_refuses_a_changed_dataset(lift_dataset: Path, tmp_path: Path,
         f["data"].attrs["edited"] = 1
     code, err = _train(capsys, "--resume", str(run), "--set", "train.num_epochs=3")
     assert code == 2 and len(err) == 1 and "dataset" in err[0] and "changed" in err[0], err
+    moved = tmp_path / "moved.hdf5"  # the same bytes at another path resume fine
+    shutil.copyfile(lift_dataset, moved)
+    shutil.copyfile(lift_dataset, data)
+    code, err = _train(capsys, "--resume", str(run), "--set", f"dataset={moved}", "--set", "train.num_epochs=3")
+    assert code == 0, err
 
 
 def test_a_new_run_refuses_a_folder_that_holds_one(lift_dataset: Path, tmp_path: Path,
