@@ -36,10 +36,10 @@ from demolearn.data.validate import (
     STANDARD_DATASETS,
     Part,
     check_env_name,
-    env_action_dim,
     env_metadata,
     require_valid,
 )
+from demolearn.envs.env_args import action_dim
 from demolearn.envs.object_layout import LAYOUT_FIELD, ObjectLayout, layout_of
 from demolearn.envs.robosuite_env import preload_torch_before_gl, relocate_model_xml
 from demolearn.envs.workers import ordered_map
@@ -203,7 +203,7 @@ def read_replay_source(f: Any, path: Path, names: list[str]) -> dict[str, Any]:
         raise DemolearnError(f"env type {env_args.get('type')} is not a robosuite env",
                              "only robosuite datasets can be replayed", path=path, key="data/env_args/type")
     check_env_name(env_args, path)
-    want = env_action_dim(env_args)
+    want = action_dim(env_args)
     for name in names:
         demo = f["data"][name]
         where = f"data/{name}"

@@ -234,9 +234,9 @@ def refuse_outside_storage(f: h5py.File, path: Path) -> None:
                              path=path) from exc
 
 
-def read_env_args(f: h5py.File) -> dict[str, Any] | None:
-    """The env metadata, or None when the dataset has none (e.g. a real-robot dataset)."""
-    raw = f["data"].attrs.get("env_args")
+def json_object_attr(f: h5py.File, name: str) -> dict[str, Any] | None:
+    """`data.attrs[name]` parsed as a JSON object (None when absent); one line if it is not one."""
+    raw = f["data"].attrs.get(name)
     if raw is None:
         return None
     if isinstance(raw, bytes):
@@ -244,11 +244,19 @@ def read_env_args(f: h5py.File) -> dict[str, Any] | None:
     try:
         value = json.loads(raw)
     except json.JSONDecodeError as exc:
-        raise DemolearnError(f"env_args is not valid JSON ({exc})", "rewrite data.attrs['env_args']",
-                             path=f.filename, key="data/env_args") from exc
+        raise DemolearnError(f"{name} is not valid JSON ({exc})", f"rewrite data.attrs['{name}']",
+                             path=f.filename, key=f"data/{name}") from exc
     if not isinstance(value, dict):
-        raise DemolearnError("env_args is not a JSON object", "rewrite data.attrs['env_args']",
-                             path=f.filename, key="data/env_args")
+        raise DemolearnError(f"{name} is not a JSON object", f"rewrite data.attrs['{name}']",
+                             path=f.filename, key=f"data/{name}")
+    return value
+
+
+def read_env_args(f: h5py.File) -> dict[str, Any] | None:
+    """The env metadata, or None when the dataset has none (e.g. a real-robot dataset)."""
+    value = json_object_attr(f, "env_args")
+    if value is None:
+        return None
     for field, types, what in (("env_name", (str,), "a string"), ("type", (int,), "an integer"),
                                ("env_kwargs", (dict,), "a JSON object"), ("env_version", (str,), "a string")):
         if field in value and (not isinstance(value[field], types) or isinstance(value[field], bool)):

@@ -15,7 +15,6 @@ have states and actions but no observations.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -24,7 +23,14 @@ from typing import Any
 import h5py
 import numpy as np
 
-from demolearn.data.hdf5_io import demo_sort_key, list_filter_keys, open_dataset, read_env_args
+from demolearn.data.hdf5_io import (
+    demo_sort_key,
+    json_object_attr,
+    list_filter_keys,
+    open_dataset,
+    read_env_args,
+)
+from demolearn.envs.env_args import action_dim
 from demolearn.errors import DemolearnError
 from demolearn.progress import progress
 
@@ -51,27 +57,10 @@ def env_metadata(f: h5py.File) -> dict[str, Any] | None:
     attrs = f["data"].attrs
     if "env" not in attrs:
         return None
-    env_kwargs: dict[str, Any] = {}
-    if "env_info" in attrs:
-        try:
-            env_kwargs = json.loads(as_text(attrs["env_info"]))
-        except json.JSONDecodeError as exc:
-            raise DemolearnError(f"env_info is not valid JSON ({exc})", "rewrite data.attrs['env_info']",
-                                 path=f.filename, key="data/env_info") from exc
-        if not isinstance(env_kwargs, dict):
-            raise DemolearnError("env_info is not a JSON object", "rewrite data.attrs['env_info']",
-                                 path=f.filename, key="data/env_info")
+    env_kwargs = json_object_attr(f, "env_info") or {}
     env_kwargs.pop("env_name", None)
     return {"env_name": as_text(attrs["env"]), "type": 1, "env_kwargs": env_kwargs,
             "env_version": as_text(attrs.get("repository_version", "unknown"))}
-
-
-def env_action_dim(env_args: dict[str, Any] | None) -> int | None:
-    """Action size of a robosuite env from its metadata: 7 per arm (6 OSC deltas + gripper)."""
-    if not env_args or env_args.get("type", 1) != 1:
-        return None
-    robots = env_args.get("env_kwargs", {}).get("robots", ["Panda"])
-    return 7 * (len(robots) if isinstance(robots, (list, tuple)) else 1)
 
 
 def check_env_name(env_args: dict[str, Any], path: object) -> None:
@@ -229,7 +218,7 @@ def scan(path: str | Path, *, full: bool = True, part: Part = Part.ALL, show_pro
             env_args = None
         out = Scan(path=p, env_args=env_args, attrs={k: _attr(v) for k, v in f["data"].attrs.items()
                                                      if k not in ("env_args", "env_info")})
-        want_dim = env_action_dim(env_args)
+        want_dim = action_dim(env_args)
         names = sorted(f["data"].keys(), key=demo_sort_key)
         if not names:
             sc.problem("has no demos under data/", "regenerate the dataset", "data")

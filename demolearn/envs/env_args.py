@@ -19,7 +19,7 @@ def action_dim(env_args: dict[str, Any] | None) -> int | None:
     if not env_args or env_args.get("type", ROBOSUITE_ENV_TYPE) != ROBOSUITE_ENV_TYPE:
         return None
     robots = env_args.get("env_kwargs", {}).get("robots", ["Panda"])
-    return 7 * (len(robots) if isinstance(robots, list) else 1)
+    return 7 * (len(robots) if isinstance(robots, list | tuple) else 1)
 
 
 def rollouts_unavailable(env_args: dict[str, Any] | None) -> str | None:
