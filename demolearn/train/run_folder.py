@@ -23,15 +23,20 @@ from demolearn.fileio import atomic_copy, atomic_write_text
 _EPOCH_FILE = re.compile(r"epoch_(\d+)\.(pt|mp4)$")
 
 
+def refuse_existing_run(path: Path, *, force: bool) -> None:
+    """A new run needs an empty (or missing) folder unless `force` replaces what is there."""
+    if not force and path.is_dir() and any(path.iterdir()):
+        raise DemolearnError("run folder already holds a run", "continue it with --resume, pick another --out, "
+                             "or replace it with --force", path=path)
+
+
 class RunFolder:
     """Holds the folder's lock from construction to `release()`."""
 
     def __init__(self, path: Path, *, resume: bool, force: bool = False) -> None:
         self.path = Path(path)
         if not resume and self.path.is_dir() and any(self.path.iterdir()):
-            if not force:
-                raise DemolearnError("run folder already holds a run", "continue it with --resume, pick another "
-                                     "--out, or replace it with --force", path=self.path)
+            refuse_existing_run(self.path, force=force)
             self._lock_or_fail()  # never clear a folder another trainer is writing
             for child in self.path.iterdir():
                 if child.name != ".lock":

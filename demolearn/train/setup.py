@@ -12,6 +12,7 @@ from demolearn.data.hdf5_io import open_dataset, read_env_args
 from demolearn.envs.tasks import ENV_NAME_TO_TASK, DatasetType, get_task
 from demolearn.errors import DemolearnError
 from demolearn.train.config import ObsConfig, ObsSpace, RunConfig, resolve_config, with_overrides
+from demolearn.train.run_folder import refuse_existing_run
 
 
 def dataset_facts(path: Path) -> tuple[str | None, str | None]:
@@ -70,9 +71,7 @@ def check_run_dir(out: Path, *, force: bool = False) -> None:
     """Refuse, before any work, a run folder that is a file or already holds a run (unless `force`)."""
     if out.exists() and not out.is_dir():
         raise DemolearnError("the run folder is a file", "pass a folder path as --out", path=out)
-    if out.is_dir() and any(out.iterdir()) and not force:  # the rule `RunFolder` applies
-        raise DemolearnError("already holds a run", "pass --force to train over it, `--resume` it to continue, "
-                             "or choose a new --out", path=out)
+    refuse_existing_run(out, force=force)
     ancestor = out.absolute()
     while not ancestor.exists() and ancestor != ancestor.parent:
         ancestor = ancestor.parent
