@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from demolearn.algos.base import Algo, Presets, adam, register_algo
 from demolearn.data.sampler import Batch
@@ -114,6 +115,30 @@ class RNNPolicy(nn.Module):
             out = self.trunk(out)
         return out.float(), (h.float(), c.float())
 
+    def step(self, obs: Mapping[str, torch.Tensor], state: tuple[torch.Tensor, torch.Tensor],
+             extra: torch.Tensor | None = None) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """One time step of `features` for rollouts (obs (N, 1, ...)), in fp32: (N, 1, F) and the new state.
+
+        The LSTM cell's equations written out, equal to `nn.LSTM` within float rounding. On one
+        step of a few envs, `nn.LSTM`'s oneDNN call costs 1.3-2.1 ms on this CPU and the written-out
+        cell 0.4-0.5 ms; a rollout calls it once per env step.
+        """
+        x = self.encoder(obs)[:, 0]
+        if extra is not None:
+            x = torch.cat([x, extra[:, 0]], dim=-1)
+        h0, c0 = state
+        hs, cs = [], []
+        for layer in range(self.rnn.num_layers):
+            gates = (F.linear(x, getattr(self.rnn, f"weight_ih_l{layer}"), getattr(self.rnn, f"bias_ih_l{layer}"))
+                     + F.linear(h0[layer], getattr(self.rnn, f"weight_hh_l{layer}"),
+                                getattr(self.rnn, f"bias_hh_l{layer}")))
+            i, f, g, o = gates.chunk(4, dim=-1)  # nn.LSTM's gate order
+            c = torch.sigmoid(f) * c0[layer] + torch.sigmoid(i) * torch.tanh(g)
+            x = torch.sigmoid(o) * torch.tanh(c)
+            hs.append(x)
+            cs.append(c)
+        return self.trunk(x).unsqueeze(1), (torch.stack(hs), torch.stack(cs))
+
 
 @register_algo
 class BCRNN(Algo):
@@ -156,5 +181,5 @@ class BCRNN(Algo):
         assert self._memory is not None
         policy = self.nets["policy"]
         seq = {k: v.unsqueeze(1) for k, v in self.to_device(obs).items()}
-        feats, self._memory.state = policy.features(seq, self._memory.advance())
+        feats, self._memory.state = policy.step(seq, self._memory.advance())
         return policy.head.act(feats[:, 0])

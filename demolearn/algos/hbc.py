@@ -244,6 +244,5 @@ class HBC(Algo):
         if due.numel():
             self._subgoals[due] = self.plan({k: v[due] for k, v in obs.items()})
         seq = {k: v.unsqueeze(1) for k, v in obs.items()}
-        feats, self._memory.state = self.actor.features(seq, self._memory.advance(),
-                                                        extra=self._subgoals.unsqueeze(1))
+        feats, self._memory.state = self.actor.step(seq, self._memory.advance(), extra=self._subgoals.unsqueeze(1))
         return self.actor.head.act(feats[:, 0])

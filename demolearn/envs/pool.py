@@ -12,7 +12,7 @@ env in-process with the same interface.
 from __future__ import annotations
 
 import multiprocessing as mp
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any, Self
@@ -95,6 +95,8 @@ class EnvPool:
         self.num_workers = num_workers
         self.timeout_s = timeout_s
         self._local: _LocalEnv | None = None
+        self._held: dict[int, StepResult] = {}
+        """The in-process env's replies, from `submit` until `collect`."""
         self._workers: list[Worker] = []
         if num_workers == 1:
             self._local = _LocalEnv(env_args, render)
@@ -110,30 +112,48 @@ class EnvPool:
         self.action_dim = dims[0]
 
     def _gather(self, waiting: dict[int, Worker]) -> dict[int, Any]:
-        """The reply of every worker in `waiting` (each holding a task)."""
+        """The reply of every worker in `waiting` (each holding a task), in the order of `waiting`.
+
+        Not in the order they arrive: callers walk the replies, e.g. giving the next episode to
+        each env that finished, and that order must not depend on timing."""
         index = {w: i for i, w in waiting.items()}
         out: dict[int, Any] = {}
         while len(out) < len(index):
             for w, (_, payload) in replies([w for w, i in index.items() if i not in out]):
                 out[index[w]] = payload
-        return out
+        return {i: out[i] for i in waiting}
 
-    def call(self, jobs: dict[int, tuple[str, Any]], labels: Mapping[int, str] | None = None
-             ) -> dict[int, StepResult]:
-        """Send one command to each listed worker, then gather all replies (they run in parallel).
+    def submit(self, jobs: dict[int, tuple[str, Any]], labels: Mapping[int, str] | None = None) -> None:
+        """Send one command to each listed worker without waiting; `collect` takes the replies.
 
         `labels[i]` names worker i's job in errors (e.g. "episode 3").
         """
         if self._local is not None:
-            return {i: self._local.handle(c, a) for i, (c, a) in jobs.items()}
+            self._held.update({i: self._local.handle(c, a) for i, (c, a) in jobs.items()})
+            return
         try:
             for i, (cmd, arg) in jobs.items():
                 label = f" ({labels[i]})" if labels and i in labels else ""
                 self._workers[i].send((cmd, arg), f"running '{cmd}'{label}", self.timeout_s)
-            return self._gather({i: self._workers[i] for i in jobs})
+        except BaseException:
+            self.close()  # a dead worker ends the pool: nothing waits on it later
+            raise
+
+    def collect(self, indices: Iterable[int]) -> dict[int, StepResult]:
+        """The replies to the commands `submit` gave these workers, waiting for each."""
+        if self._local is not None:
+            return {i: self._held.pop(i) for i in indices}
+        try:
+            return self._gather({i: self._workers[i] for i in indices})
         except BaseException:
             self.close()  # a dead or hung worker ends the pool: nothing waits on it later
             raise
+
+    def call(self, jobs: dict[int, tuple[str, Any]], labels: Mapping[int, str] | None = None
+             ) -> dict[int, StepResult]:
+        """Send one command to each listed worker, then gather all replies (they run in parallel)."""
+        self.submit(jobs, labels)
+        return self.collect(jobs)
 
     def close(self) -> None:
         if self._local is not None:

@@ -16,6 +16,8 @@ import os
 import re
 import signal
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -44,6 +46,30 @@ def stored_obs_keys(obs: Obs) -> tuple[str, ...]:
     """robomimic's stored keys: per-robot proprioception, `object`, and camera images."""
     return tuple(k for k in obs if (k.startswith("robot") and not k.endswith("proprio-state"))
                  or k == "object" or k.endswith("_image"))
+
+
+@contextmanager
+def _no_robot_only_compile() -> Iterator[None]:
+    """Skip robosuite's compile of each robot's model on its own, for the duration.
+
+    On every model load (construction and each hard `reset()`), robosuite 1.5 compiles every
+    robot's MJCF alone (`RobotModel.set_mujoco_model` -> `get_model`) into
+    `robot_model.mujoco_model`, which no robosuite 1.5.2 code reads; on Lift it is 0.09 s of a
+    0.23 s hard reset. The scene compile, the one the sim runs, is untouched, so the episodes are
+    the same. Outside this block robosuite behaves as shipped.
+    """
+    from robosuite.models.robots.robot_model import RobotModel
+
+    shipped = RobotModel.set_mujoco_model
+
+    def set_given_model_only(self: Any, mujoco_model: Any = None) -> None:
+        self.mujoco_model = mujoco_model
+
+    RobotModel.set_mujoco_model = set_given_model_only  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        RobotModel.set_mujoco_model = shipped  # type: ignore[method-assign]
 
 
 _ASSETS = re.compile(r'file="([^"]*?)robosuite/models/assets/([^"]*)"')
@@ -213,7 +239,8 @@ class RobosuiteEnv:
             )
         render = env_args.get("render")
         self.reflections = bool(render.get("reflections", True)) if isinstance(render, dict) else True
-        self.env = robosuite.make(self.env_name, **kwargs)
+        with _no_robot_only_compile():
+            self.env = robosuite.make(self.env_name, **kwargs)
         self._apply_render_settings()
         self.action_dim: int = int(self.env.action_spec[0].shape[0])
         self.object_layout: ObjectLayout = layout_of(env_args, path=source)
@@ -298,7 +325,8 @@ class RobosuiteEnv:
         from robosuite.utils.errors import SimulationError as RobosuiteSimulationError
 
         try:
-            self.env.reset()
+            with _no_robot_only_compile():
+                self.env.reset()
         except (RandomizationError, RobosuiteSimulationError) as exc:
             raise SimulationError(f"reset failed ({type(exc).__name__}: {exc})") from exc
         self._t = 0

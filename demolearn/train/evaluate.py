@@ -20,6 +20,14 @@ from demolearn.progress import progress
 
 log = logging.getLogger(__name__)
 
+RESET_OVERLAP_STEPS = 20
+"""Loop steps the other envs take while one env resets, before its reset is waited for.
+
+A hard reset rebuilds the model (0.15-0.2 s on Lift), about 20 steps of the other envs (5-9 ms
+each with the policy's forward pass), so the pool keeps stepping instead of waiting for it. The
+schedule is a fixed count, not a race: the same seed gives the same episodes for any timing.
+"""
+
 
 @dataclass
 class EvalResult:
@@ -85,43 +93,60 @@ def run_rollouts(algo: Algo, pool: EnvPool, *, episodes: int, horizon: int, seed
     def labels(slots: Iterable[int]) -> dict[int, str]:
         return {s: f"episode {slot_ep[s]}" for s in slots}
 
-    def begin(slots: list[int], first: bool = False) -> None:
-        """Reset `slots` onto the next episodes; a slot whose reset crashes fails that episode and takes the next."""
-        nonlocal next_ep, crashes
-        while slots:
-            jobs = {}
-            for slot in slots:
-                if next_ep >= episodes:
-                    slot_ep[slot] = None
-                    continue
-                slot_ep[slot], slot_t[slot] = next_ep, 0
-                jobs[slot] = ("reset", (seed + next_ep, next_ep < video_episodes))
-                if not first:
-                    algo.reset_env(slot)
-                next_ep += 1
-            slots = []
-            for slot, res in pool.call(jobs, labels(jobs)).items():
-                if res.crashed:
-                    crashes += 1
-                    log.warning("episode %d: reset failed (%s); counted as a failure", slot_ep[slot], res.crashed)
-                    finish(slot, False)
-                    slots.append(slot)
-                    continue
-                assert res.obs is not None
-                last_obs[slot] = res.obs
-                if res.frame is not None:
-                    frames.setdefault(slot_ep[slot], []).append(res.frame)  # type: ignore[arg-type]
-            first = False
+    pending: dict[int, int] = {}
+    """Slot -> the loop step at which its reset's reply is collected (its env resets meanwhile)."""
+
+    def begin(slots: list[int], now: int) -> None:
+        """Send `slots` their next episodes' resets; their replies are collected `RESET_OVERLAP_STEPS` later."""
+        nonlocal next_ep
+        jobs = {}
+        for slot in slots:
+            if next_ep >= episodes:
+                slot_ep[slot] = None
+                continue
+            slot_ep[slot], slot_t[slot] = next_ep, 0
+            jobs[slot] = ("reset", (seed + next_ep, next_ep < video_episodes))
+            pending[slot] = now + RESET_OVERLAP_STEPS
+            next_ep += 1
+        pool.submit(jobs, labels(jobs))
+
+    def collect_resets(slots: list[int]) -> None:
+        """Take the reset replies of `slots`; a slot whose reset crashed fails that episode and takes the next."""
+        nonlocal crashes
+        for slot in slots:
+            del pending[slot]
+        failed = []
+        for slot, res in pool.collect(slots).items():
+            if res.crashed:
+                crashes += 1
+                log.warning("episode %d: reset failed (%s); counted as a failure", slot_ep[slot], res.crashed)
+                finish(slot, False)
+                failed.append(slot)
+                continue
+            assert res.obs is not None
+            algo.reset_env(slot)  # its row held another env's obs while it reset
+            last_obs[slot] = res.obs
+            if res.frame is not None:
+                frames.setdefault(slot_ep[slot], []).append(res.frame)  # type: ignore[arg-type]
+        if failed:
+            begin(failed, loop_step)
 
     algo.reset(n)
-    begin(list(range(n)), first=True)
+    loop_step = 0
+    begin(list(range(n)), loop_step)
     while any(e is not None for e in slot_ep):
-        # a slot that is done (or whose every reset failed) repeats a live slot's obs: act wants all n
-        live = next(last_obs[s] for s in range(n) if slot_ep[s] is not None)
-        actions = algo.act(_batch_obs([o or live for o in last_obs], keys)).cpu().numpy().astype(np.float64)
-        jobs = {s: ("step", (actions[s], slot_ep[s] is not None and slot_ep[s] < video_episodes))  # type: ignore[operator]
-                for s in range(n) if slot_ep[s] is not None}
+        stepping = [s for s in range(n) if slot_ep[s] is not None and s not in pending]
+        due = [s for s in sorted(pending) if pending[s] <= loop_step or not stepping]
+        if due:  # when no env can step, every pending reset is due: the order never depends on timing
+            collect_resets(due)
+            continue
+        # a slot that is done or resetting repeats a stepping slot's obs: act wants all n
+        live = last_obs[stepping[0]]
+        actions = algo.act(_batch_obs([last_obs[s] if s in stepping else live for s in range(n)], keys))
+        actions_np = actions.cpu().numpy().astype(np.float64)
+        jobs = {s: ("step", (actions_np[s], slot_ep[s] < video_episodes)) for s in stepping}  # type: ignore[operator]
         results = pool.call(jobs, labels(jobs))
+        loop_step += 1
         ended = []
         for slot, res in results.items():
             ep = slot_ep[slot]
@@ -138,7 +163,7 @@ def run_rollouts(algo: Algo, pool: EnvPool, *, episodes: int, horizon: int, seed
             if res.crashed is not None or res.success or slot_t[slot] >= horizon:
                 finish(slot, bool(res.success and not res.crashed))
                 ended.append(slot)
-        begin(ended)
+        begin(ended, loop_step)
     bar.close()
     videos = []
     if video_path is not None and frames:
