@@ -114,3 +114,80 @@ def check_output(path: str | os.PathLike[str], *, force: bool = False, what: str
         raise DemolearnError(f"cannot write the {what}: folder {ancestor} is not writable",
                              "pass a path in a writable folder", path=p)
     return p
+
+
+def check_output_dir(path: str | os.PathLike[str], *, force: bool = False, what: str = "output folder",
+                     marker: str | None = None) -> Path:
+    """Refuse, before any work, an output folder that cannot or should not be written.
+
+    An existing file is an error; an existing folder is one unless `force`, and even then unless it
+    is empty or holds `marker` (a file a previous write of this kind left, e.g. `meta/info.json`):
+    `--force` never deletes an unrelated folder. The nearest existing ancestor must be a writable
+    directory. Returns the path.
+    """
+    from demolearn.errors import DemolearnError
+
+    p = Path(path)
+    if p.exists() or p.is_symlink():
+        if not p.is_dir() or p.is_symlink():
+            raise DemolearnError(f"the {what} exists and is not a folder", "pass a new folder path", path=p)
+        if not force:
+            raise DemolearnError(f"the {what} already exists", "pass --force to replace it, or a new path", path=p)
+        if any(p.iterdir()) and not (marker and (p / marker).is_file()):
+            raise DemolearnError(f"the {what} is not empty and holds no {marker}: --force replaces only a "
+                                 "folder this command wrote", "pass a new or empty folder", path=p)
+    ancestor = p.absolute().parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise DemolearnError(f"cannot create the {what}: {ancestor} is not a directory", "pass a path in a folder",
+                             path=p)
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise DemolearnError(f"cannot write the {what}: folder {ancestor} is not writable",
+                             "pass a path in a writable folder", path=p)
+    return p
+
+
+def _remove_stale_dirs(path: Path) -> None:
+    for tmp in path.parent.glob(f".{path.name}.*-*"):
+        pid = tmp.name.rsplit("-", 1)[-1]
+        if not tmp.is_dir() or not pid.isdigit():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(tmp, ignore_errors=True)
+        except PermissionError:
+            pass
+
+
+def atomic_dir(path: str | os.PathLike[str], build: Callable[[Path], Any]) -> Path:
+    """Call `build(tmp_dir)` in a hidden temp folder beside `path`, sync it, and rename it onto `path`.
+
+    A failure (or an interrupt) inside `build` removes the temp folder and leaves `path` untouched.
+    An existing `path` is first renamed aside and removed after the new folder is in place, so a
+    crash leaves the old folder (possibly under its aside name, `.NAME.old-PID`) or the new one,
+    never a half-written one under `path`.
+    """
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    _remove_stale_dirs(p)
+    tmp = p.with_name(f".{p.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    try:
+        build(tmp)
+        for root, dirs, files in os.walk(tmp):
+            for name in files:
+                fsync_path(os.path.join(root, name))
+            fsync_path(root)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    old = p.with_name(f".{p.name}.old-{os.getpid()}")
+    if p.exists():
+        os.replace(p, old)
+    os.replace(tmp, p)
+    fsync_path(p.parent)
+    shutil.rmtree(old, ignore_errors=True)
+    return p

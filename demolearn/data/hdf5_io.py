@@ -83,8 +83,9 @@ class DatasetWriter:
     def add(self, *, actions: np.ndarray, states: np.ndarray, obs: Mapping[str, np.ndarray],
             next_obs: Mapping[str, np.ndarray], rewards: np.ndarray, dones: np.ndarray,
             model_xml: str, attrs: Mapping[str, Any] | None = None,
-            extra: Mapping[str, np.ndarray] | None = None) -> str:
-        name = f"demo_{len(self.names)}"
+            extra: Mapping[str, np.ndarray] | None = None, name: str | None = None) -> str:
+        """Add one demo, named `name` (default `demo_<i>`, i counting from 0)."""
+        name = name or f"demo_{len(self.names)}"
         grp = self.data.create_group(name)
         n = int(actions.shape[0])
         grp.attrs["num_samples"] = n

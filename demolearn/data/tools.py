@@ -1,6 +1,7 @@
 """`demolearn dataset ...`: argument parsing and thin handlers.
 
-The work is done in `data.validate`, `data.info`, `data.edit`, `data.extract`, `data.playback`;
+The work is done in `data.validate`, `data.info`, `data.edit`, `data.extract`, `data.playback`,
+`data.lerobot_export` and `data.lerobot_import`;
 every bad input there is a `DemolearnError` (one line, exit code 2).
 """
 
@@ -126,13 +127,42 @@ def cmd_playback(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------------- LeRobot
+def cmd_export_lerobot(args: argparse.Namespace) -> int:
+    from demolearn.data.lerobot_export import ExportOptions, export_lerobot
+    from demolearn.data.lerobot_format import ImageStorage
+
+    options = ExportOptions(images=ImageStorage.IMAGE if args.images else ImageStorage.VIDEO, fps=args.fps,
+                            task=args.task, float64=args.float64)
+    r = export_lerobot(args.input, args.out_dir, options, force=args.force, show_progress=_progress(args))
+    print(f"wrote {r['path']}: LeRobot v3.0, {r['episodes']} episodes, {r['frames']} frames at {r['fps']} fps, "
+          f"task '{r['task']}'; splits: {', '.join(f'{k} {v}' for k, v in r['splits'].items())}"
+          + (f"; filter keys in the side file only: {', '.join(r['side_filter_keys'])}" if r["side_filter_keys"] else ""))
+    return 0
+
+
+def cmd_import_lerobot(args: argparse.Namespace) -> int:
+    from demolearn.data.lerobot_import import import_lerobot
+
+    r = import_lerobot(args.dir, args.output, force=args.force, show_progress=_progress(args))
+    how = "restored from demolearn's side file" if r["side_file"] else "a plain LeRobot dataset: no env metadata, " \
+        "train with rollouts off (--set eval.every_epochs=0)"
+    print(f"wrote {r['path']}: {r['num_demos']} demos, {r['frames']} samples ({how}); obs keys: "
+          + ", ".join(f"{k} {tuple(s)}" for k, s in r["obs"].items())
+          + f"; filter keys: {', '.join(r['filter_keys']) or 'none'}")
+    if r["ignored"]:
+        print(f"note: features not imported: {', '.join(r['ignored'])}", file=sys.stderr)
+    return 0
+
+
 # ------------------------------------------------------------------------------------- parser
 def _file(p: argparse.ArgumentParser, name: str = "file", help: str = "dataset .hdf5") -> None:
     p.add_argument(name, type=Path, help=help)
 
 
 def add_dataset_commands(sub: argparse._SubParsersAction) -> None:
-    """Register `demolearn dataset {info,validate,split,subset,merge,extract-obs,convert-layout,playback}`."""
+    """Register `demolearn dataset {info,validate,split,subset,merge,extract-obs,convert-layout,playback,
+    export-lerobot,import-lerobot}`."""
     top = sub.add_parser("dataset", help="inspect, split, merge, convert and replay datasets",
                          description="Dataset tools. Files are never modified in place: edits go to a copy "
                                      "that is renamed over the original when complete.")
@@ -235,3 +265,36 @@ def add_dataset_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_playback)
+
+    p = ds.add_parser("export-lerobot", help="write a LeRobot v3.0 dataset folder (and demolearn's side file)",
+                      description="Write the dataset as a LeRobot v3.0 dataset: low-dim obs -> observation.state, "
+                                  "cameras -> observation.images.<camera>, actions -> action, rewards / dones -> "
+                                  "next.reward / next.done, filter keys that are episode ranges -> splits. env_args, "
+                                  "states, model files, attributes and all filter keys go to meta/demolearn.hdf5, "
+                                  "so that import-lerobot restores the file. The folder is written beside OUT_DIR "
+                                  "and renamed into place.")
+    _file(p, "input", "input .hdf5 (robomimic layout, with observations)")
+    p.add_argument("out_dir", type=Path, help="output folder (a new one, unless --force)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--video", action="store_true", help="cameras as H.264 mp4 (default; lossy, small)")
+    g.add_argument("--images", action="store_true", help="cameras as PNG image columns (lossless)")
+    p.add_argument("--fps", type=positive_int, default=None, help="frames per second (default: the env's "
+                                                                  "control_freq, else 20)")
+    p.add_argument("--task", default=None, help="task text (default: the task's instruction)")
+    p.add_argument("--float64", action="store_true",
+                   help="keep float64 state / action / reward (bit-exact round trip; LeRobot policies read float32)")
+    p.add_argument("--force", action="store_true", help="replace OUT_DIR if it holds a LeRobot dataset (or is empty)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_export_lerobot)
+
+    p = ds.add_parser("import-lerobot", help="read a LeRobot v3.0 dataset folder into a robomimic-layout file",
+                      description="Convert a LeRobot v3.0 dataset to robomimic's layout. A folder export-lerobot "
+                                  "wrote comes back whole (env_args, states, filter keys, attributes); any other "
+                                  "becomes an env-less dataset (obs/state, obs/<camera>_image, splits as filter "
+                                  "keys) that trains with rollouts off. The output is written atomically and "
+                                  "validated.")
+    p.add_argument("dir", type=Path, help="LeRobot dataset root folder (holding meta/ and data/)")
+    _file(p, "output", "output .hdf5 (a new file, unless --force)")
+    p.add_argument("--force", action="store_true", help="overwrite OUTPUT if it exists")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_import_lerobot)

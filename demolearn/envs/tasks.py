@@ -41,6 +41,8 @@ class TaskSpec:
     """Length of the `object` observation (paper appendix)."""
     horizons: dict[DatasetType, int] = field(default_factory=dict)
     """Evaluation rollout horizon per dataset type (paper appendix table)."""
+    instruction: str = ""
+    """What the task asks, in words (the task text of an exported LeRobot dataset)."""
 
     def horizon(self, dataset_type: DatasetType | str = DatasetType.PH) -> int:
         key = DatasetType(dataset_type)
@@ -71,13 +73,15 @@ _MG_PH_MH = {DatasetType.MG: 400, DatasetType.PH: 400, DatasetType.MH: 500}
 TASKS: dict[str, TaskSpec] = {
     spec.name: spec
     for spec in (
-        TaskSpec("lift", "Lift", object_dim=10, horizons=dict(_MG_PH_MH)),
-        TaskSpec("can", "PickPlaceCan", object_dim=14, horizons=dict(_MG_PH_MH)),
+        TaskSpec("lift", "Lift", object_dim=10, horizons=dict(_MG_PH_MH), instruction="lift the cube"),
+        TaskSpec("can", "PickPlaceCan", object_dim=14, horizons=dict(_MG_PH_MH),
+                 instruction="pick up the can and place it in its bin"),
         TaskSpec(
             "square",
             "NutAssemblySquare",
             object_dim=14,
             horizons={DatasetType.PH: 400, DatasetType.MH: 500},
+            instruction="fit the square nut onto the square peg",
         ),
         TaskSpec(
             "transport",
@@ -92,6 +96,7 @@ TASKS: dict[str, TaskSpec] = {
             ),
             object_dim=41,
             horizons={DatasetType.PH: 700, DatasetType.MH: 1100},
+            instruction="hand the hammer over the barrier and place it in the target bin",
         ),
         TaskSpec(
             "tool_hang",
@@ -100,6 +105,7 @@ TASKS: dict[str, TaskSpec] = {
             image_size=240,
             object_dim=44,
             horizons={DatasetType.PH: 700},
+            instruction="insert the hook into the base, then hang the tool on the hook",
         ),
     )
 }

@@ -106,6 +106,13 @@ CASES: dict[str, tuple[list[str], str]] = {
     "dataset playback --demos": (["dataset", "playback", "{ds}", "--demos", "0"], "--demos"),
     "dataset playback --video-size": (["dataset", "playback", "{ds}", "--video-size", "3"], "--video-size"),
     "dataset playback --video existing": (["dataset", "playback", "{ds}", "--video", "{taken}"], "already exists"),
+    # export-lerobot / import-lerobot
+    "dataset export-lerobot existing out": (["dataset", "export-lerobot", "{ds}", "{run}"], "already exists"),
+    "dataset export-lerobot out is a file": (["dataset", "export-lerobot", "{ds}", "{taken}"], "not a folder"),
+    "dataset export-lerobot --fps": (["dataset", "export-lerobot", "{ds}", "{dir}/lr", "--fps", "0"], "--fps"),
+    "dataset export-lerobot two image modes": (["dataset", "export-lerobot", "{ds}", "{dir}/lr", "--video", "--images"],
+                                               "not allowed with"),
+    "dataset import-lerobot not a dataset": (["dataset", "import-lerobot", "{dir}", "{new}"], "not a LeRobot dataset"),
     # collect
     "collect --device": (["collect", "--task", "lift", "--out", "{new}", "--device", "joystick"], "--device"),
     "collect --num-demos": (["collect", "--task", "lift", "--out", "{new}", "--num-demos", "0"], "--num-demos"),
