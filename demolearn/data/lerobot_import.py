@@ -278,8 +278,7 @@ class _PlainPlan:
         self.obs: dict[str, str] = {}
         self.ignored: list[str] = []
         for name, ft in feats.items():
-            numeric = ft["dtype"] not in ("string", "image", "video") and ft["dtype"] != "audio"
-            if name.startswith("observation.") and (numeric or ft["dtype"] in ("image", "video")):
+            if name.startswith("observation.") and ft["dtype"] not in ("string", "audio"):
                 key = _plain_key(name)
                 if key in self.obs.values():
                     raise DemolearnError(f"features '{name}' and another both map to obs key '{key}'",
@@ -317,7 +316,7 @@ class _PlainPlan:
             if feats[name]["dtype"] in ("image", "video"):
                 obs[key] = frames.camera(rows, name, ep)
             else:
-                obs[key] = _column(rows, name, n)
+                obs[key] = _column(rows, name, n).reshape(n, -1)
         nxt = {k: np.concatenate([v[1:], v[-1:]]) for k, v in obs.items()}
         rewards = _column(rows, REWARD, n).reshape(n) if REWARD in rows.column_names else np.zeros(n)
         dones = (_column(rows, DONE, n).reshape(n).astype(np.int64) if DONE in rows.column_names

@@ -52,7 +52,7 @@ def _export(capsys: pytest.CaptureFixture[str], src: Path, out: Path, *flags: st
 def _import(capsys: pytest.CaptureFixture[str], folder: Path, out: Path) -> tuple[Path, str]:
     code, text, err = _cli(capsys, "dataset", "import-lerobot", folder, out, "--quiet")
     assert code == 0, err
-    return out, text
+    return out, text + err
 
 
 @pytest.fixture(scope="module")
@@ -205,14 +205,23 @@ def test_plain_lerobot_dataset_imports_env_less_and_trains(capsys: pytest.Captur
     from demolearn.train.config import ObsConfig, resolve_config
     from demolearn.train.loop import train
 
+    import pyarrow as pa
+
     folder = _export(capsys, camera_dataset, tmp_path / "lr")
     (folder / SIDE_PATH).unlink()
     info_path = folder / "meta/info.json"
     info = json.loads(info_path.read_text())
     info["splits"] = {"train": "0:2", "valid": "2:3"}
+    info["features"]["next.success"] = {"dtype": "bool", "shape": [1], "names": None}
     info_path.write_text(json.dumps(info))
+    data_path = folder / "data/chunk-000/file-000.parquet"  # a column demolearn does not import
+    data = pq.read_table(data_path)
+    pq.write_table(data.append_column("next.success", data["next.done"]), data_path)
+    tasks = pq.read_table(folder / "meta/tasks.parquet")  # the task text as LeRobot writes it: an unnamed index
+    pq.write_table(pa.table({"task_index": tasks["task_index"], "__index_level_0__": tasks["task"]}),
+                   folder / "meta/tasks.parquet")
     out, text = _import(capsys, folder, tmp_path / "plain.hdf5")
-    assert "plain LeRobot dataset" in text
+    assert "plain LeRobot dataset" in text and "features not imported: next.success" in text
     with h5py.File(out) as f, h5py.File(camera_dataset) as src:
         assert "env_args" not in f["data"].attrs and json.loads(f["data"].attrs["lerobot_info"])["fps"] == 20
         assert list(f["data"]) == ["demo_0", "demo_1", "demo_2"]
