@@ -202,8 +202,7 @@ class _Frames:
                                  "restore the video, or check that this ffmpeg decodes its codec", path=path) from exc
 
     def images(self, rows: Any, feature: str) -> np.ndarray:
-        col = rows[feature].combine_chunks()
-        data = col.field("bytes").to_pylist() if hasattr(col, "field") else col.to_pylist()
+        data = [v["bytes"] if isinstance(v, dict) else v for v in rows[feature].to_pylist()]
         try:
             return np.stack([decode_image(b) for b in data])
         except (OSError, ValueError, TypeError) as exc:
@@ -236,7 +235,8 @@ def import_lerobot(root: str | Path, out: str | Path, *, force: bool = False,
     side = h5py.File(side_path, "r") if side_path.is_file() else None
     frames = _Frames(root, info)
     try:
-        plan = _SidePlan(side, side_path, episodes) if side is not None else _PlainPlan(root, info, episodes, tasks)
+        plan: _SidePlan | _PlainPlan = (_SidePlan(side, side_path, episodes) if side is not None
+                                        else _PlainPlan(root, info, episodes, tasks))
         writer = plan.writer(out)
         bar = progress(total=len(episodes), desc="import-lerobot", enabled=show_progress)
         try:
