@@ -21,11 +21,20 @@
 #   VIDEO_BACKEND  lerobot's video decoder: pyav (default) or torchcodec
 #   REPO_ID        the repo_id lerobot is given (default local/<folder name>; nothing is fetched)
 #
-# Install (one time), all from PyPI through pip, sized to stay light on a CPU-only machine:
-#   lerobot 0.4.4 requires torch >= 2.2, < 2.11 (demolearn's venv has 2.14, hence a separate venv).
-#   PyPI's Linux torch wheels are CUDA builds that pull ~3 GB of nvidia-* packages. torch is
-#   installed first on its own, then lerobot and its dependencies with a constraint that keeps that
-#   torch; see LEROBOT_* below for the versions, and the install log in the venv.
+# Install (one time), all from PyPI through pip, as light as it goes on a CPU-only machine:
+#   1. torch==2.10.0 and torchvision==0.25.0: lerobot 0.4.4 requires torch >= 2.2.1, < 2.11 and
+#      torchvision < 0.26 (demolearn's venv has torch 2.14, hence this separate venv). PyPI's Linux
+#      torch wheels are CUDA builds and `import torch` preloads the CUDA libraries even on a CPU-only
+#      machine, so the nvidia-* wheels come too (about 3 GB; tried: torch --no-deps fails at import
+#      with "libcublasLt.so.*[0-9] not found").
+#   2. lerobot==0.4.4 with --no-deps, then only what `lerobot.datasets.lerobot_dataset` imports,
+#      within lerobot's own bounds (LEROBOT_DEPS below): datasets (pandas, pyarrow, fsspec come with
+#      it), huggingface-hub, accelerate (lerobot.utils.utils imports it), av (PyAV, the decoder this
+#      check uses), packaging, pillow. Left out: lerobot's robot, policy-training and logging
+#      dependencies (wandb, rerun-sdk, diffusers, opencv, pynput, pyserial, gymnasium, draccus, cmake),
+#      none of which the dataset classes import, and torchcodec (LeRobot's default decoder when
+#      installed; it needs FFmpeg's shared libraries from the system): without it lerobot falls back
+#      to PyAV, which it also reads the videos with when VIDEO_BACKEND=pyav is given explicitly.
 set -euo pipefail
 
 prog=$(basename "$0")
@@ -34,6 +43,8 @@ die() { echo "$prog: $*" >&2; exit 2; }
 LEROBOT_SPEC="lerobot==0.4.4"
 TORCH_SPEC="torch==2.10.0"
 TORCHVISION_SPEC="torchvision==0.25.0"
+LEROBOT_DEPS=("datasets>=4.0.0,<5.0.0" "huggingface-hub>=0.34.2,<0.36.0" "accelerate>=1.10.0,<2.0.0"
+              "av>=15.0.0,<16.0.0" "packaging>=24.2,<26.0" "pillow")
 
 SETUP_ONLY=0
 if [ $# -eq 1 ] && [ "$1" = --setup ]; then
@@ -50,7 +61,7 @@ fi
 VENV=${PEER_VENV:-${XDG_CACHE_HOME:-$HOME/.cache}/lerobot-peer-venv}
 case "$VENV" in /*) ;; *) VENV=$PWD/$VENV ;; esac
 PY=$VENV/bin/python
-STAMP_WANT="$LEROBOT_SPEC $TORCH_SPEC $TORCHVISION_SPEC v1"
+STAMP_WANT="$LEROBOT_SPEC $TORCH_SPEC $TORCHVISION_SPEC ${LEROBOT_DEPS[*]} v1"
 STAMP=$VENV/.lerobot_check_installed
 
 install_venv() {
@@ -65,7 +76,8 @@ install_venv() {
   echo "$prog: installing $LEROBOT_SPEC with $TORCH_SPEC into $VENV (one time)" >&2
   {
     "$PY" -m pip install --disable-pip-version-check "$TORCH_SPEC" "$TORCHVISION_SPEC" &&
-    "$PY" -m pip install --disable-pip-version-check "$LEROBOT_SPEC" "$TORCH_SPEC" "$TORCHVISION_SPEC"
+    "$PY" -m pip install --disable-pip-version-check --no-deps "$LEROBOT_SPEC" &&
+    "$PY" -m pip install --disable-pip-version-check "$TORCH_SPEC" "$TORCHVISION_SPEC" "${LEROBOT_DEPS[@]}"
   } >"$ilog" 2>&1 || { tail -n 30 "$ilog" >&2; die "pip install failed (full log: $ilog)"; }
   (cd / && "$PY" -c "import torch, lerobot; from lerobot.datasets.lerobot_dataset import LeRobotDataset; print('import check ok: lerobot', lerobot.__version__, 'torch', torch.__version__)") >>"$ilog" 2>&1 \
     || { tail -n 30 "$ilog" >&2; die "import check failed (log: $ilog)"; }

@@ -247,7 +247,7 @@ def test_plain_lerobot_dataset_imports_env_less_and_trains(capsys: pytest.Captur
     losses = result.summary["train_loss_by_epoch"]
     assert result.summary["rollouts_disabled_reason"] is not None
     assert all(np.isfinite(v) for v in losses.values()) and losses["3"] < losses["1"], losses
-    assert (result.run_dir / "best.pt").is_file()
+    assert result.best_checkpoint.is_file()
 
 
 def _bad(capsys: pytest.CaptureFixture[str], argv: list[object], *expect: str) -> None:
