@@ -238,8 +238,8 @@ class _Export:
 
         schema = self._schema()
         data = RollingParquet(self.root, self.options.data_file_mb, schema)
-        videos = {k: RollingVideo(self.root, camera_feature(k), shape[:2], self.fps, self.options.video_file_mb)
-                  for k, shape in self.layout.images} if self.options.images is ImageStorage.VIDEO else {}
+        videos = {k: RollingVideo(self.root, camera_feature(k), (shape[0], shape[1]), self.fps,
+                                  self.options.video_file_mb) for k, shape in self.layout.images} if self.options.images is ImageStorage.VIDEO else {}
         stats: dict[str, list[dict[str, np.ndarray]]] = defaultdict(list)
         rows: list[dict[str, Any]] = []
         index = 0

@@ -115,6 +115,7 @@ def episode_stats(values: np.ndarray, *, image: bool = False) -> dict[str, np.nd
 
     Images (T, H, W, C uint8) give per-channel statistics on [0, 1] of shape (C, 1, 1).
     """
+    shape: tuple[int, ...]
     if image:
         sample = _image_sample(values)
         x = sample.reshape(-1, sample.shape[-1]).astype(np.float64) / 255.0

@@ -68,6 +68,12 @@ def _attrs(a: h5py.AttributeManager) -> dict[str, Any]:
     return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in a.items()}
 
 
+def _datasets(group: h5py.Group) -> list[str]:
+    found: list[str] = []
+    group.visititems(lambda p, obj: found.append(p) if isinstance(obj, h5py.Dataset) else None)
+    return found
+
+
 def _assert_same(a_path: Path, b_path: Path, *, float_tol: bool, image_err: float | None = None) -> None:
     """Same demos, arrays, attributes and filter keys; floats within float32 rounding if `float_tol`;
     images within `image_err` mean absolute error (None: exact)."""
@@ -80,10 +86,7 @@ def _assert_same(a_path: Path, b_path: Path, *, float_tol: bool, image_err: floa
         for name in a["data"]:
             da, db = a["data"][name], b["data"][name]
             assert _attrs(da.attrs) == _attrs(db.attrs)
-            paths: list[str] = []
-            da.visit(lambda p: paths.append(p) if isinstance(da[p], h5py.Dataset) else None)
-            other: list[str] = []
-            db.visit(lambda p: other.append(p) if isinstance(db[p], h5py.Dataset) else None)
+            paths, other = _datasets(da), _datasets(db)
             assert sorted(paths) == sorted(other)
             for p in paths:
                 x, y = da[p][()], db[p][()]
@@ -202,10 +205,10 @@ def test_plain_lerobot_dataset_imports_env_less_and_trains(capsys: pytest.Captur
                                                            tmp_path: Path) -> None:
     """A LeRobot dataset without demolearn's side file: obs/state, obs/<camera>_image, no env_args,
     splits as filter keys; BC trains on it with rollouts off."""
+    import pyarrow as pa
+
     from demolearn.train.config import ObsConfig, resolve_config
     from demolearn.train.loop import train
-
-    import pyarrow as pa
 
     folder = _export(capsys, camera_dataset, tmp_path / "lr")
     (folder / SIDE_PATH).unlink()
@@ -251,7 +254,7 @@ def test_plain_lerobot_dataset_imports_env_less_and_trains(capsys: pytest.Captur
 
 
 def _bad(capsys: pytest.CaptureFixture[str], argv: list[object], *expect: str) -> None:
-    code, out, err = _cli(capsys, *argv)
+    code, _, err = _cli(capsys, *argv)
     lines = err.strip().splitlines()
     assert code == 2 and len(lines) == 1 and lines[0].startswith("demolearn: error: ") and "(fix: " in lines[0], err
     for e in expect:
