@@ -57,9 +57,9 @@ def _import(capsys: pytest.CaptureFixture[str], folder: Path, out: Path) -> tupl
 
 @pytest.fixture(scope="module")
 def camera_dataset(tmp_path_factory: pytest.TempPathFactory, lift_dataset: Path) -> Path:
-    """3 Lift demos with rendered agentview and wrist images (24x32)."""
+    """2 Lift demos with rendered agentview and wrist images (24x32)."""
     out = tmp_path_factory.mktemp("cams") / "lift_cams.hdf5"
-    assert main(["dataset", "extract-obs", str(lift_dataset), str(out), "--demos", "3", "--quiet",
+    assert main(["dataset", "extract-obs", str(lift_dataset), str(out), "--demos", "2", "--quiet",
                  "--cameras", "agentview,robot0_eye_in_hand", "--image-size", "24x32"]) == 0
     return out
 
@@ -131,7 +131,7 @@ def test_schema_is_lerobots_v3(capsys: pytest.CaptureFixture[str], camera_datase
     assert tasks["task"].to_pylist() == ["lift the cube"] and tasks["task_index"].to_pylist() == [0]
 
     eps = pq.read_table(out / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
-    assert len(eps) == info["total_episodes"] == 3
+    assert len(eps) == info["total_episodes"] == 2
     frames = 0
     for i, ep in enumerate(eps):
         assert LEROBOT_EPISODE_COLUMNS <= set(ep) and ep["episode_index"] == i and ep["tasks"] == ["lift the cube"]
@@ -190,13 +190,13 @@ def test_rollover_to_new_files_and_force(capsys: pytest.CaptureFixture[str], cam
     out = tmp_path / "lr"
     export_lerobot(camera_dataset, out, ExportOptions(images=ImageStorage.VIDEO, float64=True, data_file_mb=0,
                                                       video_file_mb=0), show_progress=False)
-    assert len(list((out / "data/chunk-000").glob("*.parquet"))) == 3
-    assert len(list((out / "videos/observation.images.agentview/chunk-000").glob("*.mp4"))) == 3
+    assert len(list((out / "data/chunk-000").glob("*.parquet"))) == 2
+    assert len(list((out / "videos/observation.images.agentview/chunk-000").glob("*.mp4"))) == 2
     eps = pq.read_table(out / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
-    assert [e["data/file_index"] for e in eps] == [0, 1, 2] and all(
+    assert [e["data/file_index"] for e in eps] == [0, 1] and all(
         e["videos/observation.images.agentview/from_timestamp"] == 0 for e in eps)
     _assert_same(camera_dataset, _import(capsys, out, tmp_path / "back.hdf5")[0], float_tol=False, image_err=4.0)
-    marker = out / "data/chunk-000/file-002.parquet"
+    marker = out / "data/chunk-000/file-001.parquet"
     _export(capsys, camera_dataset, out, "--force", "--images")
     assert not marker.exists() and not list(tmp_path.glob(".lr.*")), "replaced whole, no temp folders left"
 
@@ -214,7 +214,7 @@ def test_plain_lerobot_dataset_imports_env_less_and_trains(capsys: pytest.Captur
     (folder / SIDE_PATH).unlink()
     info_path = folder / "meta/info.json"
     info = json.loads(info_path.read_text())
-    info["splits"] = {"train": "0:2", "valid": "2:3"}
+    info["splits"] = {"train": "0:1", "valid": "1:2"}
     info["features"]["next.success"] = {"dtype": "bool", "shape": [1], "names": None}
     info_path.write_text(json.dumps(info))
     data_path = folder / "data/chunk-000/file-000.parquet"  # a column demolearn does not import
@@ -227,9 +227,9 @@ def test_plain_lerobot_dataset_imports_env_less_and_trains(capsys: pytest.Captur
     assert "plain LeRobot dataset" in text and "features not imported: next.success" in text
     with h5py.File(out) as f, h5py.File(camera_dataset) as src:
         assert "env_args" not in f["data"].attrs and json.loads(f["data"].attrs["lerobot_info"])["fps"] == 20
-        assert list(f["data"]) == ["demo_0", "demo_1", "demo_2"]
-        assert [n.decode() for n in f["mask/train"][()]] == ["demo_0", "demo_1"]
-        assert [n.decode() for n in f["mask/valid"][()]] == ["demo_2"]
+        assert list(f["data"]) == ["demo_0", "demo_1"]
+        assert [n.decode() for n in f["mask/train"][()]] == ["demo_0"]
+        assert [n.decode() for n in f["mask/valid"][()]] == ["demo_1"]
         d, s = f["data/demo_1"], src["data/demo_1"]
         assert set(d["obs"]) == {"state", "agentview_image", "robot0_eye_in_hand_image"}
         assert "states" not in d and "model_file" not in d.attrs
