@@ -293,3 +293,34 @@ def test_bad_input_is_one_line(capsys: pytest.CaptureFixture[str], lift_dataset:
                 f["data"][name][g]["agentview_image"] = img[:, :15]
     _bad(capsys, ["dataset", "export-lerobot", odd, tmp_path / "odd"], "15x16", "--images")
     assert not (tmp_path / "odd").exists() and not list(tmp_path.glob(".odd.*"))
+
+
+def test_kill_mid_export_keeps_the_old_folder(capsys: pytest.CaptureFixture[str], lift_dataset: Path,
+                                              tmp_path: Path) -> None:
+    """SIGKILL while export-lerobot --force writes its temp folder: OUT_DIR keeps the old export, and
+    the next export clears the dead process's temp folder."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = _export(capsys, lift_dataset, tmp_path / "lr")
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    env = {**os.environ, "DEMOLEARN_NO_PROGRESS": "1"}
+    p = subprocess.Popen([sys.executable, "-m", "demolearn.cli", "dataset", "export-lerobot", str(lift_dataset),
+                          str(out), "--force", "--float64"], env=env, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    deadline, caught = time.time() + 300, False
+    while time.time() < deadline and p.poll() is None:
+        if list(tmp_path.glob(".lr.tmp-*/data")):
+            os.kill(p.pid, signal.SIGKILL)
+            caught = True
+            break
+        time.sleep(0.01)
+    p.wait()
+    assert caught, "the export finished before it could be killed mid-write"
+    assert {q.relative_to(out): q.read_bytes() for q in out.rglob("*") if q.is_file()} == before
+    assert list(tmp_path.glob(".lr.tmp-*")), "the killed export left its temp folder"
+    _export(capsys, lift_dataset, out, "--force")
+    assert not list(tmp_path.glob(".lr.*"))
