@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from demolearn.data.hdf5_io import DatasetWriter, compute_dones
+from demolearn.demos.mg import MG_TASKS
 from demolearn.demos.profiles import profile_for
 from demolearn.demos.rollout import Episode
 from demolearn.envs.robosuite_env import SimulationError, stored_obs_keys
@@ -51,7 +52,9 @@ class DemoJob:
     fixed_length: int | None = None
     """Record exactly this many steps (MG rollouts)."""
     skill: float = 1.0
-    """Fraction of the demonstrator's competence (MG policies of increasing skill)."""
+    """Skill of the MG checkpoint that makes this rollout (`demos.mg`); 1.0 otherwise."""
+    checkpoint: int | None = None
+    """Index of the MG checkpoint in its task's saving order (`demos.mg.MG_TASKS`); None: not MG."""
 
 
 def demo_seed(seed: int, index: int, attempt: int) -> int:
@@ -108,7 +111,8 @@ def _run_job(args: tuple[DemoJob, str, int, int]) -> JobResult:
     from demolearn.demos.scripted.base import get_demonstrator
 
     cls = get_demonstrator(task)
-    profile = profile_for(job.operator_id, task)
+    policy = MG_TASKS[task].checkpoint(job.checkpoint) if job.checkpoint is not None else None
+    profile = policy.profile if policy is not None else profile_for(job.operator_id, task)
     unstable: list[str] = []
     for attempt in range(MAX_ATTEMPTS):
         s = demo_seed(seed, job.index, attempt)
@@ -119,7 +123,7 @@ def _run_job(args: tuple[DemoJob, str, int, int]) -> JobResult:
             kwargs["partner"] = profile_for(job.partner_id, task)
         try:
             ep = record_episode(_ENV, cls, profile, rng, max_steps=max_steps, variant=job.variant,
-                                fixed_length=job.fixed_length, demo_kwargs=kwargs, skill=job.skill)
+                                fixed_length=job.fixed_length, demo_kwargs=kwargs, checkpoint=policy)
         except SimulationError as exc:
             unstable.append(f"attempt {attempt + 1}: {exc}")
             continue
@@ -149,8 +153,9 @@ def write_episode(writer: DatasetWriter, ep: Episode, job: DemoJob, keys: tuple[
                              "success": bool(ep.success)}
     if job.partner_id is not None:
         attrs["partner_id"] = job.partner_id
-    if job.fixed_length is not None:
+    if job.checkpoint is not None:
         attrs["skill"] = job.skill
+        attrs["checkpoint"] = job.checkpoint
     return writer.add(actions=ep.actions, states=ep.states, obs={k: ep.obs[k] for k in keys},
                       next_obs={k: ep.next_obs[k] for k in keys}, rewards=rewards,
                       dones=compute_dones(ep.success_flags, 2), model_xml=ep.model_xml, attrs=attrs,

@@ -51,29 +51,38 @@ class OperatorProfile:
     """0: always the same strategy; 1: approach direction, grasp point and sub-task order vary."""
     precision: float = 1.0
     """Scales the demonstrator's alignment tolerances (>1: sloppier, more corrections)."""
+    grasp_offset: float = 0.0
+    """Std (metres) of a horizontal, zero-mean error in each grasp attempt's aim point."""
+    release_prob: float = 0.0
+    """Per grasp attempt: probability of letting the object go while lifting or carrying it."""
 
     def __post_init__(self) -> None:
         if not 0.05 <= self.speed <= 1.5:
             raise ValueError(f"OperatorProfile.speed={self.speed}: use a value in [0.05, 1.5]")
-        for name in ("persistence", "pause_prob", "hesitation_prob", "miss_grasp_prob", "strategy_spread"):
+        for name in ("persistence", "pause_prob", "hesitation_prob", "miss_grasp_prob", "strategy_spread",
+                     "release_prob"):
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"OperatorProfile.{name}={value}: use a probability in [0, 1]")
         if self.lag_steps < 0 or self.pause_steps[0] > self.pause_steps[1]:
             raise ValueError("OperatorProfile: lag_steps must be >= 0 and pause_steps a (low, high) range")
+        if self.grasp_offset < 0:
+            raise ValueError(f"OperatorProfile.grasp_offset={self.grasp_offset}: use a std >= 0 (metres)")
 
     def moderated(self, k: float) -> OperatorProfile:
         """This operator with every deficit scaled by `k` (1: unchanged; 0: no slowness or noise).
 
-        Speed, noise, lag, sticky input, pauses, hesitations, missed grasps and sloppiness are
-        scaled toward a flawless operator; the strategy spread (multimodality) is kept.
+        Speed, noise, lag, sticky input, pauses, hesitations, missed grasps, grasp offsets, early
+        releases and sloppiness are scaled toward a flawless operator; the strategy spread
+        (multimodality) is kept.
         """
         if not 0.0 <= k <= 1.0:
             raise ValueError(f"OperatorProfile.moderated(k={k}): use k in [0, 1]")
         return replace(self, speed=1.0 - (1.0 - self.speed) * k, action_noise=self.action_noise * k,
                        lag_steps=round(self.lag_steps * k), persistence=self.persistence * k,
                        pause_prob=self.pause_prob * k, hesitation_prob=self.hesitation_prob * k,
-                       miss_grasp_prob=self.miss_grasp_prob * k, precision=1.0 + (self.precision - 1.0) * k)
+                       miss_grasp_prob=self.miss_grasp_prob * k, precision=1.0 + (self.precision - 1.0) * k,
+                       grasp_offset=self.grasp_offset * k, release_prob=self.release_prob * k)
 
 
 PROFICIENT = OperatorProfile("proficient", Tier.BETTER, speed=1.0, action_noise=0.02, persistence=0.05)
@@ -102,7 +111,8 @@ MULTI_HUMAN: tuple[OperatorProfile, ...] = (
 """The six MH operators, two per tier (paper section 3.2)."""
 
 MACHINE = OperatorProfile("machine", Tier.BETTER, speed=1.0)
-"""The MG datasets' policies: no human input artefacts (their suboptimality is `Exploration`)."""
+"""The MG datasets' policies: no human input artefacts. Each MG checkpoint is this profile with
+its skill's plan errors (`demos.mg.CheckpointModel`), plus Gaussian action noise."""
 
 PROFILES: dict[str, OperatorProfile] = {p.operator_id: p for p in (PROFICIENT, MACHINE, *MULTI_HUMAN)}
 

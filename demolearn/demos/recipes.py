@@ -4,11 +4,14 @@
 - `mh`: six operators x 50, two per tier (Transport: the paper's six operator pairings x 50).
 - `paired` (Can): 100 initial states, each demonstrated once successfully and once with the can
   tossed out of the workspace.
-- `mg` (Lift, Can): fixed-length 150-step rollouts of a sequence of policies of increasing skill
-  (the scripted demonstrator degraded by `demos.rollout.Exploration`; see docs/datasets.md).
+- `mg` (Lift, Can): fixed-length 150-step rollouts of the task's graded "checkpoints" (`demos.mg`:
+  the scripted demonstrator as a stochastic policy, Gaussian action noise and plan errors that
+  shrink with skill), 5 for Lift and 13 for Can as the paper's SAC checkpoints, equally many
+  rollouts from each; each rollout records its checkpoint's `skill` and index (docs/datasets.md).
 
-Filter keys are named as robomimic names them: `train` / `valid` (90 / 10, sampled per operator),
-tiers and tier pairs for MH, `20_percent` / `50_percent` (sampled per operator), and
+Filter keys are named as robomimic names them: `train` / `valid` (90 / 10, sampled per operator;
+per checkpoint for MG), tiers and tier pairs for MH, `20_percent` / `50_percent` (sampled per
+operator or checkpoint), and
 `<key>_train` / `<key>_valid` for each of those.
 """
 
@@ -20,6 +23,7 @@ from enum import Enum
 import numpy as np
 
 from demolearn.demos.generate import DemoJob
+from demolearn.demos.mg import MG_LENGTH, MG_TASKS
 from demolearn.demos.profiles import MACHINE, MULTI_HUMAN, PROFICIENT, Tier
 from demolearn.errors import DemolearnError
 
@@ -31,9 +35,6 @@ class Recipe(str, Enum):
     PAIRED = "paired"
 
 
-MG_SKILLS = (0.6, 0.8, 0.9, 0.95, 1.0)
-"""Skill of the MG policy sequence (the paper saved 5 Lift / 13 Can SAC checkpoints)."""
-MG_LENGTH = 150
 TRANSPORT_PAIRS = (("better_1", "better_2"), ("okay_1", "okay_2"), ("worse_1", "worse_2"),
                    ("worse_1", "better_1"), ("okay_1", "better_2"), ("worse_2", "okay_2"))
 """Transport MH: Better-Better, Okay-Okay, Worse-Worse, Worse-Better, Okay-Better, Worse-Okay."""
@@ -82,7 +83,9 @@ def make_jobs(task: str, recipe: Recipe | str, num_demos: int | None = None, see
         return jobs
     if task not in ("lift", "can"):
         raise DemolearnError(f"the paper has MG datasets for Lift and Can only, not '{task}'", "use --task lift or can")
-    return [DemoJob(i, MACHINE.operator_id, fixed_length=MG_LENGTH, skill=MG_SKILLS[i * len(MG_SKILLS) // n])
+    mg = MG_TASKS[task]
+    k = len(mg.skills)
+    return [DemoJob(i, MACHINE.operator_id, fixed_length=MG_LENGTH, skill=mg.skills[i * k // n], checkpoint=i * k // n)
             for i in range(n)]
 
 
@@ -104,8 +107,8 @@ def make_masks(written: list[tuple[DemoJob, str]], recipe: Recipe | str, seed: i
         group = job.operator_id if job.partner_id is None else f"{job.operator_id}+{job.partner_id}"
         if recipe is Recipe.PAIRED:
             group = job.variant
-        elif recipe is Recipe.MG:  # subsets and splits keep the mix of policies
-            group = f"skill_{job.skill}"
+        elif recipe is Recipe.MG:  # subsets and splits keep the mix of checkpoints
+            group = f"checkpoint_{job.checkpoint}"
         by_op[group].append(name)
     masks: dict[str, list[str]] = {}
     if recipe is Recipe.MH:

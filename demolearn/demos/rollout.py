@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from demolearn.demos.mg import CheckpointPolicy
 from demolearn.demos.profiles import OperatorFilter, OperatorProfile
 from demolearn.demos.scripted.base import ScriptedDemonstrator, gripper_dims
 from demolearn.envs.robosuite_env import Obs, RobosuiteEnv
@@ -38,41 +39,6 @@ class Episode:
         return int(self.actions.shape[0])
 
 
-class Exploration:
-    """Degrades a competent controller into a policy of lower skill (for MG datasets).
-
-    With `skill` s < 1, each step starts, with probability (1 - s) / 4, a burst of 2-10 steps of
-    a uniformly random arm motion (the gripper keeps its command), and Gaussian noise of std
-    0.3 (1 - s) is added to the arm part of the rest: a stand-in for the paper's SAC checkpoints of
-    increasing skill, which fail by wandering, missing grasps and running out of time rather than
-    by opening the hand at random. s = 1 leaves actions unchanged.
-    """
-
-    def __init__(self, skill: float, rng: np.random.Generator, action_dim: int,
-                 gripper: tuple[int, ...] = ()) -> None:
-        if not 0.0 <= skill <= 1.0:
-            raise ValueError(f"skill={skill}: use a value in [0, 1]")
-        self.skill, self.rng, self.dim = skill, rng, action_dim
-        self.arm = np.ones(action_dim, dtype=bool)
-        self.arm[list(gripper)] = False
-        self._burst = 0
-        self._random = np.zeros(action_dim)
-
-    def __call__(self, action: np.ndarray) -> np.ndarray:
-        if self.skill >= 1.0:
-            return action
-        if self._burst == 0 and self.rng.random() < (1.0 - self.skill) / 4:
-            self._burst = int(self.rng.integers(2, 11))
-            self._random = self.rng.uniform(-1.0, 1.0, self.dim)
-        out = np.array(action, dtype=np.float64)
-        if self._burst > 0:
-            self._burst -= 1
-            out[self.arm] = self._random[self.arm]
-            return out
-        out[self.arm] += self.rng.normal(0.0, 0.3 * (1.0 - self.skill), int(self.arm.sum()))
-        return np.clip(out, -1.0, 1.0)
-
-
 def _stack(frames: list[Obs]) -> dict[str, np.ndarray]:
     return {k: np.stack([f[k] for f in frames]) for k in frames[0]}
 
@@ -89,13 +55,17 @@ def record_episode(
     fixed_length: int | None = None,
     obs_keys: tuple[str, ...] | None = None,
     demo_kwargs: dict[str, Any] | None = None,
-    skill: float = 1.0,
+    checkpoint: CheckpointPolicy | None = None,
 ) -> Episode:
     """Reset, run the demonstrator through the operator filter, record every transition.
 
     The episode ends `extra_steps_after_success` steps after the task is first solved, when the
     demonstrator gives up, or at `max_steps`; with `fixed_length` it always runs that many steps.
+    With an MG `checkpoint` (whose `profile` must be the one given), each action is sampled
+    around the demonstrator's by the checkpoint's Gaussian noise (`demos.mg`).
     """
+    if checkpoint is not None and checkpoint.profile != profile:
+        raise ValueError("record_episode: pass the checkpoint's own profile (checkpoint.profile)")
     obs = env.reset()
     model_xml = env.model_xml()
     # Record from the canonical restored state so that the stored first state replays exactly.
@@ -103,7 +73,7 @@ def record_episode(
     demo = demonstrator_cls(env, profile, rng, variant, **(demo_kwargs or {}))
     grip = gripper_dims(env.action_dim // 7)
     operator = OperatorFilter(profile, rng, grip)
-    explore = Exploration(skill, rng, env.action_dim, grip)
+    sample = checkpoint.sampler(rng, env.action_dim) if checkpoint is not None else None
     keep = obs_keys or tuple(obs)
     states, actions, flags, frames = [], [], [], [{k: obs[k] for k in keep}]
     dense: list[float] = []
@@ -111,7 +81,9 @@ def record_episode(
     limit = fixed_length or max_steps
     for t in range(limit):
         states.append(env.get_state())
-        action = explore(operator(demo.act(obs)))
+        action = operator(demo.act(obs))
+        if sample is not None:
+            action = sample(action)
         obs, _, success, _ = env.step(action)
         actions.append(action)
         flags.append(success)

@@ -1,12 +1,19 @@
-"""Per-task calibration of operator profiles, and the MG exploration that degrades a policy."""
+"""Per-task calibration of operator profiles."""
 
 from __future__ import annotations
 
-import numpy as np
+from dataclasses import replace
+
 import pytest
 
-from demolearn.demos.profiles import PROFILES, TASK_TIER_SCALE, Tier, profile_for
-from demolearn.demos.rollout import Exploration
+from demolearn.demos.profiles import (
+    MACHINE,
+    PROFILES,
+    TASK_TIER_SCALE,
+    OperatorProfile,
+    Tier,
+    profile_for,
+)
 
 
 def test_moderated_scales_every_deficit_toward_a_flawless_operator() -> None:
@@ -31,11 +38,11 @@ def test_profile_for_applies_the_task_and_tier_factor_only_where_calibrated() ->
     assert slower == sorted(slower, reverse=True)  # calibration keeps the tiers in order
 
 
-def test_exploration_bursts_move_the_arm_but_never_the_gripper() -> None:
-    explore = Exploration(0.0, np.random.default_rng(0), action_dim=14, gripper=(6, 13))
-    command = np.zeros(14)
-    command[[6, 13]] = [1.0, -1.0]
-    out = np.stack([explore(command) for _ in range(300)])
-    assert np.all(out[:, 6] == 1.0) and np.all(out[:, 13] == -1.0)
-    assert np.abs(out[:, :6]).mean() > 0.1  # the arm did wander
-    assert Exploration(1.0, np.random.default_rng(0), 14, (6, 13))(command) is command
+def test_mg_plan_errors_are_checked_and_moderated_like_the_other_deficits() -> None:
+    sloppy = replace(MACHINE, grasp_offset=0.02, release_prob=0.4)
+    half = sloppy.moderated(0.5)
+    assert half.grasp_offset == 0.01 and half.release_prob == 0.2
+    with pytest.raises(ValueError, match="release_prob"):
+        OperatorProfile("x", Tier.OKAY, release_prob=1.5)
+    with pytest.raises(ValueError, match="grasp_offset"):
+        OperatorProfile("x", Tier.OKAY, grasp_offset=-0.01)

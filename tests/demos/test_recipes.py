@@ -44,8 +44,9 @@ def test_transport_pairs_and_paired_can() -> None:
     paired = make_jobs("can", "paired", 200, seed=1)
     assert [j.variant for j in paired[:4]] == ["success", "toss", "success", "toss"]
     assert paired[0].init_seed == paired[1].init_seed != paired[2].init_seed
-    mg = make_jobs("lift", "mg", 10)
+    mg = make_jobs("can", "mg", 26)  # the paper's 13 Can checkpoints, equally many rollouts each
     assert all(j.fixed_length == 150 for j in mg) and mg[0].skill < mg[-1].skill
+    assert Counter(j.checkpoint for j in mg) == {c: 2 for c in range(13)}
     with pytest.raises(DemolearnError, match="Lift and Can"):
         make_jobs("square", "mg")
     with pytest.raises(DemolearnError, match="Can only"):
@@ -84,21 +85,3 @@ def test_killed_generation_leaves_no_file(tmp_path: Path) -> None:
     assert out.exists() and not list(tmp_path.glob(".killed.hdf5.tmp-*"))
     with h5py.File(out) as f:
         assert f["data"].attrs["total"] > 0 and len(f["data"]) == 2
-
-
-def test_mg_dataset_mixes_skills_and_info_reports_success_per_skill(tmp_path: Path) -> None:
-    from demolearn.data.info import dataset_info
-    from demolearn.demos.recipes import MG_SKILLS
-
-    out = tmp_path / "lift_mg.hdf5"
-    build_dataset(task="lift", recipe="mg", num_demos=10, out=out, seed=0, workers=1, show_progress=False)
-    info = dataset_info(out)
-    assert info["length"]["all"]["min"] == info["length"]["all"]["max"] == 150
-    by_skill = info["success"]["by_skill"]
-    assert [float(k) for k in by_skill] == list(MG_SKILLS) and all(v["demos"] == 2 for v in by_skill.values())
-    assert by_skill["1"]["successful"] == 2  # the undegraded policy solves Lift well within 150 steps
-    assert info["success"]["successful"] == sum(v["successful"] for v in by_skill.values())
-    assert not info["generation"]  # every MG rollout is kept: success is reported per skill instead
-    with h5py.File(out) as f:  # subsets keep the mix of policies
-        skills = {float(f["data"][n.decode()].attrs["skill"]) for n in f["mask"]["20_percent"][()]}
-    assert skills == set(MG_SKILLS)

@@ -50,6 +50,7 @@ class CanDemonstrator(PickDemonstrator):
     descend_speed = 0.8
     close_steps = 7
     time_budget = 450
+    carry_window = 60
     first_carry_phase: ClassVar[str] = "transport"
     hesitation_points: ClassVar[tuple[str, ...]] = ("approach", "descend", "transport", "lower")
 

@@ -3,7 +3,10 @@
 `PickDemonstrator` is a small phase machine over privileged object poses: approach a pre-grasp
 pose above the object, descend, close, verify the grasp (finger gap and object height), then
 hand over to the task's carry phases. A miss (deliberate, from the profile's
-`miss_grasp_prob`, or accidental) is detected and followed by a re-open and a re-grasp.
+`miss_grasp_prob`, or accidental) is detected and followed by a re-open and a re-grasp. The
+profile's `grasp_offset` shifts each attempt's aim point by a zero-mean Gaussian error, and its
+`release_prob` makes an attempt let go of the object early (within `carry_window` steps of
+lifting it), then re-grasp: the plan errors of the MG checkpoints (`demos.mg`).
 Hesitations back off from a reached waypoint and approach it again. The profile's
 `strategy_spread` varies approach height and direction, grasp point and grasp yaw branch.
 """
@@ -78,6 +81,8 @@ class PickDemonstrator(ScriptedDemonstrator):
     """Steps (at profile speed 1) after which the demonstrator gives up."""
     max_attempts: int = 5
     """Grasp attempts before giving up."""
+    carry_window: int = 8
+    """An early release (profile `release_prob`) happens within this many steps of the grasp check."""
 
     def __init__(self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator,
                  variant: str = "success") -> None:
@@ -130,6 +135,14 @@ class PickDemonstrator(ScriptedDemonstrator):
         # at most one hesitation per attempt, at a waypoint drawn now
         self.hesitate_at = str(rng.choice(list(self.hesitation_points))) \
             if rng.random() < self.profile.hesitation_prob else ""
+        # MG plan errors; drawn only when the profile has them, so other profiles' streams are unchanged
+        self.aim_error = np.zeros(3)
+        if self.profile.grasp_offset > 0:
+            self.aim_error[:2] = rng.normal(0.0, self.profile.grasp_offset, 2)
+        self.release_after = 0
+        if self.profile.release_prob > 0 and rng.random() < self.profile.release_prob:
+            self.release_after = int(rng.integers(1, self.carry_window + 1))
+        self.carried = 0
         self.attempts += 1
         self.grasp_mat = None  # re-aimed at the object's current yaw by `act`
 
@@ -172,7 +185,7 @@ class PickDemonstrator(ScriptedDemonstrator):
         """Where the grip site closes this attempt (off-target when a miss was drawn)."""
         width_dir = np.cross([0.0, 0.0, 1.0], self._closing_axis())
         point = self.object_pos() + np.array([0.0, 0.0, self.grasp_z_offset + self.grasp_dz])
-        point = point + width_dir * self.grasp_shift
+        point = point + width_dir * self.grasp_shift + self.aim_error
         if self.miss and self.miss_kind == 0:
             point = point + width_dir * (self.half_width + 0.035)
         elif self.miss:
@@ -237,6 +250,11 @@ class PickDemonstrator(ScriptedDemonstrator):
         self._eef_history.append(eef)
         if len(self._eef_history) > SETTLE_WINDOW:  # net motion per step (noise averages out)
             self.eef_speed = float(np.linalg.norm(eef - self._eef_history[0])) / SETTLE_WINDOW
+        if self.phase == "check" or self.holding:
+            self.carried += 1
+            if self.carried == self.release_after:  # early release: let go, then grasp again
+                self.holding = False
+                self._set_phase("release")
         return getattr(self, f"_phase_{self.phase}")(obs)
 
     def _phase_backoff(self, obs: Obs) -> np.ndarray:
