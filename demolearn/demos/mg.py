@@ -42,6 +42,9 @@ from demolearn.demos.profiles import MACHINE, OperatorProfile
 
 MG_LENGTH = 150
 """Steps of every MG rollout (the paper's SAC episodes and its MG datasets are 150 steps long)."""
+MG_MODEL_VERSION = 2
+"""Bump when the checkpoint model or table changes what an MG recipe makes (enters study recipe
+hashes, `study.datasets.DatasetRecipe`; 1 was the random-motion bursts)."""
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from demolearn.demos.mg import MG_MODEL_VERSION
 from demolearn.demos.recipes import Recipe, default_num_demos
 from demolearn.envs.tasks import DatasetType, get_task
 from demolearn.errors import DemolearnError
@@ -45,9 +46,12 @@ class DatasetRecipe:
     image_size: int | None
 
     def to_json(self) -> dict[str, object]:
-        return {"version": RECIPE_VERSION, "task": self.task, "recipe": self.recipe.value,
-                "num_demos": self.num_demos, "seed": self.seed, "cameras": list(self.cameras),
-                "image_size": self.image_size}
+        data: dict[str, object] = {"version": RECIPE_VERSION, "task": self.task, "recipe": self.recipe.value,
+                                   "num_demos": self.num_demos, "seed": self.seed, "cameras": list(self.cameras),
+                                   "image_size": self.image_size}
+        if self.recipe is Recipe.MG:  # MG alone changed since version 1: PH / MH hashes stay valid
+            data["mg_model"] = MG_MODEL_VERSION
+        return data
 
 
 @dataclass(frozen=True)

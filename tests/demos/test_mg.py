@@ -164,3 +164,13 @@ def test_mg_generation_is_deterministic_given_the_seed(tmp_path_factory: pytest.
         # demo_0 of both files comes from checkpoint 0; another seed gives another rollout
         assert fa["data/demo_0"].attrs["checkpoint"] == fc["data/demo_0"].attrs["checkpoint"] == 0
         assert not np.array_equal(fa["data/demo_0/actions"][()], fc["data/demo_0/actions"][()])
+
+
+def test_mg_recipe_hashes_carry_the_model_version_and_ph_hashes_do_not() -> None:
+    from demolearn.demos.mg import MG_MODEL_VERSION
+    from demolearn.demos.recipes import Recipe
+    from demolearn.study.datasets import DatasetRecipe
+
+    mg = DatasetRecipe(task="can", recipe=Recipe.MG, num_demos=300, seed=0, cameras=(), image_size=None)
+    ph = DatasetRecipe(task="can", recipe=Recipe.PH, num_demos=200, seed=0, cameras=(), image_size=None)
+    assert mg.to_json()["mg_model"] == MG_MODEL_VERSION and "mg_model" not in ph.to_json()
