@@ -15,10 +15,15 @@ such a policy:
     eps_t = rho * eps_{t-1} + sqrt(1 - rho^2) * sigma(s) * z_t,    z_t ~ N(0, I)  (every dimension)
 
 - `mu_t` is the demonstrator's action under the checkpoint's plan: an `OperatorProfile` with
-  speed v(s), per-attempt missed-grasp probability p_miss(s), aim-point error of std d(s) (zero
-  mean, horizontal) and per-attempt early-release probability p_rel(s). Plan errors are drawn per
-  grasp attempt, so they are episode-level events (a miss, a shifted grasp, a dropped object)
-  followed by a re-grasp, never a change in the per-step noise.
+  speed v(s), a horizontal aim-point error of std d(s) per grasp attempt, and a per-attempt
+  early-release probability p_rel(s). Plan errors are drawn per grasp attempt, so they are
+  episode-level events (a grasp off-centre or beside the object, detected and retried; an object
+  let go soon after lifting, then grasped again), not per-step noise.
+- Plan errors are zero-mean or state-local on purpose. The profile's deliberate misses
+  (`miss_grasp_prob`: always beside on one side of the fingers, or above the object) would shift
+  the mean action near the object by (miss rate x 5-6 cm) and teach "close here" at states that
+  good checkpoints pass through open; a SAC policy's mean does not carry such a fixed offset
+  across checkpoints, so the MG checkpoints never use them.
 - `eps_t` is Gaussian per dimension (gripper included: SAC's gripper output is continuous and
   robosuite closes on its sign), with marginal std sigma(s) and a light lag-one correlation rho
   (an AR(1) process; rho = 0 would be SAC's independent samples). It is unimodal around `mu_t`;
@@ -74,8 +79,6 @@ class CheckpointModel:
     """rho: lag-one correlation of the noise between consecutive steps (0: independent)."""
     speed: Ramp
     """v(s): fraction of the demonstrator's speed (an undertrained policy's mean moves less)."""
-    miss_grasp_prob: Ramp
-    """p_miss(s): per grasp attempt (first two), probability of closing beside or above the object."""
     grasp_offset: Ramp
     """d(s): std (metres) of the zero-mean horizontal error of each attempt's aim point."""
     release_prob: Ramp
@@ -91,8 +94,8 @@ class CheckpointModel:
         """The checkpoint of this skill (`index`: its place in the saving order)."""
         if not 0.0 <= skill <= 1.0:
             raise ValueError(f"skill={skill}: use a value in [0, 1]")
-        profile = replace(MACHINE, speed=self.speed(skill), miss_grasp_prob=self.miss_grasp_prob(skill),
-                          grasp_offset=self.grasp_offset(skill), release_prob=self.release_prob(skill))
+        profile = replace(MACHINE, speed=self.speed(skill), grasp_offset=self.grasp_offset(skill),
+                          release_prob=self.release_prob(skill))
         return CheckpointPolicy(index, skill, profile, self.noise_std(skill), self.noise_corr)
 
 
@@ -105,7 +108,7 @@ class CheckpointPolicy:
     skill: float
     """Skill in [0, 1]."""
     profile: OperatorProfile
-    """Plan-level behaviour: speed, missed grasps, aim errors, early releases."""
+    """Plan-level behaviour: speed, aim errors, early releases."""
     noise_std: float
     """sigma: marginal std of the action noise."""
     noise_corr: float
@@ -160,7 +163,6 @@ _MODEL = CheckpointModel(
     noise_std=Ramp(0.6, 0.05, geometric=True),
     noise_corr=0.3,
     speed=Ramp(0.5, 1.0),
-    miss_grasp_prob=Ramp(0.8, 0.0),
     grasp_offset=Ramp(0.03, 0.0),
     release_prob=Ramp(0.6, 0.0),
 )

@@ -83,10 +83,12 @@ def make_jobs(task: str, recipe: Recipe | str, num_demos: int | None = None, see
         return jobs
     if task not in ("lift", "can"):
         raise DemolearnError(f"the paper has MG datasets for Lift and Can only, not '{task}'", "use --task lift or can")
-    mg = MG_TASKS[task]
-    k = len(mg.skills)
-    return [DemoJob(i, MACHINE.operator_id, fixed_length=MG_LENGTH, skill=mg.skills[i * k // n], checkpoint=i * k // n)
-            for i in range(n)]
+    mg = MG_TASKS[task]  # equally many rollouts per checkpoint, in saving order
+    jobs = []
+    for i in range(n):
+        c = i * len(mg.skills) // n
+        jobs.append(DemoJob(i, MACHINE.operator_id, fixed_length=MG_LENGTH, skill=mg.skills[c], checkpoint=c))
+    return jobs
 
 
 def _split_per_group(names_by_group: dict[str, list[str]], frac: float, rng: np.random.Generator) -> list[str]:

@@ -30,7 +30,8 @@ def test_noise_and_plan_errors_fall_with_skill_across_the_checkpoints() -> None:
         ckpts = [mg.checkpoint(i) for i in range(len(mg.skills))]
         stds = [c.noise_std for c in ckpts]
         assert stds == sorted(stds, reverse=True) and len(set(stds)) == len(stds), task
-        for name in ("miss_grasp_prob", "grasp_offset", "release_prob"):
+        assert all(c.profile.miss_grasp_prob == 0 for c in ckpts)  # zero-mean plan errors only
+        for name in ("grasp_offset", "release_prob"):
             values = [getattr(c.profile, name) for c in ckpts]
             assert values == sorted(values, reverse=True) and values[0] > values[-1], (task, name)
         speeds = [c.profile.speed for c in ckpts]
