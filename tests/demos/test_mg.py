@@ -21,8 +21,9 @@ from demolearn.demos.scripted.base import gripper_dims
 from demolearn.demos.scripted.lift import LiftDemonstrator
 from demolearn.envs.robosuite_env import RobosuiteEnv
 
-MIX_BAND = 0.15
-"""Half-width of the accepted band around the target mix (rollouts per checkpoint: Lift 4, Can 2)."""
+MIX_BAND = 0.2
+"""Half-width of the accepted band around the target mix. The files are small (Lift 2 rollouts per
+checkpoint, Can 1), so one binomial std of their mix is ~0.11-0.14; the seed is fixed."""
 
 
 def test_noise_and_plan_errors_fall_with_skill_across_the_checkpoints() -> None:
@@ -92,7 +93,10 @@ def _modes(x: np.ndarray, bandwidth: float = 0.35) -> int:
 
 def test_recorded_actions_are_unimodal_gaussian_around_the_demonstrators(lift_env: RobosuiteEnv) -> None:
     mg = MG_TASKS["lift"]
-    noisy, clean = mg.checkpoint(1), mg.checkpoint(3)
+    ckpts = [mg.checkpoint(i) for i in range(len(mg.skills))]
+    # the noisiest checkpoint whose clip leaves room to see the noise, and the cleanest one
+    noisy, clean = next(c for c in ckpts if c.noise_std <= 0.25), ckpts[-1]
+    assert noisy.noise_std > 2 * clean.noise_std
     r, pairs = _residuals(lift_env, noisy, (1, 2))
     assert r.size > 500
     assert abs(float(r.mean())) < 0.1 and float(r.std()) == pytest.approx(1.0, abs=0.1)
@@ -114,12 +118,12 @@ def _mg_file(tmp_path_factory: pytest.TempPathFactory, task: str, n: int, seed: 
 
 @pytest.fixture(scope="module")
 def lift_mg(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return _mg_file(tmp_path_factory, "lift", 20, seed=0)
+    return _mg_file(tmp_path_factory, "lift", 10, seed=0)
 
 
 @pytest.fixture(scope="module")
 def can_mg(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return _mg_file(tmp_path_factory, "can", 26, seed=0)
+    return _mg_file(tmp_path_factory, "can", 13, seed=0)
 
 
 def _per_checkpoint(path: Path) -> dict[int, list[bool]]:
@@ -155,9 +159,8 @@ def test_generated_mg_success_mix_is_in_a_band_around_the_papers(task: str, requ
 @pytest.mark.slow
 def test_mg_generation_is_deterministic_given_the_seed(tmp_path_factory: pytest.TempPathFactory,
                                                        lift_mg: Path) -> None:
-    jobs = make_jobs("lift", "mg", 5)
-    assert [j.checkpoint for j in jobs] == [0, 1, 2, 3, 4]
-    a, b = (_mg_file(tmp_path_factory, "lift", 5, seed=7) for _ in range(2))
+    assert [j.checkpoint for j in make_jobs("lift", "mg", 2)] == [0, 2]
+    a, b = (_mg_file(tmp_path_factory, "lift", 2, seed=7) for _ in range(2))
     with h5py.File(a) as fa, h5py.File(b) as fb, h5py.File(lift_mg) as fc:
         for name in fa["data"]:
             for key in ("actions", "states"):

@@ -81,7 +81,7 @@ class PickDemonstrator(ScriptedDemonstrator):
     """Steps (at profile speed 1) after which the demonstrator gives up."""
     max_attempts: int = 5
     """Grasp attempts before giving up."""
-    carry_window: int = 8
+    carry_window: int = 5
     """An early release (profile `release_prob`) happens within this many steps of the grasp check."""
 
     def __init__(self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator,
