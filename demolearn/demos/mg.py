@@ -168,7 +168,7 @@ _MODEL = CheckpointModel(
 )
 
 MG_TASKS: dict[str, MGTask] = {
-    "lift": MGTask(skills=(0.0, 0.25, 0.5, 0.8, 0.9),
+    "lift": MGTask(skills=(0.0, 0.03, 0.08, 0.55, 0.62),
                    target_success=(0.0, 0.0, 0.0, 0.7, 0.8), model=_MODEL),
     "can": MGTask(skills=(0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.55, 0.6, 0.65, 0.7, 0.8, 0.85, 0.9),
                   target_success=(0.0,) * 9 + (0.4, 0.7, 0.75, 0.8), model=_MODEL),
