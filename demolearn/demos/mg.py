@@ -170,7 +170,7 @@ _MODEL = CheckpointModel(
 MG_TASKS: dict[str, MGTask] = {
     "lift": MGTask(skills=(0.0, 0.03, 0.08, 0.55, 0.62),
                    target_success=(0.0, 0.0, 0.0, 0.7, 0.8), model=_MODEL),
-    "can": MGTask(skills=(0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.55, 0.6, 0.65, 0.7, 0.8, 0.85, 0.9),
+    "can": MGTask(skills=(0.0, 0.07, 0.14, 0.21, 0.28, 0.35, 0.42, 0.49, 0.56, 0.68, 0.73, 0.76, 0.8),
                   target_success=(0.0,) * 9 + (0.4, 0.7, 0.75, 0.8), model=_MODEL),
 }
 """Lift: 5 checkpoints, Can: 13, as in the paper. Targets: Lift 30%, Can 20% successful rollouts."""

@@ -92,10 +92,9 @@ def _modes(x: np.ndarray, bandwidth: float = 0.35) -> int:
 
 
 def test_recorded_actions_are_unimodal_gaussian_around_the_demonstrators(lift_env: RobosuiteEnv) -> None:
-    mg = MG_TASKS["lift"]
-    ckpts = [mg.checkpoint(i) for i in range(len(mg.skills))]
-    # the noisiest checkpoint whose clip leaves room to see the noise, and the cleanest one
-    noisy, clean = next(c for c in ckpts if c.noise_std <= 0.25), ckpts[-1]
+    model = MG_TASKS["lift"].model
+    # a mid-skill policy (its clip leaves room to see the noise) and a fully trained one
+    noisy, clean = model.policy(0.5, 0), model.policy(1.0, 1)
     assert noisy.noise_std > 2 * clean.noise_std
     r, pairs = _residuals(lift_env, noisy, (1, 2))
     assert r.size > 500
