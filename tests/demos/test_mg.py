@@ -22,8 +22,8 @@ from demolearn.demos.scripted.lift import LiftDemonstrator
 from demolearn.envs.robosuite_env import RobosuiteEnv
 
 MIX_BAND = 0.2
-"""Half-width of the accepted band around the target mix. The files are small (Lift 2 rollouts per
-checkpoint, Can 1), so one binomial std of their mix is ~0.11-0.14; the seed is fixed."""
+"""Half-width of the accepted band around the target mix. The files are small (2 rollouts per
+checkpoint), so one binomial std of their mix is ~0.08 (Can) to 0.14 (Lift); the seed is fixed."""
 
 
 def test_noise_and_plan_errors_fall_with_skill_across_the_checkpoints() -> None:
@@ -122,7 +122,7 @@ def lift_mg(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def can_mg(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return _mg_file(tmp_path_factory, "can", 13, seed=0)
+    return _mg_file(tmp_path_factory, "can", 26, seed=0)
 
 
 def _per_checkpoint(path: Path) -> dict[int, list[bool]]:
@@ -144,8 +144,8 @@ def test_generated_mg_success_mix_is_in_a_band_around_the_papers(task: str, requ
     mix = float(np.mean([s for v in by_ckpt.values() for s in v]))
     assert abs(mix - mg.target_mix) <= MIX_BAND, (mix, mg.target_mix, by_ckpt)
     assert sum(by_ckpt[0]) == 0  # the first checkpoint never succeeds (paper: most are at 0%)
-    late = [s for c in list(by_ckpt)[-2:] for s in by_ckpt[c]]
-    assert np.mean(late) >= 0.5  # the last ones mostly do (paper: ~70-80%)
+    late = [s for c, target in enumerate(mg.target_success) if target > 0 for s in by_ckpt[c]]
+    assert np.mean(late) >= 0.5  # the last few mostly do (paper: ~70-80%)
     info = dataset_info(path)
     assert info["length"]["all"]["min"] == info["length"]["all"]["max"] == 150
     assert [float(k) for k in info["success"]["by_skill"]] == list(mg.skills)
