@@ -125,8 +125,8 @@ def make_masks(written: list[tuple[DemoJob, str]], recipe: Recipe | str, seed: i
             for a, b in (("worse", "okay"), ("worse", "better"), ("okay", "better")):
                 masks[f"{a}_{b}"] = sorted(tier_of[a] | tier_of[b])
         else:  # Transport: each pairing is its own subset
-            for key, names in tier_of.items():
-                masks[key if "_" in key else f"{key}_{key}"] = sorted(names)
+            for key, members in tier_of.items():
+                masks[key if "_" in key else f"{key}_{key}"] = sorted(members)
     masks["20_percent"] = _split_per_group(by_op, 0.2, rng)
     masks["50_percent"] = _split_per_group(by_op, 0.5, rng)
     all_names = [name for _, name in written]
