@@ -118,7 +118,7 @@ class Algo(ABC):
 
 A = TypeVar("A", bound=type[Algo])
 ALGOS: dict[str, type[Algo]] = {}
-ALGO_MODULES = ("bc", "bc_rnn", "hbc", "bcq", "cql", "iris")
+ALGO_MODULES = ("bc", "bc_rnn", "hbc", "bcq", "cql", "iris", "iql", "td3_bc")
 
 
 def register_algo(cls: A) -> A:
@@ -153,6 +153,28 @@ def adam(params: Iterable[nn.Parameter], lr: float, weight_decay: float = 0.0) -
     loop cost BC-RNN 12% of its step time.
     """
     return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, fused=True)
+
+
+def optimizer_step(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+    """One update of `opt`'s parameters on `loss` (for algorithms with several optimizers)."""
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+
+
+class StepCounter(nn.Module):
+    """Gradient steps taken, as a buffer: schedules on it (CQL's BC start steps, TD3-BC's delayed actor
+    updates) survive checkpoints and resumes."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.count: torch.Tensor
+        self.register_buffer("count", torch.zeros((), dtype=torch.long))
+
+    def increment(self) -> int:
+        """Count one more step and return the new total."""
+        self.count += 1
+        return int(self.count)
 
 
 def squeeze_time(obs: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -21,15 +21,22 @@ import dataclasses
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import NamedTuple, cast
+from typing import cast
 
 import torch
 from torch import nn
 
-from demolearn.algos.base import Algo, Presets, adam, register_algo, squeeze_time
+from demolearn.algos.base import Algo, Presets, adam, optimizer_step, register_algo
 from demolearn.algos.bc import MLPPolicy
 from demolearn.data.sampler import Batch
-from demolearn.models.critics import CriticEnsemble, QNetwork, soft_update, td_target
+from demolearn.models.critics import (
+    CriticEnsemble,
+    QNetwork,
+    Transition,
+    mix_min_max,
+    soft_update,
+    td_target,
+)
 from demolearn.models.encoders import ObsEncoder
 from demolearn.models.heads import HeadConfig, HeadKind
 from demolearn.models.mlp import mlp
@@ -126,16 +133,6 @@ BCQ_PRESETS: Presets = {
 
 
 # --------------------------------------------------------------------------- parts
-class Transition(NamedTuple):
-    """A batch of (s, a, r, done, s'): observation dicts (B, ...), actions (B, A), rewards and dones (B,)."""
-
-    obs: dict[str, torch.Tensor]
-    actions: torch.Tensor
-    rewards: torch.Tensor
-    dones: torch.Tensor
-    next_obs: dict[str, torch.Tensor]
-
-
 class VAEActionSampler(nn.Module):
     """p_w(a | s): the observation encoder's features condition a cVAE of actions."""
 
@@ -260,9 +257,7 @@ class BCQNetworks(nn.Module):
         """max over N_train candidates at s' of the lambda-mixed target ensemble: (B,)."""
         cands = self.candidates(next_obs, self.cfg.num_action_samples, target=True)
         qs = self.critic.target(next_obs, cands)  # (n_critics, B, N)
-        lam = self.cfg.ensemble_weight
-        mixed = lam * qs.min(0).values + (1.0 - lam) * qs.max(0).values
-        return mixed.max(dim=1).values
+        return mix_min_max(qs, self.cfg.ensemble_weight).max(dim=1).values
 
     # ------------------------------------------------------------------ losses
     def sampler_losses(self, obs: Mapping[str, torch.Tensor], actions: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -297,25 +292,19 @@ class BCQNetworks(nn.Module):
                tau: float) -> dict[str, torch.Tensor]:
         """One gradient step: action sampler, critics (targets from the updated sampler), actor, targets."""
         out = self.sampler_losses(tr.obs, tr.actions)
-        step(opts["action_sampler"], out["action_sampler/loss"])
+        optimizer_step(opts["action_sampler"], out["action_sampler/loss"])
         out.update(self.critic_losses(tr, discount))
-        step(opts["critic"], out["critic/loss"])
+        optimizer_step(opts["critic"], out["critic/loss"])
         total = out["action_sampler/loss"] + out["critic/loss"]
         if self.actor is not None:
             out.update(self.actor_losses(tr.obs))
-            step(opts["actor"], out["actor/loss"])
+            optimizer_step(opts["actor"], out["actor/loss"])
             total = total + out["actor/loss"]
             assert self.actor_target is not None
             soft_update(self.actor_target, self.actor, tau)
         self.critic.soft_update(tau)
         out["loss"] = total
         return {k: v.detach() for k, v in out.items()}
-
-
-def step(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
-    opt.zero_grad(set_to_none=True)
-    loss.backward()
-    opt.step()
 
 
 # --------------------------------------------------------------------------- algorithm
@@ -338,8 +327,7 @@ class BCQ(Algo):
     @staticmethod
     def transition(batch: Batch) -> Transition:
         """The first step of each (length-1) sequence."""
-        return Transition(squeeze_time(batch.obs), batch.actions[:, 0], batch.rewards[:, 0], batch.dones[:, 0],
-                          squeeze_time(batch.next_obs))
+        return Transition.first_step(batch)
 
     def compute_losses(self, batch: Batch) -> dict[str, torch.Tensor]:
         return self.bcq.losses(self.transition(batch), self.config.discount)

@@ -28,7 +28,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from demolearn.algos.base import Algo, Presets, adam, register_algo, squeeze_time
+from demolearn.algos.base import (
+    Algo,
+    Presets,
+    StepCounter,
+    adam,
+    optimizer_step,
+    register_algo,
+    squeeze_time,
+)
 from demolearn.data.sampler import Batch
 from demolearn.models.critics import CriticEnsemble, QNetwork, td_target
 from demolearn.models.mlp import mlp, mlp_out_dim
@@ -188,7 +196,7 @@ class CQL(Algo):
         self.nets["critic"] = CriticEnsemble(make_critic, cfg.num_critics)
         self.nets["log_alpha"] = LogScalar(0.0)
         self.nets["log_alpha_prime"] = LogScalar(0.0)
-        self.nets["step"] = _StepCounter()
+        self.nets["step"] = StepCounter()
         self.optimizers["actor"] = adam(self.nets["actor"].parameters(), lr=cfg.actor_lr)
         self.optimizers["critic"] = adam(self.critic.online_parameters(), lr=cfg.critic_lr)
         self.optimizers["alpha"] = adam(self.nets["log_alpha"].parameters(), lr=cfg.actor_lr)
@@ -205,8 +213,8 @@ class CQL(Algo):
         return cast(CriticEnsemble, self.nets["critic"])
 
     @property
-    def steps_done(self) -> _StepCounter:
-        return cast(_StepCounter, self.nets["step"])
+    def steps_done(self) -> StepCounter:
+        return cast(StepCounter, self.nets["step"])
 
     @property
     def target_entropy(self) -> float:
@@ -282,14 +290,14 @@ class CQL(Algo):
         """Actor and temperature first, then critics and alpha', then the target critics (robomimic order)."""
         self.nets.train()
         info = self._actor_losses(squeeze_time(batch.obs), batch.actions[:, 0])
-        _step(self.optimizers["alpha"], info["actor/alpha_loss"])
-        _step(self.optimizers["actor"], info["actor/loss"])
+        optimizer_step(self.optimizers["alpha"], info["actor/alpha_loss"])
+        optimizer_step(self.optimizers["actor"], info["actor/loss"])
         critic_info = self._critic_losses(batch)
         if "critic/alpha_prime_loss" in critic_info:
-            _step(self.optimizers["alpha_prime"], critic_info["critic/alpha_prime_loss"])
-        _step(self.optimizers["critic"], critic_info["critic/loss"])
+            optimizer_step(self.optimizers["alpha_prime"], critic_info["critic/alpha_prime_loss"])
+        optimizer_step(self.optimizers["critic"], critic_info["critic/loss"])
         self.critic.soft_update(self.config.target_tau)
-        self.steps_done.count += 1
+        self.steps_done.increment()
         info.update(critic_info)
         info["loss"] = info["critic/loss"] + info["actor/loss"]
         return {k: float(v.detach()) for k, v in info.items()}
@@ -304,17 +312,3 @@ class CQL(Algo):
         mean, _ = self.actor(self.to_device(obs))
         return torch.tanh(mean)
 
-
-class _StepCounter(nn.Module):
-    """Gradient steps taken (a buffer, so BC start steps survive checkpoints and resumes)."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.count: torch.Tensor
-        self.register_buffer("count", torch.zeros((), dtype=torch.long))
-
-
-def _step(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
-    opt.zero_grad(set_to_none=True)
-    loss.backward()
-    opt.step()

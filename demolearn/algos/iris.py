@@ -28,11 +28,11 @@ from demolearn.algos.bcq import (
     ActionSamplerKind,
     BCQConfig,
     BCQNetworks,
-    Transition,
     bcq_vae_config,
 )
 from demolearn.algos.hbc import HBC, HBCConfig
 from demolearn.data.sampler import Batch
+from demolearn.models.critics import Transition
 
 
 def iris_value() -> BCQConfig:

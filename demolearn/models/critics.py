@@ -1,24 +1,44 @@
-"""Critics for the value-based algorithms (BCQ, CQL, IRIS): Q(s, a) ensembles with target copies.
+"""Critics for the value-based algorithms (BCQ, CQL, IRIS, IQL, TD3-BC): Q(s, a) ensembles with target
+copies, a state-value network V(s), and the (s, a, r, done, s') view of a batch they learn from.
 
 A `QNetwork` encodes the observation once and scores any number of candidate actions per state:
 `q(obs, actions)` takes actions (B, A) or (B, N, A) and returns values (B,) or (B, N), which is
 what target maximization over N sampled actions needs, without tiling (or re-encoding) the
 observations N times. A `CriticEnsemble` holds the online critics and their target copies in one
 module, so both travel in a checkpoint; targets never receive gradients and follow the online
-critics by Polyak averaging, theta' <- tau * theta + (1 - tau) * theta'.
+critics by Polyak averaging, theta' <- tau * theta + (1 - tau) * theta'. `mix_min_max` is the
+soft clipped double-Q target over an ensemble, lambda * min_j Q_j + (1 - lambda) * max_j Q_j (BCQ's
+lambda = 0.75; TD3's clipped double Q is lambda = 1).
 """
 
 from __future__ import annotations
 
 import copy
 from collections.abc import Callable, Mapping
-from typing import cast
+from typing import NamedTuple, cast
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from demolearn.data.sampler import Batch
 from demolearn.models.mlp import mlp
+
+
+class Transition(NamedTuple):
+    """A batch of (s, a, r, done, s'): observation dicts (B, ...), actions (B, A), rewards and dones (B,)."""
+
+    obs: dict[str, torch.Tensor]
+    actions: torch.Tensor
+    rewards: torch.Tensor
+    dones: torch.Tensor
+    next_obs: dict[str, torch.Tensor]
+
+    @classmethod
+    def first_step(cls, batch: Batch) -> Transition:
+        """The first step of each sequence of a batch (the length-1 sequences one-step TD learns from)."""
+        return cls({k: v[:, 0] for k, v in batch.obs.items()}, batch.actions[:, 0], batch.rewards[:, 0],
+                   batch.dones[:, 0], {k: v[:, 0] for k, v in batch.next_obs.items()})
 
 
 class QNetwork(nn.Module):
@@ -56,6 +76,21 @@ class QNetwork(nn.Module):
 
     def forward(self, obs: Mapping[str, torch.Tensor], actions: torch.Tensor) -> torch.Tensor:
         return self.score(self.encode(obs), actions)
+
+
+class ValueNetwork(nn.Module):
+    """V(s): observation encoder through an MLP to one scalar, (B,)."""
+
+    def __init__(self, encoder: nn.Module, enc_dim: int, layers: tuple[int, ...], bf16: bool = False) -> None:
+        super().__init__()
+        self.bf16 = bf16
+        self.encoder = encoder
+        self.trunk = mlp(enc_dim, layers, 1)
+
+    def forward(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        x = self.encoder(obs)
+        with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            return self.trunk(x).float().squeeze(-1)
 
 
 @torch.no_grad()
@@ -107,3 +142,10 @@ class CriticEnsemble(nn.Module):
 def td_target(rewards: torch.Tensor, dones: torch.Tensor, next_values: torch.Tensor, discount: float) -> torch.Tensor:
     """One-step backup r + gamma * (1 - done) * V(s'), all (B,)."""
     return rewards + discount * (1.0 - dones) * next_values
+
+
+def mix_min_max(values: torch.Tensor, weight: float) -> torch.Tensor:
+    """weight * min + (1 - weight) * max over the ensemble (first) dimension of stacked values."""
+    if weight == 1.0:
+        return values.min(0).values
+    return weight * values.min(0).values + (1.0 - weight) * values.max(0).values
