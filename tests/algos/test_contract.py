@@ -1,7 +1,8 @@
-"""The algorithm contract, for all six algorithms: train a few steps, save, reload, act identically.
+"""The algorithm contract, for all eight algorithms: train a few steps, save, reload, act identically.
 
 Low-dim for every algorithm; image observations (a small camera, shallow conv trunk) for the four
-the paper trains on images (BC, BC-RNN, BCQ, CQL). The round trip goes through the real checkpoint
+the paper trains on images (BC, BC-RNN, BCQ, CQL) and for IQL and TD3-BC, which robomimic trains on
+either. The round trip goes through the real checkpoint
 files: `save_checkpoint` -> `load_checkpoint` (weights_only) -> `build_algo` from the file alone.
 """
 
@@ -78,7 +79,7 @@ def rollout(algo: Algo, obs: dict[str, torch.Tensor], steps: int = 3) -> torch.T
 
 
 def test_every_registered_algorithm_is_covered() -> None:
-    assert set(SMALL) == set(algo_names()) == {"bc", "bc_rnn", "hbc", "bcq", "cql", "iris"}
+    assert set(SMALL) == set(algo_names()) == {"bc", "bc_rnn", "hbc", "bcq", "cql", "iris", "iql", "td3_bc"}
 
 
 @pytest.mark.parametrize(("name", "obs_space"), CASES, ids=[f"{a}-{o}" for a, o in CASES])

@@ -1,4 +1,5 @@
-"""BCQ, CQL and IRIS: checkpoint round trips, presets, and learning on offline problems with a known answer.
+"""BCQ, CQL, IRIS, IQL and TD3-BC: checkpoint round trips, presets, and learning on offline problems with a
+known answer.
 
 The learning problems mix rewarded and unrewarded behaviour in equal parts from the same states,
 so that behavioral cloning (the control, `demolearn.algos.bc`) reproduces both about half the
@@ -36,6 +37,10 @@ IRIS_FAST: dict[str, Any] = {**HBC_FAST, "num_subgoal_samples": 50,
                              "value": {"critic_lr": 3e-3, "action_sampler_lr": 3e-3, "target_tau": 0.1,
                                        "critic_layers": SMALL, "vae": SMALL_VAE}}
 BC_FAST: dict[str, Any] = {"actor_layers": SMALL, "lr": 3e-3}
+IQL_FAST: dict[str, Any] = {"critic_layers": SMALL, "value_layers": SMALL, "actor_layers": SMALL, "critic_lr": 3e-3,
+                            "value_lr": 3e-3, "actor_lr": 3e-3, "target_tau": 0.1}
+TD3_BC_FAST: dict[str, Any] = {"critic_layers": SMALL, "actor_layers": SMALL, "critic_lr": 3e-3, "actor_lr": 3e-3,
+                               "target_tau": 0.1}
 
 
 @pytest.fixture(autouse=True)
@@ -152,6 +157,9 @@ ROUND_TRIP = [
     ("cql", {**CQL_FAST, "bc_start_steps": 2, "lagrange_threshold": None}),
     ("iris", IRIS_FAST),
     ("iris", {**IRIS_FAST, "value": {**IRIS_FAST["value"], "use_actor": True}}),
+    ("iql", IQL_FAST),
+    ("iql", {**IQL_FAST, "head": {"kind": "gmm", "min_std": 1e-4}}),
+    ("td3_bc", TD3_BC_FAST),
 ]
 
 
@@ -188,7 +196,7 @@ def test_state_dict_round_trip_gives_identical_actions(name: str, overrides: dic
 
 
 # --------------------------------------------------------------------------- presets and pieces
-@pytest.mark.parametrize("name", ["bcq", "cql", "iris"])
+@pytest.mark.parametrize("name", ["bcq", "cql", "iris", "iql", "td3_bc"])
 def test_every_preset_builds_a_valid_config(name: str) -> None:
     cls = get_algo(name)
     assert cls.presets, f"{name} has no paper presets"
@@ -268,6 +276,18 @@ def test_bcq_picks_the_rewarded_branch(fork: DemoArrays, bc_fork_rate: float) ->
 def test_cql_picks_the_rewarded_branch(fork: DemoArrays, bc_fork_rate: float) -> None:
     rate = rewarded_rate(train("cql", CQL_FAST, fork, steps=200), *fork_test_states())
     assert rate >= 0.9, f"CQL chose the rewarded branch in {rate:.0%} of states (BC: {bc_fork_rate:.0%})"
+
+
+@pytest.mark.slow
+def test_iql_picks_the_rewarded_branch(fork: DemoArrays, bc_fork_rate: float) -> None:
+    rate = rewarded_rate(train("iql", IQL_FAST, fork, steps=300), *fork_test_states())
+    assert rate >= 0.9, f"IQL chose the rewarded branch in {rate:.0%} of states (BC: {bc_fork_rate:.0%})"
+
+
+@pytest.mark.slow
+def test_td3_bc_picks_the_rewarded_branch(fork: DemoArrays, bc_fork_rate: float) -> None:
+    rate = rewarded_rate(train("td3_bc", TD3_BC_FAST, fork, steps=300), *fork_test_states())
+    assert rate >= 0.9, f"TD3-BC chose the rewarded branch in {rate:.0%} of states (BC: {bc_fork_rate:.0%})"
 
 
 @pytest.mark.slow

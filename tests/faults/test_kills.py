@@ -33,6 +33,8 @@ SMALL = {
     "cql": ["algo_config.critic_layers=[32]", "algo_config.actor_layers=[32]", "train.batch_size=16"],
     "iris": ["algo_config.actor.rnn_hidden=32", "algo_config.planner.vae.encoder_layers=[32]",
              "algo_config.planner.vae.decoder_layers=[32]", "algo_config.value.critic_layers=[32]"],
+    "iql": ["algo_config.critic_layers=[32]", "algo_config.value_layers=[32]", "algo_config.actor_layers=[32]"],
+    "td3_bc": ["algo_config.critic_layers=[32]", "algo_config.actor_layers=[32]"],
 }
 COMMON = ["train.num_epochs=4", "train.steps_per_epoch=5", "train.batch_size=8", "train.deterministic=true",
           "train.num_threads=1", "eval.every_epochs=1", "eval.episodes=1", "eval.horizon=4",
@@ -46,6 +48,10 @@ CHAINS: dict[str, tuple[str, str, str]] = {
     "bcq": ("1:best", "3:step2", "4:logged"),
     "cql": ("2:step4", "3:saved", "4:evaluated"),
     "iris": ("1:best", "2:evaluated", "3:step2"),
+    "iql": ("1:logged", "2:step3", "4:evaluated"),
+    # 5 steps per epoch against TD3-BC's actor update every 2nd step: the epochs start out of phase,
+    # so a resume that lost the step counter would update the actor on the wrong steps
+    "td3_bc": ("1:best", "2:step4", "3:saved"),
     "bc_rnn-image": ("1:step2", "2:logged", "3:step4"),
 }
 TIMING = ("time", "train/steps_per_s", "eval/wall_s")
