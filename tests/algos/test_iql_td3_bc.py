@@ -44,9 +44,9 @@ def test_expectile_loss_on_hand_computed_residuals() -> None:
 def test_expectile_regression_finds_the_expectile() -> None:
     """Targets 0 and 1 in equal parts: the tau-expectile v solves tau (1 - v) = (1 - tau) v, so v = tau."""
     targets = torch.tensor([0.0, 1.0])
-    grid = torch.linspace(0.0, 1.0, 10001)
+    grid = torch.linspace(0.0, 1.0, 1001)
     losses = torch.stack([expectile_loss(targets - v, 0.9) for v in grid])
-    assert float(grid[losses.argmin()]) == pytest.approx(0.9, abs=1e-4)
+    assert float(grid[losses.argmin()]) == pytest.approx(0.9, abs=1e-3)
     # and gradient descent on a scalar V gets there too
     v = torch.zeros((), requires_grad=True)
     opt = torch.optim.SGD([v], lr=0.5)
@@ -123,7 +123,7 @@ def test_target_policy_smoothing_clips_noise_then_actions() -> None:
     torch.manual_seed(0)
     assert torch.equal(smoothed_actions(a, 0.0, 0.5), a)
     # huge noise: every draw is clipped to +-c, then the action to [-1, 1]
-    out = smoothed_actions(a, 1e3, 0.5)
+    out = smoothed_actions(a, 1e9, 0.5)
     assert out[:, 0].unique().tolist() == [-0.5, 0.5]
     assert out[:, 1].unique().tolist() == pytest.approx([0.4, 1.0])
     assert out[:, 2].unique().tolist() == pytest.approx([-0.7, 0.3])

@@ -1,8 +1,14 @@
-"""Learning test: BC-RNN trained briefly on real generated Lift demos solves the real task."""
+"""Learning tests: BC-RNN, IQL and TD3-BC trained briefly on real generated Lift demos solve the real task.
+
+One 100-demo Lift PH dataset (scripted proficient demos, with the dataset's rewards and dones) is
+generated once for the module. Each run selects its best checkpoint on 10 rollouts, which is then
+evaluated on 20 rollouts from fresh initial states.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -26,14 +32,57 @@ LEARNING_SCHEDULE = [
 ]
 
 
-@pytest.mark.slow
-def test_bc_rnn_learns_lift(tmp_path: Path) -> None:
-    dataset = tmp_path / "lift_ph.hdf5"
+IQL_SCHEDULE = [
+    # TODO measured
+    ("train.num_epochs", "8"),
+    ("train.steps_per_epoch", "100"),
+    ("eval.every_epochs", "4"),
+    ("eval.episodes", "10"),
+    ("eval.workers", "2"),
+    ("eval.video_episodes", "0"),
+]
+TD3_BC_SCHEDULE = [
+    # TODO measured
+    ("train.num_epochs", "8"),
+    ("train.steps_per_epoch", "100"),
+    ("eval.every_epochs", "4"),
+    ("eval.episodes", "10"),
+    ("eval.workers", "2"),
+    ("eval.video_episodes", "0"),
+]
+
+
+@pytest.fixture(scope="module")
+def lift_ph(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    dataset = tmp_path_factory.mktemp("lift") / "lift_ph.hdf5"
     build_dataset(task="lift", recipe="ph", num_demos=100, out=dataset, seed=1, workers=2, show_progress=False)
-    cfg = resolve_config(algo="bc_rnn", dataset=str(dataset), seed=0, out_dir=str(tmp_path / "run"), preset="ph",
-                         obs=default_obs("lift", "low_dim"), overrides=LEARNING_SCHEDULE)
+    return dataset
+
+
+def _train_and_evaluate(algo: str, schedule: list[tuple[str, str]], dataset: Path,
+                        run: Path) -> tuple[float, dict[str, Any]]:
+    cfg = resolve_config(algo=algo, dataset=str(dataset), seed=0, out_dir=str(run), preset="ph",
+                         obs=default_obs("lift", "low_dim"), overrides=schedule)
     result = train(cfg, show_progress=False)
     assert result.summary["best_success_rate"] is not None
     # fresh initial states, not the ones used for selection
     ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
-    assert ev.success_rate >= 0.8, f"BC-RNN reached only {ev.success_rate:.2f} on Lift ({result.summary})"
+    return ev.success_rate, result.summary
+
+
+@pytest.mark.slow
+def test_bc_rnn_learns_lift(lift_ph: Path, tmp_path: Path) -> None:
+    rate, summary = _train_and_evaluate("bc_rnn", LEARNING_SCHEDULE, lift_ph, tmp_path / "run")
+    assert rate >= 0.8, f"BC-RNN reached only {rate:.2f} on Lift ({summary})"
+
+
+@pytest.mark.slow
+def test_iql_learns_lift(lift_ph: Path, tmp_path: Path) -> None:
+    rate, summary = _train_and_evaluate("iql", IQL_SCHEDULE, lift_ph, tmp_path / "run")
+    assert rate >= 0.8, f"IQL reached only {rate:.2f} on Lift ({summary})"
+
+
+@pytest.mark.slow
+def test_td3_bc_learns_lift(lift_ph: Path, tmp_path: Path) -> None:
+    rate, summary = _train_and_evaluate("td3_bc", TD3_BC_SCHEDULE, lift_ph, tmp_path / "run")
+    assert rate >= 0.8, f"TD3-BC reached only {rate:.2f} on Lift ({summary})"
