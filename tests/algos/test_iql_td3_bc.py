@@ -54,7 +54,7 @@ def test_expectile_regression_finds_the_expectile() -> None:
         opt.zero_grad()
         expectile_loss(targets - v, 0.7).backward()
         opt.step()
-    assert float(v) == pytest.approx(0.7, abs=1e-4)
+    assert float(v.detach()) == pytest.approx(0.7, abs=1e-4)
 
 
 def test_advantage_weights_exp_then_clip() -> None:
@@ -69,18 +69,19 @@ def test_advantage_weights_exp_then_clip() -> None:
 
 
 def test_iql_policy_starts_at_mean_zero_and_std_init_std() -> None:
-    data = walk_data(n_eps=4)
+    data = walk_data(n_eps=20)
     torch.manual_seed(0)
     algo: Any = make_algo("iql", {"actor_layers": SMALL, "critic_layers": SMALL, "value_layers": SMALL}, data)
-    feats = algo.actor.features({"state": torch.randn(64, 2)})
-    dist = algo.actor.head.distribution(feats)
+    with torch.no_grad():
+        feats = algo.actor.features({"state": torch.as_tensor(data.obs["state"][:64])})
+        dist = algo.actor.head.distribution(feats)
     assert float(dist.mean.abs().max()) < 0.05
     torch.testing.assert_close(dist.stddev, torch.full_like(dist.stddev, 0.3), rtol=0.05, atol=0.0)
 
 
 def test_iql_losses_follow_the_equations() -> None:
     """Q regresses onto r + gamma (1 - d) V(s'); V onto min_j Q'_j(s, a); the actor's weights use both."""
-    data = walk_data(n_eps=4)
+    data = walk_data(n_eps=20)
     torch.manual_seed(0)
     algo: Any = make_algo("iql", {"actor_layers": SMALL, "critic_layers": SMALL, "value_layers": SMALL,
                                   "beta": 0.5}, data)
