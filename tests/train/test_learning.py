@@ -32,23 +32,23 @@ LEARNING_SCHEDULE = [
 ]
 
 
-IQL_SCHEDULE = [
-    # TODO measured
-    ("train.num_epochs", "8"),
+OFFLINE_RL_SCHEDULE = [
+    # 1000 steps, selected on 10 rollouts after 500 and after 1000 steps
+    ("train.num_epochs", "10"),
     ("train.steps_per_epoch", "100"),
-    ("eval.every_epochs", "4"),
+    ("eval.every_epochs", "5"),
     ("eval.episodes", "10"),
     ("eval.workers", "2"),
     ("eval.video_episodes", "0"),
 ]
+IQL_SCHEDULE = [
+    # robomimic's IQL preset (batch 100) with a 10x larger actor learning rate (1e-3) to fit the budget
+    ("algo_config.actor_lr", "1e-3"),
+    *OFFLINE_RL_SCHEDULE,
+]
 TD3_BC_SCHEDULE = [
-    # TODO measured
-    ("train.num_epochs", "8"),
-    ("train.steps_per_epoch", "100"),
-    ("eval.every_epochs", "4"),
-    ("eval.episodes", "10"),
-    ("eval.workers", "2"),
-    ("eval.video_episodes", "0"),
+    # robomimic's TD3-BC preset as it is (batch 256, learning rates 3e-4)
+    *OFFLINE_RL_SCHEDULE,
 ]
 
 
