@@ -36,8 +36,11 @@ SMALL: dict[str, list[tuple[str, str]]] = {
     "cql": [("algo_config.critic_layers", "[32]"), ("algo_config.actor_layers", "[32]")],
     "iris": [("algo_config.actor.rnn_hidden", "32"), ("algo_config.planner.vae.encoder_layers", "[32]"),
              ("algo_config.planner.vae.decoder_layers", "[32]"), ("algo_config.value.critic_layers", "[32]")],
+    "iql": [("algo_config.critic_layers", "[32]"), ("algo_config.value_layers", "[32]"),
+            ("algo_config.actor_layers", "[32]")],
+    "td3_bc": [("algo_config.critic_layers", "[32]"), ("algo_config.actor_layers", "[32]")],
 }
-IMAGE_ALGOS = ("bc", "bc_rnn", "bcq", "cql")
+IMAGE_ALGOS = ("bc", "bc_rnn", "bcq", "cql", "iql", "td3_bc")
 CASES = [(a, "low_dim") for a in SMALL] + [(a, "image") for a in IMAGE_ALGOS]
 
 

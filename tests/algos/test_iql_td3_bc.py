@@ -109,7 +109,7 @@ def test_normalized_alpha_on_hand_computed_values() -> None:
     loss, lam = actor_objective(q, pi, a, alpha=2.5)
     # lambda = 2.5 / mean|Q| = 2.5 / 3; -lambda * mean Q = 2.5 / 3; BC = (0.25 + 0) / 2
     assert float(lam) == pytest.approx(2.5 / 3)
-    assert float(loss) == pytest.approx(2.5 / 3 + 0.125)
+    assert float(loss.detach()) == pytest.approx(2.5 / 3 + 0.125)
     loss.backward()
     # the normalizer is held fixed: dL/dQ_i = -lambda / N, not the gradient of alpha * mean Q / mean |Q|
     assert q.grad is not None
