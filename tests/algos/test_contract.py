@@ -1,7 +1,8 @@
-"""The algorithm contract, for all six algorithms: train a few steps, save, reload, act identically.
+"""The algorithm contract, for all eight algorithms: train a few steps, save, reload, act identically.
 
 Low-dim for every algorithm; image observations (a small camera, shallow conv trunk) for the four
-the paper trains on images (BC, BC-RNN, BCQ, CQL). The round trip goes through the real checkpoint
+the paper trains on images (BC, BC-RNN, BCQ, CQL) and for IQL and TD3-BC, which robomimic trains on
+either. The round trip goes through the real checkpoint
 files: `save_checkpoint` -> `load_checkpoint` (weights_only) -> `build_algo` from the file alone.
 """
 
@@ -35,8 +36,11 @@ SMALL: dict[str, list[tuple[str, str]]] = {
     "cql": [("algo_config.critic_layers", "[32]"), ("algo_config.actor_layers", "[32]")],
     "iris": [("algo_config.actor.rnn_hidden", "32"), ("algo_config.planner.vae.encoder_layers", "[32]"),
              ("algo_config.planner.vae.decoder_layers", "[32]"), ("algo_config.value.critic_layers", "[32]")],
+    "iql": [("algo_config.critic_layers", "[32]"), ("algo_config.value_layers", "[32]"),
+            ("algo_config.actor_layers", "[32]")],
+    "td3_bc": [("algo_config.critic_layers", "[32]"), ("algo_config.actor_layers", "[32]")],
 }
-IMAGE_ALGOS = ("bc", "bc_rnn", "bcq", "cql")
+IMAGE_ALGOS = ("bc", "bc_rnn", "bcq", "cql", "iql", "td3_bc")
 CASES = [(a, "low_dim") for a in SMALL] + [(a, "image") for a in IMAGE_ALGOS]
 
 
@@ -78,7 +82,7 @@ def rollout(algo: Algo, obs: dict[str, torch.Tensor], steps: int = 3) -> torch.T
 
 
 def test_every_registered_algorithm_is_covered() -> None:
-    assert set(SMALL) == set(algo_names()) == {"bc", "bc_rnn", "hbc", "bcq", "cql", "iris"}
+    assert set(SMALL) == set(algo_names()) == {"bc", "bc_rnn", "hbc", "bcq", "cql", "iris", "iql", "td3_bc"}
 
 
 @pytest.mark.parametrize(("name", "obs_space"), CASES, ids=[f"{a}-{o}" for a, o in CASES])
