@@ -57,7 +57,8 @@ def main() -> None:
         cfg = dataclasses.replace(cfg, algo_config=cls.config_cls())
     data = load_demo_arrays(args.dataset, keys, filter_key=fk, next_obs=cls.needs_next_obs)
     algo = build_algo(cfg, data.obs_specs(), data.action_dim, low_dim_stats(data), "cpu")
-    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=batch_size, seed=0)
+    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=batch_size, seed=0,
+                              history=algo.seq_history)
     steps = args.steps or (20 if rgb else 1000 if args.algo == "bc" else 300)
     for _ in range(args.warmup):
         algo.train_step(sampler.sample())

@@ -4,7 +4,7 @@ An algorithm is one file holding its config dataclass, its paper presets (data, 
 and its class, registered by name with `@register_algo`. The training loop only calls:
 `train_step(batch)`, `validation_losses(batch)`, `reset(num_envs)`, `act(obs)`, and
 `state_dict()` / `load_state_dict()`; sampling needs are declared by `seq_length`,
-`goal_offset` and `needs_next_obs`.
+`seq_history`, `goal_offset` and `needs_next_obs`.
 """
 
 from __future__ import annotations
@@ -37,6 +37,9 @@ class Algo(ABC):
     quick_train: ClassVar[dict[str, Any]] = {}
     """`train.*` values the quick profile uses for this algorithm (after its presets), e.g. fewer
     epochs where one step costs far more than BC's."""
+    quick_config: ClassVar[dict[str, Any]] = {}
+    """`algo_config` values the quick profile uses (after the presets, before `--set`), e.g. a
+    smaller network or fewer sampling steps than the paper's where those do not fit a CPU."""
     needs_next_obs: ClassVar[bool] = False
     """Batches carry `next_obs` (value-based algorithms)."""
 
@@ -59,6 +62,12 @@ class Algo(ABC):
     @property
     def seq_length(self) -> int:
         return 1
+
+    @property
+    def seq_history(self) -> int:
+        """Steps before each sequence start that batches also carry (frame stacking; the
+        episode's first step repeats where it begins). Batches are (B, seq_history + seq_length)."""
+        return 0
 
     @property
     def goal_offset(self) -> int | None:
@@ -118,7 +127,7 @@ class Algo(ABC):
 
 A = TypeVar("A", bound=type[Algo])
 ALGOS: dict[str, type[Algo]] = {}
-ALGO_MODULES = ("bc", "bc_rnn", "hbc", "bcq", "cql", "iris")
+ALGO_MODULES = ("bc", "bc_rnn", "hbc", "bcq", "cql", "iris", "diffusion_policy")
 
 
 def register_algo(cls: A) -> A:

@@ -80,6 +80,22 @@ def resnet18_trunk() -> nn.Module:
     return nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool, net.layer1, net.layer2, net.layer3, net.layer4)
 
 
+def batch_norm_to_group_norm(module: nn.Module, channels_per_group: int = 16) -> nn.Module:
+    """`module` with every BatchNorm2d replaced, in place, by a GroupNorm of `channels_per_group`.
+
+    GroupNorm has no running statistics, so an exponential moving average of the weights (diffusion
+    policy's EMA) is a consistent network; with BatchNorm the averaged weights would meet running
+    statistics of other weights. ResNet-18's BatchNorms (64 to 512 channels) become 4 to 32 groups.
+    """
+    for name, child in list(module.named_children()):
+        if isinstance(child, nn.BatchNorm2d):
+            groups = max(1, child.num_features // channels_per_group)
+            setattr(module, name, nn.GroupNorm(groups, child.num_features))
+        else:
+            batch_norm_to_group_norm(child, channels_per_group)
+    return module
+
+
 def shallow_conv_trunk() -> nn.Module:
     """Finn et al. (2016): conv 64@7x7/2, then three conv 32@5x5, ReLU."""
     return nn.Sequential(nn.Conv2d(3, 64, 7, stride=2), nn.ReLU(), nn.Conv2d(64, 32, 5), nn.ReLU(),

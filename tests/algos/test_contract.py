@@ -1,7 +1,7 @@
-"""The algorithm contract, for all six algorithms: train a few steps, save, reload, act identically.
+"""The algorithm contract, for every algorithm: train a few steps, save, reload, act identically.
 
 Low-dim for every algorithm; image observations (a small camera, shallow conv trunk) for the four
-the paper trains on images (BC, BC-RNN, BCQ, CQL). The round trip goes through the real checkpoint
+the paper trains on images (BC, BC-RNN, BCQ, CQL) and for Diffusion Policy. The round trip goes through the real checkpoint
 files: `save_checkpoint` -> `load_checkpoint` (weights_only) -> `build_algo` from the file alone.
 """
 
@@ -78,7 +78,7 @@ def rollout(algo: Algo, obs: dict[str, torch.Tensor], steps: int = 3) -> torch.T
 
 
 def test_every_registered_algorithm_is_covered() -> None:
-    assert set(SMALL) == set(algo_names()) == {"bc", "bc_rnn", "hbc", "bcq", "cql", "iris"}
+    assert set(SMALL) == set(algo_names()) == {"bc", "bc_rnn", "hbc", "bcq", "cql", "iris", "diffusion_policy"}
 
 
 @pytest.mark.parametrize(("name", "obs_space"), CASES, ids=[f"{a}-{o}" for a, o in CASES])
@@ -87,7 +87,8 @@ def test_train_save_reload_act_identically(name: str, obs_space: str, tmp_path: 
     cfg = config(name, obs_space)
     torch.manual_seed(0)
     algo = build_algo(cfg, data.obs_specs(), data.action_dim, low_dim_stats(data))
-    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=8, seed=0, goal_offset=algo.goal_offset)
+    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=8, seed=0, goal_offset=algo.goal_offset,
+                              history=algo.seq_history)
     before = {k: v.detach().clone() for k, v in algo.nets.state_dict().items()}
     for _ in range(3):
         info = algo.train_step(sampler.sample())

@@ -33,6 +33,7 @@ SMALL = {
     "cql": ["algo_config.critic_layers=[32]", "algo_config.actor_layers=[32]", "train.batch_size=16"],
     "iris": ["algo_config.actor.rnn_hidden=32", "algo_config.planner.vae.encoder_layers=[32]",
              "algo_config.planner.vae.decoder_layers=[32]", "algo_config.value.critic_layers=[32]"],
+    "diffusion_policy": ["algo_config.unet.down_dims=[16,32]", "algo_config.unet.step_embed_dim=16"],
 }
 COMMON = ["train.num_epochs=4", "train.steps_per_epoch=5", "train.batch_size=8", "train.deterministic=true",
           "train.num_threads=1", "eval.every_epochs=1", "eval.episodes=1", "eval.horizon=4",
@@ -47,6 +48,8 @@ CHAINS: dict[str, tuple[str, str, str]] = {
     "cql": ("2:step4", "3:saved", "4:evaluated"),
     "iris": ("1:best", "2:evaluated", "3:step2"),
     "bc_rnn-image": ("1:step2", "2:logged", "3:step4"),
+    # the EMA weights and their step count, AdamW's state and the warm-up schedule all resume
+    "diffusion_policy": ("1:best", "2:step3", "3:saved"),
 }
 TIMING = ("time", "train/steps_per_s", "eval/wall_s")
 

@@ -1,4 +1,4 @@
-"""Learning test: BC-RNN trained briefly on real generated Lift demos solves the real task."""
+"""Learning tests: BC-RNN and Diffusion Policy trained briefly on real generated Lift demos solve the real task."""
 
 from __future__ import annotations
 
@@ -26,10 +26,17 @@ LEARNING_SCHEDULE = [
 ]
 
 
-@pytest.mark.slow
-def test_bc_rnn_learns_lift(tmp_path: Path) -> None:
-    dataset = tmp_path / "lift_ph.hdf5"
+@pytest.fixture(scope="module")
+def lift_ph100(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """100 scripted proficient Lift demos (built once for both learning tests)."""
+    dataset = tmp_path_factory.mktemp("lift") / "lift_ph.hdf5"
     build_dataset(task="lift", recipe="ph", num_demos=100, out=dataset, seed=1, workers=2, show_progress=False)
+    return dataset
+
+
+@pytest.mark.slow
+def test_bc_rnn_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
+    dataset = lift_ph100
     cfg = resolve_config(algo="bc_rnn", dataset=str(dataset), seed=0, out_dir=str(tmp_path / "run"), preset="ph",
                          obs=default_obs("lift", "low_dim"), overrides=LEARNING_SCHEDULE)
     result = train(cfg, show_progress=False)
@@ -37,3 +44,29 @@ def test_bc_rnn_learns_lift(tmp_path: Path) -> None:
     # fresh initial states, not the ones used for selection
     ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
     assert ev.success_rate >= 0.8, f"BC-RNN reached only {ev.success_rate:.2f} on Lift ({result.summary})"
+
+
+DIFFUSION_SCHEDULE = [
+    # The quick profile's U-Net (64, 128, 256) and DDIM with 10 steps; a larger learning rate and a
+    # shorter warm-up than robomimic's (1e-4, 500 steps), the cosine decay over this run's 1500 steps.
+    # Measured here: MEASURED.
+    ("algo_config.lr", "1e-3"),
+    ("algo_config.lr_warmup_steps", "100"),
+    ("algo_config.lr_decay_steps", "1500"),
+    ("train.num_epochs", "15"),
+    ("train.steps_per_epoch", "100"),
+    ("eval.every_epochs", "5"),
+    ("eval.episodes", "10"),
+    ("eval.workers", "2"),
+    ("eval.video_episodes", "0"),
+]
+
+
+@pytest.mark.slow
+def test_diffusion_policy_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
+    cfg = resolve_config(algo="diffusion_policy", dataset=str(lift_ph100), seed=0, out_dir=str(tmp_path / "run"),
+                         preset="ph", obs=default_obs("lift", "low_dim"), overrides=DIFFUSION_SCHEDULE)
+    result = train(cfg, show_progress=False)
+    assert result.summary["best_success_rate"] is not None
+    ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
+    assert ev.success_rate >= 0.8, f"Diffusion Policy reached only {ev.success_rate:.2f} on Lift ({result.summary})"
