@@ -359,17 +359,18 @@ class DiffusionPolicy(Algo):
     def state_dict(self) -> dict[str, Any]:
         """Networks (online and EMA, with the EMA's step count), optimizer, and the noise schedule."""
         state = super().state_dict()
-        state["noise_schedule"] = {"alphas_cumprod": self.train_schedule.alphas_cumprod.clone(),
+        state["noise_schedule"] = {"alphas_cumprod": self.train_schedule.alphas_cumprod.detach().cpu().clone(),
                                    "train_config": json.dumps(dict(self.train_schedule.config), default=str),
                                    "sampler_config": json.dumps(dict(self.inference_schedule.config), default=str),
-                                   "sampler_timesteps": self.inference_schedule.timesteps.clone()}
+                                   "sampler_timesteps": self.inference_schedule.timesteps.detach().cpu().clone()}
         return state
 
     def load_state_dict(self, state: Mapping[str, Any], *, with_optimizers: bool = True) -> None:
         """Refuses weights trained against another noise schedule than this config builds."""
         saved = state.get("noise_schedule")
-        if saved is not None and not torch.allclose(saved["alphas_cumprod"], self.train_schedule.alphas_cumprod,
-                                                    rtol=0.0, atol=1e-7):
+        ours = self.train_schedule.alphas_cumprod.detach().cpu()
+        if saved is not None and (saved["alphas_cumprod"].shape != ours.shape
+                                  or not torch.allclose(saved["alphas_cumprod"].cpu(), ours, rtol=0.0, atol=1e-7)):
             raise DemolearnError("the checkpoint's noise schedule differs from the one this config builds "
                                  f"(diffusers {diffusers.__version__})",
                                  "load it with the diffusers version it was trained with (see pyproject.toml)",

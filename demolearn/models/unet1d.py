@@ -104,7 +104,7 @@ class ConditionalUNet1D(nn.Module):
         k = torch.as_tensor(k, device=sample.device).reshape(-1).expand(sample.shape[0])
         g = torch.cat([self.step_embedding(k), cond], dim=-1)
         x = sample.transpose(1, 2)
-        skips = []
+        skips: list[torch.Tensor] = []
         for first, second, downsample in self.down:  # type: ignore[misc]
             x = second(first(x, g), g)
             skips.append(x)

@@ -45,8 +45,8 @@ def save_checkpoint(path: Path, algo: Algo, *, config: dict[str, Any], env_args:
                     extra: dict[str, Any] | None = None, dataset_sha256: str | None = None) -> Path:
     """Write a checkpoint atomically; `dataset_sha256` names the bytes it was trained on."""
     state = algo.state_dict()
-    if not with_optimizers:
-        state = {"nets": state["nets"]}
+    if not with_optimizers:  # an algorithm's other state (e.g. a noise schedule) stays
+        state = {k: v for k, v in state.items() if k != "optimizers"}
     metadata = {
         "algo": algo.name,
         "config": config,

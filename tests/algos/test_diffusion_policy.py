@@ -16,6 +16,7 @@ from demolearn.data.arrays import DemoArrays, low_dim_stats
 from demolearn.data.sampler import SequenceSampler
 from demolearn.errors import DemolearnError
 from demolearn.train.build import build_algo
+from demolearn.train.checkpoint import load_checkpoint, save_checkpoint
 from demolearn.train.config import ObsConfig, RunConfig, resolve_config
 
 TINY = [("algo_config.unet.down_dims", "[16, 32]"), ("algo_config.unet.step_embed_dim", "16")]
@@ -118,9 +119,17 @@ def test_receding_horizon_samples_every_ta_steps_per_env() -> None:
     torch.testing.assert_close(history[0], torch.stack([steps[11]["object"][0], steps[12]["object"][0]]))
 
 
-def test_a_checkpoint_from_another_noise_schedule_is_refused() -> None:
+def test_policy_checkpoints_carry_the_ema_and_the_noise_schedule(tmp_path: Path) -> None:
     data = arrays()
-    state = make(data).state_dict()
+    algo = make(data)
+    algo.train_step(SequenceSampler(data, seq_length=algo.seq_length, batch_size=4, seed=0, history=1).sample())
+    cfg = config()
+    path = save_checkpoint(tmp_path / "best.pt", algo, config=cfg.to_json(), env_args=None, epoch=1,
+                           with_optimizers=False)  # what best.pt and the evaluated checkpoints hold
+    state = load_checkpoint(path).algo_state
+    assert "optimizers" not in state and int(state["nets"]["ema.steps"]) == 1
+    torch.testing.assert_close(state["noise_schedule"]["alphas_cumprod"], algo.train_schedule.alphas_cumprod)
+    assert torch.equal(state["noise_schedule"]["sampler_timesteps"], torch.arange(90, -1, -10))  # DDIM, 10 steps
     other = make(data, [("algo_config.beta_schedule", "linear")])
     with pytest.raises(DemolearnError, match="noise schedule"):
         other.load_state_dict(state)
