@@ -26,12 +26,10 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, ClassVar, cast
+from typing import TYPE_CHECKING, Any, ClassVar, cast
 
-import diffusers
 import torch
 import torch.nn.functional as F
-from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
 
 from demolearn.algos.base import Algo, Presets, register_algo
@@ -40,6 +38,9 @@ from demolearn.errors import DemolearnError
 from demolearn.models.ema import EMA
 from demolearn.models.unet1d import ConditionalUNet1D
 from demolearn.models.vision import batch_norm_to_group_norm
+
+if TYPE_CHECKING:
+    from diffusers import DDIMScheduler, DDPMScheduler
 
 
 class Sampler(str, Enum):
@@ -168,7 +169,13 @@ def lr_factor(step: int, warmup: int, decay_steps: int | None) -> float:
 
 
 def noise_schedulers(cfg: DiffusionPolicyConfig) -> tuple[DDPMScheduler, DDPMScheduler | DDIMScheduler]:
-    """(training schedule, test-time sampler), built from arguments only (nothing is downloaded)."""
+    """(training schedule, test-time sampler), built from arguments only (nothing is downloaded).
+
+    diffusers is imported here, not with the module: importing it costs seconds (it loads parts of
+    torch's compiler stack), and every command that lists the algorithms imports this module.
+    """
+    from diffusers import DDIMScheduler, DDPMScheduler
+
     common = {"num_train_timesteps": cfg.num_train_timesteps, "beta_schedule": cfg.beta_schedule.value,
               "clip_sample": cfg.clip_sample, "prediction_type": cfg.prediction_type.value}
     train = DDPMScheduler(**common)
@@ -371,6 +378,8 @@ class DiffusionPolicy(Algo):
         ours = self.train_schedule.alphas_cumprod.detach().cpu()
         if saved is not None and (saved["alphas_cumprod"].shape != ours.shape
                                   or not torch.allclose(saved["alphas_cumprod"].cpu(), ours, rtol=0.0, atol=1e-7)):
+            import diffusers
+
             raise DemolearnError("the checkpoint's noise schedule differs from the one this config builds "
                                  f"(diffusers {diffusers.__version__})",
                                  "load it with the diffusers version it was trained with (see pyproject.toml)",

@@ -96,10 +96,10 @@ class SequenceSampler:
     def gather(self, seq_ids: np.ndarray) -> Batch:
         """The batch of sequences that start at the given flat indices (after `history` steps before them)."""
         starts = self.seq_starts[seq_ids]
-        first, last = self.seq_first[seq_ids][:, None], self.seq_last[seq_ids][:, None]
+        first, last = self.seq_first[seq_ids], self.seq_last[seq_ids]
         raw = starts[:, None] + self._offsets[None, :]
-        idx = torch.from_numpy(np.clip(raw, first, last))
-        mask = torch.from_numpy((raw >= first) & (raw <= last)).float()
+        idx = torch.from_numpy(np.clip(raw, first[:, None], last[:, None]))
+        mask = torch.from_numpy((raw >= first[:, None]) & (raw <= last[:, None])).float()
         goal: dict[str, torch.Tensor] = {}
         if self.goal_offset is not None:
             gidx = torch.from_numpy(np.minimum(starts + self.goal_offset, last))

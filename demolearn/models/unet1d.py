@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from itertools import pairwise
 
 import torch
 from torch import nn
@@ -83,14 +84,14 @@ class ConditionalUNet1D(nn.Module):
             return FiLMResidualBlock(c_in, c_out, g, kernel_size, n_groups)
 
         self.down = nn.ModuleList()
-        for i, (c_in, c_out) in enumerate(zip(widths[:-1], widths[1:], strict=True)):
+        for i, (c_in, c_out) in enumerate(pairwise(widths)):
             last = i == len(down_dims) - 1
             self.down.append(nn.ModuleList([block(c_in, c_out), block(c_out, c_out),
                                             nn.Conv1d(c_out, c_out, 3, stride=2, padding=1) if not last
                                             else nn.Identity()]))
         self.mid = nn.ModuleList([block(down_dims[-1], down_dims[-1]), block(down_dims[-1], down_dims[-1])])
         self.up = nn.ModuleList()
-        for c_out, c_in in reversed(list(zip(down_dims[:-1], down_dims[1:], strict=True))):
+        for c_out, c_in in reversed(list(pairwise(down_dims))):
             # input: the level below (c_in) concatenated with this level's skip (c_in)
             self.up.append(nn.ModuleList([block(2 * c_in, c_out), block(c_out, c_out),
                                           nn.ConvTranspose1d(c_out, c_out, 4, stride=2, padding=1)]))

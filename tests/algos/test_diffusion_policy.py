@@ -1,10 +1,11 @@
 """Diffusion Policy's parts with known answers: schedules, the receding horizon, the checkpointed
-noise schedule, and a tiny model that learns a fixed action chunk through the real samplers."""
+noise schedule, and a tiny model whose learned action chunk comes back through both real samplers."""
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -20,6 +21,10 @@ from demolearn.train.checkpoint import load_checkpoint, save_checkpoint
 from demolearn.train.config import ObsConfig, RunConfig, resolve_config
 
 TINY = [("algo_config.unet.down_dims", "[16, 32]"), ("algo_config.unet.step_embed_dim", "16")]
+FAST = [("algo_config.prediction_type", "sample"), ("algo_config.lr", "3e-3"), ("algo_config.lr_warmup_steps", "10"),
+        ("algo_config.lr_decay_steps", "150"), ("algo_config.ema_power", "0.9")]
+"""Settings under which a tiny model learns a constant chunk in 150 steps (regressing the clean
+actions; noise prediction needs far longer to be precise at the low-noise steps)."""
 
 
 @pytest.fixture(autouse=True)
@@ -143,21 +148,34 @@ def test_actions_outside_unit_box_are_refused() -> None:
         algo.train_step(batch)
 
 
-@pytest.mark.parametrize("sampler", ["ddim", "ddpm"])
-def test_learns_a_fixed_chunk_through_the_real_sampler(sampler: str) -> None:
-    """Every action is the same vector; after a short training both samplers reproduce it."""
-    target = np.array([0.5, -0.3, 0.8, 0.0, -0.7, 0.2, 0.9], np.float32)
-    data = arrays(actions=np.tile(target, (80, 1)))
-    algo = make(data, [("algo_config.sampler", sampler), ("algo_config.num_inference_steps",
-                                                            "10" if sampler == "ddim" else "100"),
-                       ("algo_config.lr", "3e-3"), ("algo_config.lr_warmup_steps", "10"),
-                       ("algo_config.lr_decay_steps", "300"), ("algo_config.ema_power", "0.9")])
+TARGET = np.array([0.5, -0.3, 0.8, 0.0, -0.7, 0.2, 0.9], np.float32)
+
+
+@pytest.fixture(scope="module")
+def constant_policy() -> tuple[DemoArrays, dict[str, Any]]:
+    """A tiny model trained on data whose every action is TARGET (it predicts the clean chunk)."""
+    torch.set_num_threads(1)
+    data = arrays(actions=np.tile(TARGET, (80, 1)))
+    algo = make(data, [*FAST, ("algo_config.sampler", "ddim"), ("algo_config.num_inference_steps", "10")])
     s = SequenceSampler(data, seq_length=algo.seq_length, batch_size=32, seed=0, history=algo.seq_history)
-    for _ in range(300):
+    for _ in range(150):
         algo.train_step(s.sample())
+    return data, algo.state_dict()
+
+
+@pytest.mark.parametrize(("sampler", "steps"), [("ddim", 10), ("ddpm", 100), ("ddpm", 20)])
+def test_both_samplers_return_the_learned_chunk(sampler: str, steps: int,
+                                                constant_policy: tuple[DemoArrays, dict[str, Any]]) -> None:
+    """The same weights through diffusers' DDIM and DDPM reverse processes give back TARGET."""
+    data, state = constant_policy
+    algo = make(data, [*FAST, ("algo_config.sampler", sampler), ("algo_config.num_inference_steps", str(steps))])
+    algo.load_state_dict(state)
     torch.manual_seed(1)
     actions = algo.sample_chunks({"object": torch.as_tensor(data.obs["object"][:8, None]).expand(8, 2, 4)})
     assert actions.shape == (8, 16, 7)
-    err = (actions - torch.as_tensor(target)).abs().max()
-    # measured: ~0.0x for both samplers (an untrained model is off by ~1)
-    assert err < 0.15, f"{sampler}: max error {err:.3f}"
+    err = float((actions - torch.as_tensor(TARGET)).abs().max())
+    untrained = make(data, [*FAST, ("algo_config.sampler", sampler), ("algo_config.num_inference_steps", str(steps))])
+    torch.manual_seed(1)
+    err0 = float((untrained.sample_chunks({"object": torch.zeros(8, 2, 4)}) - torch.as_tensor(TARGET)).abs().max())
+    # measured: MEASURED
+    assert err < 0.1 < err0, f"{sampler} x {steps}: max error {err:.3f} (untrained {err0:.3f})"
