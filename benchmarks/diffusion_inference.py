@@ -6,7 +6,9 @@ Low-dim Lift keys, batch 100 (robomimic's), the chosen U-Net (`quick`: (64, 128,
 (256, 512, 1024)). Training: gradient steps per second, sampling included, after a warm-up. Inference:
 one env's action chunk (To = 2 observations -> Tp = 16 actions, of which Ta = 8 are executed) with
 the same weights through DDIM with 10 steps and DDPM with 100 (`--ddim-steps`, `--ddpm-steps`).
-Last lines: `train: steps_per_s=<x>` and `chunk: sampler=<s> steps=<k> ms=<t> ms_per_action=<t / Ta>`.
+Wall-clock and CPU (process) time are both printed: on a loaded machine the CPU time is the
+steadier number. Last lines: `train: steps_per_s=<x> steps_per_cpu_s=<y>` and
+`chunk: sampler=<s> steps=<k> ms=<wall> cpu_ms=<cpu> ms_per_action=<wall / Ta>`.
 """
 
 from __future__ import annotations
@@ -46,12 +48,13 @@ def build(dataset: str, unet: str, sampler: str, steps: int) -> tuple[DiffusionP
     return algo, batches
 
 
-def time_chunks(algo: DiffusionPolicy, obs: dict[str, torch.Tensor], repeats: int) -> float:
+def time_chunks(algo: DiffusionPolicy, obs: dict[str, torch.Tensor], repeats: int) -> tuple[float, float]:
+    """(wall, CPU) seconds per chunk."""
     algo.sample_chunks(obs)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(repeats):
         algo.sample_chunks(obs)
-    return (time.perf_counter() - t0) / repeats
+    return (time.perf_counter() - t0) / repeats, (time.process_time() - c0) / repeats
 
 
 def main() -> None:
@@ -70,14 +73,14 @@ def main() -> None:
     algo, batches = build(args.dataset, args.unet, "ddim", args.ddim_steps)
     for _ in range(args.warmup):
         algo.train_step(batches.sample())
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(args.train_steps):
         algo.train_step(batches.sample())
-    train_s = time.perf_counter() - t0
+    train_s, train_cpu = time.perf_counter() - t0, time.process_time() - c0
     params = sum(p.numel() for p in algo.policy.parameters())
     print(f"U-Net {args.unet} ({params / 1e6:.2f} M parameters), batch {batches.batch_size}, "
           f"{args.threads} thread(s)")
-    print(f"train: steps_per_s={args.train_steps / train_s:.2f}")
+    print(f"train: steps_per_s={args.train_steps / train_s:.2f} steps_per_cpu_s={args.train_steps / train_cpu:.2f}")
 
     ddpm, _ = build(args.dataset, args.unet, "ddpm", args.ddpm_steps)
     ddpm.load_state_dict(algo.state_dict())  # the same trained weights under the other sampler
@@ -85,8 +88,9 @@ def main() -> None:
     one_env = {k: v[:1, : algo.config.obs_horizon] for k, v in history.items()}
     ta = algo.config.action_horizon
     for name, policy, steps in (("ddim", algo, args.ddim_steps), ("ddpm", ddpm, args.ddpm_steps)):
-        seconds = time_chunks(policy, one_env, args.repeats)
-        print(f"chunk: sampler={name} steps={steps} ms={seconds * 1e3:.1f} ms_per_action={seconds * 1e3 / ta:.2f}")
+        wall, cpu = time_chunks(policy, one_env, args.repeats)
+        print(f"chunk: sampler={name} steps={steps} ms={wall * 1e3:.1f} cpu_ms={cpu * 1e3:.1f} "
+              f"ms_per_action={wall * 1e3 / ta:.2f}")
 
 
 if __name__ == "__main__":

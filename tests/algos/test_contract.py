@@ -1,8 +1,8 @@
 """The algorithm contract, for every algorithm: train a few steps, save, reload, act identically.
 
 Low-dim for every algorithm; image observations (a small camera, shallow conv trunk) for the four
-the paper trains on images (BC, BC-RNN, BCQ, CQL) and for Diffusion Policy. The round trip goes through the real checkpoint
-files: `save_checkpoint` -> `load_checkpoint` (weights_only) -> `build_algo` from the file alone.
+the paper trains on images (BC, BC-RNN, BCQ, CQL) and for Diffusion Policy. The round trip goes
+through the real checkpoint files: `save_checkpoint` -> `load_checkpoint` (weights_only) -> `build_algo` from the file alone.
 """
 
 from __future__ import annotations
@@ -35,8 +35,9 @@ SMALL: dict[str, list[tuple[str, str]]] = {
     "cql": [("algo_config.critic_layers", "[32]"), ("algo_config.actor_layers", "[32]")],
     "iris": [("algo_config.actor.rnn_hidden", "32"), ("algo_config.planner.vae.encoder_layers", "[32]"),
              ("algo_config.planner.vae.decoder_layers", "[32]"), ("algo_config.value.critic_layers", "[32]")],
+    "diffusion_policy": [("algo_config.unet.down_dims", "[16, 32]"), ("algo_config.unet.step_embed_dim", "16")],
 }
-IMAGE_ALGOS = ("bc", "bc_rnn", "bcq", "cql")
+IMAGE_ALGOS = ("bc", "bc_rnn", "bcq", "cql", "diffusion_policy")
 CASES = [(a, "low_dim") for a in SMALL] + [(a, "image") for a in IMAGE_ALGOS]
 
 
