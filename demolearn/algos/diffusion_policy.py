@@ -367,8 +367,8 @@ class DiffusionPolicy(Algo):
         """Networks (online and EMA, with the EMA's step count), optimizer, and the noise schedule."""
         state = super().state_dict()
         state["noise_schedule"] = {"alphas_cumprod": self.train_schedule.alphas_cumprod.detach().cpu().clone(),
-                                   "train_config": json.dumps(dict(self.train_schedule.config), default=str),
-                                   "sampler_config": json.dumps(dict(self.inference_schedule.config), default=str),
+                                   "train_config": _config_json(self.train_schedule.config),
+                                   "sampler_config": _config_json(self.inference_schedule.config),
                                    "sampler_timesteps": self.inference_schedule.timesteps.detach().cpu().clone()}
         return state
 
@@ -386,3 +386,8 @@ class DiffusionPolicy(Algo):
                                  key="noise_schedule")
         super().load_state_dict(state, with_optimizers=with_optimizers)
 
+
+def _config_json(config: Mapping[str, Any]) -> str:
+    """A scheduler's arguments as JSON, the same bytes in every process (diffusers' private keys,
+    such as `_use_default_values`, a list built from a set, are left out)."""
+    return json.dumps({k: v for k, v in config.items() if not k.startswith("_")}, sort_keys=True, default=str)
