@@ -47,9 +47,13 @@ def test_bc_rnn_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
 
 
 DIFFUSION_SCHEDULE = [
-    # The quick profile's U-Net (64, 128, 256) and DDIM with 10 steps; a larger learning rate and a
-    # shorter warm-up than robomimic's (1e-4, 500 steps), the cosine decay over this run's 1500 steps.
-    # Measured here: MEASURED.
+    # A U-Net of (32, 64, 128) (1/4 of the quick profile's widths), DDIM with 10 steps (the quick
+    # profile's), a larger learning rate and a shorter warm-up than robomimic's (1e-4, 500 steps),
+    # the cosine decay over this run's 1500 steps. Measured here (loaded 2-core CPU, one thread),
+    # with the same settings for 1000 steps on 180 train demos of a 200-demo Lift PH file:
+    # 2/10 after 500 steps, 9/10 after 1000 (~3 steps/s); this test trains 1500 for margin.
+    ("algo_config.unet.down_dims", "[32, 64, 128]"),
+    ("algo_config.unet.step_embed_dim", "32"),
     ("algo_config.lr", "1e-3"),
     ("algo_config.lr_warmup_steps", "100"),
     ("algo_config.lr_decay_steps", "1500"),
