@@ -1,9 +1,9 @@
-"""The algorithm contract, for all eight algorithms: train a few steps, save, reload, act identically.
+"""The algorithm contract, for every algorithm: train a few steps, save, reload, act identically.
 
 Low-dim for every algorithm; image observations (a small camera, shallow conv trunk) for the four
-the paper trains on images (BC, BC-RNN, BCQ, CQL) and for IQL and TD3-BC, which robomimic trains on
-either. The round trip goes through the real checkpoint
-files: `save_checkpoint` -> `load_checkpoint` (weights_only) -> `build_algo` from the file alone.
+the paper trains on images (BC, BC-RNN, BCQ, CQL), for IQL and TD3-BC, which robomimic trains on
+either, and for Diffusion Policy. The round trip goes through the real checkpoint files:
+`save_checkpoint` -> `load_checkpoint` (weights_only) -> `build_algo` from the file alone.
 """
 
 from __future__ import annotations
@@ -39,8 +39,9 @@ SMALL: dict[str, list[tuple[str, str]]] = {
     "iql": [("algo_config.critic_layers", "[32]"), ("algo_config.value_layers", "[32]"),
             ("algo_config.actor_layers", "[32]")],
     "td3_bc": [("algo_config.critic_layers", "[32]"), ("algo_config.actor_layers", "[32]")],
+    "diffusion_policy": [("algo_config.unet.down_dims", "[16, 32]"), ("algo_config.unet.step_embed_dim", "16")],
 }
-IMAGE_ALGOS = ("bc", "bc_rnn", "bcq", "cql", "iql", "td3_bc")
+IMAGE_ALGOS = ("bc", "bc_rnn", "bcq", "cql", "iql", "td3_bc", "diffusion_policy")
 CASES = [(a, "low_dim") for a in SMALL] + [(a, "image") for a in IMAGE_ALGOS]
 
 
@@ -82,7 +83,8 @@ def rollout(algo: Algo, obs: dict[str, torch.Tensor], steps: int = 3) -> torch.T
 
 
 def test_every_registered_algorithm_is_covered() -> None:
-    assert set(SMALL) == set(algo_names()) == {"bc", "bc_rnn", "hbc", "bcq", "cql", "iris", "iql", "td3_bc"}
+    assert set(SMALL) == set(algo_names()) == {"bc", "bc_rnn", "hbc", "bcq", "cql", "iris", "iql", "td3_bc",
+                                                "diffusion_policy"}
 
 
 @pytest.mark.parametrize(("name", "obs_space"), CASES, ids=[f"{a}-{o}" for a, o in CASES])
@@ -91,7 +93,8 @@ def test_train_save_reload_act_identically(name: str, obs_space: str, tmp_path: 
     cfg = config(name, obs_space)
     torch.manual_seed(0)
     algo = build_algo(cfg, data.obs_specs(), data.action_dim, low_dim_stats(data))
-    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=8, seed=0, goal_offset=algo.goal_offset)
+    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=8, seed=0, goal_offset=algo.goal_offset,
+                              history=algo.seq_history)
     before = {k: v.detach().clone() for k, v in algo.nets.state_dict().items()}
     for _ in range(3):
         info = algo.train_step(sampler.sample())
