@@ -57,7 +57,7 @@ def measure(dataset: str, algo_name: str, steps: int, batch_size: int) -> dict[s
     data = load_demo_arrays(dataset, low + rgb, filter_key=fk)
     loaded = rss_mb()
     algo = build_algo(cfg, data.obs_specs(), data.action_dim, low_dim_stats(data), "cpu")
-    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=batch_size, seed=0)
+    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=batch_size, seed=0, history=algo.history)
     for _ in range(steps):
         algo.train_step(sampler.sample())
     params = sum(p.numel() * p.element_size() for p in algo.nets.parameters())

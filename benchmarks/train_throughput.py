@@ -1,6 +1,6 @@
 """Training throughput: gradient steps per second (sampling included), low-dim or image.
 
-    python benchmarks/train_throughput.py --algo bc|bc_rnn|hbc|bcq|cql|iris --dataset FILE [--precision fp32|bf16]
+    python benchmarks/train_throughput.py --algo bc|bc_rnn|bc_transformer|hbc|bcq|cql|iris --dataset FILE [--precision fp32|bf16]
     python benchmarks/train_throughput.py --algo bc_rnn --obs image --dataset IMAGE_FILE   # batch 16
 
 Measures what robomimic's `Time_Epoch` measures (batch gathering + forward/backward/step), on
@@ -57,7 +57,7 @@ def main() -> None:
         cfg = dataclasses.replace(cfg, algo_config=cls.config_cls())
     data = load_demo_arrays(args.dataset, keys, filter_key=fk, next_obs=cls.needs_next_obs)
     algo = build_algo(cfg, data.obs_specs(), data.action_dim, low_dim_stats(data), "cpu")
-    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=batch_size, seed=0)
+    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=batch_size, seed=0, history=algo.history)
     steps = args.steps or (20 if rgb else 1000 if args.algo == "bc" else 300)
     for _ in range(args.warmup):
         algo.train_step(sampler.sample())

@@ -3,7 +3,7 @@
 An algorithm is one file holding its config dataclass, its paper presets (data, not code paths)
 and its class, registered by name with `@register_algo`. The training loop only calls:
 `train_step(batch)`, `validation_losses(batch)`, `reset(num_envs)`, `act(obs)`, and
-`state_dict()` / `load_state_dict()`; sampling needs are declared by `seq_length`,
+`state_dict()` / `load_state_dict()`; sampling needs are declared by `seq_length`, `history`,
 `goal_offset` and `needs_next_obs`.
 """
 
@@ -37,6 +37,9 @@ class Algo(ABC):
     quick_train: ClassVar[dict[str, Any]] = {}
     """`train.*` values the quick profile uses for this algorithm (after its presets), e.g. fewer
     epochs where one step costs far more than BC's."""
+    quick_algo: ClassVar[dict[str, Any]] = {}
+    """Config overrides the quick profile applies after the presets: a CPU-sized network where the
+    reference one takes seconds per step on a 2-core CPU (BC-Transformer)."""
     needs_next_obs: ClassVar[bool] = False
     """Batches carry `next_obs` (value-based algorithms)."""
 
@@ -59,6 +62,11 @@ class Algo(ABC):
     @property
     def seq_length(self) -> int:
         return 1
+
+    @property
+    def history(self) -> int:
+        """Steps before each sequence start that batches also carry (a frame stack, start-padded)."""
+        return 0
 
     @property
     def goal_offset(self) -> int | None:
@@ -118,7 +126,7 @@ class Algo(ABC):
 
 A = TypeVar("A", bound=type[Algo])
 ALGOS: dict[str, type[Algo]] = {}
-ALGO_MODULES = ("bc", "bc_rnn", "hbc", "bcq", "cql", "iris")
+ALGO_MODULES = ("bc", "bc_rnn", "bc_transformer", "hbc", "bcq", "cql", "iris")
 
 
 def register_algo(cls: A) -> A:

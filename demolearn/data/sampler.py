@@ -1,8 +1,11 @@
 """Batches of fixed-length sequences gathered by vectorized indexing.
 
 Every timestep of every demo starts one sequence (robomimic's `pad_seq_length=True`); steps past
-an episode's end repeat its last step and are marked in `mask`. One batch is one index tensor
-of shape (B, T) applied to each contiguous array, with no per-sample Python work.
+an episode's end repeat its last step and are marked in `mask`. With `history = H`, each
+sequence also carries the H steps before its start (robomimic's frame stack with
+`pad_frame_stack=True`): steps before the episode's first repeat that first step and are marked
+in `mask` too, so a batch is (B, H + T) with the sequence start at index H. One batch is one
+index tensor of shape (B, H + T) applied to each contiguous array, with no per-sample Python work.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from demolearn.data.arrays import DemoArrays
 
 @dataclass(frozen=True)
 class Batch:
-    """A batch of sequences: tensors are (B, T, ...); images stay uint8."""
+    """A batch of sequences: tensors are (B, T, ...) (T = history + seq_length); images stay uint8."""
 
     obs: dict[str, torch.Tensor]
     actions: torch.Tensor
@@ -54,14 +57,16 @@ class SequenceSampler:
     """Shuffled epochs over all sequence starts; the sampler state is part of a checkpoint."""
 
     def __init__(self, arrays: DemoArrays, *, seq_length: int, batch_size: int, seed: int,
-                 goal_offset: int | None = None) -> None:
-        if seq_length < 1 or batch_size < 1:
-            raise ValueError("SequenceSampler: seq_length and batch_size must be >= 1")
+                 goal_offset: int | None = None, history: int = 0) -> None:
+        if seq_length < 1 or batch_size < 1 or history < 0:
+            raise ValueError("SequenceSampler: seq_length and batch_size must be >= 1, history >= 0")
         self.seq_length = seq_length
+        self.history = history
         self.batch_size = batch_size
         self.goal_offset = goal_offset
         ends = arrays.starts + arrays.lengths
         self.seq_starts = np.arange(arrays.num_samples, dtype=np.int64)
+        self.seq_first = np.repeat(arrays.starts, arrays.lengths)
         self.seq_last = np.repeat(ends - 1, arrays.lengths)
         self.obs = {k: torch.from_numpy(v) for k, v in arrays.obs.items()}
         self.next_obs = {k: torch.from_numpy(v) for k, v in arrays.next_obs.items()}
@@ -71,7 +76,7 @@ class SequenceSampler:
         self.rng = np.random.default_rng(seed)
         self._perm = self.rng.permutation(len(self.seq_starts))
         self._pos = 0
-        self._offsets = np.arange(seq_length, dtype=np.int64)
+        self._offsets = np.arange(-history, seq_length, dtype=np.int64)
 
     def __len__(self) -> int:
         return len(self.seq_starts)
@@ -85,13 +90,17 @@ class SequenceSampler:
         return idx
 
     def gather(self, seq_ids: np.ndarray) -> Batch:
-        """The batch of sequences that start at the given flat indices."""
+        """The batch of sequences that start at the given flat indices (after `history` earlier steps)."""
         starts = self.seq_starts[seq_ids]
         last = self.seq_last[seq_ids]
         raw = starts[:, None] + self._offsets[None, :]
-        idx_np = np.minimum(raw, last[:, None])
-        idx = torch.from_numpy(idx_np)
-        mask = torch.from_numpy(raw <= last[:, None]).float()
+        if self.history:
+            first = self.seq_first[seq_ids][:, None]
+            idx = torch.from_numpy(np.clip(raw, first, last[:, None]))
+            mask = torch.from_numpy((raw >= first) & (raw <= last[:, None])).float()
+        else:
+            idx = torch.from_numpy(np.minimum(raw, last[:, None]))
+            mask = torch.from_numpy(raw <= last[:, None]).float()
         goal: dict[str, torch.Tensor] = {}
         if self.goal_offset is not None:
             gidx = torch.from_numpy(np.minimum(starts + self.goal_offset, last))

@@ -1,7 +1,8 @@
 """The run config: what one training run is, fully resolved and saved in its run folder.
 
 Resolution order (later wins): algorithm defaults, the paper preset for (observation space,
-dataset type), the training profile (`paper` or `quick`), then `--set key=value` overrides.
+dataset type), the training profile (`paper` or `quick`; quick may also shrink an algorithm's
+network, `Algo.quick_algo`), then `--set key=value` overrides.
 """
 
 from __future__ import annotations
@@ -243,6 +244,8 @@ def resolve_config(*, algo: str, dataset: str, seed: int = 0, out_dir: str = "",
                                   _choice(Profile, profile, "profile"))
     preset_key = DatasetType.PH if preset is DatasetType.PAIRED else preset
     algo_data = merge_dict(to_dict(algo_cls.config_cls()), algo_cls.presets.get((obs_space.value, preset_key.value), {}))
+    if profile is Profile.QUICK:
+        algo_data = merge_dict(algo_data, algo_cls.quick_algo)
     algo_cfg = from_dict(algo_cls.config_cls, algo_data, "algo_config.")
     values = profile_values(profile, obs_space, horizon)
     algo_train = algo_cls.train_presets.get((obs_space.value, preset_key.value), {})

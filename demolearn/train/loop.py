@@ -126,7 +126,7 @@ def _setup(config: RunConfig, split: Split, folder: RunFolder) -> _Run:
     stats = low_dim_stats(train_data) if config.obs.normalize else {}
     algo = build_algo(config, train_data.obs_specs(), train_data.action_dim, stats)
     sampler = SequenceSampler(train_data, seq_length=algo.seq_length, batch_size=config.train.batch_size,
-                              seed=config.seed, goal_offset=algo.goal_offset)
+                              seed=config.seed, goal_offset=algo.goal_offset, history=algo.history)
     # the layout of `object` the policy trains on travels in its checkpoints (`envs.object_layout`)
     env_args = with_layout(train_data.env_args) if train_data.env_args is not None else None
     wants = bool(config.eval.every_epochs and config.eval.episodes)
@@ -283,7 +283,7 @@ def _summarise(run: _Run, history: History) -> RunResult:
 def validation_loss(algo: Algo, data: DemoArrays, config: RunConfig) -> float:
     """Mean loss over a fixed set of validation batches (same batches every epoch)."""
     sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=config.train.batch_size,
-                              seed=12345, goal_offset=algo.goal_offset)
+                              seed=12345, goal_offset=algo.goal_offset, history=algo.history)
     n = max(1, min(config.train.valid_batches, len(sampler) // config.train.batch_size or 1))
     losses = [algo.validation_losses(sampler.sample().to(algo.device))["loss"] for _ in range(n)]
     return float(np.mean(losses))

@@ -1,8 +1,9 @@
-"""The algorithm contract, for all six algorithms: train a few steps, save, reload, act identically.
+"""The algorithm contract, for all seven algorithms: train a few steps, save, reload, act identically.
 
 Low-dim for every algorithm; image observations (a small camera, shallow conv trunk) for the four
-the paper trains on images (BC, BC-RNN, BCQ, CQL). The round trip goes through the real checkpoint
-files: `save_checkpoint` -> `load_checkpoint` (weights_only) -> `build_algo` from the file alone.
+the paper trains on images (BC, BC-RNN, BCQ, CQL) and for BC-Transformer. The round trip goes
+through the real checkpoint files: `save_checkpoint` -> `load_checkpoint` (weights_only) ->
+`build_algo` from the file alone.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ SMALL: dict[str, list[tuple[str, str]]] = {
     # shrink each algorithm so a few steps take well under a second; the structure stays the paper's
     "bc": [("algo_config.actor_layers", "[32, 32]")],
     "bc_rnn": [("algo_config.rnn_hidden", "32")],
+    "bc_transformer": [("algo_config.transformer.embed_dim", "32")],
     "hbc": [("algo_config.actor.rnn_hidden", "32"), ("algo_config.planner.vae.encoder_layers", "[32]"),
             ("algo_config.planner.vae.decoder_layers", "[32]"), ("algo_config.planner.vae.prior_layers", "[32]")],
     "bcq": [("algo_config.critic_layers", "[32]"), ("algo_config.vae.encoder_layers", "[32]"),
@@ -36,7 +38,7 @@ SMALL: dict[str, list[tuple[str, str]]] = {
     "iris": [("algo_config.actor.rnn_hidden", "32"), ("algo_config.planner.vae.encoder_layers", "[32]"),
              ("algo_config.planner.vae.decoder_layers", "[32]"), ("algo_config.value.critic_layers", "[32]")],
 }
-IMAGE_ALGOS = ("bc", "bc_rnn", "bcq", "cql")
+IMAGE_ALGOS = ("bc", "bc_rnn", "bc_transformer", "bcq", "cql")
 CASES = [(a, "low_dim") for a in SMALL] + [(a, "image") for a in IMAGE_ALGOS]
 
 
@@ -78,7 +80,7 @@ def rollout(algo: Algo, obs: dict[str, torch.Tensor], steps: int = 3) -> torch.T
 
 
 def test_every_registered_algorithm_is_covered() -> None:
-    assert set(SMALL) == set(algo_names()) == {"bc", "bc_rnn", "hbc", "bcq", "cql", "iris"}
+    assert set(SMALL) == set(algo_names()) == {"bc", "bc_rnn", "bc_transformer", "hbc", "bcq", "cql", "iris"}
 
 
 @pytest.mark.parametrize(("name", "obs_space"), CASES, ids=[f"{a}-{o}" for a, o in CASES])
@@ -87,7 +89,8 @@ def test_train_save_reload_act_identically(name: str, obs_space: str, tmp_path: 
     cfg = config(name, obs_space)
     torch.manual_seed(0)
     algo = build_algo(cfg, data.obs_specs(), data.action_dim, low_dim_stats(data))
-    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=8, seed=0, goal_offset=algo.goal_offset)
+    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=8, seed=0, goal_offset=algo.goal_offset,
+                              history=algo.history)
     before = {k: v.detach().clone() for k, v in algo.nets.state_dict().items()}
     for _ in range(3):
         info = algo.train_step(sampler.sample())

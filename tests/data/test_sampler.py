@@ -42,3 +42,15 @@ def test_epochs_cover_every_sequence_and_state_resumes() -> None:
     s2.load_state_dict(state)
     for x, y in zip(a, [s2.sample().obs["x"] for _ in range(4)]):
         torch.testing.assert_close(x, y)
+
+
+def test_history_is_start_padded_and_masked() -> None:
+    s = SequenceSampler(_arrays(), seq_length=2, batch_size=3, seed=0, history=2)
+    assert len(s) == 9  # still one sequence per timestep
+    b = s.gather(np.array([0, 1, 4, 8]))
+    x = b.obs["x"][..., 0]
+    # windows (t-2, t-1 | t, t+1): demo_0 = steps 0..3, demo_1 = 4..5, demo_2 = 6..8; both ends repeat
+    torch.testing.assert_close(x, torch.tensor([[0.0, 0, 0, 1], [0, 0, 1, 2], [4, 4, 4, 5], [6, 7, 8, 8]]))
+    torch.testing.assert_close(b.mask, torch.tensor([[0.0, 0, 1, 1], [0, 1, 1, 1], [0, 0, 1, 1], [1, 1, 1, 0]]))
+    torch.testing.assert_close(b.actions[:, :, 0], x)
+

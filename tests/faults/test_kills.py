@@ -26,6 +26,7 @@ from demolearn.train.checkpoint import load_checkpoint
 SMALL = {
     "bc": ["algo_config.actor_layers=[32,32]"],
     "bc_rnn": ["algo_config.rnn_hidden=32"],
+    "bc_transformer": ["algo_config.transformer.embed_dim=32"],
     "hbc": ["algo_config.actor.rnn_hidden=32", "algo_config.planner.vae.encoder_layers=[32]",
             "algo_config.planner.vae.decoder_layers=[32]", "algo_config.planner.vae.prior_layers=[32]"],
     "bcq": ["algo_config.critic_layers=[32]", "algo_config.vae.encoder_layers=[32]",
@@ -42,6 +43,7 @@ CHAINS: dict[str, tuple[str, str, str]] = {
     # succeed, so only epoch 1 writes best.pt
     "bc": ("1:step3", "1:best", "3:logged"),
     "bc_rnn": ("1:evaluated", "2:step1", "4:saved"),
+    "bc_transformer": ("1:logged", "2:step3", "4:evaluated"),
     "hbc": ("1:logged", "2:step5", "3:evaluated"),
     "bcq": ("1:best", "3:step2", "4:logged"),
     "cql": ("2:step4", "3:saved", "4:evaluated"),

@@ -1,4 +1,4 @@
-"""Learning test: BC-RNN trained briefly on real generated Lift demos solves the real task."""
+"""Learning tests: BC-RNN and BC-Transformer trained briefly on real generated Lift demos solve the real task."""
 
 from __future__ import annotations
 
@@ -26,10 +26,17 @@ LEARNING_SCHEDULE = [
 ]
 
 
-@pytest.mark.slow
-def test_bc_rnn_learns_lift(tmp_path: Path) -> None:
-    dataset = tmp_path / "lift_ph.hdf5"
+@pytest.fixture(scope="module")
+def lift_ph(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """100 scripted proficient Lift demos (the learning tests share them)."""
+    dataset = tmp_path_factory.mktemp("learning") / "lift_ph.hdf5"
     build_dataset(task="lift", recipe="ph", num_demos=100, out=dataset, seed=1, workers=2, show_progress=False)
+    return dataset
+
+
+@pytest.mark.slow
+def test_bc_rnn_learns_lift(lift_ph: Path, tmp_path: Path) -> None:
+    dataset = lift_ph
     cfg = resolve_config(algo="bc_rnn", dataset=str(dataset), seed=0, out_dir=str(tmp_path / "run"), preset="ph",
                          obs=default_obs("lift", "low_dim"), overrides=LEARNING_SCHEDULE)
     result = train(cfg, show_progress=False)
@@ -37,3 +44,26 @@ def test_bc_rnn_learns_lift(tmp_path: Path) -> None:
     # fresh initial states, not the ones used for selection
     ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
     assert ev.success_rate >= 0.8, f"BC-RNN reached only {ev.success_rate:.2f} on Lift ({result.summary})"
+
+
+BC_TRANSFORMER_SCHEDULE = [
+    # the quick profile's network (E=64, 2 layers, 4 heads, context 10, lr 5e-4 decaying over
+    # 3000 steps), trained for fewer steps: measured here, MEASURED_LEARNING
+    ("train.num_epochs", "10"),
+    ("train.steps_per_epoch", "100"),
+    ("eval.every_epochs", "5"),
+    ("eval.episodes", "10"),
+    ("eval.workers", "2"),
+    ("eval.video_episodes", "0"),
+]
+
+
+@pytest.mark.slow
+def test_bc_transformer_learns_lift(lift_ph: Path, tmp_path: Path) -> None:
+    cfg = resolve_config(algo="bc_transformer", dataset=str(lift_ph), seed=0, out_dir=str(tmp_path / "run"),
+                         preset="ph", profile="quick", obs=default_obs("lift", "low_dim"),
+                         overrides=BC_TRANSFORMER_SCHEDULE)
+    result = train(cfg, show_progress=False)
+    assert result.summary["best_success_rate"] is not None
+    ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
+    assert ev.success_rate >= 0.8, f"BC-Transformer reached only {ev.success_rate:.2f} on Lift ({result.summary})"
