@@ -42,7 +42,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     from demolearn.train.setup import ObsVariant
 
     p = sub.add_parser("train", help="train a policy")
-    p.add_argument("--algo", default="bc_rnn", help="bc, bc_rnn, hbc, bcq, cql, iris")
+    p.add_argument("--algo", default="bc_rnn", help="bc, bc_rnn, bc_transformer, hbc, bcq, cql, iris")
     p.add_argument("--dataset", type=Path, help="robomimic-layout .hdf5")
     p.add_argument("--seed", type=natural_int, default=0)
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<algo>_<dataset>_s<seed>; "

@@ -144,11 +144,12 @@ class CausalTransformer(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.embed = nn.Linear(in_dim, cfg.embed_dim)
-        self.position: nn.Parameter | None = None
+        self.position: torch.Tensor
+        """(T, E) added to the embedded steps: a parameter, or a fixed buffer (not in checkpoints)."""
         if cfg.position is PositionEncoding.LEARNED:
             self.position = nn.Parameter(torch.zeros(cfg.context_length, cfg.embed_dim))
         else:
-            self.register_buffer("sinusoid", sinusoidal_positions(cfg.context_length, cfg.embed_dim),
+            self.register_buffer("position", sinusoidal_positions(cfg.context_length, cfg.embed_dim),
                                  persistent=False)
         self.embed_ln = nn.LayerNorm(cfg.embed_dim)
         self.embed_drop = nn.Dropout(cfg.emb_dropout)
@@ -165,6 +166,5 @@ class CausalTransformer(nn.Module):
         t = x.shape[1]
         if t > self.cfg.context_length:
             raise ValueError(f"CausalTransformer: {t} steps, more than context_length={self.cfg.context_length}")
-        pos = self.position if self.position is not None else self.get_buffer("sinusoid")
-        h = self.embed_drop(self.embed_ln(self.embed(x) + pos[:t]))
+        h = self.embed_drop(self.embed_ln(self.embed(x) + self.position[:t]))
         return self.out_ln(self.blocks(h))
