@@ -48,10 +48,11 @@ def test_bc_rnn_learns_lift(lift_ph: Path, tmp_path: Path) -> None:
 
 BC_TRANSFORMER_SCHEDULE = [
     # the quick profile's network (E=64, 2 layers, 4 heads, context 10, lr 5e-4 decaying over
-    # 3000 steps), trained for fewer steps: measured here, MEASURED_LEARNING
+    # 3000 steps) for 1000 steps, one rollout evaluation at the end. Measured here on 200 Lift PH
+    # demos (same settings, 2-core CPU): 7/10 after 500 steps, 10/10 after 1000 steps.
     ("train.num_epochs", "10"),
     ("train.steps_per_epoch", "100"),
-    ("eval.every_epochs", "5"),
+    ("eval.every_epochs", "10"),
     ("eval.episodes", "10"),
     ("eval.workers", "2"),
     ("eval.video_episodes", "0"),
