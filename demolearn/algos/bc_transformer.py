@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -148,6 +148,10 @@ class BCTransformer(Algo):
         return self.context_length - 1
 
     @property
+    def policy(self) -> TransformerPolicy:
+        return cast(TransformerPolicy, self.nets["policy"])
+
+    @property
     def seq_length(self) -> int:
         """One step, or the T future actions that `pred_future_acs` supervises."""
         return self.context_length if self.config.pred_future_acs else 1
@@ -170,8 +174,7 @@ class BCTransformer(Algo):
         return cfg.lr * (1.0 - (1.0 - cfg.lr_decay_factor) * frac)
 
     def compute_losses(self, batch: Batch) -> dict[str, torch.Tensor]:
-        cfg, t = self.config, self.context_length
-        policy = self.nets["policy"]
+        cfg, t, policy = self.config, self.context_length, self.policy
         feats = policy.features({k: v[:, :t] for k, v in batch.obs.items()})
         if not cfg.supervise_all_steps:
             return {"loss": policy.head.loss(feats[:, -1], batch.actions[:, t - 1])}
@@ -202,7 +205,7 @@ class BCTransformer(Algo):
         if self._windows is None or self._windows.num_envs != n:
             self.reset(n)
         assert self._windows is not None
-        policy = self.nets["policy"]
+        policy = self.policy
         feats = policy.features(self._windows.push(self.to_device(obs)))
         return policy.head.act(feats[:, 0 if self.config.pred_future_acs else -1])
 
