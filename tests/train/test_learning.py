@@ -49,7 +49,9 @@ def test_bc_rnn_learns_lift(lift_ph: Path, tmp_path: Path) -> None:
 BC_TRANSFORMER_SCHEDULE = [
     # the quick profile's network (E=64, 2 layers, 4 heads, context 10, lr 5e-4 decaying over
     # 3000 steps) for 1000 steps, one rollout evaluation at the end. Measured here on 200 Lift PH
-    # demos (same settings, 2-core CPU): 7/10 after 500 steps, 10/10 after 1000 steps.
+    # demos (same settings, 2-core CPU): 7/10 after 500 steps, 10/10 after 1000 steps. This test
+    # passed (>= 16/20 fresh episodes; the exact count was not kept) in 15 min on the 2-core CPU
+    # at load average ~12 (dataset 153 s, training and rollouts 755 s); ~97 s of CPU unloaded.
     ("train.num_epochs", "10"),
     ("train.steps_per_epoch", "100"),
     ("eval.every_epochs", "10"),
