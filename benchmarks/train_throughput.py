@@ -1,6 +1,6 @@
 """Training throughput: gradient steps per second (sampling included), low-dim or image.
 
-    python benchmarks/train_throughput.py --algo bc|bc_rnn|hbc|bcq|cql|iris --dataset FILE [--precision fp32|bf16]
+    python benchmarks/train_throughput.py --algo bc|bc_rnn|bc_transformer|hbc|bcq|cql|iris --dataset FILE [--precision fp32|bf16]
     python benchmarks/train_throughput.py --algo bc_rnn --obs image --dataset IMAGE_FILE   # batch 16
 
 Measures what robomimic's `Time_Epoch` measures (batch gathering + forward/backward/step), on

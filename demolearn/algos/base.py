@@ -127,7 +127,8 @@ class Algo(ABC):
 
 A = TypeVar("A", bound=type[Algo])
 ALGOS: dict[str, type[Algo]] = {}
-ALGO_MODULES = ("bc", "bc_rnn", "hbc", "bcq", "cql", "iris", "iql", "td3_bc", "diffusion_policy")
+ALGO_MODULES = ("bc", "bc_rnn", "bc_transformer", "hbc", "bcq", "cql", "iris", "iql", "td3_bc",
+                "diffusion_policy")
 
 
 def register_algo(cls: A) -> A:

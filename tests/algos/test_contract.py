@@ -1,7 +1,7 @@
 """The algorithm contract, for every algorithm: train a few steps, save, reload, act identically.
 
 Low-dim for every algorithm; image observations (a small camera, shallow conv trunk) for the four
-the paper trains on images (BC, BC-RNN, BCQ, CQL), for IQL and TD3-BC, which robomimic trains on
+the paper trains on images (BC, BC-RNN, BCQ, CQL), for BC-Transformer, IQL and TD3-BC, which robomimic trains on
 either, and for Diffusion Policy. The round trip goes through the real checkpoint files:
 `save_checkpoint` -> `load_checkpoint` (weights_only) -> `build_algo` from the file alone.
 """
@@ -29,6 +29,7 @@ SMALL: dict[str, list[tuple[str, str]]] = {
     # shrink each algorithm so a few steps take well under a second; the structure stays the paper's
     "bc": [("algo_config.actor_layers", "[32, 32]")],
     "bc_rnn": [("algo_config.rnn_hidden", "32")],
+    "bc_transformer": [("algo_config.transformer.embed_dim", "32")],
     "hbc": [("algo_config.actor.rnn_hidden", "32"), ("algo_config.planner.vae.encoder_layers", "[32]"),
             ("algo_config.planner.vae.decoder_layers", "[32]"), ("algo_config.planner.vae.prior_layers", "[32]")],
     "bcq": [("algo_config.critic_layers", "[32]"), ("algo_config.vae.encoder_layers", "[32]"),
@@ -41,7 +42,7 @@ SMALL: dict[str, list[tuple[str, str]]] = {
     "td3_bc": [("algo_config.critic_layers", "[32]"), ("algo_config.actor_layers", "[32]")],
     "diffusion_policy": [("algo_config.unet.down_dims", "[16, 32]"), ("algo_config.unet.step_embed_dim", "16")],
 }
-IMAGE_ALGOS = ("bc", "bc_rnn", "bcq", "cql", "iql", "td3_bc", "diffusion_policy")
+IMAGE_ALGOS = ("bc", "bc_rnn", "bc_transformer", "bcq", "cql", "iql", "td3_bc", "diffusion_policy")
 CASES = [(a, "low_dim") for a in SMALL] + [(a, "image") for a in IMAGE_ALGOS]
 
 
@@ -83,7 +84,7 @@ def rollout(algo: Algo, obs: dict[str, torch.Tensor], steps: int = 3) -> torch.T
 
 
 def test_every_registered_algorithm_is_covered() -> None:
-    assert set(SMALL) == set(algo_names()) == {"bc", "bc_rnn", "hbc", "bcq", "cql", "iris", "iql", "td3_bc",
+    assert set(SMALL) == set(algo_names()) == {"bc", "bc_rnn", "bc_transformer", "hbc", "bcq", "cql", "iris", "iql", "td3_bc",
                                                 "diffusion_policy"}
 
 

@@ -1,4 +1,4 @@
-"""Learning tests: BC-RNN and Diffusion Policy trained briefly on real generated Lift demos solve the real task."""
+"""Learning tests: BC-RNN, BC-Transformer and Diffusion Policy trained briefly on real generated Lift demos solve the real task."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ LEARNING_SCHEDULE = [
 
 @pytest.fixture(scope="module")
 def lift_ph100(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """100 scripted proficient Lift demos (built once for both learning tests)."""
+    """100 scripted proficient Lift demos (built once for the learning tests)."""
     dataset = tmp_path_factory.mktemp("lift") / "lift_ph.hdf5"
     build_dataset(task="lift", recipe="ph", num_demos=100, out=dataset, seed=1, workers=2, show_progress=False)
     return dataset
@@ -65,6 +65,20 @@ DIFFUSION_SCHEDULE = [
     ("eval.video_episodes", "0"),
 ]
 
+BC_TRANSFORMER_SCHEDULE = [
+    # the quick profile's network (E=64, 2 layers, 4 heads, context 10, lr 5e-4 decaying over
+    # 3000 steps) for 1000 steps, one rollout evaluation at the end. Measured here on 200 Lift PH
+    # demos (same settings, 2-core CPU): 7/10 after 500 steps, 10/10 after 1000 steps. This test
+    # passed (>= 16/20 fresh episodes; the exact count was not kept) in 15 min on the 2-core CPU
+    # at load average ~12 (dataset 153 s, training and rollouts 755 s); ~97 s of CPU unloaded.
+    ("train.num_epochs", "10"),
+    ("train.steps_per_epoch", "100"),
+    ("eval.every_epochs", "10"),
+    ("eval.episodes", "10"),
+    ("eval.workers", "2"),
+    ("eval.video_episodes", "0"),
+]
+
 
 @pytest.mark.slow
 def test_diffusion_policy_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
@@ -74,3 +88,14 @@ def test_diffusion_policy_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
     assert result.summary["best_success_rate"] is not None
     ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
     assert ev.success_rate >= 0.8, f"Diffusion Policy reached only {ev.success_rate:.2f} on Lift ({result.summary})"
+
+
+@pytest.mark.slow
+def test_bc_transformer_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
+    cfg = resolve_config(algo="bc_transformer", dataset=str(lift_ph100), seed=0, out_dir=str(tmp_path / "run"),
+                         preset="ph", profile="quick", obs=default_obs("lift", "low_dim"),
+                         overrides=BC_TRANSFORMER_SCHEDULE)
+    result = train(cfg, show_progress=False)
+    assert result.summary["best_success_rate"] is not None
+    ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
+    assert ev.success_rate >= 0.8, f"BC-Transformer reached only {ev.success_rate:.2f} on Lift ({result.summary})"
