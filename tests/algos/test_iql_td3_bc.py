@@ -116,7 +116,7 @@ def test_normalized_alpha_on_hand_computed_values() -> None:
     torch.testing.assert_close(q.grad, torch.full((2,), -(2.5 / 3) / 2))
     # the Q term does not depend on the scale of Q
     loss10, _ = actor_objective(10 * q.detach(), pi, a, alpha=2.5)
-    assert float(loss10) == pytest.approx(float(loss))
+    assert float(loss10.detach()) == pytest.approx(float(loss.detach()))
 
 
 def test_target_policy_smoothing_clips_noise_then_actions() -> None:
