@@ -18,6 +18,10 @@ from demolearn.train.config import ObsSpace
 from demolearn.train.setup import ObsVariant
 
 ALGOS = ("bc", "bc_rnn", "bcq", "cql", "hbc", "iris")
+"""The paper's six algorithms."""
+LATER_ALGOS = ("bc_transformer", "diffusion_policy", "iql", "td3_bc")
+"""robomimic's algorithms since the paper (0.3-0.5); `core` carries them beside the paper's six
+(`--algos bc,bc_rnn,bcq,cql,hbc,iris` gives the paper's grid)."""
 PH, MH, MG, PAIRED = DatasetType.PH, DatasetType.MH, DatasetType.MG, DatasetType.PAIRED
 BOTH = (ObsSpace.LOW_DIM, ObsSpace.IMAGE)
 CORE_DATASETS = ((MG, ("lift", "can")), (PH, ("lift", "can", "square", "transport", "tool_hang")),
@@ -36,12 +40,13 @@ def _datasets(groups: tuple[tuple[DatasetType, tuple[str, ...]], ...],
 
 
 def core() -> StudySpec:
-    """Tables 1 and 3 (and appendix rb_image): every algorithm on every dataset."""
+    """Tables 1 and 3 (and appendix rb_image): every algorithm on every dataset, plus robomimic's
+    later algorithms (low-dim and image, as robomimic trains them)."""
     no_image_cql = tuple({"algo": "cql", "obs_space": "image", "task": t} for t in ("square", "transport",
                                                                                    "tool_hang"))
     return StudySpec(name="core", description="algorithms x dataset types x tasks, low-dim and image "
                      "(tables core_low_dim_all, core_image_all, rb_image)",
-                     datasets=_datasets(CORE_DATASETS), algos=ALGOS, obs_spaces=BOTH,
+                     datasets=_datasets(CORE_DATASETS), algos=ALGOS + LATER_ALGOS, obs_spaces=BOTH,
                      exclude=LOW_DIM_ONLY_ALGOS + no_image_cql)
 
 

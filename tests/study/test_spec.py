@@ -18,18 +18,26 @@ def _expand(spec, tmp_path: Path):  # type: ignore[no-untyped-def]
     return expand(spec, cache_dir=tmp_path, runs_dir=tmp_path / "runs")
 
 
-@pytest.mark.parametrize(("name", "runs"), [("core", 315), ("mh-quality", 606), ("dataset-size", 144),
+@pytest.mark.parametrize(("name", "runs"), [("core", 579), ("mh-quality", 606), ("dataset-size", 144),
                                             ("obs-ablation", 96), ("hyper-ablation", 120), ("selection", 24)])
 def test_builtin_sizes_follow_the_paper(name: str, runs: int, tmp_path: Path) -> None:
-    # core: 11 datasets x 6 algos low-dim + (11 x 4 image - 5 CQL cells the paper left out), x 3 seeds
+    # core: 11 datasets x 10 algos low-dim + (11 x 8 image - 5 CQL cells the paper left out), x 3 seeds
     assert len(_expand(builtin_spec(name), tmp_path)) == runs
+
+
+def test_core_with_the_paper_algorithms_is_the_paper_grid(tmp_path: Path) -> None:
+    # the paper's six: 11 datasets x 6 low-dim + (11 x 4 image - 5 CQL cells it left out), x 3 seeds
+    spec = scale_spec(builtin_spec("core"), ScaleOptions(algos=("bc", "bc_rnn", "bcq", "cql", "hbc", "iris")))
+    assert len(_expand(spec, tmp_path)) == 315
+    assert {"bc_transformer", "diffusion_policy", "iql", "td3_bc"} <= set(builtin_spec("core").algos)
 
 
 def test_scaling_flags_cut_core(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["study", "show", "core", "--tasks", "lift", "--datasets", "ph", "--seeds", "1",
                  "--db", str(tmp_path / "s.sqlite")]) == 0
     out = capsys.readouterr().out
-    assert out.startswith("study core: 10 runs")  # 6 algorithms low-dim + BC, BC-RNN, BCQ, CQL image
+    # 10 algorithms low-dim + image for all but HBC and IRIS
+    assert out.startswith("study core: 18 runs")
     assert " hbc lift ph low_dim seed 0" in out and " hbc lift ph image" not in out
     spec = scale_spec(builtin_spec("core"), ScaleOptions(tasks=("lift", "can"), algos=("bc_rnn",), seeds=2,
                                                          obs_spaces=(ObsSpace.LOW_DIM,)))
