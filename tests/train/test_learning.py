@@ -1,4 +1,4 @@
-"""Learning tests: BC-RNN, BC-Transformer and Diffusion Policy trained briefly on real generated Lift demos solve the real task."""
+"""Learning tests: BC-RNN, BC-Transformer, Diffusion Policy and IQL trained briefly on real generated Lift demos solve the real task."""
 
 from __future__ import annotations
 
@@ -99,3 +99,31 @@ def test_bc_transformer_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
     assert result.summary["best_success_rate"] is not None
     ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
     assert ev.success_rate >= 0.8, f"BC-Transformer reached only {ev.success_rate:.2f} on Lift ({result.summary})"
+
+
+IQL_THRESHOLD = 0.6
+"""Below the 0.85 measured: 20 fresh rollouts of one seed vary by about +-0.15."""
+IQL_SCHEDULE = [
+    # robomimic's IQL (lr 1e-4, beta 1, expectile 0.9) with a 5-mode GMM policy head instead of its
+    # default unimodal Gaussian. Measured here on a 200-demo Lift PH file, quick profile (3000 steps,
+    # 20 rollouts at epochs 10 / 20 / 30, one thread): Gaussian 0.35 / 0.00 / -, GMM 0.35 / 0.85 / 0.85
+    # (docs/algorithms/iql.md). On PH data the advantage weights stay near 1 (mean 0.99), so the
+    # policy is close to a weighted BC, and the Gaussian's mean fails where BC's GMM succeeds.
+    ("algo_config.head.kind", "gmm"),
+    ("train.num_epochs", "30"),
+    ("train.steps_per_epoch", "100"),
+    ("eval.every_epochs", "10"),
+    ("eval.episodes", "10"),
+    ("eval.workers", "2"),
+    ("eval.video_episodes", "0"),
+]
+
+
+@pytest.mark.slow
+def test_iql_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
+    cfg = resolve_config(algo="iql", dataset=str(lift_ph100), seed=0, out_dir=str(tmp_path / "run"),
+                         preset="ph", profile="quick", obs=default_obs("lift", "low_dim"), overrides=IQL_SCHEDULE)
+    result = train(cfg, show_progress=False)
+    assert result.summary["best_success_rate"] is not None
+    ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
+    assert ev.success_rate >= IQL_THRESHOLD, f"IQL reached only {ev.success_rate:.2f} on Lift ({result.summary})"
