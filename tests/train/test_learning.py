@@ -1,4 +1,4 @@
-"""Learning tests: BC-RNN, BC-Transformer, Diffusion Policy and IQL trained briefly on real generated Lift demos solve the real task."""
+"""Learning tests: BC-RNN, BC-Transformer, Diffusion Policy, IQL and TD3-BC trained briefly on real generated Lift demos solve the real task."""
 
 from __future__ import annotations
 
@@ -127,3 +127,33 @@ def test_iql_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
     assert result.summary["best_success_rate"] is not None
     ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
     assert ev.success_rate >= IQL_THRESHOLD, f"IQL reached only {ev.success_rate:.2f} on Lift ({result.summary})"
+
+
+TD3_BC_THRESHOLD = 0.6
+"""Below the 0.95 measured at 6000 steps (0.70 at 5000): one seed, 20 fresh rollouts."""
+TD3_BC_SCHEDULE = [
+    # TD3-BC with alpha 0.25 instead of the D4RL-tuned 2.5: with Lift's sparse 0/1 reward the
+    # critics carry little signal this early, and lambda = alpha / mean |Q| lets their noise
+    # dominate the BC term. Measured here on a 200-demo Lift PH file (20 rollouts per evaluation,
+    # one thread): alpha 2.5, 3000 steps: 0.00 / 0.00 / 0.15 at epochs 10 / 20 / 30; alpha 0 (BC
+    # through the same actor): 0.45 / 0.15 / 0.45; alpha 0.25, 6000 steps (3000 actor updates,
+    # policy_freq 2): 0.00 / 0.05 / 0.25 / 0.45 / 0.70 / 0.95 at epochs 10 ... 60
+    # (docs/algorithms/td3_bc.md).
+    ("algo_config.alpha", "0.25"),
+    ("train.num_epochs", "60"),
+    ("train.steps_per_epoch", "100"),
+    ("eval.every_epochs", "20"),
+    ("eval.episodes", "10"),
+    ("eval.workers", "2"),
+    ("eval.video_episodes", "0"),
+]
+
+
+@pytest.mark.slow
+def test_td3_bc_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
+    cfg = resolve_config(algo="td3_bc", dataset=str(lift_ph100), seed=0, out_dir=str(tmp_path / "run"),
+                         preset="ph", profile="quick", obs=default_obs("lift", "low_dim"), overrides=TD3_BC_SCHEDULE)
+    result = train(cfg, show_progress=False)
+    assert result.summary["best_success_rate"] is not None
+    ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
+    assert ev.success_rate >= TD3_BC_THRESHOLD, f"TD3-BC reached only {ev.success_rate:.2f} on Lift ({result.summary})"
