@@ -24,9 +24,8 @@ from typing import Any
 from demolearn.study.spec import Criterion
 
 TASK_NAMES = {"lift": "Lift", "can": "Can", "square": "Square", "transport": "Transport", "tool_hang": "Tool Hang"}
-ALGO_NAMES = {"bc": "BC", "bc_rnn": "BC-RNN", "bcq": "BCQ", "cql": "CQL", "hbc": "HBC", "iris": "IRIS", "iql": "IQL",
-              "td3_bc": "TD3-BC",
-              "diffusion_policy": "Diffusion Policy"}
+ALGO_NAMES = {"bc": "BC", "bc_rnn": "BC-RNN", "bc_transformer": "BC-Transformer", "bcq": "BCQ", "cql": "CQL",
+              "hbc": "HBC", "iris": "IRIS", "iql": "IQL", "td3_bc": "TD3-BC", "diffusion_policy": "Diffusion Policy"}
 CRITERION_NAMES = {Criterion.BEST: "best", Criterion.LOWEST_VALID_LOSS: "valid", Criterion.LAST: "last"}
 EXPECTED_SEEDS = 3
 """The paper's seed count: cells with another count show it."""

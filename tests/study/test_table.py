@@ -70,3 +70,10 @@ def test_paper_numbers_are_found_by_our_labels() -> None:
     table = build_table([_labels("cql", "lift", 0, dataset="mh")], {Criterion.BEST: [(_labels("cql", "lift", 0,
                                                                                             dataset="mh"), 0.5)]})
     assert "50.0 ± 0.0 (1) [paper 56.7 ± 40.3]" in render(table, "md", paper=paper_for_table)
+
+
+def test_every_registered_algorithm_has_a_table_name() -> None:
+    from demolearn.algos.base import algo_names
+    from demolearn.study.table import ALGO_NAMES
+
+    assert set(algo_names()) <= set(ALGO_NAMES), sorted(set(algo_names()) - set(ALGO_NAMES))
