@@ -202,11 +202,7 @@ class BCQNetworks(nn.Module):
             self.action_sampler = GMMActionSampler(MLPPolicy(enc, enc.out_dim, cfg.gmm_layers, action_dim,
                                                              cfg.gmm_head, bf16=bf16))
 
-        def make_critic() -> QNetwork:
-            enc = make_encoder()
-            return QNetwork(enc, enc.out_dim, action_dim, cfg.critic_layers, bf16=bf16)
-
-        self.critic = CriticEnsemble(make_critic, cfg.num_critics)
+        self.critic = CriticEnsemble.of_q_networks(make_encoder, action_dim, cfg.critic_layers, cfg.num_critics, bf16)
         self.actor: PerturbationActor | None = None
         self.actor_target: PerturbationActor | None = None
         if cfg.use_actor:

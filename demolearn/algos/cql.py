@@ -186,14 +186,11 @@ class CQL(Algo):
     def build(self) -> None:
         cfg = self.config
 
-        def make_critic() -> QNetwork:
-            enc = self.make_encoder()
-            return QNetwork(enc, enc.out_dim, self.action_dim, cfg.critic_layers, bf16=self.bf16)
-
         enc = self.make_encoder()
         self.nets["actor"] = TanhGaussianActor(enc, enc.out_dim, cfg.actor_layers, self.action_dim, cfg.init_std,
                                                cfg.init_last_fc_weight, bf16=self.bf16)
-        self.nets["critic"] = CriticEnsemble(make_critic, cfg.num_critics)
+        self.nets["critic"] = CriticEnsemble.of_q_networks(self.make_encoder, self.action_dim, cfg.critic_layers,
+                                                            cfg.num_critics, self.bf16)
         self.nets["log_alpha"] = LogScalar(0.0)
         self.nets["log_alpha_prime"] = LogScalar(0.0)
         self.nets["step"] = StepCounter()

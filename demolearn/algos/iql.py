@@ -36,7 +36,7 @@ from torch import nn
 from demolearn.algos.base import Algo, Presets, adam, register_algo
 from demolearn.algos.bc import MLPPolicy
 from demolearn.data.sampler import Batch
-from demolearn.models.critics import CriticEnsemble, QNetwork, Transition, ValueNetwork, td_target
+from demolearn.models.critics import CriticEnsemble, Transition, ValueNetwork, td_target
 from demolearn.models.heads import HeadConfig, HeadKind
 
 
@@ -143,16 +143,13 @@ class IQL(Algo):
     def build(self) -> None:
         cfg = self.config
 
-        def make_critic() -> QNetwork:
-            enc = self.make_encoder()
-            return QNetwork(enc, enc.out_dim, self.action_dim, cfg.critic_layers, bf16=self.bf16)
-
         enc = self.make_encoder()
         actor = MLPPolicy(enc, enc.out_dim, cfg.actor_layers, self.action_dim, cfg.head, bf16=self.bf16)
         if cfg.head.kind is HeadKind.GAUSSIAN and cfg.init_last_fc_weight is not None:
             init_gaussian_head(actor, cfg.init_std, cfg.init_last_fc_weight)
         self.nets["actor"] = actor
-        self.nets["critic"] = CriticEnsemble(make_critic, cfg.num_critics)
+        self.nets["critic"] = CriticEnsemble.of_q_networks(self.make_encoder, self.action_dim, cfg.critic_layers,
+                                                            cfg.num_critics, self.bf16)
         enc = self.make_encoder()
         self.nets["value"] = ValueNetwork(enc, enc.out_dim, cfg.value_layers, bf16=self.bf16)
         self.optimizers["critic"] = adam(self.critic.online_parameters(), lr=cfg.critic_lr)

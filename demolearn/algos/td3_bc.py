@@ -141,15 +141,12 @@ class TD3BC(Algo):
     def build(self) -> None:
         cfg = self.config
 
-        def make_critic() -> QNetwork:
-            enc = self.make_encoder()
-            return QNetwork(enc, enc.out_dim, self.action_dim, cfg.critic_layers, bf16=self.bf16)
-
         enc = self.make_encoder()
         actor = TanhActor(enc, enc.out_dim, cfg.actor_layers, self.action_dim, bf16=self.bf16)
         self.nets["actor"] = actor
         self.nets["actor_target"] = copy.deepcopy(actor).requires_grad_(False)
-        self.nets["critic"] = CriticEnsemble(make_critic, cfg.num_critics)
+        self.nets["critic"] = CriticEnsemble.of_q_networks(self.make_encoder, self.action_dim, cfg.critic_layers,
+                                                            cfg.num_critics, self.bf16)
         self.nets["step"] = StepCounter()
         self.optimizers["critic"] = adam(self.critic.online_parameters(), lr=cfg.critic_lr)
         self.optimizers["actor"] = adam(actor.parameters(), lr=cfg.actor_lr)

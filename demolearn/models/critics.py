@@ -113,6 +113,16 @@ class CriticEnsemble(nn.Module):
         self.targets = nn.ModuleList([copy.deepcopy(c) for c in self.critics])
         self.targets.requires_grad_(False)
 
+    @classmethod
+    def of_q_networks(cls, make_encoder: Callable[[], nn.Module], action_dim: int, layers: tuple[int, ...],
+                      n: int = 2, bf16: bool = False) -> CriticEnsemble:
+        """`n` QNetworks, each on its own encoder from `make_encoder` (an object with `out_dim`)."""
+        def make_critic() -> QNetwork:
+            enc = make_encoder()
+            return QNetwork(enc, cast(int, enc.out_dim), action_dim, layers, bf16=bf16)
+
+        return cls(make_critic, n)
+
     def __len__(self) -> int:
         return len(self.critics)
 

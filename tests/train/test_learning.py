@@ -34,16 +34,21 @@ def lift_ph100(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return dataset
 
 
-@pytest.mark.slow
-def test_bc_rnn_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
-    dataset = lift_ph100
-    cfg = resolve_config(algo="bc_rnn", dataset=str(dataset), seed=0, out_dir=str(tmp_path / "run"), preset="ph",
-                         obs=default_obs("lift", "low_dim"), overrides=LEARNING_SCHEDULE)
+def assert_learns_lift(algo: str, label: str, dataset: Path, out: Path, schedule: list[tuple[str, str]],
+                       threshold: float) -> None:
+    """Train on the PH preset (quick profile + schedule), then roll out the best checkpoint on 20
+    fresh initial states (seed 5000, not the ones used for selection) and assert the success rate."""
+    cfg = resolve_config(algo=algo, dataset=str(dataset), seed=0, out_dir=str(out / "run"), preset="ph",
+                         profile="quick", obs=default_obs("lift", "low_dim"), overrides=schedule)
     result = train(cfg, show_progress=False)
     assert result.summary["best_success_rate"] is not None
-    # fresh initial states, not the ones used for selection
     ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
-    assert ev.success_rate >= 0.8, f"BC-RNN reached only {ev.success_rate:.2f} on Lift ({result.summary})"
+    assert ev.success_rate >= threshold, f"{label} reached only {ev.success_rate:.2f} on Lift ({result.summary})"
+
+
+@pytest.mark.slow
+def test_bc_rnn_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
+    assert_learns_lift("bc_rnn", "BC-RNN", lift_ph100, tmp_path, LEARNING_SCHEDULE, 0.8)
 
 
 DIFFUSION_SCHEDULE = [
@@ -82,23 +87,12 @@ BC_TRANSFORMER_SCHEDULE = [
 
 @pytest.mark.slow
 def test_diffusion_policy_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
-    cfg = resolve_config(algo="diffusion_policy", dataset=str(lift_ph100), seed=0, out_dir=str(tmp_path / "run"),
-                         preset="ph", obs=default_obs("lift", "low_dim"), overrides=DIFFUSION_SCHEDULE)
-    result = train(cfg, show_progress=False)
-    assert result.summary["best_success_rate"] is not None
-    ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
-    assert ev.success_rate >= 0.8, f"Diffusion Policy reached only {ev.success_rate:.2f} on Lift ({result.summary})"
+    assert_learns_lift("diffusion_policy", "Diffusion Policy", lift_ph100, tmp_path, DIFFUSION_SCHEDULE, 0.8)
 
 
 @pytest.mark.slow
 def test_bc_transformer_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
-    cfg = resolve_config(algo="bc_transformer", dataset=str(lift_ph100), seed=0, out_dir=str(tmp_path / "run"),
-                         preset="ph", profile="quick", obs=default_obs("lift", "low_dim"),
-                         overrides=BC_TRANSFORMER_SCHEDULE)
-    result = train(cfg, show_progress=False)
-    assert result.summary["best_success_rate"] is not None
-    ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
-    assert ev.success_rate >= 0.8, f"BC-Transformer reached only {ev.success_rate:.2f} on Lift ({result.summary})"
+    assert_learns_lift("bc_transformer", "BC-Transformer", lift_ph100, tmp_path, BC_TRANSFORMER_SCHEDULE, 0.8)
 
 
 IQL_THRESHOLD = 0.6
@@ -121,12 +115,7 @@ IQL_SCHEDULE = [
 
 @pytest.mark.slow
 def test_iql_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
-    cfg = resolve_config(algo="iql", dataset=str(lift_ph100), seed=0, out_dir=str(tmp_path / "run"),
-                         preset="ph", profile="quick", obs=default_obs("lift", "low_dim"), overrides=IQL_SCHEDULE)
-    result = train(cfg, show_progress=False)
-    assert result.summary["best_success_rate"] is not None
-    ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
-    assert ev.success_rate >= IQL_THRESHOLD, f"IQL reached only {ev.success_rate:.2f} on Lift ({result.summary})"
+    assert_learns_lift("iql", "IQL", lift_ph100, tmp_path, IQL_SCHEDULE, IQL_THRESHOLD)
 
 
 TD3_BC_THRESHOLD = 0.6
@@ -151,9 +140,4 @@ TD3_BC_SCHEDULE = [
 
 @pytest.mark.slow
 def test_td3_bc_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
-    cfg = resolve_config(algo="td3_bc", dataset=str(lift_ph100), seed=0, out_dir=str(tmp_path / "run"),
-                         preset="ph", profile="quick", obs=default_obs("lift", "low_dim"), overrides=TD3_BC_SCHEDULE)
-    result = train(cfg, show_progress=False)
-    assert result.summary["best_success_rate"] is not None
-    ev = evaluate_checkpoint(result.best_checkpoint, episodes=20, workers=2, seed=5000, show_progress=False)
-    assert ev.success_rate >= TD3_BC_THRESHOLD, f"TD3-BC reached only {ev.success_rate:.2f} on Lift ({result.summary})"
+    assert_learns_lift("td3_bc", "TD3-BC", lift_ph100, tmp_path, TD3_BC_SCHEDULE, TD3_BC_THRESHOLD)
