@@ -55,6 +55,12 @@ class OperatorProfile:
     """Std (metres) of a horizontal, zero-mean error in each grasp attempt's aim point."""
     release_prob: float = 0.0
     """Per grasp attempt: probability of letting the object go while lifting or carrying it."""
+    settle_before_grasp: bool = True
+    """Wait, gripper open, until the arm has come to rest over the grasp point before closing. The
+    wait is a decision on the last few steps' motion, which one observation does not show: in the
+    resting state the recorded command is "stay open" for several steps, then "close" (a
+    non-Markovian choice, like a human's pause). False: close as soon as the grasp point is
+    reached, a decision the current state determines (a proficient operator; an RL policy)."""
 
     def __post_init__(self) -> None:
         if not 0.05 <= self.speed <= 1.5:
@@ -85,7 +91,8 @@ class OperatorProfile:
                        grasp_offset=self.grasp_offset * k, release_prob=self.release_prob * k)
 
 
-PROFICIENT = OperatorProfile("proficient", Tier.BETTER, speed=1.0, action_noise=0.02, persistence=0.05)
+PROFICIENT = OperatorProfile("proficient", Tier.BETTER, speed=1.0, action_noise=0.02, persistence=0.05,
+                             settle_before_grasp=False)
 """The single experienced operator of the PH datasets."""
 
 MULTI_HUMAN: tuple[OperatorProfile, ...] = (
@@ -110,7 +117,7 @@ MULTI_HUMAN: tuple[OperatorProfile, ...] = (
 )
 """The six MH operators, two per tier (paper section 3.2)."""
 
-MACHINE = OperatorProfile("machine", Tier.BETTER, speed=1.0)
+MACHINE = OperatorProfile("machine", Tier.BETTER, speed=1.0, settle_before_grasp=False)
 """The MG datasets' policies: no human input artefacts. Each MG checkpoint is this profile with
 its skill's plan errors (`demos.mg.CheckpointModel`), plus Gaussian action noise."""
 

@@ -30,8 +30,10 @@ from demolearn.fileio import sha256_file
 from demolearn.study.spec import DatasetEntry
 from demolearn.train.config import ObsSpace
 
-RECIPE_VERSION = 1
-"""Bump when the generators change what a recipe produces (invalidates cached files and run hashes)."""
+RECIPE_VERSION = 2
+"""Bump when the generators change what a recipe produces (invalidates cached files and run hashes).
+2: the PH operator and the MG checkpoints close the gripper as soon as the grasp point is reached
+(`OperatorProfile.settle_before_grasp`), no longer after a history-dependent rest."""
 
 
 @dataclass(frozen=True)

@@ -80,3 +80,25 @@ def test_can_toss_leaves_workspace(can_env: RobosuiteEnv) -> None:
     bins = [np.asarray(can_env.env.bin1_pos), np.asarray(can_env.env.bin2_pos)]
     half = np.asarray(can_env.env.bin_size[:2]) / 2
     assert can_pos[2] < 0.7 or all(np.any(np.abs(can_pos[:2] - b[:2]) > half) for b in bins)
+
+
+def rest_before_close(ep: Episode, still: float = 0.002) -> int:
+    """Steps right before the first close command in which the arm was at rest with the gripper open."""
+    close = int(np.argmax(ep.actions[:, -1] > 0))
+    speed = np.linalg.norm(np.diff(ep.obs["robot0_eef_pos"], axis=0), axis=1)
+    n = 0
+    for t in range(close - 1, -1, -1):
+        if speed[t] >= still or ep.actions[t, -1] > 0:
+            break
+        n += 1
+    return n
+
+
+def test_proficient_close_is_decided_by_the_state(lift_env: RobosuiteEnv, can_env: RobosuiteEnv) -> None:
+    """PH closes on arrival (a state the observation shows); an MH operator settles first (history-dependent)."""
+    lift = _run(lift_env, LiftDemonstrator, PROFICIENT.operator_id, 5, seed=3)
+    can = _run(can_env, CanDemonstrator, PROFICIENT.operator_id, 3, seed=3)
+    assert max(rest_before_close(ep) for ep in lift + can) <= 2
+    human = _run(lift_env, LiftDemonstrator, "better_1", 5, seed=3)
+    assert np.mean([rest_before_close(ep) for ep in human]) >= 2
+    assert sum(ep.success for ep in lift) >= 4 and sum(ep.success for ep in can) >= 2

@@ -1,4 +1,4 @@
-"""Learning tests: BC-RNN, BC-Transformer, Diffusion Policy, IQL and TD3-BC trained briefly on real generated Lift demos solve the real task."""
+"""Learning tests: BC-RNN, BC with a deterministic head, BC-Transformer, Diffusion Policy, IQL and TD3-BC trained briefly on real generated Lift demos solve the real task."""
 
 from __future__ import annotations
 
@@ -49,6 +49,26 @@ def assert_learns_lift(algo: str, label: str, dataset: Path, out: Path, schedule
 @pytest.mark.slow
 def test_bc_rnn_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
     assert_learns_lift("bc_rnn", "BC-RNN", lift_ph100, tmp_path, LEARNING_SCHEDULE, 0.8)
+
+
+BC_DETERMINISTIC_SCHEDULE = [
+    # BC with a deterministic head (MSE), the paper's MLP and learning rate, 1000 steps. Measured
+    # here on 200 Lift PH demos: 1.00 at epochs 10 / 20 / 30; on the recipe-1 data, whose operator
+    # waited at rest before closing the gripper, 0.30 / 0.25 / 0.50 (docs/datasets.md).
+    ("algo_config.head.kind", "deterministic"),
+    ("train.num_epochs", "10"),
+    ("train.steps_per_epoch", "100"),
+    ("eval.every_epochs", "10"),
+    ("eval.episodes", "10"),
+    ("eval.workers", "2"),
+    ("eval.video_episodes", "0"),
+]
+
+
+@pytest.mark.slow
+def test_bc_deterministic_head_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
+    """A unimodal head learns PH data: the PH operator's close command is decided by the current state."""
+    assert_learns_lift("bc", "BC (deterministic head)", lift_ph100, tmp_path, BC_DETERMINISTIC_SCHEDULE, 0.8)
 
 
 DIFFUSION_SCHEDULE = [

@@ -298,10 +298,13 @@ class PickDemonstrator(ScriptedDemonstrator):
             self.approach_offset = np.array([0.0, 0.0, self.clear_height + 0.01])
             self._set_phase("approach")
             return action
-        settled = self.eef_speed < self._tol(0.0012)
         seen_dist = float(np.linalg.norm(self.grasp_point() - seen))
         impatient = self.phase_t > 40 and seen_dist < self._tol(0.015)  # close enough: grab
-        if (settled and self.reached("descend", obs, min(dist, seen_dist), 0.008)) or impatient:
+        if self.profile.settle_before_grasp:  # at rest, judged over the last steps (history-dependent)
+            ready = self.eef_speed < self._tol(0.0012) and self.reached("descend", obs, min(dist, seen_dist), 0.008)
+        else:  # at the grasp point now: the current observation decides
+            ready = self.reached("descend", obs, float(np.linalg.norm(self.grasp_point() - eef)), 0.008)
+        if ready or impatient:
             self._set_phase("close")
         return action
 
