@@ -9,7 +9,8 @@ executors, for tests and debugging:
 - `ProcessExecutor`: a pool of K spawned worker processes (`--max-parallel K`); spawned, not
   forked, because torch and MuJoCo do not survive a fork of an initialised parent.
 
-A run that raises is an outcome (`ok=False` with a one-line error), never an executor failure.
+A run that raises is an outcome (`ok=False` with a one-line error), never an executor failure;
+its full traceback is kept in the run folder as `failure.txt`.
 """
 
 from __future__ import annotations
@@ -20,9 +21,12 @@ import os
 import socket
 import sys
 import time
+import traceback
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Protocol
 
+from demolearn.fileio import atomic_write_text
 from demolearn.study.outcome import (
     RunOutcome,
     RunTask,
@@ -31,6 +35,9 @@ from demolearn.study.outcome import (
     read_epochs,
     read_summary,
 )
+
+FAILURE_FILE = "failure.txt"
+"""A failed run's traceback, in its run folder (the database keeps the one-line error)."""
 
 
 def worker_node() -> str:
@@ -59,6 +66,8 @@ def execute_run(task: RunTask) -> RunOutcome:
         config = RunConfig.from_json(task.config)
         train(config, resume=task.resume, show_progress=False)
     except Exception as exc:  # noqa: BLE001 - the run failed, not the study: record it, go on
+        if run_dir and Path(run_dir).is_dir():
+            atomic_write_text(Path(run_dir) / FAILURE_FILE, f"{node}\n{traceback.format_exc()}")
         return RunOutcome(task.run_id, ok=False, node=node, wall_s=time.time() - t0, error=one_line(exc),
                           epochs=read_epochs(run_dir, steps) if run_dir else [],
                           artifacts=read_artifacts(run_dir) if run_dir else [])

@@ -136,3 +136,18 @@ def test_sigkilled_driver_resumes_without_rerunning_done_runs(lift_dataset: Path
     assert _losses(killed_db) == _losses(clean_db)  # run ids match, and every epoch's losses too
     assert all(len(epochs) == 8 for epochs in _losses(clean_db).values())
     assert _table(killed_db) == _table(clean_db)
+
+
+def test_a_failed_run_keeps_its_traceback_in_its_folder(tmp_path: Path) -> None:
+    """The database gets one line; the run folder gets the whole traceback (`failure.txt`)."""
+    from demolearn.study.executor import FAILURE_FILE, execute_run
+    from demolearn.study.outcome import RunTask
+    from demolearn.train.config import resolve_config
+
+    run_dir = tmp_path / "runs" / "r1"
+    run_dir.mkdir(parents=True)  # the resume of a run whose dataset has gone
+    cfg = resolve_config(algo="bc", dataset=str(tmp_path / "gone.hdf5"), out_dir=str(run_dir))
+    outcome = execute_run(RunTask("r1", cfg.to_json(), resume=True))
+    assert not outcome.ok and outcome.error is not None and "\n" not in outcome.error
+    text = (run_dir / FAILURE_FILE).read_text()
+    assert "Traceback (most recent call last)" in text and outcome.error.split(":")[0] in text
