@@ -12,18 +12,21 @@ from demolearn.train.evaluate_checkpoint import evaluate_checkpoint
 from demolearn.train.loop import train
 from demolearn.train.setup import default_obs
 
-LEARNING_SCHEDULE = [
+
+def lift_schedule(settings: list[tuple[str, str]], *, epochs: int, eval_every: int) -> list[tuple[str, str]]:
+    """An algorithm's settings, then `epochs` x 100 steps with 10 selection rollouts every `eval_every`
+    epochs (2 workers, no video)."""
+    return [*settings, ("train.num_epochs", str(epochs)), ("train.steps_per_epoch", "100"),
+            ("eval.every_epochs", str(eval_every)), ("eval.episodes", "10"), ("eval.workers", "2"),
+            ("eval.video_episodes", "0")]
+
+
+LEARNING_SCHEDULE = lift_schedule([
     # A smaller LSTM and a larger learning rate than the paper's (400, 1e-4) keep this test to a
     # few minutes on a 2-core CPU: measured here, this setting reached 10/10 after 500 steps.
     ("algo_config.rnn_hidden", "128"),
     ("train.lr", "1e-3"),
-    ("train.num_epochs", "8"),
-    ("train.steps_per_epoch", "100"),
-    ("eval.every_epochs", "4"),
-    ("eval.episodes", "10"),
-    ("eval.workers", "2"),
-    ("eval.video_episodes", "0"),
-]
+], epochs=8, eval_every=4)
 
 
 @pytest.fixture(scope="module")
@@ -51,18 +54,12 @@ def test_bc_rnn_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
     assert_learns_lift("bc_rnn", "BC-RNN", lift_ph100, tmp_path, LEARNING_SCHEDULE, 0.8)
 
 
-BC_DETERMINISTIC_SCHEDULE = [
+BC_DETERMINISTIC_SCHEDULE = lift_schedule([
     # BC with a deterministic head (MSE), the paper's MLP and learning rate, 1000 steps. Measured
     # here on 200 Lift PH demos: 1.00 at epochs 10 / 20 / 30; on the recipe-1 data, whose operator
     # waited at rest before closing the gripper, 0.30 / 0.25 / 0.50 (docs/datasets.md).
     ("algo_config.head.kind", "deterministic"),
-    ("train.num_epochs", "10"),
-    ("train.steps_per_epoch", "100"),
-    ("eval.every_epochs", "10"),
-    ("eval.episodes", "10"),
-    ("eval.workers", "2"),
-    ("eval.video_episodes", "0"),
-]
+], epochs=10, eval_every=10)
 
 
 @pytest.mark.slow
@@ -71,7 +68,7 @@ def test_bc_deterministic_head_learns_lift(lift_ph100: Path, tmp_path: Path) -> 
     assert_learns_lift("bc", "BC (deterministic head)", lift_ph100, tmp_path, BC_DETERMINISTIC_SCHEDULE, 0.8)
 
 
-DIFFUSION_SCHEDULE = [
+DIFFUSION_SCHEDULE = lift_schedule([
     # A U-Net of (32, 64, 128) (1/4 of the quick profile's widths), DDIM with 10 steps (the quick
     # profile's), a larger learning rate and a shorter warm-up than robomimic's (1e-4, 500 steps),
     # the cosine decay over this run's 1500 steps. Measured here (loaded 2-core CPU, one thread),
@@ -82,27 +79,15 @@ DIFFUSION_SCHEDULE = [
     ("algo_config.lr", "1e-3"),
     ("algo_config.lr_warmup_steps", "100"),
     ("algo_config.lr_decay_steps", "1500"),
-    ("train.num_epochs", "15"),
-    ("train.steps_per_epoch", "100"),
-    ("eval.every_epochs", "5"),
-    ("eval.episodes", "10"),
-    ("eval.workers", "2"),
-    ("eval.video_episodes", "0"),
-]
+], epochs=15, eval_every=5)
 
-BC_TRANSFORMER_SCHEDULE = [
+BC_TRANSFORMER_SCHEDULE = lift_schedule([
     # the quick profile's network (E=64, 2 layers, 4 heads, context 10, lr 5e-4 decaying over
     # 3000 steps) for 1000 steps, one rollout evaluation at the end. Measured here on 200 Lift PH
     # demos (same settings, 2-core CPU): 7/10 after 500 steps, 10/10 after 1000 steps. This test
     # passed (>= 16/20 fresh episodes; the exact count was not kept) in 15 min on the 2-core CPU
     # at load average ~12 (dataset 153 s, training and rollouts 755 s); ~97 s of CPU unloaded.
-    ("train.num_epochs", "10"),
-    ("train.steps_per_epoch", "100"),
-    ("eval.every_epochs", "10"),
-    ("eval.episodes", "10"),
-    ("eval.workers", "2"),
-    ("eval.video_episodes", "0"),
-]
+], epochs=10, eval_every=10)
 
 
 @pytest.mark.slow
@@ -117,20 +102,14 @@ def test_bc_transformer_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
 
 IQL_THRESHOLD = 0.6
 """Below the 0.85 measured: 20 fresh rollouts of one seed vary by about +-0.15."""
-IQL_SCHEDULE = [
+IQL_SCHEDULE = lift_schedule([
     # robomimic's IQL (lr 1e-4, beta 1, expectile 0.9) with a 5-mode GMM policy head instead of its
     # default unimodal Gaussian. Measured here on a 200-demo Lift PH file, quick profile (3000 steps,
     # 20 rollouts at epochs 10 / 20 / 30, one thread): Gaussian 0.35 / 0.00 / -, GMM 0.35 / 0.85 / 0.85
     # (docs/algorithms/iql.md). On PH data the advantage weights stay near 1 (mean 0.99), so the
     # policy is close to a weighted BC, and the Gaussian's mean fails where BC's GMM succeeds.
     ("algo_config.head.kind", "gmm"),
-    ("train.num_epochs", "30"),
-    ("train.steps_per_epoch", "100"),
-    ("eval.every_epochs", "10"),
-    ("eval.episodes", "10"),
-    ("eval.workers", "2"),
-    ("eval.video_episodes", "0"),
-]
+], epochs=30, eval_every=10)
 
 
 @pytest.mark.slow
@@ -140,7 +119,7 @@ def test_iql_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
 
 TD3_BC_THRESHOLD = 0.6
 """Below the 0.95 measured at 6000 steps (0.70 at 5000): one seed, 20 fresh rollouts."""
-TD3_BC_SCHEDULE = [
+TD3_BC_SCHEDULE = lift_schedule([
     # TD3-BC with alpha 0.25 instead of the D4RL-tuned 2.5: with Lift's sparse 0/1 reward the
     # critics carry little signal this early, and lambda = alpha / mean |Q| lets their noise
     # dominate the BC term. Measured here on a 200-demo Lift PH file (20 rollouts per evaluation,
@@ -149,13 +128,7 @@ TD3_BC_SCHEDULE = [
     # policy_freq 2): 0.00 / 0.05 / 0.25 / 0.45 / 0.70 / 0.95 at epochs 10 ... 60
     # (docs/algorithms/td3_bc.md).
     ("algo_config.alpha", "0.25"),
-    ("train.num_epochs", "60"),
-    ("train.steps_per_epoch", "100"),
-    ("eval.every_epochs", "20"),
-    ("eval.episodes", "10"),
-    ("eval.workers", "2"),
-    ("eval.video_episodes", "0"),
-]
+], epochs=60, eval_every=20)
 
 
 @pytest.mark.slow
