@@ -106,6 +106,22 @@ def cmd_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def parse_only(items: list[str]) -> dict[str, frozenset[str]]:
+    """`--only algo=bc,bc_rnn --only seed=0` -> {"algo": {"bc", "bc_rnn"}, "seed": {"0"}}."""
+    from demolearn.study.spec import LABEL_KEYS
+
+    only: dict[str, frozenset[str]] = {}
+    for item in items:
+        key, sep, values = item.partition("=")
+        key = key.strip()
+        if not sep or not values.strip():
+            raise DemolearnError(f"--only {item!r} is not LABEL=V1,V2", "e.g. --only algo=bc,bc_rnn --only seed=0")
+        if key not in LABEL_KEYS:
+            raise DemolearnError(f"--only names '{key}'", f"use one of the labels {list(LABEL_KEYS)}")
+        only[key] = only.get(key, frozenset()) | {v.strip() for v in values.split(",") if v.strip()}
+    return only
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from demolearn.study.runner import run_study
 
@@ -117,9 +133,25 @@ def cmd_run(args: argparse.Namespace) -> int:
     cap = args.max_parallel if args.max_parallel is not None or kind == "ray" else (
         1 if kind == "inline" else os.cpu_count() or 1)
     report = run_study(spec, Path(args.db), max_parallel=cap, retry_failed=args.retry_failed,
-                       show_progress=not args.quiet,
+                       show_progress=not args.quiet, only=parse_only(args.only),
                        executor=lambda: executor_named(kind, max_parallel=cap or 1, address=args.address))
     return 1 if report.failed or report.skipped_failed else 0
+
+
+def cmd_dump(args: argparse.Namespace) -> int:
+    from demolearn.study.store import dump_sql
+
+    n = dump_sql(Path(args.db), Path(args.out))
+    print(f"dumped {args.db} -> {args.out} ({n} statements)")
+    return 0
+
+
+def cmd_restore(args: argparse.Namespace) -> int:
+    from demolearn.study.store import restore_sql
+
+    restore_sql(Path(args.sql), Path(args.db))
+    print(f"restored {args.sql} -> {args.db}")
+    return 0
 
 
 def _fmt_s(seconds: float | None) -> str:
@@ -186,6 +218,9 @@ def add_study_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
                      help="at most K runs handed out at once (default: Ray packs runs by their CPUs/GPUs; "
                           "process: one per CPU; inline: 1)")
     run.add_argument("--retry-failed", action="store_true", help="rerun runs recorded as failed")
+    run.add_argument("--only", action="append", default=[], metavar="LABEL=V1,V2",
+                     help="train only the runs with these labels now (repeatable, e.g. --only algo=bc "
+                          "--only seed=0); the study stays registered whole and a later call trains the rest")
     run.add_argument("--quiet", action="store_true", help="no progress bars")
     run.set_defaults(func=cmd_run)
 
@@ -193,6 +228,16 @@ def add_study_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     status.add_argument("db")
     status.add_argument("--study", default=None, help="study name (default: the database's only one)")
     status.set_defaults(func=cmd_status)
+
+    dump = ssub.add_parser("dump", help="write a study database as SQL text (to keep or commit; `restore` reads it)")
+    dump.add_argument("db")
+    dump.add_argument("out", help="SQL file to write (replaced atomically)")
+    dump.set_defaults(func=cmd_dump)
+
+    restore = ssub.add_parser("restore", help="rebuild a study database from `dump`'s SQL text (a new file)")
+    restore.add_argument("sql")
+    restore.add_argument("db", help="database to create; `study run --db` then resumes it")
+    restore.set_defaults(func=cmd_restore)
 
     table = ssub.add_parser("table", help="the paper's table layout: mean ± std over seeds")
     table.add_argument("db")

@@ -18,7 +18,7 @@ from __future__ import annotations
 import os
 import shutil
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
@@ -95,15 +95,27 @@ def _line(run: PlannedRun, outcome: RunOutcome, done: int, total: int) -> str:
     return f"{head}: best success {shown}, {outcome.wall_s:.0f} s"
 
 
+def selected(run: PlannedRun, only: Mapping[str, frozenset[str]] | None) -> bool:
+    """Whether `run`'s labels match every `only` key (one of its values); None selects all."""
+    if not only:
+        return True
+    labels = {k: str(v) for k, v in run.labels.as_dict().items()}
+    return all(labels[key] in values for key, values in only.items())
+
+
 def run_study(spec: StudySpec, db_path: Path, *, max_parallel: int | None = 1, retry_failed: bool = False,
               show_progress: bool = True, executor: Executor | Callable[[], Executor] | None = None,
-              out: TextIO | None = None) -> StudyReport:
+              out: TextIO | None = None, only: Mapping[str, frozenset[str]] | None = None) -> StudyReport:
     """Train every run of `spec` not yet done, recording each into the database at `db_path`.
 
     `max_parallel` caps the runs handed to the executor at once; None hands it every run at once,
     for an executor that schedules by resources itself (Ray). `executor` may be a factory, called
     only when there is something to train (starting Ray takes seconds); without one, runs train in
     this process (K = 1) or in K spawned processes.
+
+    `only` (label -> values, e.g. {"algo": {"bc"}, "seed": {"0"}}) trains just the matching runs
+    now, while the study is still registered whole: its tables and report list every run, and a
+    later call trains the rest. Only the datasets of the runs trained now are generated.
     """
     stream = out or sys.stdout
 
@@ -116,23 +128,28 @@ def run_study(spec: StudySpec, db_path: Path, *, max_parallel: int | None = 1, r
         raise DemolearnError("max_parallel=None without an executor", "pass an executor that schedules runs itself")
     runs = plan_for_db(spec, db_path)
     workers = max_parallel or os.cpu_count() or 1
-    prepare_datasets(runs, workers=workers, show_progress=show_progress, echo=echo)
     report = StudyReport(total=len(runs))
     with ResultStore(db_path) as store:
-        store.register_study(spec.name, spec.to_json(), runs)
+        statuses = {run.run_id: store.status_of(run.run_id) for run in runs}
         todo: list[tuple[PlannedRun, str | None]] = []
+        later = 0
         for run in runs:
-            status = store.status_of(run.run_id)
+            status = statuses[run.run_id]
             if status == "done":
                 report.already_done += 1
             elif status == "failed" and not retry_failed:
                 report.skipped_failed += 1
+            elif not selected(run, only):
+                later += 1
             else:
                 todo.append((run, status))
+        # datasets before registering: a missing filter key stops the call with the study as it was
+        prepare_datasets([run for run, _ in todo], workers=workers, show_progress=show_progress, echo=echo)
+        store.register_study(spec.name, spec.to_json(), runs)
         finished = report.already_done + report.skipped_failed
         echo(f"study {spec.name}: {len(runs)} runs, {report.already_done} done, {report.skipped_failed} failed "
-             f"(kept), {len(todo)} to train")
-        bar = progress(total=len(runs), initial=finished, desc=f"study {spec.name}", enabled=show_progress,
+             f"(kept), {len(todo)} to train" + (f", {later} left for later (--only)" if later else ""))
+        bar = progress(total=len(runs) - later, initial=finished, desc=f"study {spec.name}", enabled=show_progress,
                        unit="run")
         ex: Executor | None = None
         if todo:  # only now: starting Ray takes seconds
@@ -155,7 +172,7 @@ def run_study(spec: StudySpec, db_path: Path, *, max_parallel: int | None = 1, r
                     report.failed += not outcome.ok
                     finished += 1
                     bar.update(1)
-                    bar.write(_line(run, outcome, finished, len(runs)), file=stream)
+                    bar.write(_line(run, outcome, finished, len(runs) - later), file=stream)
         finally:
             if ex is not None:
                 ex.close()

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any, Self
 
 from demolearn.errors import DemolearnError
+from demolearn.fileio import atomic_save, atomic_write_text
 from demolearn.study.outcome import Artifact, RunOutcome
 from demolearn.study.plan import PlannedRun
 from demolearn.study.spec import LABEL_KEYS, Criterion
@@ -257,3 +258,48 @@ class ResultStore:
         """The run's artifacts with their sizes (`artifacts` without them)."""
         rows = self._db.execute("SELECT kind, path, bytes FROM artifacts WHERE run_id=? ORDER BY path", (run_id,))
         return [Artifact(r[0], r[1], r[2]) for r in rows]
+
+
+def dump_sql(db: Path, out: Path) -> int:
+    """Write the database at `db` as SQL text to `out` (atomically); returns the statement count.
+
+    One read transaction, so a dump taken while a driver writes is a consistent snapshot. The text
+    holds every study, run, epoch, criterion and artifact row: `restore_sql` gives a database that
+    `table` and `report` read and `study run` resumes (run folders are not in it: a `running` run
+    restored without its folder starts again).
+    """
+    if not Path(db).is_file():
+        raise DemolearnError("study database not found", "pass the study's --db file", path=db)
+    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, isolation_level=None)
+    try:
+        con.execute("BEGIN")
+        lines = list(con.iterdump())
+        con.execute("COMMIT")
+    finally:
+        con.close()
+    atomic_write_text(out, "\n".join(lines) + "\n")
+    return len(lines)
+
+
+def restore_sql(sql: Path, db: Path) -> None:
+    """Build the database at `db` (which must not exist) from a `dump_sql` text, atomically."""
+    if not Path(sql).is_file():
+        raise DemolearnError("SQL dump not found", "pass a file written by `demolearn study dump`", path=sql)
+    if Path(db).exists():
+        raise DemolearnError("database already exists", "restore into a new --db path", path=db)
+    text = Path(sql).read_text(encoding="utf-8")
+
+    def build(tmp: Path) -> None:
+        con = sqlite3.connect(tmp)
+        try:
+            con.executescript(text)
+        except sqlite3.Error as exc:
+            raise DemolearnError(f"not a study dump: {exc}", "pass a file written by `demolearn study dump`",
+                                 path=sql) from None
+        finally:
+            con.close()
+
+    Path(db).parent.mkdir(parents=True, exist_ok=True)
+    atomic_save(db, build)
+    with ResultStore(db):  # the schema version check, and WAL mode as the driver expects
+        pass

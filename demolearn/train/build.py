@@ -13,7 +13,7 @@ from demolearn.algos.base import Algo, get_algo
 from demolearn.data.arrays import ObsKeySpec
 from demolearn.models.vision import ImageEncoderConfig, ImageEncoderKind
 from demolearn.train.checkpoint import Checkpoint
-from demolearn.train.config import Precision, RunConfig
+from demolearn.train.config import Precision, RunConfig, runnable_precision
 
 Stats = Mapping[str, tuple[Sequence[float], Sequence[float]]]
 
@@ -42,6 +42,7 @@ def algo_from_checkpoint(ckpt: Checkpoint, device: str = "cpu", *, with_optimize
     """Rebuild the algorithm (and its policy) from a checkpoint alone."""
     meta = ckpt.metadata
     config = RunConfig.from_json(meta["config"])
+    config.train.precision = runnable_precision(config.train, device)
     specs = [ObsKeySpec.from_json(s) for s in meta["obs_specs"]]
     stats = {k: (v[0], v[1]) for k, v in meta["obs_stats"].items()}
     algo = build_algo(config, specs, int(meta["action_dim"]), stats, device)

@@ -46,6 +46,31 @@ def fast_bf16(device: str) -> bool:
     return any(bool(getattr(torch.cpu, name, lambda: False)()) for name in probes)
 
 
+def runnable_precision(train: TrainConfig, device: str) -> Precision:
+    """The precision a saved config runs at on `device`: bf16 only where it is native.
+
+    bf16 is autocast only (the weights stay fp32), so a policy trained in bf16 on an AMX CPU or a
+    GPU runs the same networks in fp32 elsewhere.
+    """
+    if train.precision is Precision.BF16 and not fast_bf16(device):
+        return Precision.FP32
+    return train.precision
+
+
+def check_precision(train: TrainConfig) -> None:
+    """Refuse to train in bf16 where the device has no native bf16 (`fast_bf16`).
+
+    On such a CPU (e.g. AVX2-only AMD EPYC) oneDNN has no bf16 LSTM at all (BC-RNN and HBC would
+    stop deep inside `nn.LSTM` with "could not create a primitive descriptor") and emulated bf16
+    matrix products run slower than fp32. `auto` already resolves to fp32 there.
+    """
+    if train.precision is Precision.BF16 and not fast_bf16(train.device):
+        raise DemolearnError(f"train.precision=bf16 but device '{train.device}' has no native bf16 "
+                             "(AMX / AVX512-BF16 CPU or a bf16 GPU): oneDNN has no bf16 LSTM there and "
+                             "bf16 products would run slower than fp32",
+                             "use train.precision=auto (fp32 here) or fp32", key="train.precision")
+
+
 class Profile(str, Enum):
     """Training length profiles."""
 

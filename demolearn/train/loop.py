@@ -34,7 +34,7 @@ from demolearn.progress import progress
 from demolearn.train import faults
 from demolearn.train.build import build_algo
 from demolearn.train.checkpoint import load_checkpoint, save_checkpoint
-from demolearn.train.config import RunConfig
+from demolearn.train.config import RunConfig, check_precision
 from demolearn.train.inputs import Split, load_split, preflight
 from demolearn.train.logger import RunLogger
 from demolearn.train.run_folder import RunFolder
@@ -85,6 +85,7 @@ def train(config: RunConfig, *, resume: bool = False, force: bool = False, show_
 
     A new run needs an empty (or missing) `config.out_dir`; `force` clears an existing one.
     """
+    check_precision(config.train)
     split = preflight(config)  # the dataset and the config agree, before anything is written
     folder = RunFolder(Path(config.out_dir), resume=resume, force=force)
     try:

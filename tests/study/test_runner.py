@@ -151,3 +151,64 @@ def test_a_failed_run_keeps_its_traceback_in_its_folder(tmp_path: Path) -> None:
     assert not outcome.ok and outcome.error is not None and "\n" not in outcome.error
     text = (run_dir / FAILURE_FILE).read_text()
     assert "Traceback (most recent call last)" in text and outcome.error.split(":")[0] in text
+
+
+def test_only_trains_the_selection_and_keeps_the_study_whole(lift_dataset: Path, tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    spec_path = tmp_path / "tiny.toml"
+    spec_path.write_text(tiny_toml(lift_dataset, seeds=3))
+    db = tmp_path / "study" / "s.sqlite"
+    assert main(["study", "run", str(spec_path), "--db", str(db), "--quiet", "--executor", "inline",
+                 "--only", "seed=0,2"]) == 0
+    out = capsys.readouterr().out
+    assert "3 runs, 0 done, 0 failed (kept), 2 to train, 1 left for later (--only)" in out
+    assert {seed: row[0] for seed, row in _rows(db).items()} == {0: "done", 1: "pending", 2: "done"}
+    assert main(["study", "status", str(db)]) == 0
+    assert "study tiny: 2 done, 0 running, 1 pending, 0 failed" in capsys.readouterr().out
+
+    # a selection that matches nothing left trains nothing; then the rest, with no --only
+    assert main(["study", "run", str(spec_path), "--db", str(db), "--quiet", "--executor", "inline",
+                 "--only", "algo=bc", "--only", "seed=0"]) == 0
+    assert "0 to train, 1 left for later" in capsys.readouterr().out
+    assert main(["study", "run", str(spec_path), "--db", str(db), "--quiet", "--executor", "inline"]) == 0
+    assert "3 runs, 2 done, 0 failed (kept), 1 to train" in capsys.readouterr().out
+    assert {row[0] for row in _rows(db).values()} == {"done"}
+
+
+@pytest.mark.parametrize("bad, says", [("seed", "is not LABEL=V1,V2"), ("colour=red", "--only names 'colour'")])
+def test_only_bad_value_is_one_line_exit_2(tiny_spec: Path, tmp_path: Path, bad: str, says: str,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    db = tmp_path / "s.sqlite"
+    assert main(["study", "run", str(tiny_spec), "--db", str(db), "--only", bad]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0]
+    assert not db.exists()
+
+
+def test_dump_restore_keeps_results_and_resumes(lift_dataset: Path, tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    spec_path = tmp_path / "tiny.toml"
+    spec_path.write_text(tiny_toml(lift_dataset, seeds=2))
+    db, sql, again = tmp_path / "a" / "s.sqlite", tmp_path / "s.sql", tmp_path / "b" / "s.sqlite"
+    assert main(["study", "run", str(spec_path), "--db", str(db), "--quiet", "--executor", "inline",
+                 "--only", "seed=0"]) == 0
+    capsys.readouterr()
+    assert main(["study", "table", str(db)]) == 0
+    table = capsys.readouterr().out
+    assert "| BC | " in table and "(1)" in table
+    assert main(["study", "dump", str(db), str(sql)]) == 0
+    assert main(["study", "restore", str(sql), str(again)]) == 0
+    capsys.readouterr()
+    assert main(["study", "table", str(again)]) == 0
+    assert capsys.readouterr().out == table
+    assert _rows(again) == _rows(db)
+    assert main(["study", "restore", str(sql), str(again)]) == 2  # never over an existing database
+    assert "already exists" in capsys.readouterr().err
+    # the restored database resumes: seed 0 is done, only seed 1 trains (into the new folder's runs/)
+    assert main(["study", "run", str(spec_path), "--db", str(again), "--quiet", "--executor", "inline"]) == 0
+    assert "2 runs, 1 done, 0 failed (kept), 1 to train" in capsys.readouterr().out
+    assert {row[0] for row in _rows(again).values()} == {"done"}
+    bogus = tmp_path / "bogus.sql"
+    bogus.write_text("this is not SQL;")
+    assert main(["study", "restore", str(bogus), str(tmp_path / "c.sqlite")]) == 2
+    assert "not a study dump" in capsys.readouterr().err and not (tmp_path / "c.sqlite").exists()
