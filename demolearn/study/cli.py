@@ -138,6 +138,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 1 if report.failed or report.skipped_failed else 0
 
 
+def cmd_lessons(args: argparse.Namespace) -> int:
+    from demolearn.study.lessons import lessons, render_markdown
+    from demolearn.study.store import ResultStore
+
+    with ResultStore(Path(args.db), readonly=True) as store:
+        print(render_markdown(lessons(store)), end="")
+    return 0
+
+
 def cmd_dump(args: argparse.Namespace) -> int:
     from demolearn.study.store import dump_sql
 
@@ -238,6 +247,10 @@ def add_study_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     restore.add_argument("sql")
     restore.add_argument("db", help="database to create; `study run --db` then resumes it")
     restore.set_defaults(func=cmd_restore)
+
+    les = ssub.add_parser("lessons", help="the paper's lessons on this database: ours beside the paper's, verdicts")
+    les.add_argument("db")
+    les.set_defaults(func=cmd_lessons)
 
     table = ssub.add_parser("table", help="the paper's table layout: mean ± std over seeds")
     table.add_argument("db")

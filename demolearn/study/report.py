@@ -34,6 +34,7 @@ from demolearn.study.analysis import (
     selection_losses,
     summarize_ranks,
 )
+from demolearn.study.lessons import MARGIN, SATURATED, Lesson, lessons, side_text
 from demolearn.study.outcome import Artifact
 from demolearn.study.paper import PaperCell, paper_value
 from demolearn.study.plan import RunLabels
@@ -80,6 +81,8 @@ class ReportData:
     curves: list[RunCurve]
     criteria: dict[str, dict[Criterion, tuple[int | None, float | None]]]
     artifacts: dict[str, list[Artifact]]
+    lessons: list[Lesson]
+    """Over the whole database (core, mh-quality and dataset-size, whichever it holds)."""
 
 
 def collect(store: ResultStore, study: str) -> ReportData:
@@ -89,7 +92,7 @@ def collect(store: ResultStore, study: str) -> ReportData:
     done = [r for r in runs if r.status == "done"]
     curves = [RunCurve.from_log(r.run_id, r.labels, store.epochs(r.run_id)) for r in done]
     return ReportData(study, store.path, runs, tables, curves, store.criteria(study),
-                      {r.run_id: store.artifact_files(r.run_id) for r in done})
+                      {r.run_id: store.artifact_files(r.run_id) for r in done}, lessons(store))
 
 
 def _esc(value: object) -> str:
@@ -264,6 +267,23 @@ def _videos(data: ReportData) -> str:
     return "".join(out) or '<p class="note">No run recorded rollout videos (eval.video_episodes = 0).</p>'
 
 
+def _lessons(items: list[Lesson]) -> str:
+    if not items:
+        return '<p class="note">No lesson studies in this database.</p>'
+    parts = []
+    for lesson in items:
+        rows = "".join(f"<tr><td class=\"row\">{_esc(r.context)}</td><td>{_esc(side_text(r.high))}</td>"
+                       f"<td>{_esc(side_text(r.low))}</td></tr>" for r in lesson.rows)
+        table = (f'<table><tr><th>cell</th><th>higher, per the lesson</th><th>lower</th></tr>{rows}</table>'
+                 if rows else "")
+        parts.append(f'<p class="lesson"><b>{_esc(lesson.sentence())}</b></p>{table}')
+    rule = (f'<p class="note">Verdicts are read off the numbers: low-dim runs, best checkpoint; '
+            f"reproduced = at least {100 * MARGIN:.0f} points higher on average over the cells where not both "
+            f"sides reach {100 * SATURATED:.0f}%, and never {100 * MARGIN:.0f} points lower "
+            "(<code>demolearn/study/lessons.py</code>).</p>")
+    return "".join(parts) + rule
+
+
 def _runs(runs: list[RunRow]) -> str:
     rows = []
     for r in runs:
@@ -290,6 +310,7 @@ def render_html(data: ReportData) -> str:
         ("Do offline signals rank checkpoints?", _ranking([rank_correlation(c) for c in data.curves])),
         ("Learning curves", _curves(data.curves)),
         ("Rollout videos of the selected checkpoints", _videos(data)),
+        ("The paper's lessons on this database", _lessons(data.lessons)),
         ("Runs", _runs(data.runs)),
     ]
     body = "".join(f"<section><h2>{_esc(title)}</h2>{content}</section>" for title, content in sections)

@@ -112,6 +112,7 @@ def test_report_is_self_contained_and_renders_in_a_headless_browser(report_study
         assert f'<span class="ours">{text}</span>' in dom
     assert f"paper {paper.stat.text()}" in dom and "table:core_low_dim_all" in dom
     assert "Do offline signals rank checkpoints?" in dom and "Policy selection" in dom
+    assert "The paper's lessons on this database" in dom and "L1 (history helps on human data" in dom
     (width, height, shown), = [tuple(map(int, re.findall(r"\d+", m))) for m in
                                re.findall(r"img \d+x\d+ \d+", dom)]
     assert width >= 600 and height >= 200 and shown >= 600, "the learning-curve PNG did not decode or draw"

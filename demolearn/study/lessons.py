@@ -1,0 +1,273 @@
+"""The paper's lessons (section 6), checked on a results database: ours beside the paper's, and a verdict.
+
+Each lesson is a comparison between table cells the lesson's studies fill (`core`, `mh-quality`,
+`dataset-size`), made on low-dim runs under the best-checkpoint criterion, with the paper's own
+cells beside ours. A verdict is read off the numbers by one stated rule, never written by hand:
+
+- a comparison "A above B" is **reproduced** when A's mean is at least `MARGIN` above B's on
+  average over the informative cells and on no cell `MARGIN` below it; **reversed** when the
+  average is `MARGIN` or more the other way; **within noise** otherwise;
+- a cell where both sides reach `SATURATED` is not informative (every policy solves the task, so
+  no ordering can show); with no informative cell the verdict is **saturated**;
+- a lesson whose cells have no finished run is **not measured**.
+
+`MARGIN` is 5 points: one rollout in 20 (the quick profile's evaluation) is 5 points, so smaller
+differences are below what an evaluation can resolve. The verdict says what our data shows; why
+it differs from the paper is for the reader (and `benchmarks/RESULTS.md`) to explain.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from demolearn.study.paper import paper_value
+from demolearn.study.spec import Criterion
+from demolearn.study.store import ResultStore
+
+MARGIN = 0.05
+SATURATED = 0.95
+HUMAN = (("lift", "ph"), ("can", "ph"), ("lift", "mh"), ("can", "mh"))
+MACHINE = (("lift", "mg"), ("can", "mg"))
+NAMES = {"bc": "BC", "bc_rnn": "BC-RNN", "bcq": "BCQ", "cql": "CQL", "hbc": "HBC", "iris": "IRIS"}
+TASKS = {"lift": "Lift", "can": "Can", "square": "Square", "transport": "Transport", "tool_hang": "Tool Hang"}
+
+
+@dataclass(frozen=True)
+class Cell:
+    """Success (fraction) over a cell's seeds: mean, population std, number of seeds."""
+
+    mean: float
+    std: float
+    n: int
+
+    @classmethod
+    def of(cls, values: Sequence[float]) -> Cell:
+        m = sum(values) / len(values)
+        return cls(m, math.sqrt(sum((v - m) ** 2 for v in values) / len(values)), len(values))
+
+    def text(self) -> str:
+        seeds = "" if self.n == 3 else f" ({self.n})"
+        return f"{100 * self.mean:.1f} ± {100 * self.std:.1f}{seeds}"
+
+
+@dataclass(frozen=True)
+class Side:
+    """One side of a comparison in one cell: ours and the paper's (either may be missing)."""
+
+    name: str
+    ours: Cell | None
+    paper: Cell | None
+
+
+@dataclass(frozen=True)
+class Row:
+    context: str
+    high: Side
+    """The side the lesson says is higher."""
+    low: Side
+
+
+@dataclass
+class Lesson:
+    key: str
+    claim: str
+    rows: list[Row] = field(default_factory=list)
+    verdict: str = "not measured"
+    mean_gap: float | None = None
+    """Ours: mean of high - low over informative cells (fraction)."""
+    paper_gap: float | None = None
+    """The paper's: the same over the cells the paper reports."""
+    note: str = ""
+
+    def sentence(self) -> str:
+        if self.mean_gap is None:
+            ours = "no informative cell" if self.verdict == "saturated" else "no finished runs"
+        else:
+            ours = f"{100 * self.mean_gap:+.1f} points on average over {self._informative()} informative cell(s)"
+        paper = "" if self.paper_gap is None else f" (paper {100 * self.paper_gap:+.1f})"
+        note = f" {self.note}" if self.note else ""
+        return f"{self.key} ({self.claim}): {self.verdict}: {ours}{paper}.{note}"
+
+    def _informative(self) -> int:
+        return sum(1 for r in self.rows if _informative(r))
+
+
+def _informative(row: Row) -> bool:
+    h, lo = row.high.ours, row.low.ours
+    return h is not None and lo is not None and not (h.mean >= SATURATED and lo.mean >= SATURATED)
+
+
+def judge(lesson: Lesson) -> Lesson:
+    """Fill the lesson's verdict and gaps from its rows (the rule in the module docstring)."""
+    measured = [r for r in lesson.rows if r.high.ours is not None and r.low.ours is not None]
+    informative = [r for r in measured if _informative(r)]
+    paper = [r for r in lesson.rows if r.high.paper is not None and r.low.paper is not None]
+    if paper:
+        lesson.paper_gap = sum(r.high.paper.mean - r.low.paper.mean for r in paper) / len(paper)  # type: ignore[union-attr]
+    if not measured:
+        lesson.verdict = "not measured"
+        return lesson
+    if not informative:
+        lesson.verdict = "saturated"
+        return lesson
+    gaps = [r.high.ours.mean - r.low.ours.mean for r in informative]  # type: ignore[union-attr]
+    lesson.mean_gap = sum(gaps) / len(gaps)
+    if lesson.mean_gap >= MARGIN and min(gaps) > -MARGIN:
+        lesson.verdict = "reproduced"
+    elif lesson.mean_gap <= -MARGIN:
+        lesson.verdict = "reversed"
+    else:
+        lesson.verdict = "within noise"
+    return lesson
+
+
+CellKey = tuple[str, str, str, str]
+"""(algo, task, dataset, subset), low-dim, default variant."""
+
+
+def _cells(store: ResultStore, study: str) -> dict[CellKey, Cell]:
+    if study not in store.studies():
+        return {}
+    grouped: dict[CellKey, list[float]] = {}
+    for labels, rate in store.criterion_values(study, Criterion.BEST):
+        if rate is None or labels["obs_space"] != "low_dim" or labels["variant"] != "default" or labels["grid"]:
+            continue
+        grouped.setdefault((labels["algo"], labels["task"], labels["dataset"], labels["subset"]), []).append(rate)
+    return {k: Cell.of(v) for k, v in grouped.items()}
+
+
+def _paper(algo: str, task: str, dataset: str, subset: str = "") -> Cell | None:
+    cell = paper_value(algo=algo, task=task, dataset=dataset, subset=subset)
+    return None if cell is None else Cell(cell.mean / 100, cell.std / 100, 3)
+
+
+def _best_of(cells: dict[CellKey, Cell], algos: Sequence[str], task: str, dataset: str, subset: str = "",
+             source: Callable[..., Cell | None] | None = None) -> tuple[str, Cell | None]:
+    """The algorithm with the highest mean among `algos` in one cell (ours, or the paper's with `source`)."""
+    found = [(a, source(a, task, dataset, subset) if source else cells.get((a, task, dataset, subset))) for a in algos]
+    present = [(a, c) for a, c in found if c is not None]
+    if not present:
+        return "/".join(NAMES[a] for a in algos), None
+    a, c = max(present, key=lambda ac: ac[1].mean)
+    return NAMES[a], c
+
+
+def _ctx(task: str, dataset: str, subset: str = "") -> str:
+    return f"{TASKS.get(task, task)} ({dataset.upper()}{', ' + subset if subset else ''})"
+
+
+def _pair(cells: dict[CellKey, Cell], hi: str, lo: str, task: str, dataset: str, subset: str = "",
+          hi_subset: str | None = None) -> Row:
+    hs = subset if hi_subset is None else hi_subset
+    return Row(_ctx(task, dataset, subset if hi_subset is None else f"{hs or '100%'} vs {subset or '100%'}"),
+               Side(NAMES.get(hi, hi), cells.get((hi, task, dataset, hs)), _paper(hi, task, dataset, hs)),
+               Side(NAMES.get(lo, lo), cells.get((lo, task, dataset, subset)), _paper(lo, task, dataset, subset)))
+
+
+def lessons(store: ResultStore) -> list[Lesson]:
+    """Every lesson the database's studies bear on, judged."""
+    core = _cells(store, "core")
+    quality = _cells(store, "mh-quality")
+    size = _cells(store, "dataset-size")
+    out: list[Lesson] = []
+
+    l1 = Lesson("L1", "history helps on human data: BC-RNN above BC on PH and MH")
+    l1.rows = [_pair(core, "bc_rnn", "bc", t, d) for t, d in HUMAN]
+    out.append(judge(l1))
+
+    l2h = Lesson("L2a", "batch RL is weak on human data: BC-RNN above the better of BCQ and CQL on PH and MH")
+    for t, d in HUMAN:
+        name, ours = _best_of(core, ("bcq", "cql"), t, d)
+        pname, paper = _best_of(core, ("bcq", "cql"), t, d, source=_paper)
+        l2h.rows.append(Row(_ctx(t, d), Side("BC-RNN", core.get(("bc_rnn", t, d, "")), _paper("bc_rnn", t, d)),
+                            Side(f"best of BCQ/CQL ({name}; paper {pname})", ours, paper)))
+    out.append(judge(l2h))
+
+    l2m = Lesson("L2b", "batch RL is strong on machine data: BCQ above the better of BC and BC-RNN on MG")
+    for t, d in MACHINE:
+        name, ours = _best_of(core, ("bc", "bc_rnn"), t, d)
+        pname, paper = _best_of(core, ("bc", "bc_rnn"), t, d, source=_paper)
+        l2m.rows.append(Row(_ctx(t, d), Side("BCQ", core.get(("bcq", t, d, "")), _paper("bcq", t, d)),
+                            Side(f"best of BC/BC-RNN ({name}; paper {pname})", ours, paper)))
+    out.append(judge(l2m))
+
+    out.append(_selection_lesson(store))
+
+    l5 = Lesson("L5", "more data helps: BC-RNN on 100% above 20% of PH and MH")
+    for d in ("ph", "mh"):
+        l5.rows.append(_pair(size, "bc_rnn", "bc_rnn", "can", d, "20_percent", hi_subset=""))
+        l5.rows.append(_pair(size, "bc_rnn", "bc_rnn", "can", d, "20_percent", hi_subset="50_percent"))
+    out.append(judge(l5))
+
+    mq = Lesson("MH-a", "operator quality: BC-RNN on the better operators' data above the worse ones'")
+    mq.rows = [_pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "worse", hi_subset="better"),
+               _pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "worse", hi_subset="okay"),
+               _pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "okay", hi_subset="better")]
+    mq.note = "The paper finds this gap small for BC-RNN on Can (it is large for BC)."
+    out.append(judge(mq))
+
+    mw = Lesson("MH-b", "BC-RNN gains from 100 added worse demos: worse+X above X alone")
+    mw.rows = [_pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "okay", hi_subset="worse_okay"),
+               _pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "better", hi_subset="worse_better")]
+    out.append(judge(mw))
+    return out
+
+
+def _selection_lesson(store: ResultStore) -> Lesson:
+    """L3 from core's runs: the success the lowest-validation-loss checkpoint loses against the best."""
+    lesson = Lesson("L3", "validation loss is a poor selector: the best checkpoint above the lowest-loss one")
+    paper_rows = [(_paper_crit(a, t, "ph", Criterion.BEST), _paper_crit(a, t, "ph", Criterion.LOWEST_VALID_LOSS))
+                  for a in ("bc", "bc_rnn") for t in ("square", "transport")]
+    paper_gaps = [b.mean - lo.mean for b, lo in paper_rows if b is not None and lo is not None]
+    if "core" not in store.studies():
+        lesson.paper_gap = sum(paper_gaps) / len(paper_gaps)
+        return lesson
+    crit = store.criteria("core")
+    labels = {r.run_id: r.labels for r in store.runs("core")}
+    grouped: dict[tuple[str, str, str], tuple[list[float], list[float]]] = {}
+    for run_id, by in crit.items():
+        lab = labels[run_id]
+        best, low = by.get(Criterion.BEST, (None, None))[1], by.get(Criterion.LOWEST_VALID_LOSS, (None, None))[1]
+        if best is None or low is None or lab["obs_space"] != "low_dim":
+            continue
+        g = grouped.setdefault((lab["algo"], lab["task"], lab["dataset"]), ([], []))
+        g[0].append(best)
+        g[1].append(low)
+    for (algo, task, dataset), (best, low) in sorted(grouped.items()):
+        lesson.rows.append(Row(f"{NAMES.get(algo, algo)} {_ctx(task, dataset)}",
+                               Side("best", Cell.of(best), _paper_crit(algo, task, dataset, Criterion.BEST)),
+                               Side("lowest valid loss", Cell.of(low),
+                                    _paper_crit(algo, task, dataset, Criterion.LOWEST_VALID_LOSS))))
+    judge(lesson)
+    lesson.paper_gap = sum(paper_gaps) / len(paper_gaps)  # the paper's cells are not ours (Lift, Can)
+    if lesson.rows:
+        lesson.note = ("The paper's gap is over Square and Transport PH (table valid-full), where checkpoints "
+                       "differ most; ours is over the quick profile's three evaluated checkpoints.")
+    return lesson
+
+
+def _paper_crit(algo: str, task: str, dataset: str, criterion: Criterion) -> Cell | None:
+    cell = paper_value(algo=algo, task=task, dataset=dataset, criterion=criterion)
+    return None if cell is None else Cell(cell.mean / 100, cell.std / 100, 3)
+
+
+def side_text(s: Side) -> str:
+    ours = "-" if s.ours is None else s.ours.text()
+    paper = "-" if s.paper is None else s.paper.text()
+    return f"{s.name}: {ours} [paper {paper}]"
+
+
+def render_markdown(items: Sequence[Lesson]) -> str:
+    """The lessons as markdown: one sentence each, then its cells."""
+    lines = []
+    for lesson in items:
+        lines.append(f"- **{lesson.sentence()}**")
+        for r in lesson.rows:
+            flag = "" if _informative(r) or r.high.ours is None or r.low.ours is None else " (saturated)"
+            lines.append(f"  - {r.context}: {side_text(r.high)} vs {side_text(r.low)}{flag}")
+    rule = (f"\nVerdicts: low-dim runs, best checkpoint; 'reproduced' = the lesson's side is >= "
+            f"{100 * MARGIN:.0f} points higher on average over cells not saturated (both >= {100 * SATURATED:.0f}%) "
+            f"and never {100 * MARGIN:.0f} points lower; (n) = seeds when not 3.")
+    return "\n".join(lines) + "\n" + rule + "\n"

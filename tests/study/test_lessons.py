@@ -1,0 +1,61 @@
+"""The lesson verdicts follow their stated rule, and `study lessons` reads a real database."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import pytest
+
+from demolearn.cli import main
+from demolearn.study.lessons import Cell, Lesson, Row, Side, judge, lessons, render_markdown
+from demolearn.study.runner import run_study
+from demolearn.study.spec import load_spec
+from demolearn.study.store import ResultStore
+from tests.study.conftest import tiny_toml
+
+
+def _row(high: float | None, low: float | None, paper: tuple[float, float] | None = None) -> Row:
+    def cell(x: float | None) -> Cell | None:
+        return None if x is None else Cell(x, 0.0, 3)
+
+    ph, pl = paper or (None, None)
+    return Row("Can (PH)", Side("A", cell(high), cell(ph)), Side("B", cell(low), cell(pl)))
+
+
+@pytest.mark.parametrize("rows, verdict, gap", [
+    ([_row(0.9, 0.6), _row(0.8, 0.8)], "reproduced", 0.15),             # +30 and 0: mean +15, none below -5
+    ([_row(0.9, 0.6), _row(0.5, 0.7)], "within noise", 0.05),           # one cell 20 points the wrong way
+    ([_row(0.4, 0.6), _row(0.7, 0.8)], "reversed", -0.15),
+    ([_row(0.62, 0.6)], "within noise", 0.02),                          # below one rollout in 20
+    ([_row(1.0, 0.95), _row(0.97, 1.0)], "saturated", None),            # every policy solves it
+    ([_row(1.0, 0.95), _row(0.9, 0.7)], "reproduced", 0.2),             # the saturated cell does not count
+    ([_row(None, 0.5), _row(0.9, None)], "not measured", None),
+])
+def test_judge_follows_the_rule(rows: list[Row], verdict: str, gap: float | None) -> None:
+    lesson = judge(Lesson("Lx", "A above B", rows))
+    assert lesson.verdict == verdict
+    assert lesson.mean_gap == (None if gap is None else pytest.approx(gap))
+    assert verdict in lesson.sentence()
+
+
+def test_paper_gap_is_over_the_cells_the_paper_reports() -> None:
+    lesson = judge(Lesson("Lx", "A above B", [_row(0.9, 0.6, (1.0, 0.8)), _row(0.5, 0.5, None)]))
+    assert lesson.paper_gap == pytest.approx(0.2)
+    assert "(paper +20.0)" in lesson.sentence()
+
+
+def test_lessons_of_a_database_without_lesson_studies(lift_dataset: Path, tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    spec = tmp_path / "tiny.toml"
+    spec.write_text(tiny_toml(lift_dataset, seeds=1))
+    db = tmp_path / "s.sqlite"
+    run_study(load_spec(spec), db, show_progress=False, out=io.StringIO())
+    with ResultStore(db, readonly=True) as store:
+        items = lessons(store)
+    assert [x.key for x in items] == ["L1", "L2a", "L2b", "L3", "L5", "MH-a", "MH-b"]
+    assert {x.verdict for x in items} == {"not measured"}
+    assert all(x.paper_gap is not None for x in items), "every lesson has paper cells to compare with"
+    assert main(["study", "lessons", str(db)]) == 0
+    out = capsys.readouterr().out
+    assert out == render_markdown(items) and out.count("- **") == 7
