@@ -100,16 +100,14 @@ def test_bc_transformer_learns_lift(lift_ph100: Path, tmp_path: Path) -> None:
     assert_learns_lift("bc_transformer", "BC-Transformer", lift_ph100, tmp_path, BC_TRANSFORMER_SCHEDULE, 0.8)
 
 
-IQL_THRESHOLD = 0.6
-"""Below the 0.85 measured: 20 fresh rollouts of one seed vary by about +-0.15."""
+IQL_THRESHOLD = 0.8
 IQL_SCHEDULE = lift_schedule([
-    # robomimic's IQL (lr 1e-4, beta 1, expectile 0.9) with a 5-mode GMM policy head instead of its
-    # default unimodal Gaussian. Measured here on a 200-demo Lift PH file, quick profile (3000 steps,
-    # 20 rollouts at epochs 10 / 20 / 30, one thread): Gaussian 0.35 / 0.00 / -, GMM 0.35 / 0.85 / 0.85
-    # (docs/algorithms/iql.md). On PH data the advantage weights stay near 1 (mean 0.99), so the
-    # policy is close to a weighted BC, and the Gaussian's mean fails where BC's GMM succeeds.
-    ("algo_config.head.kind", "gmm"),
-], epochs=30, eval_every=10)
+    # robomimic's IQL preset as it is (lr 1e-4, beta 1, expectile 0.9, unimodal Gaussian head),
+    # 2000 steps. Measured here on a 200-demo recipe-2 Lift PH file, quick profile (20 rollouts at
+    # epochs 10 / 20 / 30, one thread): 0.95 / 1.00 / 1.00. On recipe-1 data, whose operator
+    # waited at rest before closing, the Gaussian reached 0.35 / 0.00 and only a GMM head learned
+    # (docs/algorithms/iql.md).
+], epochs=20, eval_every=10)
 
 
 @pytest.mark.slow
