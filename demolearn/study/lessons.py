@@ -166,6 +166,18 @@ def _pair(cells: dict[CellKey, Cell], hi: str, lo: str, task: str, dataset: str,
                Side(NAMES.get(lo, lo), cells.get((lo, task, dataset, subset)), _paper(lo, task, dataset, subset)))
 
 
+def _against_best_of(lesson: Lesson, cells: dict[CellKey, Cell], high: str, rivals: tuple[str, str],
+                     where: Sequence[tuple[str, str]]) -> Lesson:
+    """Rows of `high` against the better of `rivals` per cell (ours and the paper's picked separately)."""
+    label = "/".join(NAMES[a] for a in rivals)
+    for t, d in where:
+        name, ours = _best_of(cells, rivals, t, d)
+        pname, paper = _best_of(cells, rivals, t, d, source=_paper)
+        lesson.rows.append(Row(_ctx(t, d), Side(NAMES[high], cells.get((high, t, d, "")), _paper(high, t, d)),
+                               Side(f"best of {label} ({name}; paper {pname})", ours, paper)))
+    return lesson
+
+
 def lessons(store: ResultStore) -> list[Lesson]:
     """Every lesson the database's studies bear on, judged."""
     core = _cells(store, "core")
@@ -177,21 +189,12 @@ def lessons(store: ResultStore) -> list[Lesson]:
     l1.rows = [_pair(core, "bc_rnn", "bc", t, d) for t, d in HUMAN]
     out.append(judge(l1))
 
-    l2h = Lesson("L2a", "batch RL is weak on human data: BC-RNN above the better of BCQ and CQL on PH and MH")
-    for t, d in HUMAN:
-        name, ours = _best_of(core, ("bcq", "cql"), t, d)
-        pname, paper = _best_of(core, ("bcq", "cql"), t, d, source=_paper)
-        l2h.rows.append(Row(_ctx(t, d), Side("BC-RNN", core.get(("bc_rnn", t, d, "")), _paper("bc_rnn", t, d)),
-                            Side(f"best of BCQ/CQL ({name}; paper {pname})", ours, paper)))
-    out.append(judge(l2h))
-
-    l2m = Lesson("L2b", "batch RL is strong on machine data: BCQ above the better of BC and BC-RNN on MG")
-    for t, d in MACHINE:
-        name, ours = _best_of(core, ("bc", "bc_rnn"), t, d)
-        pname, paper = _best_of(core, ("bc", "bc_rnn"), t, d, source=_paper)
-        l2m.rows.append(Row(_ctx(t, d), Side("BCQ", core.get(("bcq", t, d, "")), _paper("bcq", t, d)),
-                            Side(f"best of BC/BC-RNN ({name}; paper {pname})", ours, paper)))
-    out.append(judge(l2m))
+    out.append(judge(_against_best_of(
+        Lesson("L2a", "batch RL is weak on human data: BC-RNN above the better of BCQ and CQL on PH and MH"),
+        core, "bc_rnn", ("bcq", "cql"), HUMAN)))
+    out.append(judge(_against_best_of(
+        Lesson("L2b", "batch RL is strong on machine data: BCQ above the better of BC and BC-RNN on MG"),
+        core, "bcq", ("bc", "bc_rnn"), MACHINE)))
 
     out.append(_selection_lesson(store))
 
