@@ -130,11 +130,10 @@ def run_study(spec: StudySpec, db_path: Path, *, max_parallel: int | None = 1, r
     workers = max_parallel or os.cpu_count() or 1
     report = StudyReport(total=len(runs))
     with ResultStore(db_path) as store:
-        statuses = {run.run_id: store.status_of(run.run_id) for run in runs}
         todo: list[tuple[PlannedRun, str | None]] = []
         later = 0
         for run in runs:
-            status = statuses[run.run_id]
+            status = store.status_of(run.run_id)
             if status == "done":
                 report.already_done += 1
             elif status == "failed" and not retry_failed:

@@ -64,7 +64,7 @@ def check_precision(train: TrainConfig) -> None:
     stop deep inside `nn.LSTM` with "could not create a primitive descriptor") and emulated bf16
     matrix products run slower than fp32. `auto` already resolves to fp32 there.
     """
-    if train.precision is Precision.BF16 and not fast_bf16(train.device):
+    if runnable_precision(train, train.device) is not train.precision:
         raise DemolearnError(f"train.precision=bf16 but device '{train.device}' has no native bf16 "
                              "(AMX / AVX512-BF16 CPU or a bf16 GPU): oneDNN has no bf16 LSTM there and "
                              "bf16 products would run slower than fp32",
