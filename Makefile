@@ -33,7 +33,7 @@ demo: setup
 	$(VENV)/bin/demolearn demo
 
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=25
 
 lint: setup
 	$(VENV)/bin/ruff check demolearn tests benchmarks

@@ -33,8 +33,8 @@ trap snapshot EXIT
 # cheap algorithms first, CQL (the dearest: 1000 steps at batch 1024) last within each seed
 "$DL" "${RUN[@]}" core --tasks lift,can --datasets ph,mh,mg --algos bc,bc_rnn,bcq,cql --only algo=bc,bcq,bc_rnn
 snapshot
-"$DL" "${RUN[@]}" mh-quality --tasks can --datasets mh --algos bc_rnn
-snapshot
 "$DL" "${RUN[@]}" dataset-size --tasks can --datasets ph,mh --algos bc_rnn
+snapshot
+"$DL" "${RUN[@]}" mh-quality --tasks can --datasets mh --algos bc_rnn
 snapshot
 "$DL" "${RUN[@]}" core --tasks lift,can --datasets ph,mh,mg --algos bc,bc_rnn,bcq,cql

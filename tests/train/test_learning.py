@@ -71,15 +71,19 @@ def test_bc_deterministic_head_learns_lift(lift_ph100: Path, tmp_path: Path) -> 
 DIFFUSION_SCHEDULE = lift_schedule([
     # A U-Net of (32, 64, 128) (1/4 of the quick profile's widths), DDIM with 10 steps (the quick
     # profile's), a larger learning rate and a shorter warm-up than robomimic's (1e-4, 500 steps),
-    # the cosine decay over this run's 1500 steps. Measured here (loaded 2-core CPU, one thread),
-    # with the same settings for 1000 steps on 180 train demos of a 200-demo Lift PH file:
-    # 2/10 after 500 steps, 9/10 after 1000 (~3 steps/s); this test trains 1500 for margin.
+    # the cosine decay over this run's 2000 steps. Training is deterministic across machines (CI's
+    # losses matched this machine's to the last digit). At 1500 steps (decay over 1500) it picked
+    # epoch 15 at 10/10 selection rollouts but reached 15/20 fresh ones (CI, seventh session).
+    # At 2000 steps (this schedule; one thread, 1.6 steps/s on the AMD CPU): selection 8/10 at
+    # epoch 10, 10/10 at 20; fresh, this test's call (seed 5000, 2 workers): 20/20; with one
+    # worker (the DDIM noise is drawn per batch, so outcomes move with the worker count):
+    # 22/25 at seed 5000, 25/25 at seed 7000.
     ("algo_config.unet.down_dims", "[32, 64, 128]"),
     ("algo_config.unet.step_embed_dim", "32"),
     ("algo_config.lr", "1e-3"),
     ("algo_config.lr_warmup_steps", "100"),
-    ("algo_config.lr_decay_steps", "1500"),
-], epochs=15, eval_every=5)
+    ("algo_config.lr_decay_steps", "2000"),
+], epochs=20, eval_every=10)
 
 BC_TRANSFORMER_SCHEDULE = lift_schedule([
     # the quick profile's network (E=64, 2 layers, 4 heads, context 10, lr 5e-4 decaying over
