@@ -31,6 +31,8 @@ SATURATED = 0.95
 HUMAN = (("lift", "ph"), ("can", "ph"), ("lift", "mh"), ("can", "mh"))
 MACHINE = (("lift", "mg"), ("can", "mg"))
 NAMES = {"bc": "BC", "bc_rnn": "BC-RNN", "bcq": "BCQ", "cql": "CQL", "hbc": "HBC", "iris": "IRIS"}
+PAPER_LOW_DIM_STEPS = 2000 * 100
+"""The paper's low-dim schedule: 2000 epochs of 100 gradient steps."""
 TASKS = {"lift": "Lift", "can": "Can", "square": "Square", "transport": "Transport", "tool_hang": "Tool Hang"}
 
 
@@ -189,12 +191,15 @@ def lessons(store: ResultStore) -> list[Lesson]:
     l1.rows = [_pair(core, "bc_rnn", "bc", t, d) for t, d in HUMAN]
     out.append(judge(l1))
 
-    out.append(judge(_against_best_of(
-        Lesson("L2a", "batch RL is weak on human data: BC-RNN above the better of BCQ and CQL on PH and MH"),
-        core, "bc_rnn", ("bcq", "cql"), HUMAN)))
-    out.append(judge(_against_best_of(
-        Lesson("L2b", "batch RL is strong on machine data: BCQ above the better of BC and BC-RNN on MG"),
-        core, "bcq", ("bc", "bc_rnn"), MACHINE)))
+    reach = critic_reach_note(store)
+    for lesson in (
+        _against_best_of(Lesson("L2a", "batch RL is weak on human data: BC-RNN above the better of BCQ and CQL "
+                                "on PH and MH"), core, "bc_rnn", ("bcq", "cql"), HUMAN),
+        _against_best_of(Lesson("L2b", "batch RL is strong on machine data: BCQ above the better of BC and "
+                                "BC-RNN on MG"), core, "bcq", ("bc", "bc_rnn"), MACHINE),
+    ):
+        lesson.note = reach
+        out.append(judge(lesson))
 
     out.append(_selection_lesson(store))
 
@@ -216,6 +221,36 @@ def lessons(store: ResultStore) -> list[Lesson]:
                _pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "better", hi_subset="worse_better")]
     out.append(judge(mw))
     return out
+
+
+def critic_reach_note(store: ResultStore) -> str:
+    """How far back from the reward the `core` study's BCQ / CQL critics can have learned values.
+
+    A one-step TD critic with Polyak targets backs the reward up about one transition per 1 / tau
+    gradient steps, so a run of N steps reaches about N * tau transitions (`benchmarks/critic_reach.py`
+    measures it on a run's checkpoints). Read from the finished runs' registered configs.
+    """
+    if "core" not in store.studies():
+        return ""
+    found: dict[tuple[str, str], tuple[float, float]] = {}
+    for run in store.runs("core"):
+        algo, dataset = run.labels["algo"], run.labels["dataset"]
+        if run.status != "done" or algo not in ("bcq", "cql") or (algo, dataset) in found:
+            continue
+        cfg = store.config_of(run.run_id) or {}
+        try:
+            tau = float(cfg["algo_config"]["target_tau"])
+            steps = int(cfg["train"]["num_epochs"]) * int(cfg["train"]["steps_per_epoch"])
+        except (ValueError, KeyError, TypeError):
+            continue
+        found[(algo, dataset)] = (steps * tau, PAPER_LOW_DIM_STEPS * tau)
+    if not found:
+        return ""
+    parts = [f"{NAMES[a]} {d.upper()} {ours:g} (paper's schedule {paper:g})"
+             for (a, d), (ours, paper) in sorted(found.items())]
+    return ("Steps x target tau, the transitions a critic can back the reward up here: " + "; ".join(parts)
+            + ". Below an episode's distance from its decisions to the reward, the critic ranks actions "
+            "without signal there (docs/algorithms/bcq.md).")
 
 
 def _selection_lesson(store: ResultStore) -> Lesson:

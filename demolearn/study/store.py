@@ -27,7 +27,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Self
+from typing import Any, Self, cast
 
 from demolearn.errors import DemolearnError
 from demolearn.fileio import atomic_save, atomic_write_text
@@ -221,6 +221,11 @@ class ResultStore:
         return [RunRow(run_id=r["run_id"], labels={k: r[k] for k in LABEL_KEYS}, status=r["status"],
                        node=r["node"], attempts=r["attempts"], wall_s=r["wall_s"], train_s=r["train_s"],
                        error=r["error"], run_dir=r["run_dir"], best_success_rate=r["best"]) for r in rows]
+
+    def config_of(self, run_id: str) -> dict[str, Any] | None:
+        """The run's resolved config (`RunConfig.to_json()`) as registered."""
+        row = self._db.execute("SELECT config_json FROM runs WHERE run_id=?", (run_id,)).fetchone()
+        return None if row is None else cast(dict[str, Any], json.loads(row[0]))
 
     def status_of(self, run_id: str) -> str | None:
         row = self._db.execute("SELECT status FROM runs WHERE run_id=?", (run_id,)).fetchone()

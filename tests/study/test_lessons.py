@@ -8,7 +8,16 @@ from pathlib import Path
 import pytest
 
 from demolearn.cli import main
-from demolearn.study.lessons import Cell, Lesson, Row, Side, judge, lessons, render_markdown
+from demolearn.study.lessons import (
+    Cell,
+    Lesson,
+    Row,
+    Side,
+    critic_reach_note,
+    judge,
+    lessons,
+    render_markdown,
+)
 from demolearn.study.runner import run_study
 from demolearn.study.spec import load_spec
 from demolearn.study.store import ResultStore
@@ -59,3 +68,28 @@ def test_lessons_of_a_database_without_lesson_studies(lift_dataset: Path, tmp_pa
     assert main(["study", "lessons", str(db)]) == 0
     out = capsys.readouterr().out
     assert out == render_markdown(items) and out.count("- **") == 7
+
+
+def test_l2_notes_how_far_the_critics_can_reach(lift_dataset: Path, tmp_path: Path) -> None:
+    """The L2 lessons say steps x target tau of the finished BCQ runs, beside the paper's schedule."""
+    spec = tmp_path / "core.toml"
+    spec.write_text(tiny_toml(lift_dataset, name="core", algos=("bcq",), seeds=1))
+    db = tmp_path / "s.sqlite"
+    run_study(load_spec(spec), db, show_progress=False, out=io.StringIO())
+    with ResultStore(db, readonly=True) as store:
+        items = {x.key: x for x in lessons(store)}
+        note = critic_reach_note(store)
+    # the tiny schedule: 2 epochs x 3 steps at the PH preset's tau 5e-4; the paper: 200k steps
+    assert "BCQ PH 0.003 (paper's schedule 100)" in note
+    assert items["L2a"].note == note and items["L2b"].note == note
+    assert note in items["L2a"].sentence()
+    assert items["L1"].note == ""
+
+
+def test_no_reach_note_without_batch_rl_runs(lift_dataset: Path, tmp_path: Path) -> None:
+    spec = tmp_path / "core.toml"
+    spec.write_text(tiny_toml(lift_dataset, name="core", algos=("bc",), seeds=1))
+    db = tmp_path / "s.sqlite"
+    run_study(load_spec(spec), db, show_progress=False, out=io.StringIO())
+    with ResultStore(db, readonly=True) as store:
+        assert critic_reach_note(store) == ""
