@@ -101,20 +101,25 @@ def _informative(row: Row) -> bool:
     return h is not None and lo is not None and not (h.mean >= SATURATED and lo.mean >= SATURATED)
 
 
+def _mean(cell: Cell | None) -> float:
+    assert cell is not None, "only cells with a value reach here"
+    return cell.mean
+
+
 def judge(lesson: Lesson) -> Lesson:
     """Fill the lesson's verdict and gaps from its rows (the rule in the module docstring)."""
     measured = [r for r in lesson.rows if r.high.ours is not None and r.low.ours is not None]
     informative = [r for r in measured if _informative(r)]
     paper = [r for r in lesson.rows if r.high.paper is not None and r.low.paper is not None]
     if paper:
-        lesson.paper_gap = sum(r.high.paper.mean - r.low.paper.mean for r in paper) / len(paper)  # type: ignore[union-attr]
+        lesson.paper_gap = sum(_mean(r.high.paper) - _mean(r.low.paper) for r in paper) / len(paper)
     if not measured:
         lesson.verdict = "not measured"
         return lesson
     if not informative:
         lesson.verdict = "saturated"
         return lesson
-    gaps = [r.high.ours.mean - r.low.ours.mean for r in informative]  # type: ignore[union-attr]
+    gaps = [_mean(r.high.ours) - _mean(r.low.ours) for r in informative]
     lesson.mean_gap = sum(gaps) / len(gaps)
     if lesson.mean_gap >= MARGIN and min(gaps) > -MARGIN:
         lesson.verdict = "reproduced"
@@ -273,10 +278,10 @@ def _selection_lesson(store: ResultStore) -> Lesson:
         g = grouped.setdefault((lab["algo"], lab["task"], lab["dataset"]), ([], []))
         g[0].append(best)
         g[1].append(low)
-    for (algo, task, dataset), (best, low) in sorted(grouped.items()):
+    for (algo, task, dataset), (bests, lows) in sorted(grouped.items()):
         lesson.rows.append(Row(f"{NAMES.get(algo, algo)} {_ctx(task, dataset)}",
-                               Side("best", Cell.of(best), _paper_crit(algo, task, dataset, Criterion.BEST)),
-                               Side("lowest valid loss", Cell.of(low),
+                               Side("best", Cell.of(bests), _paper_crit(algo, task, dataset, Criterion.BEST)),
+                               Side("lowest valid loss", Cell.of(lows),
                                     _paper_crit(algo, task, dataset, Criterion.LOWEST_VALID_LOSS))))
     judge(lesson)
     lesson.paper_gap = sum(paper_gaps) / len(paper_gaps)  # the paper's cells are not ours (Lift, Can)
