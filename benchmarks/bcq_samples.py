@@ -1,0 +1,55 @@
+"""What BCQ's critic adds at test time: roll a BCQ checkpoint out choosing the highest-Q of N sampled actions.
+
+    python benchmarks/bcq_samples.py CHECKPOINT [--n 1,100] [--episodes 20] [--seed 5000] [--workers 1]
+
+BCQ acts by sampling N actions from its generative action model (cVAE or GMM), perturbing them
+with the actor if it has one, and executing the one its first critic scores highest (N = 100 in
+the paper's presets). With N = 1 the critic plays no part: the policy is the sampler (+ actor)
+alone. Comparing the two on the same episodes shows whether the critic's ranking helps, hurts or
+does nothing. Prints one line per N: `bcq_samples: N=... success=... episodes=... seed=...`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+import torch
+
+from demolearn.envs.env_args import for_rollouts
+from demolearn.envs.pool import EnvPool
+from demolearn.train.build import algo_from_checkpoint
+from demolearn.train.checkpoint import load_checkpoint
+from demolearn.train.evaluate import rollout_threads, run_rollouts
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("checkpoint", type=Path)
+    ap.add_argument("--n", default="1,100", help="comma list of action-sample counts")
+    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=5000)
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--horizon", type=int, default=None, help="default: the run's eval horizon")
+    args = ap.parse_args()
+    ckpt = load_checkpoint(args.checkpoint)
+    cfg = ckpt.metadata["config"]
+    if cfg["algo"] != "bcq":
+        raise SystemExit(f"{args.checkpoint}: a {cfg['algo']} checkpoint (fix: pass a BCQ run's checkpoint)")
+    if ckpt.env_args is None:
+        raise SystemExit(f"{args.checkpoint}: no env metadata (fix: use a checkpoint trained on a simulator's dataset)")
+    horizon = args.horizon or int(cfg["eval"]["horizon"])
+    for n in (int(x) for x in args.n.split(",")):
+        algo = algo_from_checkpoint(ckpt)
+        algo.config = dataclasses.replace(algo.config, num_action_samples_rollout=n)
+        torch.manual_seed(args.seed)
+        with EnvPool(for_rollouts(ckpt.env_args, ()), args.workers) as pool, rollout_threads(pool):
+            res = run_rollouts(algo, pool, episodes=args.episodes, horizon=horizon, seed=args.seed,
+                               show_progress=False)
+        print(f"bcq_samples: N={n} success={res.success_rate:.2f} episodes={args.episodes} seed={args.seed}",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()
