@@ -266,8 +266,11 @@ def cmd_report(args: argparse.Namespace) -> int:
     from demolearn.fileio import check_output
     from demolearn.study.report import write_report
 
+    if args.embed_videos_mb < 0:
+        raise DemolearnError(f"--embed-videos-mb {args.embed_videos_mb:g} is negative",
+                             "give a size in MB, or 0 to link every video by path", key="--embed-videos-mb")
     check_output(args.out, force=args.force, what="--out")
-    path = write_report(Path(args.db), Path(args.out), args.study)
+    path = write_report(Path(args.db), Path(args.out), args.study, video_budget=int(args.embed_videos_mb * 1024 * 1024))
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB): open it in a browser, offline")
     return 0
 
@@ -279,4 +282,7 @@ def add_report_command(sub: argparse._SubParsersAction[argparse.ArgumentParser])
                                                         "unless --force)")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.add_argument("--study", default=None, help="study name (default: the database's only one)")
+    p.add_argument("--embed-videos-mb", type=float, default=32.0,
+                   help="embed rollout videos up to this many MB in all, link the rest by path (default 32; "
+                        "0: link every video, for a small page to commit or mail)")
     p.set_defaults(func=cmd_report)

@@ -234,8 +234,7 @@ def _curves(curves: list[RunCurve]) -> str:
     return "".join(out)
 
 
-def _videos(data: ReportData) -> str:
-    budget = EMBED_VIDEO_TOTAL
+def _videos(data: ReportData, budget: int = EMBED_VIDEO_TOTAL) -> str:
     out = []
     for run in data.runs:
         videos = {Path(a.path).name: a for a in data.artifacts.get(run.run_id, []) if a.kind == "video"}
@@ -297,8 +296,8 @@ def _runs(runs: list[RunRow]) -> str:
             f'{"".join(rows)}</table></details>')
 
 
-def render_html(data: ReportData) -> str:
-    """The whole page."""
+def render_html(data: ReportData, video_budget: int = EMBED_VIDEO_TOTAL) -> str:
+    """The whole page; at most `video_budget` bytes of video embedded (0: every video linked by path)."""
     sources = _Sources()
     counts = {s: sum(r.status == s for r in data.runs) for s in ("done", "running", "pending", "failed")}
     tables = "".join(f"<h3>Criterion: {_esc(NAMES[c])}</h3>{_study_table(data.tables[c], sources)}"
@@ -309,7 +308,7 @@ def render_html(data: ReportData) -> str:
         ("Policy selection: what each criterion loses against the best checkpoint", selection),
         ("Do offline signals rank checkpoints?", _ranking([rank_correlation(c) for c in data.curves])),
         ("Learning curves", _curves(data.curves)),
-        ("Rollout videos of the selected checkpoints", _videos(data)),
+        ("Rollout videos of the selected checkpoints", _videos(data, video_budget)),
         ("The paper's lessons on this database", _lessons(data.lessons)),
         ("Runs", _runs(data.runs)),
     ]
@@ -321,9 +320,9 @@ def render_html(data: ReportData) -> str:
             f'report written {time.strftime("%Y-%m-%d %H:%M")}.</p>{body}</body></html>\n')
 
 
-def write_report(db_path: Path, out: Path, study: str | None = None) -> Path:
+def write_report(db_path: Path, out: Path, study: str | None = None, video_budget: int = EMBED_VIDEO_TOTAL) -> Path:
     """Read the database, write the HTML report atomically, return its path."""
     with ResultStore(Path(db_path), readonly=True) as store:
         data = collect(store, store.resolve_study(study))
-    atomic_write_text(Path(out), render_html(data))
+    atomic_write_text(Path(out), render_html(data, video_budget))
     return Path(out)

@@ -125,3 +125,23 @@ def test_report_is_self_contained_and_renders_in_a_headless_browser(report_study
     colours = len(np.unique(pixels, axis=0))
     not_white = float((pixels.min(axis=1) < 240).mean())
     assert colours > 200 and not_white > 0.03, f"blank-looking screenshot: {colours} colours, {not_white:.1%} ink"
+
+
+def test_report_links_videos_instead_of_embedding_them_on_request(report_study: Path, tmp_path: Path,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """`--embed-videos-mb 0`: a small page whose videos are file links; a negative size is refused."""
+    from demolearn.cli import main
+
+    full, small = tmp_path / "full.html", tmp_path / "small.html"
+    assert main(["report", str(report_study), "--out", str(full)]) == 0
+    assert main(["report", str(report_study), "--out", str(small), "--embed-videos-mb", "0"]) == 0
+    page = small.read_text()
+    embedded = full.read_text().count("data:video/mp4;base64,")
+    assert embedded >= 2 and "data:video/mp4;base64," not in page
+    assert page.count('<a href="file://') == embedded and page.count("not embedded") == embedded
+    assert small.stat().st_size < full.stat().st_size
+    capsys.readouterr()
+    assert main(["report", str(report_study), "--out", str(tmp_path / "x.html"), "--embed-videos-mb", "-1"]) == 2
+    err = capsys.readouterr().err
+    assert "--embed-videos-mb" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x.html").exists()
