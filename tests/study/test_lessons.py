@@ -64,6 +64,7 @@ def test_lessons_of_a_database_without_lesson_studies(lift_dataset: Path, tmp_pa
         items = lessons(store)
     assert [x.key for x in items] == ["L1", "L2a", "L2b", "L3", "L5", "MH-a", "MH-b"]
     assert {x.verdict for x in items} == {"not measured"}
+    assert all(x.note == "" for x in items if x.key.startswith("L2")), "no core study: no critic to report"
     assert all(x.paper_gap is not None for x in items), "every lesson has paper cells to compare with"
     assert main(["study", "lessons", str(db)]) == 0
     out = capsys.readouterr().out
@@ -84,12 +85,3 @@ def test_l2_notes_how_far_the_critics_can_reach(lift_dataset: Path, tmp_path: Pa
     assert items["L2a"].note == note and items["L2b"].note == note
     assert note in items["L2a"].sentence()
     assert items["L1"].note == ""
-
-
-def test_no_reach_note_without_batch_rl_runs(lift_dataset: Path, tmp_path: Path) -> None:
-    spec = tmp_path / "core.toml"
-    spec.write_text(tiny_toml(lift_dataset, name="core", algos=("bc",), seeds=1))
-    db = tmp_path / "s.sqlite"
-    run_study(load_spec(spec), db, show_progress=False, out=io.StringIO())
-    with ResultStore(db, readonly=True) as store:
-        assert critic_reach_note(store) == ""

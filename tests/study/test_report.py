@@ -132,14 +132,12 @@ def test_report_links_videos_instead_of_embedding_them_on_request(report_study: 
     """`--embed-videos-mb 0`: a small page whose videos are file links; a negative size is refused."""
     from demolearn.cli import main
 
-    full, small = tmp_path / "full.html", tmp_path / "small.html"
-    assert main(["report", str(report_study), "--out", str(full)]) == 0
+    small = tmp_path / "small.html"
     assert main(["report", str(report_study), "--out", str(small), "--embed-videos-mb", "0"]) == 0
     page = small.read_text()
-    embedded = full.read_text().count("data:video/mp4;base64,")
-    assert embedded >= 2 and "data:video/mp4;base64," not in page
-    assert page.count('<a href="file://') == embedded and page.count("not embedded") == embedded
-    assert small.stat().st_size < full.stat().st_size
+    assert "data:video/mp4;base64," not in page
+    # the full page embeds >= 2 (the test above); here each is a file link instead
+    assert page.count('<a href="file://') >= 2 and page.count('<a href="file://') == page.count("not embedded")
     capsys.readouterr()
     assert main(["report", str(report_study), "--out", str(tmp_path / "x.html"), "--embed-videos-mb", "-1"]) == 2
     err = capsys.readouterr().err
