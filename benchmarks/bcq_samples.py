@@ -15,13 +15,9 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-import torch
-
-from demolearn.envs.env_args import for_rollouts
-from demolearn.envs.pool import EnvPool
 from demolearn.train.build import algo_from_checkpoint
 from demolearn.train.checkpoint import load_checkpoint
-from demolearn.train.evaluate import rollout_threads, run_rollouts
+from demolearn.train.evaluate_checkpoint import evaluate_checkpoint
 
 
 def main() -> None:
@@ -37,16 +33,11 @@ def main() -> None:
     cfg = ckpt.metadata["config"]
     if cfg["algo"] != "bcq":
         raise SystemExit(f"{args.checkpoint}: a {cfg['algo']} checkpoint (fix: pass a BCQ run's checkpoint)")
-    if ckpt.env_args is None:
-        raise SystemExit(f"{args.checkpoint}: no env metadata (fix: use a checkpoint trained on a simulator's dataset)")
-    horizon = args.horizon or int(cfg["eval"]["horizon"])
     for n in (int(x) for x in args.n.split(",")):
         algo = algo_from_checkpoint(ckpt)
         algo.config = dataclasses.replace(algo.config, num_action_samples_rollout=n)
-        torch.manual_seed(args.seed)
-        with EnvPool(for_rollouts(ckpt.env_args, ()), args.workers) as pool, rollout_threads(pool):
-            res = run_rollouts(algo, pool, episodes=args.episodes, horizon=horizon, seed=args.seed,
-                               show_progress=False)
+        res = evaluate_checkpoint(args.checkpoint, episodes=args.episodes, horizon=args.horizon,
+                                  workers=args.workers, seed=args.seed, show_progress=False, policy=algo)
         print(f"bcq_samples: N={n} success={res.success_rate:.2f} episodes={args.episodes} seed={args.seed}",
               flush=True)
 

@@ -23,13 +23,15 @@ from __future__ import annotations
 import argparse
 import json
 import re
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from demolearn.data.arrays import load_demo_arrays
+from demolearn.data.arrays import DemoArrays, load_demo_arrays
 from demolearn.train.build import algo_from_checkpoint
 from demolearn.train.checkpoint import load_checkpoint
 
@@ -66,8 +68,22 @@ def checkpoints(run: Path) -> list[tuple[int, Path]]:
     return sorted(found)
 
 
-@torch.no_grad()
-def diagnose(run: Path, dataset: str | None, filter_key: str) -> None:
+@dataclass
+class RunDemos:
+    """A run's evaluated checkpoints and the demos to judge them on, with their Monte-Carlo returns."""
+
+    ckpts: list[tuple[int, Path]]
+    cfg: dict[str, Any]
+    path: str
+    arrays: DemoArrays
+    gamma: float
+    returns: np.ndarray
+    obs: dict[str, torch.Tensor]
+    acts: torch.Tensor
+
+
+def load_run_demos(run: Path, dataset: str | None, filter_key: str) -> RunDemos:
+    """The run's `checkpoints/epoch_*.pt`, and the demos of `filter_key` with the checkpoint's observation keys."""
     ckpts = checkpoints(run)
     if not ckpts:
         raise SystemExit(f"{run}: no checkpoints/epoch_*.pt (fix: pass a run folder whose evaluations kept checkpoints)")
@@ -78,8 +94,26 @@ def diagnose(run: Path, dataset: str | None, filter_key: str) -> None:
     arrays = load_demo_arrays(path, keys, filter_key=filter_key)
     gamma = float(cfg["algo_config"].get("discount", 0.99))
     g = mc_returns(arrays.rewards, arrays.dones, arrays.starts, arrays.lengths, gamma)
-    obs = {k: torch.from_numpy(v) for k, v in arrays.obs.items()}
-    acts = torch.from_numpy(arrays.actions)
+    return RunDemos(ckpts, cfg, path, arrays, gamma, g, {k: torch.from_numpy(v) for k, v in arrays.obs.items()},
+                    torch.from_numpy(arrays.actions))
+
+
+def main_over_runs(description: str, per_run: Callable[[Path, str | None, str], None], filter_key: str) -> None:
+    """`SCRIPT RUN_DIR [RUN_DIR ...] [--dataset FILE] [--filter-key KEY]`: `per_run` on each run, one thread."""
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("runs", nargs="+", type=Path)
+    ap.add_argument("--dataset", default=None, help="default: the dataset the run was trained on")
+    ap.add_argument("--filter-key", default=filter_key)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    for run in args.runs:
+        per_run(run, args.dataset, args.filter_key)
+
+
+@torch.no_grad()
+def diagnose(run: Path, dataset: str | None, filter_key: str) -> None:
+    d = load_run_demos(run, dataset, filter_key)
+    ckpts, cfg, path, arrays, gamma, g, obs, acts = d.ckpts, d.cfg, d.path, d.arrays, d.gamma, d.returns, d.obs, d.acts
     rand = torch.rand(acts.shape, generator=torch.Generator().manual_seed(0)) * 2 - 1
     log = epoch_log(run)
     print(f"# {run}  ({cfg['algo']}, {Path(path).name}:{filter_key}, {arrays.num_samples} steps, "
@@ -111,14 +145,7 @@ def diagnose(run: Path, dataset: str | None, filter_key: str) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("runs", nargs="+", type=Path)
-    ap.add_argument("--dataset", default=None, help="default: the dataset the run was trained on")
-    ap.add_argument("--filter-key", default="valid")
-    args = ap.parse_args()
-    torch.set_num_threads(1)
-    for run in args.runs:
-        diagnose(run, args.dataset, args.filter_key)
+    main_over_runs(__doc__.splitlines()[0], diagnose, "valid")
 
 
 if __name__ == "__main__":

@@ -18,7 +18,6 @@ above.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import sys
 from pathlib import Path
@@ -27,9 +26,8 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cql_diagnose import checkpoints, mc_returns
+from cql_diagnose import load_run_demos, main_over_runs
 
-from demolearn.data.arrays import load_demo_arrays
 from demolearn.train.build import algo_from_checkpoint
 from demolearn.train.checkpoint import load_checkpoint
 
@@ -60,22 +58,11 @@ def critic_of(algo: torch.nn.Module) -> torch.nn.Module:
 
 @torch.no_grad()
 def reach(run: Path, dataset: str | None, filter_key: str) -> None:
-    ckpts = checkpoints(run)
-    if not ckpts:
-        raise SystemExit(f"{run}: no checkpoints/epoch_*.pt (fix: pass a run folder whose evaluations kept checkpoints)")
-    first = load_checkpoint(ckpts[0][1])
-    cfg = first.metadata["config"]
-    path = dataset or cfg["dataset"]
-    keys = tuple(s["key"] for s in first.metadata["obs_specs"])
-    arrays = load_demo_arrays(path, keys, filter_key=filter_key)
-    algo_cfg = cfg["algo_config"]
-    gamma = float(algo_cfg.get("discount", 0.99))
-    tau = float(algo_cfg.get("target_tau", 0.005))
+    d = load_run_demos(run, dataset, filter_key)
+    ckpts, cfg, path, arrays, gamma, g, obs, acts = d.ckpts, d.cfg, d.path, d.arrays, d.gamma, d.returns, d.obs, d.acts
+    tau = float(cfg["algo_config"].get("target_tau", 0.005))
     steps_per_epoch = int(cfg["train"]["steps_per_epoch"])
-    g = mc_returns(arrays.rewards, arrays.dones, arrays.starts, arrays.lengths, gamma)
     k = steps_to_reward(arrays.rewards, arrays.starts, arrays.lengths)
-    obs = {key: torch.from_numpy(v) for key, v in arrays.obs.items()}
-    acts = torch.from_numpy(arrays.actions)
     n_success = int(sum(1 for s, n in zip(arrays.starts, arrays.lengths, strict=True) if (arrays.rewards[s:s + n] > 0).any()))
     print(f"# {run}  ({cfg['algo']}, {Path(path).name}:{filter_key}, {arrays.num_samples} steps, "
           f"{len(arrays.demo_names)} demos, {n_success} reach a reward; gamma {gamma}, tau {tau})")
@@ -104,14 +91,7 @@ def reach(run: Path, dataset: str | None, filter_key: str) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("runs", nargs="+", type=Path)
-    ap.add_argument("--dataset", default=None, help="default: the dataset the run was trained on")
-    ap.add_argument("--filter-key", default="train")
-    args = ap.parse_args()
-    torch.set_num_threads(1)
-    for run in args.runs:
-        reach(run, args.dataset, args.filter_key)
+    main_over_runs(__doc__.splitlines()[0], reach, "train")
 
 
 if __name__ == "__main__":

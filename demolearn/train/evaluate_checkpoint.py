@@ -6,6 +6,7 @@ from pathlib import Path
 
 import torch
 
+from demolearn.algos.base import Algo
 from demolearn.envs.env_args import for_rollouts
 from demolearn.envs.pool import EnvPool
 from demolearn.errors import DemolearnError
@@ -17,13 +18,15 @@ from demolearn.train.evaluate import EvalResult, rollout_threads, run_rollouts
 
 def evaluate_checkpoint(path: Path, *, episodes: int = 50, horizon: int | None = None, workers: int = 1,
                         seed: int = 1000, video: Path | None = None, video_episodes: int = 0,
-                        show_progress: bool = True) -> EvalResult:
+                        show_progress: bool = True, policy: Algo | None = None) -> EvalResult:
+    """Roll out the checkpoint's policy, or `policy` (e.g. the same networks with another test-time
+    setting) on the checkpoint's env."""
     ckpt = load_checkpoint(path)
     if ckpt.env_args is None:
         raise DemolearnError("checkpoint has no env metadata (trained without a simulator)",
                              "use it for inference only", path=ckpt.path, key="env_args")
     config = RunConfig.from_json(ckpt.metadata["config"])
-    algo = algo_from_checkpoint(ckpt)
+    algo = policy if policy is not None else algo_from_checkpoint(ckpt)
     torch.manual_seed(seed)
     render = (config.eval.video_camera, config.eval.video_size) if video else None
     with EnvPool(for_rollouts(ckpt.env_args, config.obs.rgb), workers, render=render) as pool, rollout_threads(pool):
