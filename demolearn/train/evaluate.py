@@ -42,6 +42,12 @@ class EvalResult:
     env_steps: int
     videos: list[str] = field(default_factory=list)
 
+    @property
+    def success_length(self) -> float | None:
+        """Mean steps of the successful episodes (None when none succeeded): the policy's pace."""
+        done = [n for n, ok in zip(self.lengths, self.successes) if ok]
+        return sum(done) / len(done) if done else None
+
     def to_json(self) -> dict[str, Any]:
         return {"success_rate": self.success_rate, "episodes": self.episodes, "successes": self.successes,
                 "lengths": self.lengths, "crashes": self.crashes, "wall_s": self.wall_s,

@@ -235,6 +235,8 @@ class _Evaluator:
                                       video_episodes=cfg.eval.video_episodes, video_path=folder.video(epoch),
                                       desc=f"eval epoch {epoch}", show_progress=self.show_progress)
             metrics = {"eval/success_rate": result.success_rate, "eval/wall_s": result.wall_s}
+            if result.success_length is not None:
+                metrics["eval/success_length"] = result.success_length
             previous_best = history.best_epoch
             history.success[epoch] = result.success_rate
             history.eval[epoch] = result.to_json()

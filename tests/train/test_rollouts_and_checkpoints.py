@@ -109,3 +109,14 @@ def test_dataset_without_simulator_trains_with_last_checkpoint(lift_dataset: Pat
     act = algo.act({"robot0_eef_pos": torch.zeros(1, 3), "robot0_eef_quat": torch.zeros(1, 4),
                     "robot0_gripper_qpos": torch.zeros(1, 2), "object": torch.zeros(1, 10)})
     assert act.shape == (1, 7) and np.isfinite(act.numpy()).all()
+
+
+def test_success_length_averages_successful_episodes_only() -> None:
+    from demolearn.train.evaluate import EvalResult
+
+    res = EvalResult(success_rate=2 / 3, episodes=3, successes=[True, False, True], lengths=[120, 400, 180],
+                     crashes=0, wall_s=1.0, env_steps=700)
+    assert res.success_length == 150.0
+    none = EvalResult(success_rate=0.0, episodes=1, successes=[False], lengths=[400], crashes=0, wall_s=1.0,
+                      env_steps=400)
+    assert none.success_length is None
