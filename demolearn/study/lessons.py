@@ -218,14 +218,46 @@ def lessons(store: ResultStore) -> list[Lesson]:
     mq.rows = [_pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "worse", hi_subset="better"),
                _pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "worse", hi_subset="okay"),
                _pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "okay", hi_subset="better")]
-    mq.note = "The paper finds this gap small for BC-RNN on Can (it is large for BC)."
+    pace = pace_note(store)
+    mq.note = " ".join(x for x in ("The paper finds this gap small for BC-RNN on Can (it is large for BC).", pace)
+                       if x)
     out.append(judge(mq))
 
     mw = Lesson("MH-b", "BC-RNN gains from 100 added worse demos: worse+X above X alone")
     mw.rows = [_pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "okay", hi_subset="worse_okay"),
                _pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "better", hi_subset="worse_better")]
+    mw.note = pace
     out.append(judge(mw))
     return out
+
+
+def pace_note(store: ResultStore, study: str = "mh-quality") -> str:
+    """The pace of the study's policies: steps their best checkpoint's successful rollouts take.
+
+    A policy that imitates slow demos can run out of the rollout horizon while still heading for
+    success; beside the demos' lengths this tells whether it took on their pace. Read from the
+    `eval/success_length` the training loop logs per evaluation (runs without it are skipped).
+    """
+    if study not in store.studies():
+        return ""
+    crit = store.criteria(study)
+    paces: dict[str, list[float]] = {}
+    horizons: set[int] = set()
+    for run in store.runs(study):
+        epoch = crit.get(run.run_id, {}).get(Criterion.BEST, (None, None))[0]
+        if epoch is None or run.labels["obs_space"] != "low_dim":
+            continue
+        for row in store.epochs(run.run_id):
+            if row.get("epoch") == epoch and row.get("eval/success_length") is not None:
+                paces.setdefault(run.labels["subset"] or "all", []).append(float(row["eval/success_length"]))
+                cfg = store.config_of(run.run_id) or {}
+                horizons.add(int(cfg.get("eval", {}).get("horizon", 0)))
+    if not paces:
+        return ""
+    parts = [f"{subset} {sum(v) / len(v):.0f} ({len(v)} run{'s' if len(v) > 1 else ''})"
+             for subset, v in paces.items()]
+    return ("Steps the best checkpoint's successful rollouts take, mean over runs: " + "; ".join(parts)
+            + f" (rollout horizon {', '.join(str(h) for h in sorted(horizons))}).")
 
 
 def critic_reach_note(store: ResultStore) -> str:

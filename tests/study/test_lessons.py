@@ -16,10 +16,11 @@ from demolearn.study.lessons import (
     critic_reach_note,
     judge,
     lessons,
+    pace_note,
     render_markdown,
 )
 from demolearn.study.runner import run_study
-from demolearn.study.spec import load_spec
+from demolearn.study.spec import Criterion, load_spec
 from demolearn.study.store import ResultStore
 from tests.study.conftest import tiny_toml
 
@@ -85,3 +86,33 @@ def test_l2_notes_how_far_the_critics_can_reach(lift_dataset: Path, tmp_path: Pa
     assert items["L2a"].note == note and items["L2b"].note == note
     assert note in items["L2a"].sentence()
     assert items["L1"].note == ""
+
+
+def test_mh_lessons_note_the_pace_of_successful_rollouts(lift_dataset: Path, tmp_path: Path) -> None:
+    """MH-a / MH-b say how many steps the best checkpoints' successes took, from the logged epochs."""
+    import json
+    import sqlite3
+
+    spec = tmp_path / "mhq.toml"
+    spec.write_text(tiny_toml(lift_dataset, name="mh-quality", seeds=2))
+    db = tmp_path / "s.sqlite"
+    run_study(load_spec(spec), db, show_progress=False, out=io.StringIO())
+    with ResultStore(db, readonly=True) as store:
+        assert pace_note(store) == "", "5-step rollouts never succeed: no pace to report"
+        best = {run_id: by[Criterion.BEST][0] for run_id, by in store.criteria("mh-quality").items()}
+    assert len(best) == 2 and all(e is not None for e in best.values())
+    # what the loop logs when rollouts succeed (a tiny schedule cannot): 120 and 180 steps
+    con = sqlite3.connect(db)
+    for (run_id, epoch), steps in zip(sorted(best.items()), (120.0, 180.0)):
+        row = json.loads(con.execute("SELECT metrics_json FROM epochs WHERE run_id=? AND epoch=?",
+                                     (run_id, epoch)).fetchone()[0])
+        con.execute("UPDATE epochs SET metrics_json=? WHERE run_id=? AND epoch=?",
+                    (json.dumps({**row, "eval/success_length": steps}), run_id, epoch))
+    con.commit()
+    con.close()
+    with ResultStore(db, readonly=True) as store:
+        note = pace_note(store)
+        items = {x.key: x for x in lessons(store)}
+    assert note == ("Steps the best checkpoint's successful rollouts take, mean over runs: all 150 (2 runs) "
+                    "(rollout horizon 5).")
+    assert items["MH-b"].note == note and items["MH-a"].note.endswith(note)
