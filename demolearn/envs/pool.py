@@ -77,6 +77,7 @@ def _worker(conn: Connection, env_args: dict[str, Any], render: tuple[str, int] 
     conn.send(("ok", env.env.action_dim))
     while (msg := conn.recv()) is not None:
         cmd, arg = msg
+        reply: tuple[str, Any]
         try:
             reply = ("ok", env.handle(cmd, arg))
         except Exception as exc:  # noqa: BLE001 - a programming error, raised in the parent

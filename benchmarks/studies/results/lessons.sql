@@ -1214,14 +1214,32 @@ INSERT INTO "runs" VALUES('28d76ddd9baca8e1','{"algo": "bc_rnn", "dataset": "/ro
 CREATE TABLE studies (
   id INTEGER PRIMARY KEY, name TEXT NOT NULL UNIQUE, spec_json TEXT NOT NULL,
   created_at REAL NOT NULL, updated_at REAL NOT NULL);
-INSERT INTO "studies" VALUES(1,'core','{"name": "core", "description": "algorithms x dataset types x tasks, low-dim and image (tables core_low_dim_all, core_image_all, rb_image)", "datasets": [{"task": "lift", "type": "mg", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "can", "type": "mg", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "lift", "type": "ph", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "can", "type": "ph", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "lift", "type": "mh", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "can", "type": "mh", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}], "algos": ["bc", "bc_rnn", "bcq", "cql"], "obs_spaces": ["low_dim"], "variants": [{"name": "default", "obs_variant": "default", "set": {}, "obs_spaces": []}], "grid": {}, "overrides": {}, "seeds": [0, 1, 2], "profile": "quick", "criteria": ["best"], "exclude": [{"algo": "hbc", "obs_space": "image"}, {"algo": "iris", "obs_space": "image"}, {"algo": "cql", "obs_space": "image", "task": "square"}, {"algo": "cql", "obs_space": "image", "task": "transport"}, {"algo": "cql", "obs_space": "image", "task": "tool_hang"}]}',1.79787314678927612307e+09,1.79788523007182550429e+09);
-INSERT INTO "studies" VALUES(2,'dataset-size','{"name": "dataset-size", "description": "BC-RNN on 20% / 50% / 100% of PH and MH (tables ds_size_low_dim_se, ds_size_low_dim_mh)", "datasets": [{"task": "can", "type": "ph", "path": null, "num_demos": null, "seed": 0, "subsets": ["20_percent", "50_percent", ""]}, {"task": "can", "type": "mh", "path": null, "num_demos": null, "seed": 0, "subsets": ["20_percent", "50_percent", ""]}], "algos": ["bc_rnn"], "obs_spaces": ["low_dim"], "variants": [{"name": "default", "obs_variant": "default", "set": {}, "obs_spaces": []}], "grid": {}, "overrides": {}, "seeds": [0, 1, 2], "profile": "quick", "criteria": ["best"], "exclude": []}',1.79788763078671598441e+09,1.79788763078671598441e+09);
+INSERT INTO "studies" VALUES(1,'core','{"name": "core", "description": "algorithms x dataset types x tasks, low-dim and image (tables core_low_dim_all, core_image_all, rb_image)", "datasets": [{"task": "lift", "type": "mg", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "can", "type": "mg", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "lift", "type": "ph", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "can", "type": "ph", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "lift", "type": "mh", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "can", "type": "mh", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}], "algos": ["bc", "bc_rnn", "bcq", "cql"], "obs_spaces": ["low_dim"], "variants": [{"name": "default", "obs_variant": "default", "set": {}, "obs_spaces": []}], "grid": {}, "overrides": {}, "seeds": [0, 1, 2], "profile": "quick", "criteria": ["best"], "exclude": [{"algo": "hbc", "obs_space": "image"}, {"algo": "iris", "obs_space": "image"}, {"algo": "cql", "obs_space": "image", "task": "square"}, {"algo": "cql", "obs_space": "image", "task": "transport"}, {"algo": "cql", "obs_space": "image", "task": "tool_hang"}]}',1.79787314678927612307e+09,1.79806133839656257628e+09);
+INSERT INTO "studies" VALUES(2,'dataset-size','{"name": "dataset-size", "description": "BC-RNN on 20% / 50% / 100% of PH and MH (tables ds_size_low_dim_se, ds_size_low_dim_mh)", "datasets": [{"task": "can", "type": "ph", "path": null, "num_demos": null, "seed": 0, "subsets": ["20_percent", "50_percent", ""]}, {"task": "can", "type": "mh", "path": null, "num_demos": null, "seed": 0, "subsets": ["20_percent", "50_percent", ""]}], "algos": ["bc_rnn"], "obs_spaces": ["low_dim"], "variants": [{"name": "default", "obs_variant": "default", "set": {}, "obs_spaces": []}], "grid": {}, "overrides": {}, "seeds": [0, 1, 2], "profile": "quick", "criteria": ["best"], "exclude": []}',1.79788763078671598441e+09,1.79806134557162308699e+09);
 INSERT INTO "studies" VALUES(3,'mh-quality','{"name": "mh-quality", "description": "worse / okay / better MH subsets, their pairs and Can-Paired (tables subopt, subopt-image, subopt_comp)", "datasets": [{"task": "can", "type": "mh", "path": null, "num_demos": null, "seed": 0, "subsets": ["worse", "okay", "better", "worse_okay", "worse_better", "okay_better"]}], "algos": ["bc_rnn"], "obs_spaces": ["low_dim"], "variants": [{"name": "default", "obs_variant": "default", "set": {}, "obs_spaces": []}], "grid": {}, "overrides": {}, "seeds": [0, 1, 2], "profile": "quick", "criteria": ["best"], "exclude": [{"algo": "hbc", "obs_space": "image"}, {"algo": "iris", "obs_space": "image"}, {"algo": "bcq", "obs_space": "image", "dataset": "mh"}, {"algo": "cql", "obs_space": "image", "dataset": "mh"}]}',1.79789051208219742778e+09,1.79789051208219742778e+09);
 CREATE TABLE study_runs (
   study_id INTEGER NOT NULL REFERENCES studies(id), run_id TEXT NOT NULL REFERENCES runs(run_id),
   position INTEGER NOT NULL, algo TEXT NOT NULL, task TEXT NOT NULL, dataset TEXT NOT NULL,
   subset TEXT NOT NULL, obs_space TEXT NOT NULL, variant TEXT NOT NULL, grid TEXT NOT NULL,
   seed INTEGER NOT NULL, PRIMARY KEY (study_id, run_id));
+INSERT INTO "study_runs" VALUES(3,'5547589514e312b0',0,'bc_rnn','can','mh','worse','low_dim','default','',0);
+INSERT INTO "study_runs" VALUES(3,'d8a40c7079720dcb',1,'bc_rnn','can','mh','worse','low_dim','default','',1);
+INSERT INTO "study_runs" VALUES(3,'7317c0896c4118b2',2,'bc_rnn','can','mh','worse','low_dim','default','',2);
+INSERT INTO "study_runs" VALUES(3,'047ad1cd30c9a79a',3,'bc_rnn','can','mh','okay','low_dim','default','',0);
+INSERT INTO "study_runs" VALUES(3,'7ebfb5fda1557d29',4,'bc_rnn','can','mh','okay','low_dim','default','',1);
+INSERT INTO "study_runs" VALUES(3,'1fd22a37f2d63fe8',5,'bc_rnn','can','mh','okay','low_dim','default','',2);
+INSERT INTO "study_runs" VALUES(3,'86f66e4b349e5734',6,'bc_rnn','can','mh','better','low_dim','default','',0);
+INSERT INTO "study_runs" VALUES(3,'32970138ba2224b8',7,'bc_rnn','can','mh','better','low_dim','default','',1);
+INSERT INTO "study_runs" VALUES(3,'72d0c5ff7c11b13b',8,'bc_rnn','can','mh','better','low_dim','default','',2);
+INSERT INTO "study_runs" VALUES(3,'74322d3e5a4dc07b',9,'bc_rnn','can','mh','worse_okay','low_dim','default','',0);
+INSERT INTO "study_runs" VALUES(3,'fbf532da77968aac',10,'bc_rnn','can','mh','worse_okay','low_dim','default','',1);
+INSERT INTO "study_runs" VALUES(3,'6a44a3e15e827745',11,'bc_rnn','can','mh','worse_okay','low_dim','default','',2);
+INSERT INTO "study_runs" VALUES(3,'af0e7eda4d7f3dba',12,'bc_rnn','can','mh','worse_better','low_dim','default','',0);
+INSERT INTO "study_runs" VALUES(3,'40234bfd20c26fb8',13,'bc_rnn','can','mh','worse_better','low_dim','default','',1);
+INSERT INTO "study_runs" VALUES(3,'3458043c3e61e896',14,'bc_rnn','can','mh','worse_better','low_dim','default','',2);
+INSERT INTO "study_runs" VALUES(3,'b6859c375f23f36b',15,'bc_rnn','can','mh','okay_better','low_dim','default','',0);
+INSERT INTO "study_runs" VALUES(3,'81abfd7fe339704d',16,'bc_rnn','can','mh','okay_better','low_dim','default','',1);
+INSERT INTO "study_runs" VALUES(3,'28d76ddd9baca8e1',17,'bc_rnn','can','mh','okay_better','low_dim','default','',2);
 INSERT INTO "study_runs" VALUES(1,'87702d291e8f8579',0,'bc','lift','mg','','low_dim','default','',0);
 INSERT INTO "study_runs" VALUES(1,'2fe0e9b2e8f426e7',1,'bc','lift','mg','','low_dim','default','',1);
 INSERT INTO "study_runs" VALUES(1,'195cd0be772c433b',2,'bc','lift','mg','','low_dim','default','',2);
@@ -1312,22 +1330,4 @@ INSERT INTO "study_runs" VALUES(2,'925444fb123b54e7',14,'bc_rnn','can','mh','50_
 INSERT INTO "study_runs" VALUES(2,'fb9d06e7443eeaf8',15,'bc_rnn','can','mh','','low_dim','default','',0);
 INSERT INTO "study_runs" VALUES(2,'7c7d9f5624f9829d',16,'bc_rnn','can','mh','','low_dim','default','',1);
 INSERT INTO "study_runs" VALUES(2,'ed599e24ad2c3662',17,'bc_rnn','can','mh','','low_dim','default','',2);
-INSERT INTO "study_runs" VALUES(3,'5547589514e312b0',0,'bc_rnn','can','mh','worse','low_dim','default','',0);
-INSERT INTO "study_runs" VALUES(3,'d8a40c7079720dcb',1,'bc_rnn','can','mh','worse','low_dim','default','',1);
-INSERT INTO "study_runs" VALUES(3,'7317c0896c4118b2',2,'bc_rnn','can','mh','worse','low_dim','default','',2);
-INSERT INTO "study_runs" VALUES(3,'047ad1cd30c9a79a',3,'bc_rnn','can','mh','okay','low_dim','default','',0);
-INSERT INTO "study_runs" VALUES(3,'7ebfb5fda1557d29',4,'bc_rnn','can','mh','okay','low_dim','default','',1);
-INSERT INTO "study_runs" VALUES(3,'1fd22a37f2d63fe8',5,'bc_rnn','can','mh','okay','low_dim','default','',2);
-INSERT INTO "study_runs" VALUES(3,'86f66e4b349e5734',6,'bc_rnn','can','mh','better','low_dim','default','',0);
-INSERT INTO "study_runs" VALUES(3,'32970138ba2224b8',7,'bc_rnn','can','mh','better','low_dim','default','',1);
-INSERT INTO "study_runs" VALUES(3,'72d0c5ff7c11b13b',8,'bc_rnn','can','mh','better','low_dim','default','',2);
-INSERT INTO "study_runs" VALUES(3,'74322d3e5a4dc07b',9,'bc_rnn','can','mh','worse_okay','low_dim','default','',0);
-INSERT INTO "study_runs" VALUES(3,'fbf532da77968aac',10,'bc_rnn','can','mh','worse_okay','low_dim','default','',1);
-INSERT INTO "study_runs" VALUES(3,'6a44a3e15e827745',11,'bc_rnn','can','mh','worse_okay','low_dim','default','',2);
-INSERT INTO "study_runs" VALUES(3,'af0e7eda4d7f3dba',12,'bc_rnn','can','mh','worse_better','low_dim','default','',0);
-INSERT INTO "study_runs" VALUES(3,'40234bfd20c26fb8',13,'bc_rnn','can','mh','worse_better','low_dim','default','',1);
-INSERT INTO "study_runs" VALUES(3,'3458043c3e61e896',14,'bc_rnn','can','mh','worse_better','low_dim','default','',2);
-INSERT INTO "study_runs" VALUES(3,'b6859c375f23f36b',15,'bc_rnn','can','mh','okay_better','low_dim','default','',0);
-INSERT INTO "study_runs" VALUES(3,'81abfd7fe339704d',16,'bc_rnn','can','mh','okay_better','low_dim','default','',1);
-INSERT INTO "study_runs" VALUES(3,'28d76ddd9baca8e1',17,'bc_rnn','can','mh','okay_better','low_dim','default','',2);
 COMMIT;
