@@ -37,6 +37,9 @@ class Algo(ABC):
     quick_train: ClassVar[dict[str, Any]] = {}
     """`train.*` values the quick profile uses for this algorithm (after its presets), e.g. fewer
     epochs where one step costs far more than BC's."""
+    quick_train_presets: ClassVar[Presets] = {}
+    """`train.*` values the quick profile uses per (obs space, dataset type), after `quick_train`:
+    e.g. CQL's smaller low-dim batch, which would not suit its image preset's batch of 8."""
     quick_config: ClassVar[dict[str, Any]] = {}
     """`algo_config` values the quick profile uses (after the presets, before `--set`), e.g. a
     smaller network or fewer sampling steps than the paper's where those do not fit a CPU."""

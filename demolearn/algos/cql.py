@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, cast
+from typing import ClassVar, cast
 
 import torch
 import torch.nn.functional as F
@@ -177,9 +177,15 @@ class CQL(Algo):
     config_cls = CQLConfig
     presets = CQL_PRESETS
     train_presets: ClassVar[Presets] = CQL_TRAIN_PRESETS
-    quick_train: ClassVar[dict[str, Any]] = {"num_epochs": 10}
+    quick_train_presets: ClassVar[Presets] = {
+        **{("low_dim", d): {"batch_size": 256} for d in ("ph", "mh", "mg")},
+        **{("image", d): {"num_epochs": 10} for d in ("ph", "mh", "mg")},
+    }
     """One CQL step at batch 1024 scores 31 actions per state with two critics: ~50 BC steps of
-    compute. The quick profile keeps the paper's batch and runs 10 x 100 steps (1M samples)."""
+    compute, and 1000 such steps do not learn Lift PH (0.00; 3000 do). The quick profile's low-dim
+    runs take the other algorithms' 30 x 100 steps at batch 256 instead, which cost here what
+    1000 steps at 1024 cost and learn Lift PH (0.00 / 0.80 / 1.00 at 1000 / 2000 / 3000 steps,
+    fp32; docs/algorithms/cql.md). Image runs keep batch 8 and take 10 x 100 steps."""
     needs_next_obs = True
     config: CQLConfig
 

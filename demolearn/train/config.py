@@ -275,7 +275,8 @@ def resolve_config(*, algo: str, dataset: str, seed: int = 0, out_dir: str = "",
     values = profile_values(profile, obs_space, horizon)
     algo_train = algo_cls.train_presets.get((obs_space.value, preset_key.value), {})
     if profile is Profile.QUICK:
-        algo_train = merge_dict(algo_train, algo_cls.quick_train)
+        algo_train = merge_dict(merge_dict(algo_train, algo_cls.quick_train),
+                                algo_cls.quick_train_presets.get((obs_space.value, preset_key.value), {}))
     train = from_dict(TrainConfig, merge_dict(merge_dict(to_dict(TrainConfig()), values["train"]), algo_train),
                       "train.")
     ev = from_dict(EvalConfig, merge_dict(to_dict(EvalConfig()), values["eval"]), "eval.")

@@ -222,6 +222,15 @@ def test_presets_carry_the_paper_values() -> None:
     assert (low.critic_lr, low.actor_lr, low.lagrange_threshold, low.deterministic_backup) == (1e-3, 3e-4, 5.0, True)
     assert cql.train_presets[("low_dim", "ph")] == {"batch_size": 1024}  # type: ignore[attr-defined]
     assert cql.train_presets[("image", "mh")] == {"batch_size": 8}  # type: ignore[attr-defined]
+    from demolearn.train.config import resolve_config
+
+    def sched(**kw: str) -> tuple[int, int]:
+        t = resolve_config(algo="cql", dataset="d.hdf5", **kw).train  # type: ignore[arg-type]
+        return t.batch_size, t.num_epochs
+
+    # the paper's batch on the paper's schedule; the quick profile's low-dim CQL: batch 256, 30 x 100 steps
+    assert sched(profile="paper", preset="mg") == (1024, 2000) and sched(profile="paper", obs_space="image") == (8, 600)
+    assert sched(preset="mh") == (256, 30) and sched(obs_space="image", preset="ph") == (8, 10)
     i_ph, i_mh, i_mg = (cfg(iris, ("low_dim", d)) for d in ("ph", "mh", "mg"))
     assert (i_ph.value.critic_lr, i_ph.value.vae.kl_weight, i_ph.num_subgoal_samples) == (1e-3, 0.5, 100)
     assert (i_mh.value.critic_lr, i_mh.value.vae.kl_weight) == (1e-4, 0.05)
