@@ -71,8 +71,20 @@ def execute_run(task: RunTask) -> RunOutcome:
         return RunOutcome(task.run_id, ok=False, node=node, wall_s=time.time() - t0, error=one_line(exc),
                           epochs=read_epochs(run_dir, steps) if run_dir else [],
                           artifacts=read_artifacts(run_dir) if run_dir else [])
-    return RunOutcome(task.run_id, ok=True, node=node, wall_s=time.time() - t0, summary=read_summary(run_dir),
-                      epochs=read_epochs(run_dir, steps), artifacts=read_artifacts(run_dir))
+    return finished_outcome(task.run_id, Path(run_dir), steps, node=node, wall_s=time.time() - t0)
+
+
+def finished_outcome(run_id: str, run_dir: Path, steps_per_epoch: int | None, *, node: str,
+                     wall_s: float | None = None) -> RunOutcome:
+    """The outcome of a run that finished in `run_dir`, read back from its files.
+
+    Without `wall_s` (a run read back, not timed here) it is the logged training and rollout time.
+    """
+    epochs = read_epochs(run_dir, steps_per_epoch)
+    if wall_s is None:
+        wall_s = sum(float(e.get("train_s") or 0.0) + float(e.get("eval/wall_s") or 0.0) for e in epochs)
+    return RunOutcome(run_id, ok=True, node=node, wall_s=wall_s, summary=read_summary(run_dir), epochs=epochs,
+                      artifacts=read_artifacts(run_dir))
 
 
 class Executor(Protocol):

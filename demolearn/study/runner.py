@@ -8,13 +8,18 @@ Idempotent and resumable, with the database as the only memory:
 - a run recorded `failed` keeps its one-line error and is rerun, from scratch, only with
   `retry_failed`;
 - a run that starts from scratch gets an empty folder (`<db dir>/runs/<run id>/`), so files of an
-  earlier attempt cannot mix with its own.
+  earlier attempt cannot mix with its own;
+- a run not yet done here whose folder holds a finished run of the same config (`summary.json`,
+  and `config.json` equal to the planned one) is read back from it, not trained again: another
+  study database beside this one (run ids are config hashes, so equal configs share a folder)
+  or a database restored from a dump trained it already.
 
 Only this module (in the driver process) writes the database; workers return plain outcomes.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import sys
@@ -27,7 +32,13 @@ from demolearn.data.hdf5_io import list_filter_keys, open_dataset
 from demolearn.errors import DemolearnError
 from demolearn.progress import progress
 from demolearn.study.datasets import DatasetRef, ensure_dataset
-from demolearn.study.executor import Executor, make_executor
+from demolearn.study.executor import (
+    FAILURE_FILE,
+    Executor,
+    finished_outcome,
+    make_executor,
+    worker_node,
+)
 from demolearn.study.outcome import RunOutcome, RunTask
 from demolearn.study.plan import PlannedRun, expand
 from demolearn.study.spec import StudySpec
@@ -44,6 +55,8 @@ class StudyReport:
     trained: int = 0
     failed: int = 0
     resumed: int = 0
+    adopted: int = 0
+    """Runs found finished in their folders and recorded without training."""
 
 
 def plan_for_db(spec: StudySpec, db_path: Path) -> list[PlannedRun]:
@@ -76,6 +89,18 @@ def prepare_datasets(runs: list[PlannedRun], *, workers: int, show_progress: boo
                 raise DemolearnError(f"filter key '{key}' is missing (run {run.labels.describe()})",
                                      "use a subset the file has (demolearn dataset info)",
                                      path=run.dataset.path, key="datasets.subsets")
+
+
+def _finished_in_folder(run: PlannedRun) -> bool:
+    """The run's folder holds a finished run of exactly this config (`summary.json` is written last)."""
+    run_dir = Path(run.config.out_dir)
+    if not (run_dir / "summary.json").is_file() or (run_dir / FAILURE_FILE).exists():
+        return False
+    try:
+        on_disk = json.loads((run_dir / "config.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return bool(on_disk == json.loads(json.dumps(run.config.to_json())))
 
 
 def _task_for(run: PlannedRun, status: str | None) -> RunTask:
@@ -150,6 +175,17 @@ def run_study(spec: StudySpec, db_path: Path, *, max_parallel: int | None = 1, r
              f"(kept), {len(todo)} to train" + (f", {later} left for later (--only)" if later else ""))
         bar = progress(total=len(runs) - later, initial=finished, desc=f"study {spec.name}", enabled=show_progress,
                        unit="run")
+        read_back = [run for run, _ in todo if _finished_in_folder(run)]
+        todo = [(run, status) for run, status in todo if run not in read_back]
+        for run in read_back:
+            outcome = finished_outcome(run.run_id, Path(run.config.out_dir), run.config.train.steps_per_epoch,
+                                       node=f"{worker_node()} (read back)")
+            store.record(outcome)
+            report.adopted += 1
+            finished += 1
+            bar.update(1)
+            bar.write(_line(run, outcome, finished, len(runs) - later) + " (finished in its folder: read back)",
+                      file=stream)
         ex: Executor | None = None
         if todo:  # only now: starting Ray takes seconds
             ex = make_executor(workers) if executor is None else executor() if callable(executor) else executor
@@ -176,7 +212,9 @@ def run_study(spec: StudySpec, db_path: Path, *, max_parallel: int | None = 1, r
             if ex is not None:
                 ex.close()
             bar.close()
-    echo(f"study {spec.name}: {report.trained} trained ({report.resumed} resumed), {report.failed} failed now, "
+    echo(f"study {spec.name}: {report.trained} trained ({report.resumed} resumed), "
+         + (f"{report.adopted} read back from their folders, " if report.adopted else "")
+         + f"{report.failed} failed now, "
          f"{report.already_done} were done, {report.skipped_failed} failed kept"
          + (" (rerun with --retry-failed)" if report.skipped_failed else ""))
     return report

@@ -212,3 +212,33 @@ def test_dump_restore_keeps_results_and_resumes(lift_dataset: Path, tmp_path: Pa
     bogus.write_text("this is not SQL;")
     assert main(["study", "restore", str(bogus), str(tmp_path / "c.sqlite")]) == 2
     assert "not a study dump" in capsys.readouterr().err and not (tmp_path / "c.sqlite").exists()
+
+
+def test_a_run_finished_in_its_folder_is_read_back_not_trained(lift_dataset: Path, tmp_path: Path,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """Two databases in one folder share run folders (run ids are config hashes): the second one
+    records what the first trained, without training it again or touching its files."""
+    spec_path = tmp_path / "tiny.toml"
+    spec_path.write_text(tiny_toml(lift_dataset, seeds=2))
+    first, second = tmp_path / "study" / "a.sqlite", tmp_path / "study" / "b.sqlite"
+    assert main(["study", "run", str(spec_path), "--db", str(first), "--quiet", "--executor", "inline"]) == 0
+    capsys.readouterr()
+    folders = sorted((tmp_path / "study" / "runs").iterdir())
+    stamps = {p: p.stat().st_mtime_ns for f in folders for p in f.rglob("*") if p.is_file()}
+    # one folder's run no longer matches its config: that one trains again, from scratch
+    cfg = folders[1] / "config.json"
+    cfg.write_text(cfg.read_text().replace('"seed": ', '"seed": 10'))
+    assert main(["study", "run", str(spec_path), "--db", str(second), "--quiet", "--executor", "inline"]) == 0
+    out = capsys.readouterr().out
+    assert "1 trained (0 resumed), 1 read back from their folders, 0 failed now" in out
+    assert "(finished in its folder: read back)" in out
+    assert {row[0] for row in _rows(second).values()} == {"done"}
+    assert all(p.stat().st_mtime_ns == t for p, t in stamps.items() if folders[0] in p.parents)
+    assert any(p.stat().st_mtime_ns != t for p, t in stamps.items() if folders[1] in p.parents and p.exists())
+    for db in (first, second):
+        assert main(["study", "table", str(db)]) == 0
+    a, b = capsys.readouterr().out.split("| Algorithm", 2)[1:]
+    assert a == b, "the read-back run's results are the trained run's"
+    with ResultStore(second, readonly=True) as store:
+        read_back = [r for r in store.runs("tiny") if r.node and r.node.endswith("(read back)")]
+        assert len(read_back) == 1 and read_back[0].wall_s and read_back[0].wall_s > 0
