@@ -30,7 +30,7 @@ fi
 snapshot() { [ ! -f "$DB" ] || "$DL" study dump "$DB" "$SNAP"; }
 trap snapshot EXIT
 
-# cheap algorithms first, CQL (the dearest: 1000 steps at batch 1024) last within each seed
+# cheap algorithms first, CQL (the dearest: 3000 steps at batch 256, 18-25 min a run here) last within each seed
 "$DL" "${RUN[@]}" core --tasks lift,can --datasets ph,mh,mg --algos bc,bc_rnn,bcq,cql --only algo=bc,bcq,bc_rnn
 snapshot
 "$DL" "${RUN[@]}" dataset-size --tasks can --datasets ph,mh --algos bc_rnn
