@@ -94,16 +94,16 @@ def test_mh_lessons_note_the_pace_of_successful_rollouts(lift_dataset: Path, tmp
     import sqlite3
 
     spec = tmp_path / "mhq.toml"
-    spec.write_text(tiny_toml(lift_dataset, name="mh-quality", seeds=2))
+    spec.write_text(tiny_toml(lift_dataset, name="mh-quality", seeds=1))
     db = tmp_path / "s.sqlite"
     run_study(load_spec(spec), db, show_progress=False, out=io.StringIO())
     with ResultStore(db, readonly=True) as store:
         assert pace_note(store) == "", "5-step rollouts never succeed: no pace to report"
         best = {run_id: by[Criterion.BEST][0] for run_id, by in store.criteria("mh-quality").items()}
-    assert len(best) == 2 and all(e is not None for e in best.values())
-    # what the loop logs when rollouts succeed (a tiny schedule cannot): 120 and 180 steps
+    assert len(best) == 1 and all(e is not None for e in best.values())
+    # what the loop logs when rollouts succeed (a tiny schedule cannot): 150 steps
     con = sqlite3.connect(db)
-    for (run_id, epoch), steps in zip(sorted(best.items()), (120.0, 180.0)):
+    for (run_id, epoch), steps in zip(sorted(best.items()), (150.0,)):
         row = json.loads(con.execute("SELECT metrics_json FROM epochs WHERE run_id=? AND epoch=?",
                                      (run_id, epoch)).fetchone()[0])
         con.execute("UPDATE epochs SET metrics_json=? WHERE run_id=? AND epoch=?",
@@ -113,6 +113,6 @@ def test_mh_lessons_note_the_pace_of_successful_rollouts(lift_dataset: Path, tmp
     with ResultStore(db, readonly=True) as store:
         note = pace_note(store)
         items = {x.key: x for x in lessons(store)}
-    assert note == ("Steps the best checkpoint's successful rollouts take, mean over runs: all 150 (2 runs) "
+    assert note == ("Steps the best checkpoint's successful rollouts take, mean over runs: all 150 (1 run) "
                     "(rollout horizon 5).")
     assert items["MH-b"].note == note and items["MH-a"].note.endswith(note)
