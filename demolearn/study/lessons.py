@@ -247,11 +247,12 @@ def pace_note(store: ResultStore, study: str = "mh-quality") -> str:
         epoch = crit.get(run.run_id, {}).get(Criterion.BEST, (None, None))[0]
         if epoch is None or run.labels["obs_space"] != "low_dim":
             continue
-        for row in store.epochs(run.run_id):
-            if row.get("epoch") == epoch and row.get("eval/success_length") is not None:
-                paces.setdefault(run.labels["subset"] or "all", []).append(float(row["eval/success_length"]))
-                cfg = store.config_of(run.run_id) or {}
-                horizons.add(int(cfg.get("eval", {}).get("horizon", 0)))
+        pace = next((row.get("eval/success_length") for row in store.epochs(run.run_id) if row.get("epoch") == epoch),
+                    None)
+        if pace is None:
+            continue
+        paces.setdefault(run.labels["subset"] or "all", []).append(float(pace))
+        horizons.add(int((store.config_of(run.run_id) or {}).get("eval", {}).get("horizon", 0)))
     if not paces:
         return ""
     parts = [f"{subset} {sum(v) / len(v):.0f} ({len(v)} run{'s' if len(v) > 1 else ''})"

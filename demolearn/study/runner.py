@@ -55,7 +55,7 @@ class StudyReport:
     trained: int = 0
     failed: int = 0
     resumed: int = 0
-    adopted: int = 0
+    read_back: int = 0
     """Runs found finished in their folders and recorded without training."""
 
 
@@ -175,13 +175,13 @@ def run_study(spec: StudySpec, db_path: Path, *, max_parallel: int | None = 1, r
              f"(kept), {len(todo)} to train" + (f", {later} left for later (--only)" if later else ""))
         bar = progress(total=len(runs) - later, initial=finished, desc=f"study {spec.name}", enabled=show_progress,
                        unit="run")
-        read_back = [run for run, _ in todo if _finished_in_folder(run)]
-        todo = [(run, status) for run, status in todo if run not in read_back]
-        for run in read_back:
+        found = [run for run, _ in todo if _finished_in_folder(run)]
+        todo = [(run, status) for run, status in todo if run not in found]
+        for run in found:
             outcome = finished_outcome(run.run_id, Path(run.config.out_dir), run.config.train.steps_per_epoch,
                                        node=f"{worker_node()} (read back)")
             store.record(outcome)
-            report.adopted += 1
+            report.read_back += 1
             finished += 1
             bar.update(1)
             bar.write(_line(run, outcome, finished, len(runs) - later) + " (finished in its folder: read back)",
@@ -213,7 +213,7 @@ def run_study(spec: StudySpec, db_path: Path, *, max_parallel: int | None = 1, r
                 ex.close()
             bar.close()
     echo(f"study {spec.name}: {report.trained} trained ({report.resumed} resumed), "
-         + (f"{report.adopted} read back from their folders, " if report.adopted else "")
+         + (f"{report.read_back} read back from their folders, " if report.read_back else "")
          + f"{report.failed} failed now, "
          f"{report.already_done} were done, {report.skipped_failed} failed kept"
          + (" (rerun with --retry-failed)" if report.skipped_failed else ""))
