@@ -1,4 +1,4 @@
-"""What a CQL (or any actor-critic) run has learned, checkpoint by checkpoint, on held-out demos.
+"""What a CQL run has learned, checkpoint by checkpoint, on held-out demos.
 
     python benchmarks/cql_diagnose.py RUN_DIR [RUN_DIR ...] [--dataset FILE] [--filter-key valid]
 
@@ -23,10 +23,11 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import torch
@@ -34,6 +35,12 @@ import torch
 from demolearn.data.arrays import DemoArrays, load_demo_arrays
 from demolearn.train.build import algo_from_checkpoint
 from demolearn.train.checkpoint import load_checkpoint
+
+
+def bad_input(line: str) -> NoReturn:
+    """One line on stderr naming the file and the fix; exit status 2."""
+    print(line, file=sys.stderr)
+    raise SystemExit(2)
 
 
 def mc_returns(rewards: np.ndarray, dones: np.ndarray, starts: np.ndarray, lengths: np.ndarray,
@@ -86,7 +93,7 @@ def load_run_demos(run: Path, dataset: str | None, filter_key: str) -> RunDemos:
     """The run's `checkpoints/epoch_*.pt`, and the demos of `filter_key` with the checkpoint's observation keys."""
     ckpts = checkpoints(run)
     if not ckpts:
-        raise SystemExit(f"{run}: no checkpoints/epoch_*.pt (fix: pass a run folder whose evaluations kept checkpoints)")
+        bad_input(f"{run}: no checkpoints/epoch_*.pt (fix: pass a run folder whose evaluations kept checkpoints)")
     first = load_checkpoint(ckpts[0][1])
     cfg = first.metadata["config"]
     path = dataset or cfg["dataset"]
@@ -112,6 +119,10 @@ def main_over_runs(description: str, per_run: Callable[[Path, str | None, str], 
 
 @torch.no_grad()
 def diagnose(run: Path, dataset: str | None, filter_key: str) -> None:
+    algo_name = json.loads((run / "config.json").read_text()).get("algo") if (run / "config.json").is_file() else None
+    if algo_name not in (None, "cql"):
+        bad_input(f"{run / 'config.json'}: key 'algo' is {algo_name!r}; this script reads CQL's Gaussian actor "
+                  "and critic (fix: pass a CQL run; for the critic of BCQ, IQL or TD3-BC use benchmarks/critic_reach.py)")
     d = load_run_demos(run, dataset, filter_key)
     ckpts, cfg, path, arrays, gamma, g, obs, acts = d.ckpts, d.cfg, d.path, d.arrays, d.gamma, d.returns, d.obs, d.acts
     rand = torch.rand(acts.shape, generator=torch.Generator().manual_seed(0)) * 2 - 1

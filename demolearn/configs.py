@@ -63,7 +63,7 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
             except (ValueError, TypeError, DemolearnError) as exc:
                 errors.append(str(exc))
         raise DemolearnError(f"cannot read {value!r} as {tp}", "give a value of the field's type", key=where)
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if isinstance(value, tp):
             return value
         if not isinstance(value, dict):
@@ -136,7 +136,7 @@ def apply_override(obj: Any, dotted: str, value: Any, _above: str = "") -> Any:
     """A copy of `obj` with the field at `dotted` (e.g. `train.num_epochs`) set from `value`."""
     head, _, rest = dotted.partition(".")
     full = _above + dotted  # errors name the whole key given to --set
-    if not dataclasses.is_dataclass(obj):
+    if not dataclasses.is_dataclass(obj) or isinstance(obj, type):
         raise DemolearnError(f"'{full}' goes below a plain value", "check the key", key=full)
     names = {f.name for f in dataclasses.fields(obj)}
     if head not in names:

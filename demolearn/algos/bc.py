@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import cast
 
 import torch
 from torch import nn
@@ -66,6 +67,10 @@ class BC(Algo):
     presets = BC_PRESETS
     config: BCConfig
 
+    @property
+    def policy(self) -> MLPPolicy:
+        return cast(MLPPolicy, self.nets["policy"])
+
     def build(self) -> None:
         enc = self.make_encoder()
         self.nets["policy"] = MLPPolicy(enc, enc.out_dim, self.config.actor_layers, self.action_dim, self.config.head,
@@ -74,7 +79,7 @@ class BC(Algo):
                                                      weight_decay=self.config.weight_decay)
 
     def compute_losses(self, batch: Batch) -> dict[str, torch.Tensor]:
-        policy = self.nets["policy"]
+        policy = self.policy
         feats = policy.features(squeeze_time(batch.obs))
         return {"loss": policy.head.loss(feats, batch.actions[:, 0])}
 
@@ -84,5 +89,5 @@ class BC(Algo):
     @torch.no_grad()
     def act(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         self.nets.eval()
-        policy = self.nets["policy"]
+        policy = self.policy
         return policy.head.act(policy.features(self.to_device(obs)))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import cast
 
 import torch
 from torch import nn
@@ -148,6 +149,10 @@ class BCRNN(Algo):
     config: BCRNNConfig
 
     @property
+    def policy(self) -> RNNPolicy:
+        return cast(RNNPolicy, self.nets["policy"])
+
+    @property
     def seq_length(self) -> int:
         return self.config.seq_length
 
@@ -159,7 +164,7 @@ class BCRNN(Algo):
         self._memory: RolloutMemory | None = None
 
     def compute_losses(self, batch: Batch) -> dict[str, torch.Tensor]:
-        policy = self.nets["policy"]
+        policy = self.policy
         feats, _ = policy.features(batch.obs)
         return {"loss": policy.head.loss(feats, batch.actions)}
 
@@ -179,7 +184,7 @@ class BCRNN(Algo):
         if self._memory is None or self._memory.num_envs != n:
             self.reset(n)
         assert self._memory is not None
-        policy = self.nets["policy"]
+        policy = self.policy
         seq = {k: v.unsqueeze(1) for k, v in self.to_device(obs).items()}
         feats, self._memory.state = policy.step(seq, self._memory.advance())
         return policy.head.act(feats[:, 0])

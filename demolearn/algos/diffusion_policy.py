@@ -26,7 +26,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import TYPE_CHECKING, Any, ClassVar, cast
+from typing import Any, ClassVar, Protocol, cast
 
 import torch
 import torch.nn.functional as F
@@ -39,8 +39,20 @@ from demolearn.models.ema import EMA
 from demolearn.models.unet1d import ConditionalUNet1D
 from demolearn.models.vision import batch_norm_to_group_norm
 
-if TYPE_CHECKING:
-    from diffusers import DDIMScheduler, DDPMScheduler
+
+class NoiseSchedule(Protocol):
+    """What this module uses of a diffusers scheduler (`DDPMScheduler`, `DDIMScheduler`)."""
+
+    timesteps: torch.Tensor
+    alphas_cumprod: torch.Tensor
+    config: Mapping[str, Any]
+
+    def set_timesteps(self, num_inference_steps: int) -> None: ...
+
+    def add_noise(self, original_samples: torch.Tensor, noise: torch.Tensor,
+                  timesteps: torch.Tensor) -> torch.Tensor: ...
+
+    def step(self, model_output: torch.Tensor, timestep: torch.Tensor, sample: torch.Tensor) -> Any: ...
 
 
 class Sampler(str, Enum):
@@ -168,7 +180,7 @@ def lr_factor(step: int, warmup: int, decay_steps: int | None) -> float:
     return 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
-def noise_schedulers(cfg: DiffusionPolicyConfig) -> tuple[DDPMScheduler, DDPMScheduler | DDIMScheduler]:
+def noise_schedulers(cfg: DiffusionPolicyConfig) -> tuple[NoiseSchedule, NoiseSchedule]:
     """(training schedule, test-time sampler), built from arguments only (nothing is downloaded).
 
     diffusers is imported here, not with the module: importing it costs seconds (it loads parts of
@@ -178,12 +190,11 @@ def noise_schedulers(cfg: DiffusionPolicyConfig) -> tuple[DDPMScheduler, DDPMSch
 
     common = {"num_train_timesteps": cfg.num_train_timesteps, "beta_schedule": cfg.beta_schedule.value,
               "clip_sample": cfg.clip_sample, "prediction_type": cfg.prediction_type.value}
-    train = DDPMScheduler(**common)
-    sampler: DDPMScheduler | DDIMScheduler
+    train = cast(NoiseSchedule, DDPMScheduler(**common))
     if cfg.sampler is Sampler.DDPM:
-        sampler = DDPMScheduler(**common)
+        sampler = cast(NoiseSchedule, DDPMScheduler(**common))
     else:
-        sampler = DDIMScheduler(**common, set_alpha_to_one=True, steps_offset=0)
+        sampler = cast(NoiseSchedule, DDIMScheduler(**common, set_alpha_to_one=True, steps_offset=0))
     sampler.set_timesteps(cfg.num_inference_steps)
     return train, sampler
 

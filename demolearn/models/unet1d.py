@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from itertools import pairwise
+from typing import cast
 
 import torch
 from torch import nn
@@ -106,13 +107,15 @@ class ConditionalUNet1D(nn.Module):
         g = torch.cat([self.step_embedding(k), cond], dim=-1)
         x = sample.transpose(1, 2)
         skips: list[torch.Tensor] = []
-        for first, second, downsample in self.down:  # type: ignore[misc]
+        for level in self.down:
+            first, second, downsample = cast(nn.ModuleList, level)
             x = second(first(x, g), g)
             skips.append(x)
             x = downsample(x)
         for block in self.mid:
             x = block(x, g)
-        for first, second, upsample in self.up:  # type: ignore[misc]
+        for level in self.up:
+            first, second, upsample = cast(nn.ModuleList, level)
             x = torch.cat([x, skips.pop()], dim=1)
             x = upsample(second(first(x, g), g))
         # skips[0], the first level's output, is left unused, as in the reference network

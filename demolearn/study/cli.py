@@ -205,7 +205,7 @@ def cmd_table(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_study_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def add_study_command(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("study", help="the paper's studies: expand, run, resume, tabulate")
     ssub = p.add_subparsers(dest="study_command", required=True)
     ssub.add_parser("list", help="the built-in studies").set_defaults(func=cmd_list)
@@ -275,7 +275,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_report_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def add_report_command(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="one self-contained HTML page: tables beside the paper's, curves, videos")
     p.add_argument("db", help="results database of `demolearn study run`")
     p.add_argument("--out", default="report.html", help="HTML file to write (default ./report.html; a new file, "

@@ -271,7 +271,7 @@ def resolve_config(*, algo: str, dataset: str, seed: int = 0, out_dir: str = "",
     algo_data = merge_dict(to_dict(algo_cls.config_cls()), algo_cls.presets.get((obs_space.value, preset_key.value), {}))
     if profile is Profile.QUICK:
         algo_data = merge_dict(algo_data, algo_cls.quick_config)
-    algo_cfg = from_dict(algo_cls.config_cls, algo_data, "algo_config.")
+    algo_cfg: Any = from_dict(algo_cls.config_cls, algo_data, "algo_config.")
     values = profile_values(profile, obs_space, horizon)
     algo_train = algo_cls.train_presets.get((obs_space.value, preset_key.value), {})
     if profile is Profile.QUICK:
