@@ -30,11 +30,10 @@ fi
 snapshot() { [ ! -f "$DB" ] || "$DL" study dump "$DB" "$SNAP"; }
 trap snapshot EXIT
 
-# cheap algorithms first, CQL (the dearest: 3000 steps at batch 256, 18-25 min a run here) last within each seed
-"$DL" "${RUN[@]}" core --tasks lift,can --datasets ph,mh,mg --algos bc,bc_rnn,bcq,cql --only algo=bc,bcq,bc_rnn
+# core first, CQL included (18-25 min a run here: 3000 steps at batch 256), so that every table of
+# issue 13's parts 1 and 2 (MG, CQL) gains a seed before the BC-RNN-only studies do
+"$DL" "${RUN[@]}" core --tasks lift,can --datasets ph,mh,mg --algos bc,bc_rnn,bcq,cql
 snapshot
 "$DL" "${RUN[@]}" dataset-size --tasks can --datasets ph,mh --algos bc_rnn
 snapshot
 "$DL" "${RUN[@]}" mh-quality --tasks can --datasets mh --algos bc_rnn
-snapshot
-"$DL" "${RUN[@]}" core --tasks lift,can --datasets ph,mh,mg --algos bc,bc_rnn,bcq,cql
