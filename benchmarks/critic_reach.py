@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cql_diagnose import load_run_demos, main_over_runs
+from cql_diagnose import bad_input, load_run_demos, main_over_runs
 
 from demolearn.train.build import algo_from_checkpoint
 from demolearn.train.checkpoint import load_checkpoint
@@ -47,13 +47,13 @@ def steps_to_reward(rewards: np.ndarray, starts: np.ndarray, lengths: np.ndarray
     return out
 
 
-def critic_of(algo: torch.nn.Module) -> torch.nn.Module:
+def critic_of(algo: torch.nn.Module, path: Path) -> torch.nn.Module:
     nets = algo.nets  # type: ignore[attr-defined]
     if "critic" in nets:
         return nets["critic"]
     if "bcq" in nets:
         return nets["bcq"].critic
-    raise SystemExit(f"no critic in this checkpoint's networks ({', '.join(nets)}): use a BCQ, CQL, IQL or TD3-BC run")
+    bad_input(f"{path}: no critic in this checkpoint's networks ({', '.join(nets)}) (fix: pass a BCQ, CQL, IQL or TD3-BC run)")
 
 
 @torch.no_grad()
@@ -69,7 +69,7 @@ def reach(run: Path, dataset: str | None, filter_key: str) -> None:
     for epoch, p in ckpts:
         algo = algo_from_checkpoint(load_checkpoint(p))
         algo.nets.eval()
-        q = critic_of(algo)(obs, acts).min(0).values.double().numpy()
+        q = critic_of(algo, p)(obs, acts).min(0).values.double().numpy()
         steps = epoch * steps_per_epoch
         print(f"epoch {epoch} ({steps} gradient steps, N * tau = {steps * tau:.0f} transitions)")
         print(f"  {'k (steps to reward)':>20} {'steps':>7} {'mean Q':>8} {'mean G':>8} {'Q / G':>6}")
