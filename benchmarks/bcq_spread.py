@@ -6,7 +6,7 @@ BCQ's policy is "sample N actions from the cVAE p_w(a | s), perturb them with th
 highest-Q one". The critic can only improve on the sampler if the N draws differ. On up to
 `--states` states of the demos (every k-th step) this prints, per checkpoint:
 
-- `draw_std`: std across the N = 100 raw draws of one state (mean over states, RMS over dims): the
+- `draw_std`: std across the N = 100 raw draws of one state (RMS over states and dims): the
   choice the critic has;
 - `resid_std`: RMS of a_demo minus the draws' mean: how widely the data's actions scatter around
   what the sampler means (a model of the data's distribution has draw_std near resid_std);
@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cql_diagnose import bad_input, epoch_log, load_run_demos, main_over_runs
+from cql_diagnose import epoch_log, load_run_demos, main_over_runs
 
 from demolearn.train.build import algo_from_checkpoint
 from demolearn.train.checkpoint import load_checkpoint
@@ -60,10 +60,8 @@ def rms(x: torch.Tensor) -> float:
 
 
 @torch.no_grad()
-def spread(run: Path, dataset: str | None, filter_key: str, states: int) -> None:
-    d = load_run_demos(run, dataset, filter_key)
-    if d.cfg["algo"] != "bcq":
-        bad_input(f"{run / 'config.json'}: key 'algo' is {d.cfg['algo']!r} (fix: pass a BCQ run)")
+def spread(run: Path, dataset: str | None, filter_key: str, *, states: int) -> None:
+    d = load_run_demos(run, dataset, filter_key, algo="bcq")
     every = max(1, d.arrays.num_samples // states)
     idx = torch.arange(0, d.arrays.num_samples, every)
     obs = {k: v[idx] for k, v in d.obs.items()}
@@ -98,12 +96,7 @@ def spread(run: Path, dataset: str | None, filter_key: str, states: int) -> None
 
 
 def main() -> None:
-    states = 2000
-    if "--states" in sys.argv:
-        i = sys.argv.index("--states")
-        states = int(sys.argv[i + 1])
-        del sys.argv[i : i + 2]
-    main_over_runs(__doc__.splitlines()[0], lambda r, ds, fk: spread(r, ds, fk, states), "train")
+    main_over_runs(__doc__.splitlines()[0], spread, "train", {"states": 2000})
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ import argparse
 import json
 import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NoReturn
@@ -89,13 +89,19 @@ class RunDemos:
     acts: torch.Tensor
 
 
-def load_run_demos(run: Path, dataset: str | None, filter_key: str) -> RunDemos:
-    """The run's `checkpoints/epoch_*.pt`, and the demos of `filter_key` with the checkpoint's observation keys."""
+def load_run_demos(run: Path, dataset: str | None, filter_key: str, *, algo: str | None = None,
+                   fix: str = "") -> RunDemos:
+    """The run's `checkpoints/epoch_*.pt`, and the demos of `filter_key` with the checkpoint's observation keys.
+
+    `algo`: the algorithm the caller reads; another run's is refused before its demos are loaded
+    (`fix` ends that error line)."""
     ckpts = checkpoints(run)
     if not ckpts:
         bad_input(f"{run}: no checkpoints/epoch_*.pt (fix: pass a run folder whose evaluations kept checkpoints)")
     first = load_checkpoint(ckpts[0][1])
     cfg = first.metadata["config"]
+    if algo is not None and cfg["algo"] != algo:
+        bad_input(f"{ckpts[0][1]}: key 'algo' is {cfg['algo']!r} (fix: pass a {algo} run{fix})")
     path = dataset or cfg["dataset"]
     keys = tuple(s["key"] for s in first.metadata["obs_specs"])
     arrays = load_demo_arrays(path, keys, filter_key=filter_key)
@@ -105,25 +111,26 @@ def load_run_demos(run: Path, dataset: str | None, filter_key: str) -> RunDemos:
                     torch.from_numpy(arrays.actions))
 
 
-def main_over_runs(description: str, per_run: Callable[[Path, str | None, str], None], filter_key: str) -> None:
-    """`SCRIPT RUN_DIR [RUN_DIR ...] [--dataset FILE] [--filter-key KEY]`: `per_run` on each run, one thread."""
+def main_over_runs(description: str, per_run: Callable[..., None], filter_key: str,
+                   int_options: Mapping[str, int] | None = None) -> None:
+    """`SCRIPT RUN_DIR [RUN_DIR ...] [--dataset FILE] [--filter-key KEY] [--NAME N ...]`: `per_run` on
+    each run, one thread; each of `int_options` (name: default) is a `--name` flag passed on as a keyword."""
     ap = argparse.ArgumentParser(description=description)
     ap.add_argument("runs", nargs="+", type=Path)
     ap.add_argument("--dataset", default=None, help="default: the dataset the run was trained on")
     ap.add_argument("--filter-key", default=filter_key)
+    for name, default in (int_options or {}).items():
+        ap.add_argument(f"--{name}", type=int, default=default)
     args = ap.parse_args()
     torch.set_num_threads(1)
     for run in args.runs:
-        per_run(run, args.dataset, args.filter_key)
+        per_run(run, args.dataset, args.filter_key, **{name: getattr(args, name) for name in int_options or {}})
 
 
 @torch.no_grad()
 def diagnose(run: Path, dataset: str | None, filter_key: str) -> None:
-    algo_name = json.loads((run / "config.json").read_text()).get("algo") if (run / "config.json").is_file() else None
-    if algo_name not in (None, "cql"):
-        bad_input(f"{run / 'config.json'}: key 'algo' is {algo_name!r}; this script reads CQL's Gaussian actor "
-                  "and critic (fix: pass a CQL run; for the critic of BCQ, IQL or TD3-BC use benchmarks/critic_reach.py)")
-    d = load_run_demos(run, dataset, filter_key)
+    d = load_run_demos(run, dataset, filter_key, algo="cql",
+                       fix="; for the critic of BCQ, IQL or TD3-BC use benchmarks/critic_reach.py")
     ckpts, cfg, path, arrays, gamma, g, obs, acts = d.ckpts, d.cfg, d.path, d.arrays, d.gamma, d.returns, d.obs, d.acts
     rand = torch.rand(acts.shape, generator=torch.Generator().manual_seed(0)) * 2 - 1
     log = epoch_log(run)
