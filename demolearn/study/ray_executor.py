@@ -38,6 +38,11 @@ from demolearn.study.outcome import RunOutcome, RunTask, one_line
 OBJECT_STORE_BYTES = 200 * 1024 * 1024
 """Object store of a local Ray: outcomes are kilobytes, so Ray's default (30% of RAM) is waste."""
 
+RAYLET_START_WAIT_S = "600"
+"""How long a local Ray's raylet waits for its Python agents to come up (`RAY_raylet_start_wait_time_s`,
+unless already set). Ray's 30 s fails a start on saturated CPUs ("The current node timed out during
+startup", seen here with both cores training); a healthy start takes about 3 s either way."""
+
 
 def run_resources(config: dict[str, Any]) -> tuple[float, float]:
     """(num_cpus, num_gpus) a run declares: its torch threads, and one GPU for a CUDA device."""
@@ -79,8 +84,16 @@ class RayExecutor:
             kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
                                       "configure_logging": False}
             if address is None:
-                ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, num_gpus=num_gpus,
-                         object_store_memory=OBJECT_STORE_BYTES, **kwargs)
+                os.environ.setdefault("RAY_raylet_start_wait_time_s", RAYLET_START_WAIT_S)
+                try:
+                    ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, num_gpus=num_gpus,
+                             object_store_memory=OBJECT_STORE_BYTES, **kwargs)
+                except Exception as exc:  # Ray raises a bare Exception for a node that did not start
+                    if "timed out during startup" not in str(exc):
+                        raise
+                    raise DemolearnError(f"the local Ray did not start: {one_line(exc)}",
+                                         "retry when the CPUs are less busy, raise "
+                                         "RAY_raylet_start_wait_time_s, or use --executor process") from None
             else:
                 try:
                     ray.init(address=address, **kwargs)
