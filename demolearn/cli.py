@@ -98,7 +98,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     result = evaluate_checkpoint(args.checkpoint, episodes=args.episodes, horizon=args.horizon,
                                  workers=args.workers, seed=args.seed, video=args.video,
                                  video_episodes=args.video_episodes if args.video else 0)
+    pace = result.success_length
     print(json.dumps({"success_rate": result.success_rate, "episodes": result.episodes,
+                      "success_length": None if pace is None else round(pace, 1), "lengths": result.lengths,
                       "crashes": result.crashes, "wall_s": round(result.wall_s, 1), "videos": result.videos}))
     return 0
 

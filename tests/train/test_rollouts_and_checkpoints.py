@@ -59,6 +59,19 @@ def test_run_folder_checkpoint_reload_and_identical_actions(lift_dataset: Path, 
         torch.testing.assert_close(x, b.act(obs), rtol=0, atol=0)
 
 
+def test_eval_command_prints_each_episode_length(lift_dataset: Path, tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    from demolearn.cli import main
+
+    run = train(_cfg(lift_dataset, tmp_path / "run"), show_progress=False).run_dir
+    assert main(["eval", str(run), "--episodes", "3", "--horizon", "12", "--seed", "3"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["episodes"] == 3 and len(out["lengths"]) == 3
+    assert all(1 <= n <= 12 for n in out["lengths"])
+    # a 2-epoch policy does not lift the cube in 12 steps: no success, so no pace
+    assert out["success_rate"] == 0.0 and out["success_length"] is None
+
+
 class _NaNPolicy:
     """Wraps a real algorithm but emits a non-finite action on every 2nd episode's first step."""
 
