@@ -194,6 +194,7 @@ def lessons(store: ResultStore) -> list[Lesson]:
 
     l1 = Lesson("L1", "history helps on human data: BC-RNN above BC on PH and MH")
     l1.rows = [_pair(core, "bc_rnn", "bc", t, d) for t, d in HUMAN]
+    l1.note = rising_note(store, "core", ("bc", "bc_rnn"), tuple(sorted({d for _, d in HUMAN})))
     out.append(judge(l1))
 
     reach = critic_reach_note(store)
@@ -212,6 +213,7 @@ def lessons(store: ResultStore) -> list[Lesson]:
     for d in ("ph", "mh"):
         l5.rows.append(_pair(size, "bc_rnn", "bc_rnn", "can", d, "20_percent", hi_subset=""))
         l5.rows.append(_pair(size, "bc_rnn", "bc_rnn", "can", d, "20_percent", hi_subset="50_percent"))
+    l5.note = rising_note(store, "dataset-size")
     out.append(judge(l5))
 
     mq = Lesson("MH-a", "operator quality: BC-RNN on the better operators' data above the worse ones'")
@@ -226,7 +228,7 @@ def lessons(store: ResultStore) -> list[Lesson]:
     mw = Lesson("MH-b", "BC-RNN gains from 100 added worse demos: worse+X above X alone")
     mw.rows = [_pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "okay", hi_subset="worse_okay"),
                _pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "better", hi_subset="worse_better")]
-    mw.note = pace
+    mw.note = " ".join(x for x in (pace, rising_note(store, "mh-quality")) if x)
     out.append(judge(mw))
     return out
 
@@ -259,6 +261,36 @@ def pace_note(store: ResultStore, study: str = "mh-quality") -> str:
              for subset, v in paces.items()]
     return ("Steps the best checkpoint's successful rollouts take, mean over runs: " + "; ".join(parts)
             + f" (rollout horizon {', '.join(str(h) for h in sorted(horizons))}).")
+
+
+def rising_note(store: ResultStore, study: str, algos: Sequence[str] = (), datasets: Sequence[str] = ()) -> str:
+    """Runs still learning when their schedule ended: the last evaluation is their best and beats the one before.
+
+    A lesson judged on such runs compares points on rising curves, not what the learners reach;
+    the count per cell says where a longer schedule could change the verdict. Read from the
+    logged evaluations; runs with fewer than two are skipped.
+    """
+    if study not in store.studies():
+        return ""
+    counts: dict[str, list[int]] = {}
+    for run in store.runs(study):
+        lab = run.labels
+        if (run.status != "done" or lab["obs_space"] != "low_dim" or (algos and lab["algo"] not in algos)
+                or (datasets and lab["dataset"] not in datasets)):
+            continue
+        evals = [float(e["eval/success_rate"]) for e in store.epochs(run.run_id) if "eval/success_rate" in e]
+        if len(evals) < 2:
+            continue
+        cell = f"{lab['algo']} {lab['task']} {lab['dataset']}" + (f"/{lab['subset']}" if lab["subset"] else "")
+        count = counts.setdefault(cell, [0, 0])
+        count[1] += 1
+        count[0] += int(evals[-1] > evals[-2] and evals[-1] >= max(evals))
+    rising = {cell: c for cell, c in counts.items() if c[0]}
+    if not rising:
+        return ""
+    n, total = sum(c[0] for c in counts.values()), sum(c[1] for c in counts.values())
+    return (f"Runs still rising at their last evaluation (best = last, above the one before): {n} of {total} "
+            "(" + "; ".join(f"{cell} {c[0]} of {c[1]}" for cell, c in rising.items()) + ").")
 
 
 def critic_reach_note(store: ResultStore) -> str:

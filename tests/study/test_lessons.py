@@ -18,6 +18,7 @@ from demolearn.study.lessons import (
     lessons,
     pace_note,
     render_markdown,
+    rising_note,
 )
 from demolearn.study.runner import run_study
 from demolearn.study.spec import Criterion, load_spec
@@ -99,6 +100,7 @@ def test_mh_lessons_note_the_pace_of_successful_rollouts(lift_dataset: Path, tmp
     run_study(load_spec(spec), db, show_progress=False, out=io.StringIO())
     with ResultStore(db, readonly=True) as store:
         assert pace_note(store) == "", "5-step rollouts never succeed: no pace to report"
+        assert rising_note(store, "mh-quality") == "", "flat zero curves are not rising"
         best = {run_id: by[Criterion.BEST][0] for run_id, by in store.criteria("mh-quality").items()}
     assert len(best) == 1 and all(e is not None for e in best.values())
     # what the loop logs when rollouts succeed (a tiny schedule cannot): 150 steps
@@ -108,11 +110,20 @@ def test_mh_lessons_note_the_pace_of_successful_rollouts(lift_dataset: Path, tmp
                                      (run_id, epoch)).fetchone()[0])
         con.execute("UPDATE epochs SET metrics_json=? WHERE run_id=? AND epoch=?",
                     (json.dumps({**row, "eval/success_length": steps}), run_id, epoch))
+    # and a curve that ends on its best evaluation, above the one before: 0% then 50%
+    for epoch, rate in ((1, 0.0), (2, 0.5)):
+        row = json.loads(con.execute("SELECT metrics_json FROM epochs WHERE epoch=?", (epoch,)).fetchone()[0])
+        con.execute("UPDATE epochs SET metrics_json=? WHERE epoch=?",
+                    (json.dumps({**row, "eval/success_rate": rate}), epoch))
     con.commit()
     con.close()
     with ResultStore(db, readonly=True) as store:
         note = pace_note(store)
+        rising = rising_note(store, "mh-quality")
         items = {x.key: x for x in lessons(store)}
+        assert rising_note(store, "mh-quality", algos=("bc_rnn",)) == "", "no BC-RNN run in this study"
     assert note == ("Steps the best checkpoint's successful rollouts take, mean over runs: all 150 (1 run) "
                     "(rollout horizon 5).")
-    assert items["MH-b"].note == note and items["MH-a"].note.endswith(note)
+    assert rising == ("Runs still rising at their last evaluation (best = last, above the one before): 1 of 1 "
+                      "(bc lift ph 1 of 1).")
+    assert items["MH-b"].note == f"{note} {rising}" and items["MH-a"].note.endswith(note)
