@@ -54,6 +54,14 @@ class RunCurve:
                    col("eval/success_rate"))
 
     @property
+    def still_rising(self) -> bool | None:
+        """Whether the last evaluation is the run's best and beats the one before (None: under two evaluations)."""
+        evals = [s for s in self.success if s is not None]
+        if len(evals) < 2:
+            return None
+        return evals[-1] > evals[-2] and evals[-1] >= max(evals)
+
+    @property
     def group(self) -> tuple[tuple[str, Any], ...]:
         """Labels without the seed: the seeds of one group share a learning-curve plot."""
         return tuple((k, v) for k, v in self.labels.items() if k != "seed")

@@ -22,6 +22,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+from demolearn.study.analysis import RunCurve
 from demolearn.study.paper import paper_value
 from demolearn.study.spec import Criterion
 from demolearn.study.store import ResultStore
@@ -194,7 +195,7 @@ def lessons(store: ResultStore) -> list[Lesson]:
 
     l1 = Lesson("L1", "history helps on human data: BC-RNN above BC on PH and MH")
     l1.rows = [_pair(core, "bc_rnn", "bc", t, d) for t, d in HUMAN]
-    l1.note = rising_note(store, "core", ("bc", "bc_rnn"), tuple(sorted({d for _, d in HUMAN})))
+    l1.note = rising_note(store, "core", ("bc", "bc_rnn"), ("ph", "mh"))
     out.append(judge(l1))
 
     reach = critic_reach_note(store)
@@ -278,19 +279,19 @@ def rising_note(store: ResultStore, study: str, algos: Sequence[str] = (), datas
         if (run.status != "done" or lab["obs_space"] != "low_dim" or (algos and lab["algo"] not in algos)
                 or (datasets and lab["dataset"] not in datasets)):
             continue
-        evals = [float(e["eval/success_rate"]) for e in store.epochs(run.run_id) if "eval/success_rate" in e]
-        if len(evals) < 2:
+        rising = RunCurve.from_log(run.run_id, lab, store.epochs(run.run_id)).still_rising
+        if rising is None:
             continue
         cell = f"{lab['algo']} {lab['task']} {lab['dataset']}" + (f"/{lab['subset']}" if lab["subset"] else "")
         count = counts.setdefault(cell, [0, 0])
         count[1] += 1
-        count[0] += int(evals[-1] > evals[-2] and evals[-1] >= max(evals))
-    rising = {cell: c for cell, c in counts.items() if c[0]}
-    if not rising:
+        count[0] += int(rising)
+    cells = {cell: c for cell, c in counts.items() if c[0]}
+    if not cells:
         return ""
     n, total = sum(c[0] for c in counts.values()), sum(c[1] for c in counts.values())
     return (f"Runs still rising at their last evaluation (best = last, above the one before): {n} of {total} "
-            "(" + "; ".join(f"{cell} {c[0]} of {c[1]}" for cell, c in rising.items()) + ").")
+            "(" + "; ".join(f"{cell} {c[0]} of {c[1]}" for cell, c in cells.items()) + ").")
 
 
 def critic_reach_note(store: ResultStore) -> str:
