@@ -86,6 +86,21 @@ def write_video(path: str | os.PathLike[str], frames: list[Any], fps: int = 20) 
     return atomic_save(path, save)
 
 
+def _check_writable_ancestor(p: Path, what: str) -> None:
+    """Refuse a path whose nearest existing ancestor is not a writable directory."""
+    from demolearn.errors import DemolearnError
+
+    ancestor = p.absolute().parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise DemolearnError(f"cannot create the {what}: {ancestor} is not a directory", "pass a path in a folder",
+                             path=p)
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise DemolearnError(f"cannot write the {what}: folder {ancestor} is not writable",
+                             "pass a path in a writable folder", path=p)
+
+
 def check_output(path: str | os.PathLike[str], *, force: bool = False, what: str = "output") -> Path:
     """Refuse, before any work, an output that cannot or should not be written.
 
@@ -104,15 +119,7 @@ def check_output(path: str | os.PathLike[str], *, force: bool = False, what: str
             raise DemolearnError(f"the {what} already exists", "pass --force to overwrite it, or a new path", path=p)
         if not p.is_file():
             raise DemolearnError(f"the {what} exists and is not a regular file", "pass a file path", path=p)
-    ancestor = p.absolute().parent
-    while not ancestor.exists() and ancestor != ancestor.parent:
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise DemolearnError(f"cannot create the {what}: {ancestor} is not a directory", "pass a path in a folder",
-                             path=p)
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise DemolearnError(f"cannot write the {what}: folder {ancestor} is not writable",
-                             "pass a path in a writable folder", path=p)
+    _check_writable_ancestor(p, what)
     return p
 
 
@@ -136,15 +143,7 @@ def check_output_dir(path: str | os.PathLike[str], *, force: bool = False, what:
         if any(p.iterdir()) and not (marker and (p / marker).is_file()):
             raise DemolearnError(f"the {what} is not empty and holds no {marker}: --force replaces only a "
                                  "folder this command wrote", "pass a new or empty folder", path=p)
-    ancestor = p.absolute().parent
-    while not ancestor.exists() and ancestor != ancestor.parent:
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise DemolearnError(f"cannot create the {what}: {ancestor} is not a directory", "pass a path in a folder",
-                             path=p)
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise DemolearnError(f"cannot write the {what}: folder {ancestor} is not writable",
-                             "pass a path in a writable folder", path=p)
+    _check_writable_ancestor(p, what)
     return p
 
 
