@@ -4004,7 +4004,7 @@ INSERT INTO "runs" VALUES('c121e6368612a2ce','{"algo": "cql", "dataset": "/root/
 CREATE TABLE studies (
   id INTEGER PRIMARY KEY, name TEXT NOT NULL UNIQUE, spec_json TEXT NOT NULL,
   created_at REAL NOT NULL, updated_at REAL NOT NULL);
-INSERT INTO "studies" VALUES(1,'core','{"name": "core", "description": "algorithms x dataset types x tasks, low-dim and image (tables core_low_dim_all, core_image_all, rb_image)", "datasets": [{"task": "lift", "type": "mg", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "can", "type": "mg", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "lift", "type": "ph", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "can", "type": "ph", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "lift", "type": "mh", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "can", "type": "mh", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}], "algos": ["bc", "bc_rnn", "bcq", "cql"], "obs_spaces": ["low_dim"], "variants": [{"name": "default", "obs_variant": "default", "set": {}, "obs_spaces": []}], "grid": {}, "overrides": {}, "seeds": [0, 1, 2], "profile": "quick", "criteria": ["best"], "exclude": [{"algo": "hbc", "obs_space": "image"}, {"algo": "iris", "obs_space": "image"}, {"algo": "cql", "obs_space": "image", "task": "square"}, {"algo": "cql", "obs_space": "image", "task": "transport"}, {"algo": "cql", "obs_space": "image", "task": "tool_hang"}]}',1.79787314678927612307e+09,1.79809639194713926312e+09);
+INSERT INTO "studies" VALUES(1,'core','{"name": "core", "description": "algorithms x dataset types x tasks, low-dim and image (tables core_low_dim_all, core_image_all, rb_image)", "datasets": [{"task": "lift", "type": "mg", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "can", "type": "mg", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "lift", "type": "ph", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "can", "type": "ph", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "lift", "type": "mh", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}, {"task": "can", "type": "mh", "path": null, "num_demos": null, "seed": 0, "subsets": [""]}], "algos": ["bc", "bc_rnn", "bcq", "cql"], "obs_spaces": ["low_dim"], "variants": [{"name": "default", "obs_variant": "default", "set": {}, "obs_spaces": []}], "grid": {}, "overrides": {}, "seeds": [0, 1, 2], "profile": "quick", "criteria": ["best"], "exclude": [{"algo": "hbc", "obs_space": "image"}, {"algo": "iris", "obs_space": "image"}, {"algo": "cql", "obs_space": "image", "task": "square"}, {"algo": "cql", "obs_space": "image", "task": "transport"}, {"algo": "cql", "obs_space": "image", "task": "tool_hang"}]}',1.79787314678927612307e+09,1.79810609701547050474e+09);
 INSERT INTO "studies" VALUES(2,'dataset-size','{"name": "dataset-size", "description": "BC-RNN on 20% / 50% / 100% of PH and MH (tables ds_size_low_dim_se, ds_size_low_dim_mh)", "datasets": [{"task": "can", "type": "ph", "path": null, "num_demos": null, "seed": 0, "subsets": ["20_percent", "50_percent", ""]}, {"task": "can", "type": "mh", "path": null, "num_demos": null, "seed": 0, "subsets": ["20_percent", "50_percent", ""]}], "algos": ["bc_rnn"], "obs_spaces": ["low_dim"], "variants": [{"name": "default", "obs_variant": "default", "set": {}, "obs_spaces": []}], "grid": {}, "overrides": {}, "seeds": [0, 1, 2], "profile": "quick", "criteria": ["best"], "exclude": []}',1.79788763078671598441e+09,1.79810553536332154269e+09);
 INSERT INTO "studies" VALUES(3,'mh-quality','{"name": "mh-quality", "description": "worse / okay / better MH subsets, their pairs and Can-Paired (tables subopt, subopt-image, subopt_comp)", "datasets": [{"task": "can", "type": "mh", "path": null, "num_demos": null, "seed": 0, "subsets": ["worse", "okay", "better", "worse_okay", "worse_better", "okay_better"]}], "algos": ["bc_rnn"], "obs_spaces": ["low_dim"], "variants": [{"name": "default", "obs_variant": "default", "set": {}, "obs_spaces": []}], "grid": {}, "overrides": {}, "seeds": [0, 1, 2], "profile": "quick", "criteria": ["best"], "exclude": [{"algo": "hbc", "obs_space": "image"}, {"algo": "iris", "obs_space": "image"}, {"algo": "bcq", "obs_space": "image", "dataset": "mh"}, {"algo": "cql", "obs_space": "image", "dataset": "mh"}]}',1.79789051208219742778e+09,1.79808917921365141873e+09);
 CREATE TABLE study_runs (
@@ -4030,6 +4030,24 @@ INSERT INTO "study_runs" VALUES(3,'3458043c3e61e896',14,'bc_rnn','can','mh','wor
 INSERT INTO "study_runs" VALUES(3,'b6859c375f23f36b',15,'bc_rnn','can','mh','okay_better','low_dim','default','',0);
 INSERT INTO "study_runs" VALUES(3,'81abfd7fe339704d',16,'bc_rnn','can','mh','okay_better','low_dim','default','',1);
 INSERT INTO "study_runs" VALUES(3,'28d76ddd9baca8e1',17,'bc_rnn','can','mh','okay_better','low_dim','default','',2);
+INSERT INTO "study_runs" VALUES(2,'986f5e158164d47e',0,'bc_rnn','can','ph','20_percent','low_dim','default','',0);
+INSERT INTO "study_runs" VALUES(2,'554ab89084069c81',1,'bc_rnn','can','ph','20_percent','low_dim','default','',1);
+INSERT INTO "study_runs" VALUES(2,'ed11699bce9aed03',2,'bc_rnn','can','ph','20_percent','low_dim','default','',2);
+INSERT INTO "study_runs" VALUES(2,'a01c56a3967c90c0',3,'bc_rnn','can','ph','50_percent','low_dim','default','',0);
+INSERT INTO "study_runs" VALUES(2,'062d1018319154fb',4,'bc_rnn','can','ph','50_percent','low_dim','default','',1);
+INSERT INTO "study_runs" VALUES(2,'a99590b4df58ae2c',5,'bc_rnn','can','ph','50_percent','low_dim','default','',2);
+INSERT INTO "study_runs" VALUES(2,'75a444d3fc1ac53e',6,'bc_rnn','can','ph','','low_dim','default','',0);
+INSERT INTO "study_runs" VALUES(2,'dccf7f4a2d13810b',7,'bc_rnn','can','ph','','low_dim','default','',1);
+INSERT INTO "study_runs" VALUES(2,'40cb41258d5c0bac',8,'bc_rnn','can','ph','','low_dim','default','',2);
+INSERT INTO "study_runs" VALUES(2,'8a027871d6240f50',9,'bc_rnn','can','mh','20_percent','low_dim','default','',0);
+INSERT INTO "study_runs" VALUES(2,'741842bdfb4d58b2',10,'bc_rnn','can','mh','20_percent','low_dim','default','',1);
+INSERT INTO "study_runs" VALUES(2,'68cefb9b2bb304e9',11,'bc_rnn','can','mh','20_percent','low_dim','default','',2);
+INSERT INTO "study_runs" VALUES(2,'d5f9fe070a72dc21',12,'bc_rnn','can','mh','50_percent','low_dim','default','',0);
+INSERT INTO "study_runs" VALUES(2,'8fa2f13f7a57ad1c',13,'bc_rnn','can','mh','50_percent','low_dim','default','',1);
+INSERT INTO "study_runs" VALUES(2,'925444fb123b54e7',14,'bc_rnn','can','mh','50_percent','low_dim','default','',2);
+INSERT INTO "study_runs" VALUES(2,'fb9d06e7443eeaf8',15,'bc_rnn','can','mh','','low_dim','default','',0);
+INSERT INTO "study_runs" VALUES(2,'7c7d9f5624f9829d',16,'bc_rnn','can','mh','','low_dim','default','',1);
+INSERT INTO "study_runs" VALUES(2,'ed599e24ad2c3662',17,'bc_rnn','can','mh','','low_dim','default','',2);
 INSERT INTO "study_runs" VALUES(1,'87702d291e8f8579',0,'bc','lift','mg','','low_dim','default','',0);
 INSERT INTO "study_runs" VALUES(1,'2fe0e9b2e8f426e7',1,'bc','lift','mg','','low_dim','default','',1);
 INSERT INTO "study_runs" VALUES(1,'195cd0be772c433b',2,'bc','lift','mg','','low_dim','default','',2);
@@ -4102,22 +4120,4 @@ INSERT INTO "study_runs" VALUES(1,'beecf4a8f84ac15c',68,'bcq','can','mh','','low
 INSERT INTO "study_runs" VALUES(1,'1f2712927ef8fdc0',69,'cql','can','mh','','low_dim','default','',0);
 INSERT INTO "study_runs" VALUES(1,'0545befe78829dea',70,'cql','can','mh','','low_dim','default','',1);
 INSERT INTO "study_runs" VALUES(1,'c121e6368612a2ce',71,'cql','can','mh','','low_dim','default','',2);
-INSERT INTO "study_runs" VALUES(2,'986f5e158164d47e',0,'bc_rnn','can','ph','20_percent','low_dim','default','',0);
-INSERT INTO "study_runs" VALUES(2,'554ab89084069c81',1,'bc_rnn','can','ph','20_percent','low_dim','default','',1);
-INSERT INTO "study_runs" VALUES(2,'ed11699bce9aed03',2,'bc_rnn','can','ph','20_percent','low_dim','default','',2);
-INSERT INTO "study_runs" VALUES(2,'a01c56a3967c90c0',3,'bc_rnn','can','ph','50_percent','low_dim','default','',0);
-INSERT INTO "study_runs" VALUES(2,'062d1018319154fb',4,'bc_rnn','can','ph','50_percent','low_dim','default','',1);
-INSERT INTO "study_runs" VALUES(2,'a99590b4df58ae2c',5,'bc_rnn','can','ph','50_percent','low_dim','default','',2);
-INSERT INTO "study_runs" VALUES(2,'75a444d3fc1ac53e',6,'bc_rnn','can','ph','','low_dim','default','',0);
-INSERT INTO "study_runs" VALUES(2,'dccf7f4a2d13810b',7,'bc_rnn','can','ph','','low_dim','default','',1);
-INSERT INTO "study_runs" VALUES(2,'40cb41258d5c0bac',8,'bc_rnn','can','ph','','low_dim','default','',2);
-INSERT INTO "study_runs" VALUES(2,'8a027871d6240f50',9,'bc_rnn','can','mh','20_percent','low_dim','default','',0);
-INSERT INTO "study_runs" VALUES(2,'741842bdfb4d58b2',10,'bc_rnn','can','mh','20_percent','low_dim','default','',1);
-INSERT INTO "study_runs" VALUES(2,'68cefb9b2bb304e9',11,'bc_rnn','can','mh','20_percent','low_dim','default','',2);
-INSERT INTO "study_runs" VALUES(2,'d5f9fe070a72dc21',12,'bc_rnn','can','mh','50_percent','low_dim','default','',0);
-INSERT INTO "study_runs" VALUES(2,'8fa2f13f7a57ad1c',13,'bc_rnn','can','mh','50_percent','low_dim','default','',1);
-INSERT INTO "study_runs" VALUES(2,'925444fb123b54e7',14,'bc_rnn','can','mh','50_percent','low_dim','default','',2);
-INSERT INTO "study_runs" VALUES(2,'fb9d06e7443eeaf8',15,'bc_rnn','can','mh','','low_dim','default','',0);
-INSERT INTO "study_runs" VALUES(2,'7c7d9f5624f9829d',16,'bc_rnn','can','mh','','low_dim','default','',1);
-INSERT INTO "study_runs" VALUES(2,'ed599e24ad2c3662',17,'bc_rnn','can','mh','','low_dim','default','',2);
 COMMIT;
