@@ -75,8 +75,18 @@ def sha256_file(path: str | os.PathLike[str]) -> str:
 
 
 def write_video(path: str | os.PathLike[str], frames: list[Any], fps: int = 20) -> Path:
-    """RGB frames (H, W, 3 uint8) to an mp4, atomically and durably (ffmpeg through imageio)."""
+    """RGB frames (H, W, 3 uint8) to an mp4, atomically and durably (ffmpeg through imageio).
+
+    imageio-ffmpeg starts ffmpeg with `preexec_fn=os.setpgrp` unless told not to, and a
+    `preexec_fn` makes CPython fork the whole caller instead of vfork-ing it. A trainer holds GBs of
+    reserved address space (torch, MuJoCo arenas: 21 GB of private writable mappings in a Can
+    BC-RNN run), and that fork failed with ENOMEM with 16 GB free, at a study run's last
+    evaluation. Without it ffmpeg shares the terminal's Ctrl-C, which only ends a write that
+    `atomic_save` then discards.
+    """
     import imageio
+
+    os.environ.setdefault("IMAGEIO_FFMPEG_NO_PREVENT_SIGINT", "1")
 
     def save(tmp: Path) -> None:
         with imageio.get_writer(tmp, fps=fps, macro_block_size=1) as writer:

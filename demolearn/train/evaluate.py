@@ -173,7 +173,10 @@ def run_rollouts(algo: Algo, pool: EnvPool, *, episodes: int, horizon: int, seed
     bar.close()
     videos = []
     if video_path is not None and frames:
-        videos.append(str(write_video(video_path, [f for ep in sorted(frames) for f in frames[ep]])))
+        try:
+            videos.append(str(write_video(video_path, [f for ep in sorted(frames) for f in frames[ep]])))
+        except OSError as exc:  # a video is a by-product: the episodes' results stand without it
+            log.warning("video %s not written (%s); the evaluation's results are kept", video_path, exc)
     return EvalResult(success_rate=sum(successes) / max(episodes, 1), episodes=episodes, successes=successes,
                       lengths=lengths, crashes=crashes, wall_s=time.time() - t0, env_steps=env_steps, videos=videos)
 
