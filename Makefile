@@ -27,6 +27,9 @@ browser:
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[dev]'
+	@echo "compiling the env's control loop (demolearn/envs/fast_step.py; once, cached by numba)"
+	@$(PY) -W ignore -c "import numpy as np; from demolearn.envs.robosuite_env import RobosuiteEnv; \
+	  e = RobosuiteEnv.for_task('lift'); e.reset(); e.step(np.zeros(e.action_dim))" 2>/dev/null
 	@touch $(STAMP)
 
 demo: setup

@@ -16,6 +16,7 @@ import os
 import re
 import signal
 import time
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -118,6 +119,10 @@ instability, found by the step's or the reset's checks)."""
 
 FAULT_KINDS = ("kill", "segv", "hang", "nan")
 
+ROBOSUITE_STEP_ENV = "DEMOLEARN_ROBOSUITE_STEP"
+"""Set to 1 to step every env through robosuite's own `env.step` (the reference the compiled
+loop of `envs.fast_step` is tested against)."""
+
 
 def _fault_from_environ() -> tuple[str, int | None] | None:
     """(kind, step, or None for a reset) of `FAULT_ENV`, if set."""
@@ -203,10 +208,17 @@ class RobosuiteEnv:
         render_size: int | None = None,
         source: str = "env_args",
         torch_in_process: bool = True,
+        fast_step: bool = True,
     ) -> None:
         """`torch_in_process=False` where this process never imports torch (rollout and generation
         workers): an env that renders then skips `preload_torch_before_gl`, whose import of
-        torch's compiler stack is most of such a worker's start-up time and memory."""
+        torch's compiler stack is most of such a worker's start-up time and memory.
+
+        `fast_step=True` steps through `envs.fast_step` (robosuite's step with the control
+        substeps compiled; the same dynamics, tested against robosuite's own) where the env's
+        controllers allow it, and says once why not where they do not; `False` (or the
+        environment variable `DEMOLEARN_ROBOSUITE_STEP=1`) always steps through robosuite's
+        `env.step`."""
         if "env_name" not in env_args:
             raise DemolearnError("env metadata has no 'env_name'", "regenerate the dataset", path=source, key="env_args")
         env_type = env_args.get("type", env_args.get("env_type", ROBOSUITE_ENV_TYPE))
@@ -258,6 +270,26 @@ class RobosuiteEnv:
         import mujoco
 
         self._unstable = [int(getattr(mujoco.mjtWarning, w)) for w in UNSTABLE_WARNINGS]
+        self._stepper = self._fast_stepper(fast_step and os.environ.get(ROBOSUITE_STEP_ENV) != "1", source)
+        """`envs.fast_step.FastStepper` for this env, or None: robosuite's own `env.step`."""
+
+    def _fast_stepper(self, wanted: bool, source: str) -> Any:
+        if not wanted:
+            return None
+        from demolearn.envs.fast_step import FastStepper, fast_step_support
+
+        reason = fast_step_support(self.env)
+        if reason is None:
+            return FastStepper(self.env)
+        # the same message from this line is shown once per process (Python's default filter)
+        warnings.warn(f"{self.env_name} steps through robosuite's own env.step (slower): the "
+                      f"compiled control loop does not cover {reason}", RuntimeWarning, stacklevel=2)
+        return None
+
+    @property
+    def fast_step(self) -> bool:
+        """Whether this env steps through the compiled control loop (`envs.fast_step`)."""
+        return self._stepper is not None
 
     # ------------------------------------------------------------------ construction helpers
     @classmethod
@@ -285,8 +317,9 @@ class RobosuiteEnv:
             else:
                 obs[key] = np.asarray(value, dtype=np.float64)
         for i, robot in enumerate(self.env.robots):  # for the paper's "+EEF vel" observation study
-            obs[f"robot{i}_eef_vel_lin"] = np.asarray(robot._hand_vel["right"], dtype=np.float64)
-            obs[f"robot{i}_eef_vel_ang"] = np.asarray(robot._hand_ang_vel["right"], dtype=np.float64)
+            velocity = np.asarray(robot._hand_total_velocity["right"], dtype=np.float64)  # what
+            obs[f"robot{i}_eef_vel_lin"] = velocity[:3]  # robosuite's _hand_vel and _hand_ang_vel
+            obs[f"robot{i}_eef_vel_ang"] = velocity[3:]  # slice
         return obs
 
     def get_observation(self) -> Obs:
@@ -390,7 +423,8 @@ class RobosuiteEnv:
         from robosuite.utils.errors import SimulationError as RobosuiteSimulationError
 
         try:
-            raw, _, _, info = self.env.step(action)
+            raw, _, _, info = (self._stepper.step(action) if self._stepper is not None
+                               else self.env.step(action))
         except RobosuiteSimulationError as exc:
             raise SimulationError(f"robosuite: {exc}") from exc
         self._check_stable(before, f"step {self._t - 1}")
