@@ -2,10 +2,13 @@
 
     python benchmarks/train_throughput.py --algo bc|bc_rnn|bc_transformer|hbc|bcq|cql|iris --dataset FILE [--precision fp32|bf16]
     python benchmarks/train_throughput.py --algo bc_rnn --obs image --dataset IMAGE_FILE   # batch 16
+    python benchmarks/train_throughput.py --algo bc_rnn --obs image --dataset IMAGE_FILE --device cuda
 
 Measures what robomimic's `Time_Epoch` measures (batch gathering + forward/backward/step), on
 the same low-dim keys and the paper's PH hyperparameters. Run beside
 `../shared/peer/robomimic_bench.sh FILE ALGO` in the same session and compare ratios.
+On `--device cuda` each batch is copied to the GPU inside the timed step (as `demolearn train`
+does) and the GPU is synchronized before the clock stops.
 Last line: `throughput: algo=<a> steps_per_s=<x>`.
 """
 
@@ -40,6 +43,7 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=20)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
+    ap.add_argument("--device", default="cpu", help="torch device: cpu or cuda")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -51,24 +55,29 @@ def main() -> None:
     batch_size = args.batch_size or (100 if args.obs == "low_dim" else 16)
     cfg = resolve_config(algo=args.algo, dataset=args.dataset, obs_space=args.obs,
                          obs=ObsConfig(low_dim=keys[:3] if rgb else keys, rgb=rgb, image_encoder=args.image_encoder),
-                         overrides=[("train.precision", args.precision)])
+                         overrides=[("train.precision", args.precision), ("train.device", args.device)])
     cls = get_algo(args.algo)
     if not rgb:  # low-dim: the algorithm's defaults (the shapes the issue's targets name)
         cfg = dataclasses.replace(cfg, algo_config=cls.config_cls())
     data = load_demo_arrays(args.dataset, keys, filter_key=fk, next_obs=cls.needs_next_obs)
-    algo = build_algo(cfg, data.obs_specs(), data.action_dim, low_dim_stats(data), "cpu")
+    algo = build_algo(cfg, data.obs_specs(), data.action_dim, low_dim_stats(data), args.device)
     sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=batch_size, seed=0,
                               history=algo.seq_history)
     steps = args.steps or (20 if rgb else 1000 if args.algo == "bc" else 300)
+    cuda = algo.device.type == "cuda"
     for _ in range(args.warmup):
-        algo.train_step(sampler.sample())
+        algo.train_step(sampler.sample().to(algo.device) if cuda else sampler.sample())
+    if cuda:
+        torch.cuda.synchronize()
     t0 = time.perf_counter()
     for _ in range(steps):
-        algo.train_step(sampler.sample())
+        algo.train_step(sampler.sample().to(algo.device) if cuda else sampler.sample())
+    if cuda:
+        torch.cuda.synchronize()
     dt = time.perf_counter() - t0
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"dataset={args.dataset} demos={len(data.demo_names)} samples={data.num_samples} "
-          f"threads={args.threads} precision={args.precision} batch={batch_size} steps={steps} obs={args.obs} "
+          f"threads={args.threads} device={args.device} precision={args.precision} batch={batch_size} steps={steps} obs={args.obs} "
           f"seconds={dt:.1f} peak_rss_mb={rss:.0f}")
     name = args.algo + (f"_image_{args.image_encoder}" if rgb else "")
     print(f"throughput: algo={name} steps_per_s={steps / dt:.3f}")

@@ -2,13 +2,14 @@
 
 Run with the robomimic peer venv (created by `../shared/peer/robomimic_bench.sh --setup`):
 
-    ~/.cache/robomimic-peer-venv/bin/python benchmarks/peer/robomimic_image.py IMAGE_FILE [--steps 20]
+    ~/.cache/robomimic-peer-venv/bin/python benchmarks/peer/robomimic_image.py IMAGE_FILE [--steps 20] [--device cuda]
 
 The config is robomimic's own: `config_factory("bc")`, then its paper helpers
 `modify_config_for_default_image_exp` and `modify_bc_rnn_config_for_dataset(task lift, ph,
 image)` (ResNet-18 conv + spatial softmax, crop randomization, LSTM 1000, GMM 5), then batch 16,
 `hdf5_cache_mode="all"` (the whole dataset in RAM, as demolearn holds it), the `train` filter key,
 low-dim keys eef pos / quat / gripper qpos and every `*_image` key in the file. No rollouts.
+`--device cuda` sets robomimic's `train.cuda` and synchronizes the GPU before the clock stops.
 Prints two lines, the same fields as `benchmarks/memory.py` and `benchmarks/image_throughput.py`:
 `peer-memory: baseline_rss_mb=.. after_load_rss_mb=.. peak_rss_mb=.. image_mb=.. model_mb=..`
 `peer-throughput: algo=bc_rnn_image steps_per_s=..`
@@ -39,6 +40,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--batch-size", type=int, default=16)
+    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     args = ap.parse_args()
 
     import h5py
@@ -69,7 +71,7 @@ def main() -> None:
         config.train.hdf5_validation_filter_key = None
         config.experiment.validate = False
         config.train.batch_size = args.batch_size
-        config.train.cuda = False
+        config.train.cuda = args.device == "cuda"
         config.train.num_data_workers = 0
         config.observation.modalities.obs.low_dim = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"]
         config.observation.modalities.obs.rgb = rgb
@@ -86,7 +88,7 @@ def main() -> None:
             for k in rgb:
                 image_bytes += f[f"data/{n}/obs/{k}"].size
     model = algo_factory(algo_name=config.algo_name, config=config, obs_key_shapes=shape_meta["all_shapes"],
-                         ac_dim=shape_meta["ac_dim"], device=torch.device("cpu"))
+                         ac_dim=shape_meta["ac_dim"], device=torch.device(args.device))
     loader = torch.utils.data.DataLoader(trainset, sampler=trainset.get_dataset_sampler(),
                                          batch_size=args.batch_size, shuffle=True, num_workers=0, drop_last=True)
     it = iter(loader)
@@ -105,15 +107,18 @@ def main() -> None:
     model.set_train()
     for _ in range(args.warmup):
         step()
+    sync = torch.cuda.synchronize if args.device == "cuda" else (lambda: None)
+    sync()
     t0 = time.perf_counter()
     for _ in range(args.steps):
         step()
+    sync()
     dt = time.perf_counter() - t0
     params = sum(p.numel() * p.element_size() for p in model.nets.parameters())
     print(f"peer-memory: robomimic={robomimic.__version__} baseline_rss_mb={base:.0f} after_load_rss_mb={loaded:.0f} "
           f"load_overhead={(loaded - base) * 2**20 / image_bytes:.2f}x_of_images peak_rss_mb={peak_mb():.0f} "
           f"image_mb={image_bytes / 2**20:.0f} model_mb={3 * params / 2**20:.0f}")
-    print(f"peer-throughput: algo=bc_rnn_image batch={args.batch_size} steps={args.steps} "
+    print(f"peer-throughput: algo=bc_rnn_image device={args.device} batch={args.batch_size} steps={args.steps} "
           f"steps_per_s={args.steps / dt:.3f}")
 
 

@@ -151,7 +151,8 @@ def lambdas(mass_matrix: np.ndarray, j_full: np.ndarray, j_pos: np.ndarray,
     return lambda_full, lambda_pos, lambda_ori, nullspace_matrix
 
 @numba.njit(cache=True)
-def substeps(model: int, data: int, count: int, first_step1: int, last_step2: int, qpos: np.ndarray, qvel: np.ndarray,
+def substeps(model: int, data: int, count: int, first_step1: int, last_step2: int, refs_only: int,
+             qpos: np.ndarray, qvel: np.ndarray,
              site_xpos: np.ndarray, site_xmat: np.ndarray, qm: np.ndarray, qfrc_bias: np.ndarray,
              ctrl: np.ndarray, arms_int: np.ndarray, qvel_idx: np.ndarray, qpos_idx: np.ndarray,
              act_idx: np.ndarray, act_low: np.ndarray, act_high: np.ndarray, kp: np.ndarray,
@@ -205,6 +206,18 @@ def substeps(model: int, data: int, count: int, first_step1: int, last_step2: in
             for r in range(nj):
                 for c in range(nj):
                     mass[r, c] = full_m[qv[r], qv[c]]
+            out_ref[k, 0] = ref_pos
+            out_ref[k, 1] = ref_pos_vel
+            out_ref[k, 2] = ref_ori_vel
+            out_ref[k, 3] = origin_pos
+            out_ori[k, 0] = ref_ori
+            out_ori[k, 1] = origin_ori
+            out_jfull[k, :, :nj] = j_full
+            out_mass[k, :nj, :nj] = mass
+            out_joint[k, 0, :nj] = joint_pos
+            out_joint[k, 1, :nj] = joint_vel
+            if refs_only:
+                continue
             # OperationalSpaceController.run_controller (no interpolators)
             if arms_int[k, 3] == 1:
                 desired_world_pos = origin_pos + mv(origin_ori, goal_pos[k])
@@ -239,18 +252,8 @@ def substeps(model: int, data: int, count: int, first_step1: int, last_step2: in
             # FixedBaseRobot.control: clip into the actuator range, write ctrl
             for c in range(nj):
                 ctrl[act_idx[k, c]] = min(max(torques[c], act_low[k, c]), act_high[k, c])
-            out_ref[k, 0] = ref_pos
-            out_ref[k, 1] = ref_pos_vel
-            out_ref[k, 2] = ref_ori_vel
-            out_ref[k, 3] = origin_pos
-            out_ori[k, 0] = ref_ori
-            out_ori[k, 1] = origin_ori
-            out_jfull[k, :, :nj] = j_full
-            out_mass[k, :nj, :nj] = mass
             out_torques[k, :nj] = torques
-            out_joint[k, 0, :nj] = joint_pos
-            out_joint[k, 1, :nj] = joint_vel
-        if i < count - 1 or last_step2:
+        if not refs_only and (i < count - 1 or last_step2):
             mj_step2(m, d)
 
 
@@ -379,9 +382,13 @@ class FastStepper:
         # controllers read when they refresh (`new_update`), as they do after every substep.
         sim.step1()
         if all(a.controller.new_update for a in self._arms):
+            # the arms' `Controller.update` compiled; their `set_goal` then finds it done
+            self._run(1, first_step1=False, last_step2=False, refs_only=True)
+            self._write_back(fresh=False)
             robot_actions = self._set_goals(action)
             self._load_goals()
             self._run(1, first_step1=False, last_step2=False)
+            self._write_back()
             for robot, robot_action in zip(env.robots, robot_actions, strict=True):
                 _push_proprioception(robot, robot_action)
         else:
@@ -401,8 +408,10 @@ class FastStepper:
                 done += quiet
             if done < n_sub:  # an observable samples at this substep: robosuite's update
                 self._run(1)
+                self._write_back()
                 env._update_observables()
                 done += 1
+        self._write_back()
         env.cur_time += env.control_timestep
         reward, is_done, info = env._post_action(action)
         return env._get_observations(), reward, is_done, info
@@ -474,17 +483,22 @@ class FastStepper:
             self._goal_ori[k] = c.goal_ori
             self._initial[k, :len(c.initial_joint)] = c.initial_joint
 
-    def _run(self, count: int, first_step1: bool = True, last_step2: bool = True) -> None:
-        """`count` compiled substeps, then the last one's controller state written back."""
+    def _run(self, count: int, first_step1: bool = True, last_step2: bool = True,
+             refs_only: bool = False) -> None:
+        """`count` compiled substeps (`substeps`)."""
         sim = self.env.sim
         m, d = sim.model._model, sim.data._data
         jp, jr, bjp, bjr = self._jac
-        substeps(m._address, d._address, count, int(first_step1), int(last_step2), d.qpos, d.qvel,
+        substeps(m._address, d._address, count, int(first_step1), int(last_step2), int(refs_only), d.qpos, d.qvel,
                      d.site_xpos, d.site_xmat, d.qM, d.qfrc_bias, d.ctrl, self._arms_int, self._qvel_idx,
                      self._qpos_idx, self._act_idx, self._act_low, self._act_high, self._kp, self._kd,
                      self._goal_pos, self._goal_ori, self._initial, self._full_m, jp, jr, bjp, bjr,
                      self._out_ref, self._out_ori, self._out_jfull, self._out_mass, self._out_torques,
                      self._out_joint)
+
+    def _write_back(self, fresh: bool = True) -> None:
+        """The last compiled substep's controller state into robosuite's arm controllers, as
+        their own update and `run_controller` would leave it (`fresh`: due for a refresh)."""
         for k, a in enumerate(self._arms):
             c = a.controller
             nj = int(self._arms_int[k, 4])
@@ -500,8 +514,9 @@ class FastStepper:
             c.joint_pos = self._out_joint[k, 0, :nj].copy()
             c.joint_vel = self._out_joint[k, 1, :nj].copy()
             c.mass_matrix = self._out_mass[k, :nj, :nj].copy()
-            c.torques = self._out_torques[k, :nj].copy()
-            c.new_update = True
+            if fresh:
+                c.torques = self._out_torques[k, :nj].copy()
+            c.new_update = fresh
 
 
 def _push_proprioception(robot: Any, action: np.ndarray) -> None:

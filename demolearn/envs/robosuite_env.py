@@ -270,6 +270,14 @@ class RobosuiteEnv:
         import mujoco
 
         self._unstable = [int(getattr(mujoco.mjtWarning, w)) for w in UNSTABLE_WARNINGS]
+        self._task_model = True
+        """The sim holds this env's own task model (robosuite's, or its own xml reloaded)."""
+        self._own_xml: str | None = None
+        """The xml `model_xml` last gave of the task model."""
+        self._scene_fixed: bool | None = None
+        """Whether robosuite's model load builds the same scene every time (None: not known
+        yet; the first two hard resets tell)."""
+        self._hard_xml: str | None = None
         self._stepper = self._fast_stepper(fast_step and os.environ.get(ROBOSUITE_STEP_ENV) != "1", source)
         """`envs.fast_step.FastStepper` for this env, or None: robosuite's own `env.step`."""
 
@@ -353,15 +361,41 @@ class RobosuiteEnv:
         self.env.sim.model._model.mat_reflectance[:] = 0.0
         return True
 
-    def reset(self) -> Obs:
+    def reset(self, hard: bool | None = None) -> Obs:
+        """A new episode: robosuite's reset (its placement samplers resample the scene, its
+        robots their initial noise).
+
+        The model is recompiled (robosuite's hard reset, 0.1-0.25 s, more than a short
+        episode's steps) only where something in it can change: on tasks whose model load
+        randomizes the scene itself (Lift's cube size, Transport's), found by comparing the xml
+        of the first two hard resets; where the sim holds a model loaded from a file's xml
+        that is not this env's own scene (`reset_to`); or when `hard=True`. Otherwise
+        robosuite's soft reset resets the compiled model, and its placement samplers resample
+        the scene as after a hard reset (`tests/envs/test_resets.py`: the same distribution
+        of initial poses over 500 resets each)."""
         from robosuite.utils.errors import RandomizationError
         from robosuite.utils.errors import SimulationError as RobosuiteSimulationError
 
+        if hard is None:
+            hard = not (self._task_model and self._scene_fixed)
+        self.env.hard_reset = hard
         try:
             with _no_robot_only_compile():
                 self.env.reset()
         except (RandomizationError, RobosuiteSimulationError) as exc:
             raise SimulationError(f"reset failed ({type(exc).__name__}: {exc})") from exc
+        finally:
+            self.env.hard_reset = True
+        if hard:
+            self._own_xml = None
+            if self._scene_fixed is None:
+                xml = str(self.env.sim.model.get_xml())
+                if self._hard_xml is None:
+                    self._hard_xml = xml
+                else:
+                    self._scene_fixed = xml == self._hard_xml
+                    self._hard_xml = None
+        self._task_model = True
         self._t = 0
         if self._fault is not None and self._fault[1] is None:
             self._inject_fault(self._fault[0])
@@ -396,6 +430,7 @@ class RobosuiteEnv:
         it; one holding an offscreen GL context is freed explicitly, so that contexts never
         wait for the garbage collector.
         """
+        own = xml == self._own_xml
         env = self.env
         env._destroy_viewer()
         if env.sim is not None and env.sim._render_context_offscreen is not None:
@@ -406,6 +441,7 @@ class RobosuiteEnv:
             env.reset()
         finally:
             env.deterministic_reset = False
+        self._task_model = own  # this env's own scene, saved and reloaded: soft resets may follow
 
     def step(self, action: np.ndarray) -> tuple[Obs, float, bool, dict[str, Any]]:
         action = np.asarray(action, dtype=np.float64)
@@ -479,7 +515,10 @@ class RobosuiteEnv:
         return np.asarray(self.env.sim.get_state().flatten(), dtype=np.float64)
 
     def model_xml(self) -> str:
-        return str(self.env.sim.model.get_xml())
+        xml = str(self.env.sim.model.get_xml())
+        if self._task_model:
+            self._own_xml = xml
+        return xml
 
     def render(self, camera: str = "agentview", size: int | None = None) -> np.ndarray:
         """An offscreen frame, uint8 HWC, upright."""
