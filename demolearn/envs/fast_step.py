@@ -263,6 +263,10 @@ def fast_step_support(env: Any) -> str | None:
         return "lite_physics is off (robosuite <= 1.4's full forward at every substep)"
     if getattr(env, "viewer", None) is not None or getattr(env, "has_renderer", False):
         return "an on-screen viewer is attached"
+    from robosuite.environments.base import MujocoEnv
+
+    if type(env)._post_action is not MujocoEnv._post_action:
+        return f"{type(env).__name__} overrides _post_action"
     from robosuite.controllers.composite.composite_controller import CompositeController
     from robosuite.controllers.parts.arm.osc import OperationalSpaceController
     from robosuite.controllers.parts.gripper.simple_grip import SimpleGripController
@@ -363,8 +367,12 @@ class FastStepper:
                 *(id(ctl) for r in env.robots for ctl in r.composite_controller.part_controllers.values()))
 
     # ------------------------------------------------------------------ the step
-    def step(self, action: np.ndarray) -> tuple[dict[str, Any], float, bool, dict[str, Any]]:
-        """robosuite's `MujocoEnv.step(action)`, to the same result (module docstring)."""
+    def step(self, action: np.ndarray, reward: bool = True) -> tuple[dict[str, Any], float, bool, dict[str, Any]]:
+        """robosuite's `MujocoEnv.step(action)`, to the same result (module docstring).
+
+        `reward=False` skips robosuite's reward (returned as 0.0) for a caller that does not
+        read it and checks success itself: `MujocoEnv._post_action` is the reward and the
+        horizon's done flag on these tasks (only Wipe overrides it; refused by `_bind`)."""
         env = self.env
         if env.done:
             raise ValueError("executing action in terminated episode")
@@ -413,8 +421,12 @@ class FastStepper:
                 done += 1
         self._write_back()
         env.cur_time += env.control_timestep
-        reward, is_done, info = env._post_action(action)
-        return env._get_observations(), reward, is_done, info
+        if reward:
+            value, is_done, info = env._post_action(action)
+        else:
+            env.done = (env.timestep >= env.horizon) and not env.ignore_done
+            value, is_done, info = 0.0, env.done, {}
+        return env._get_observations(), value, is_done, info
 
     def _set_goals(self, action: np.ndarray) -> list[np.ndarray]:
         """`RobotEnv._pre_action` / `FixedBaseRobot.control` up to the torques: robosuite's

@@ -459,8 +459,8 @@ class RobosuiteEnv:
         from robosuite.utils.errors import SimulationError as RobosuiteSimulationError
 
         try:
-            raw, _, _, info = (self._stepper.step(action) if self._stepper is not None
-                               else self.env.step(action))
+            raw, _, _, info = (self._stepper.step(action, reward=False) if self._stepper is not None
+                               else self.env.step(action))  # the reward returned is the success
         except RobosuiteSimulationError as exc:
             raise SimulationError(f"robosuite: {exc}") from exc
         self._check_stable(before, f"step {self._t - 1}")
