@@ -235,9 +235,12 @@ class RobosuiteEnv:
         if isinstance(kwargs.get("camera_names"), str):
             self.cameras = (kwargs["camera_names"],) if kwargs.get("use_camera_obs") else ()
         self.render_size = render_size
+        self._lazy_render = bool(render_size) and not kwargs.get("use_camera_obs")
+        """Frames only on request (videos): the GL context is made at the first `render` of a sim,
+        not by robosuite at every sim it builds (1.2 s per hard reset on a CPU renderer)."""
         if render_size:
-            kwargs["has_offscreen_renderer"] = True
-        if kwargs.get("has_offscreen_renderer") and torch_in_process:
+            kwargs["has_offscreen_renderer"] = not self._lazy_render
+        if (kwargs.get("has_offscreen_renderer") or render_size) and torch_in_process:
             preload_torch_before_gl()
         kwargs["ignore_done"] = True
         import robosuite
@@ -523,7 +526,15 @@ class RobosuiteEnv:
     def render(self, camera: str = "agentview", size: int | None = None) -> np.ndarray:
         """An offscreen frame, uint8 HWC, upright."""
         side = size or self.render_size or 256
-        frame = self.env.sim.render(camera_name=camera, height=side, width=side)
+        sim = self.env.sim
+        if sim._render_context_offscreen is None and self._lazy_render:
+            # what robosuite's _initialize_sim does for an offscreen renderer, made on demand
+            from robosuite.utils.binding_utils import MjRenderContextOffscreen
+
+            context = MjRenderContextOffscreen(sim, device_id=self.env.render_gpu_device_id)
+            context.vopt.geomgroup[0] = 1 if self.env.render_collision_mesh else 0
+            context.vopt.geomgroup[1] = 1 if self.env.render_visual_mesh else 0
+        frame = sim.render(camera_name=camera, height=side, width=side)
         return np.ascontiguousarray(frame[::-1])
 
     def close(self) -> None:

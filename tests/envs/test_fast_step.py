@@ -149,3 +149,28 @@ def test_instability_is_still_caught() -> None:
     with pytest.raises(SimulationError):
         env.step(np.zeros(env.action_dim))
     env.close()
+
+
+def test_video_frames_from_an_on_demand_context() -> None:
+    """A video env (`render_size`, no camera observations) makes its GL context at its first
+    frame, not at every sim robosuite builds; its frames equal those of robosuite's eager
+    offscreen context, and an episode that renders nothing makes none."""
+    lazy = RobosuiteEnv(make_env_args("lift"), render_size=96)
+    args = make_env_args("lift")
+    args["env_kwargs"]["has_offscreen_renderer"] = True
+    eager = RobosuiteEnv(args)
+    lazy.seed(4)
+    lazy.reset()
+    assert lazy.sim._render_context_offscreen is None, "no frame asked for yet: no context"
+    start, xml = lazy.get_state(), lazy.model_xml()
+    for env in (lazy, eager):
+        env.reset_to(start, xml)
+    for t in range(3):
+        frames = [env.render("agentview", 96) for env in (lazy, eager)]
+        assert np.array_equal(frames[0], frames[1]), f"step {t}: the frames differ"
+        for env in (lazy, eager):
+            env.step(np.full(env.action_dim, 0.2))
+    lazy.reset()
+    assert lazy.sim._render_context_offscreen is None, "a hard reset's new sim has no context until asked"
+    lazy.close()
+    eager.close()
