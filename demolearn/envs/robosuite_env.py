@@ -256,6 +256,8 @@ class RobosuiteEnv:
         self.reflections = bool(render.get("reflections", True)) if isinstance(render, dict) else True
         with _no_robot_only_compile():
             self.env = robosuite.make(self.env_name, **kwargs)
+        self._saved_xml = str(self.env.sim.model.get_xml())
+        """`model_xml`, taken after each compile of this env's model."""
         self._apply_render_settings()
         self.action_dim: int = int(self.env.action_spec[0].shape[0])
         self.object_layout: ObjectLayout = layout_of(env_args, path=source)
@@ -391,8 +393,9 @@ class RobosuiteEnv:
             self.env.hard_reset = True
         if hard:
             self._own_xml = None
+            self._save_xml()
             if self._scene_fixed is None:
-                xml = str(self.env.sim.model.get_xml())
+                xml = self._saved_xml
                 if self._hard_xml is None:
                     self._hard_xml = xml
                 else:
@@ -441,6 +444,7 @@ class RobosuiteEnv:
         env.deterministic_reset = True
         try:
             env._initialize_sim(xml_string=xml)
+            self._save_xml()
             env.reset()
         finally:
             env.deterministic_reset = False
@@ -518,10 +522,16 @@ class RobosuiteEnv:
         return np.asarray(self.env.sim.get_state().flatten(), dtype=np.float64)
 
     def model_xml(self) -> str:
-        xml = str(self.env.sim.model.get_xml())
+        """The xml of this env's current model. robosuite's `get_xml` saves MuJoCo's *last
+        loaded* model (`mj_saveLastXML`, one per process), so it is taken right after each
+        compile this env makes (`_saved_xml`), before another env in the process compiles."""
+        xml = self._saved_xml
         if self._task_model:
             self._own_xml = xml
         return xml
+
+    def _save_xml(self) -> None:
+        self._saved_xml = str(self.env.sim.model.get_xml())
 
     def render(self, camera: str = "agentview", size: int | None = None) -> np.ndarray:
         """An offscreen frame, uint8 HWC, upright."""

@@ -62,7 +62,7 @@ def test_sigkill_during_collect_keeps_every_committed_demo(tmp_path: Path) -> No
             break
         kept_lines += "kept as" in line
     assert kept_lines == 3, "collection did not keep three demos"
-    time.sleep(0.3)  # into the fourth attempt (or its commit)
+    time.sleep(0.05)  # into the fourth attempt (its steps take ~0.1 s since envs step compiled)
     os.kill(p.pid, signal.SIGKILL)
     p.wait()
     assert _complete(out) >= 3
