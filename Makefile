@@ -39,7 +39,7 @@ test: setup
 	$(PY) -m pytest -q --durations=25
 
 lint: setup
-	$(VENV)/bin/ruff check demolearn tests benchmarks
+	$(VENV)/bin/ruff check demolearn tests benchmarks diagnostics
 
 typecheck: setup
 	$(VENV)/bin/mypy demolearn

@@ -21,7 +21,7 @@ def _run(tool: str, *args: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_ruff_finds_nothing() -> None:
-    out = _run("ruff", "check", "demolearn", "tests", "benchmarks")
+    out = _run("ruff", "check", "demolearn", "tests", "benchmarks", "diagnostics")
     assert out.returncode == 0, out.stdout + out.stderr
 
 

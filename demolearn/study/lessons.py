@@ -298,7 +298,7 @@ def critic_reach_note(store: ResultStore) -> str:
     """How far back from the reward the `core` study's BCQ / CQL critics can have learned values.
 
     A one-step TD critic with Polyak targets backs the reward up about one transition per 1 / tau
-    gradient steps, so a run of N steps reaches about N * tau transitions (`benchmarks/critic_reach.py`
+    gradient steps, so a run of N steps reaches about N * tau transitions (`diagnostics/critic_reach.py`
     measures it on a run's checkpoints). Read from the finished runs' registered configs.
     """
     if "core" not in store.studies():

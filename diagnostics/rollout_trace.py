@@ -1,6 +1,6 @@
 """Print what a checkpoint's policy commands along a rollout: actions, gripper opening, object height.
 
-    python benchmarks/rollout_trace.py CHECKPOINT [--episodes 1] [--every 8] [--steps 200] [--seed 100]
+    python diagnostics/rollout_trace.py CHECKPOINT [--episodes 1] [--every 8] [--steps 200] [--seed 100]
 
 One line every `--every` steps (and at success): step, the 7-D action, the gripper finger qpos and
 the object's height (the first three entries of `object` are its position). Shows where a policy

@@ -1,6 +1,6 @@
 """How far back from the reward an offline critic (BCQ, CQL, IQL, TD3-BC) has learned values.
 
-    python benchmarks/critic_reach.py RUN_DIR [RUN_DIR ...] [--dataset FILE] [--filter-key train]
+    python diagnostics/critic_reach.py RUN_DIR [RUN_DIR ...] [--dataset FILE] [--filter-key train]
 
 A one-step TD critic learns a state's value only once the reward has been backed up to it, one
 transition per round of "fit Q to r + gamma Q_target, let the target catch up". With Polyak

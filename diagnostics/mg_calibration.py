@@ -1,7 +1,7 @@
 """Success rate of MG checkpoint policies by skill: the measurement behind `demos.mg.MG_TASKS`.
 
-    python benchmarks/mg_calibration.py --task can --skills 0.5,0.7,0.9 [--rollouts 8] [--seed 0]
-    python benchmarks/mg_calibration.py --task lift --table        # the task's own checkpoints
+    python diagnostics/mg_calibration.py --task can --skills 0.5,0.7,0.9 [--rollouts 8] [--seed 0]
+    python diagnostics/mg_calibration.py --task lift --table        # the task's own checkpoints
 
 Each rollout is a 150-step MG rollout exactly as `demolearn generate --recipe mg` makes it (same
 model, same seeding scheme, one process). Prints one line per skill:

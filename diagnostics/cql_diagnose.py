@@ -1,6 +1,6 @@
 """What a CQL run has learned, checkpoint by checkpoint, on held-out demos.
 
-    python benchmarks/cql_diagnose.py RUN_DIR [RUN_DIR ...] [--dataset FILE] [--filter-key valid]
+    python diagnostics/cql_diagnose.py RUN_DIR [RUN_DIR ...] [--dataset FILE] [--filter-key valid]
 
 For every `checkpoints/epoch_*.pt` (and `last.pt`) of each run, on the demos of `--filter-key`:
 
@@ -130,7 +130,7 @@ def main_over_runs(description: str, per_run: Callable[..., None], filter_key: s
 @torch.no_grad()
 def diagnose(run: Path, dataset: str | None, filter_key: str) -> None:
     d = load_run_demos(run, dataset, filter_key, algo="cql",
-                       fix="; for the critic of BCQ, IQL or TD3-BC use benchmarks/critic_reach.py")
+                       fix="; for the critic of BCQ, IQL or TD3-BC use diagnostics/critic_reach.py")
     ckpts, cfg, path, arrays, gamma, g, obs, acts = d.ckpts, d.cfg, d.path, d.arrays, d.gamma, d.returns, d.obs, d.acts
     rand = torch.rand(acts.shape, generator=torch.Generator().manual_seed(0)) * 2 - 1
     log = epoch_log(run)

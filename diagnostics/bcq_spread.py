@@ -1,6 +1,6 @@
 """What BCQ's action model gives its critic to choose from, checkpoint by checkpoint, on a run's demos.
 
-    python benchmarks/bcq_spread.py RUN_DIR [RUN_DIR ...] [--dataset FILE] [--filter-key train] [--states 2000]
+    python diagnostics/bcq_spread.py RUN_DIR [RUN_DIR ...] [--dataset FILE] [--filter-key train] [--states 2000]
 
 BCQ's policy is "sample N actions from the cVAE p_w(a | s), perturb them with the actor, take the
 highest-Q one". The critic can only improve on the sampler if the N draws differ. On up to

@@ -1,6 +1,6 @@
 """What BCQ's critic adds at test time: roll a BCQ checkpoint out choosing the highest-Q of N sampled actions.
 
-    python benchmarks/bcq_samples.py CHECKPOINT [--n 1,100] [--episodes 20] [--seed 5000] [--workers 1]
+    python diagnostics/bcq_samples.py CHECKPOINT [--n 1,100] [--episodes 20] [--seed 5000] [--workers 1]
 
 BCQ acts by sampling N actions from its generative action model (cVAE or GMM), perturbing them
 with the actor if it has one, and executing the one its first critic scores highest (N = 100 in
