@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import time
 from typing import Any
 
@@ -34,22 +33,12 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import mujoco
 import numpy as np
+from lstm_roofline import cpu_facts  # a sibling script: run as `python benchmarks/env_speed.py`
 
 from demolearn.demos.profiles import profile_for
 from demolearn.demos.rollout import record_episode
 from demolearn.demos.scripted.base import get_demonstrator
 from demolearn.envs.robosuite_env import RobosuiteEnv, make_env_args
-
-
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def record(task: str, steps: int) -> tuple[dict[str, Any], np.ndarray, np.ndarray, str]:
@@ -100,7 +89,8 @@ def main() -> None:
     args = ap.parse_args()
     import robosuite
 
-    print(f"env_speed: {cpu_name()}; robosuite {robosuite.__version__}, mujoco {mujoco.__version__}; "
+    cpu, flags = cpu_facts()
+    print(f"env_speed: {cpu} ({', '.join(f'{k}={v}' for k, v in flags.items())}); robosuite {robosuite.__version__}, mujoco {mujoco.__version__}; "
           f"{args.steps} scripted steps per task, best of {args.repeats}, process CPU time")
     print("| task | physics alone (mj_step x substeps) | robosuite env.step | demolearn RobosuiteEnv.step "
           "| demolearn / robosuite | demolearn / physics |")
