@@ -137,8 +137,12 @@ class Algo(ABC):
 
 A = TypeVar("A", bound=type[Algo])
 ALGOS: dict[str, type[Algo]] = {}
-ALGO_MODULES = ("bc", "bc_rnn", "bc_transformer", "hbc", "bcq", "cql", "iris", "iql", "td3_bc",
-                "diffusion_policy")
+ALGO_TITLES: dict[str, str] = {
+    "bc": "BC", "bc_rnn": "BC-RNN", "bc_transformer": "BC-Transformer", "hbc": "HBC", "bcq": "BCQ", "cql": "CQL",
+    "iris": "IRIS", "iql": "IQL", "td3_bc": "TD3-BC", "diffusion_policy": "Diffusion Policy",
+}
+"""Every algorithm's command-line name and display name, in the order help texts and tables list them."""
+ALGO_MODULES = tuple(ALGO_TITLES)
 
 
 def register_algo(cls: A) -> A:

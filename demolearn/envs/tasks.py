@@ -29,6 +29,8 @@ class TaskSpec:
     """Command-line name (`lift`, `can`, ...)."""
     env_name: str
     """robosuite environment class name."""
+    title: str
+    """Display name in tables, plots and reports (`Lift`, `Tool Hang`, ...)."""
     num_arms: int = 1
     """Number of Panda arms (Transport: 2)."""
     env_kwargs: dict[str, object] = field(default_factory=dict)
@@ -73,12 +75,13 @@ _MG_PH_MH = {DatasetType.MG: 400, DatasetType.PH: 400, DatasetType.MH: 500}
 TASKS: dict[str, TaskSpec] = {
     spec.name: spec
     for spec in (
-        TaskSpec("lift", "Lift", object_dim=10, horizons=dict(_MG_PH_MH), instruction="lift the cube"),
-        TaskSpec("can", "PickPlaceCan", object_dim=14, horizons=dict(_MG_PH_MH),
+        TaskSpec("lift", "Lift", "Lift", object_dim=10, horizons=dict(_MG_PH_MH), instruction="lift the cube"),
+        TaskSpec("can", "PickPlaceCan", "Can", object_dim=14, horizons=dict(_MG_PH_MH),
                  instruction="pick up the can and place it in its bin"),
         TaskSpec(
             "square",
             "NutAssemblySquare",
+            "Square",
             object_dim=14,
             horizons={DatasetType.PH: 400, DatasetType.MH: 500},
             instruction="fit the square nut onto the square peg",
@@ -86,6 +89,7 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec(
             "transport",
             "TwoArmTransport",
+            "Transport",
             num_arms=2,
             env_kwargs={"env_configuration": "opposed"},
             cameras=(
@@ -101,6 +105,7 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec(
             "tool_hang",
             "ToolHang",
+            "Tool Hang",
             cameras=("sideview", "robot0_eye_in_hand"),
             image_size=240,
             object_dim=44,
