@@ -68,12 +68,19 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dataset", required=True)
     ap.add_argument("--algos", default="bc,bc_rnn")
-    ap.add_argument("--precision", default="default",
-                    help="demolearn's trunk precision(s), comma-separated: default, fp32, bf16 (robomimic runs fp32)")
+    ap.add_argument(
+        "--precision",
+        default="default",
+        help="demolearn's trunk precision(s), comma-separated: default, fp32, bf16 (robomimic runs fp32)",
+    )
     ap.add_argument("--repeats", type=int, default=1, help="interleaved rounds")
     ap.add_argument("--steps", type=int, default=None, help="demolearn timed steps (default: the benchmark's)")
-    ap.add_argument("--robomimic-epochs", type=int, default=None,
-                    help="robomimic epochs of 100 steps, the first one untimed (default: the peer script's, 21 bc / 11 bc_rnn)")
+    ap.add_argument(
+        "--robomimic-epochs",
+        type=int,
+        default=None,
+        help="robomimic epochs of 100 steps, the first one untimed (default: the peer script's, 21 bc / 11 bc_rnn)",
+    )
     ap.add_argument("--peer", type=Path, default=PEER, help="robomimic_bench.sh")
     ap.add_argument("--roofline", action="store_true", help="run benchmarks/lstm_roofline.py after each algorithm")
     args = ap.parse_args()
@@ -87,25 +94,47 @@ def main() -> None:
         for i in range(args.repeats):
             for p in precisions:
                 ours[p].append(demolearn_steps_per_s(dataset, algo, p, args.steps))
-                print(f"run {i + 1}/{args.repeats}: algo={algo} demolearn precision={p} steps_per_s={ours[p][-1]:.2f} "
-                      f"load={load()}", flush=True)
+                print(
+                    f"run {i + 1}/{args.repeats}: algo={algo} demolearn precision={p} steps_per_s={ours[p][-1]:.2f} "
+                    f"load={load()}",
+                    flush=True,
+                )
             theirs.append(robomimic_steps_per_s(dataset, algo, args.peer, args.robomimic_epochs))
-            print(f"run {i + 1}/{args.repeats}: algo={algo} robomimic precision=fp32 steps_per_s={theirs[-1]:.2f} "
-                  f"load={load()}", flush=True)
+            print(
+                f"run {i + 1}/{args.repeats}: algo={algo} robomimic precision=fp32 steps_per_s={theirs[-1]:.2f} "
+                f"load={load()}",
+                flush=True,
+            )
         y_best, y_med = max(theirs), statistics.median(theirs)
         for p in precisions:
             x_best, x_med = max(ours[p]), statistics.median(ours[p])
-            print(f"ratio: algo={algo} precision={p} demolearn_best={x_best:.2f} robomimic_best={y_best:.2f} "
-                  f"ratio_best={x_best / y_best:.2f} demolearn_median={x_med:.2f} robomimic_median={y_med:.2f} "
-                  f"ratio_median={x_med / y_med:.2f}", flush=True)
+            print(
+                f"ratio: algo={algo} precision={p} demolearn_best={x_best:.2f} robomimic_best={y_best:.2f} "
+                f"ratio_best={x_best / y_best:.2f} demolearn_median={x_med:.2f} robomimic_median={y_med:.2f} "
+                f"ratio_median={x_med / y_med:.2f}",
+                flush=True,
+            )
         if args.roofline:
             measured = [f"robomimic_fp32={y_best:.3f}"] + [f"demolearn_{p}={max(v):.3f}" for p, v in ours.items()]
-            cmd = [sys.executable, str(HERE / "lstm_roofline.py"), "--model", algo,
-                   "--robomimic-steps-per-s", f"{y_best:.3f}", "--measured", ",".join(measured)]
+            cmd = [
+                sys.executable,
+                str(HERE / "lstm_roofline.py"),
+                "--model",
+                algo,
+                "--robomimic-steps-per-s",
+                f"{y_best:.3f}",
+                "--measured",
+                ",".join(measured),
+            ]
             out = _run(cmd)
-            print("\n".join(line for line in out.splitlines()
-                            if line.startswith(("cpu:", "peak GEMM", "upper bound", "measured", "warning", "roofline:"))),
-                  flush=True)
+            print(
+                "\n".join(
+                    line
+                    for line in out.splitlines()
+                    if line.startswith(("cpu:", "peak GEMM", "upper bound", "measured", "warning", "roofline:"))
+                ),
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -33,9 +33,13 @@ EMBED = {"quick": "64", "paper": "256"}
 
 def build(dataset: str, unet: str, sampler: str, steps: int) -> tuple[DiffusionPolicy, SequenceSampler]:
     cfg = resolve_config(algo="diffusion_policy", dataset=dataset, obs=ObsConfig(low_dim=KEYS))
-    for key, value in (("algo_config.unet.down_dims", UNETS[unet]), ("algo_config.unet.step_embed_dim", EMBED[unet]),
-                       ("algo_config.sampler", sampler), ("algo_config.num_inference_steps", str(steps)),
-                       ("algo_config.lr_warmup_steps", "0")):
+    for key, value in (
+        ("algo_config.unet.down_dims", UNETS[unet]),
+        ("algo_config.unet.step_embed_dim", EMBED[unet]),
+        ("algo_config.sampler", sampler),
+        ("algo_config.num_inference_steps", str(steps)),
+        ("algo_config.lr_warmup_steps", "0"),
+    ):
         cfg = apply_override(cfg, key, value)
     with open_dataset(dataset) as f:
         fk = "train" if "train" in list_filter_keys(f) else None
@@ -43,8 +47,9 @@ def build(dataset: str, unet: str, sampler: str, steps: int) -> tuple[DiffusionP
     torch.manual_seed(0)
     algo = build_algo(cfg, data.obs_specs(), data.action_dim, low_dim_stats(data), "cpu")
     assert isinstance(algo, DiffusionPolicy)
-    batches = SequenceSampler(data, seq_length=algo.seq_length, batch_size=cfg.train.batch_size, seed=0,
-                              history=algo.seq_history)
+    batches = SequenceSampler(
+        data, seq_length=algo.seq_length, batch_size=cfg.train.batch_size, seed=0, history=algo.seq_history
+    )
     return algo, batches
 
 
@@ -78,8 +83,7 @@ def main() -> None:
         algo.train_step(batches.sample())
     train_s, train_cpu = time.perf_counter() - t0, time.process_time() - c0
     params = sum(p.numel() for p in algo.policy.parameters())
-    print(f"U-Net {args.unet} ({params / 1e6:.2f} M parameters), batch {batches.batch_size}, "
-          f"{args.threads} thread(s)")
+    print(f"U-Net {args.unet} ({params / 1e6:.2f} M parameters), batch {batches.batch_size}, {args.threads} thread(s)")
     print(f"train: steps_per_s={args.train_steps / train_s:.2f} steps_per_cpu_s={args.train_steps / train_cpu:.2f}")
 
     ddpm, _ = build(args.dataset, args.unet, "ddpm", args.ddpm_steps)
@@ -89,8 +93,10 @@ def main() -> None:
     ta = algo.config.action_horizon
     for name, policy, steps in (("ddim", algo, args.ddim_steps), ("ddpm", ddpm, args.ddpm_steps)):
         wall, cpu = time_chunks(policy, one_env, args.repeats)
-        print(f"chunk: sampler={name} steps={steps} ms={wall * 1e3:.1f} cpu_ms={cpu * 1e3:.1f} "
-              f"ms_per_action={wall * 1e3 / ta:.2f}")
+        print(
+            f"chunk: sampler={name} steps={steps} ms={wall * 1e3:.1f} cpu_ms={cpu * 1e3:.1f} "
+            f"ms_per_action={wall * 1e3 / ta:.2f}"
+        )
 
 
 if __name__ == "__main__":

@@ -45,14 +45,26 @@ def record(task: str, steps: int) -> tuple[dict[str, Any], np.ndarray, np.ndarra
     args = make_env_args(task)
     env = RobosuiteEnv(args)
     env.seed(5)
-    ep = record_episode(env, get_demonstrator(task), profile_for("better_1", task), np.random.default_rng(5),
-                        max_steps=steps, fixed_length=steps)
+    ep = record_episode(
+        env,
+        get_demonstrator(task),
+        profile_for("better_1", task),
+        np.random.default_rng(5),
+        max_steps=steps,
+        fixed_length=steps,
+    )
     env.close()
     return args, ep.states[0], ep.actions, ep.model_xml
 
 
-def play(step: Any, env: RobosuiteEnv, start: np.ndarray, xml: str, actions: np.ndarray,
-         keep: list[tuple[np.ndarray, np.ndarray]] | None = None) -> tuple[float, np.ndarray]:
+def play(
+    step: Any,
+    env: RobosuiteEnv,
+    start: np.ndarray,
+    xml: str,
+    actions: np.ndarray,
+    keep: list[tuple[np.ndarray, np.ndarray]] | None = None,
+) -> tuple[float, np.ndarray]:
     """CPU seconds of `step(a)` over `actions` from `start`; the states visited."""
     env.reset_to(start, xml)
     states = np.empty((len(actions), start.shape[0]))
@@ -90,10 +102,14 @@ def main() -> None:
     import robosuite
 
     cpu, flags = cpu_facts()
-    print(f"env_speed: {cpu} ({', '.join(f'{k}={v}' for k, v in flags.items())}); robosuite {robosuite.__version__}, mujoco {mujoco.__version__}; "
-          f"{args.steps} scripted steps per task, best of {args.repeats}, process CPU time")
-    print("| task | physics alone (mj_step x substeps) | robosuite env.step | demolearn RobosuiteEnv.step "
-          "| demolearn / robosuite | demolearn / physics |")
+    print(
+        f"env_speed: {cpu} ({', '.join(f'{k}={v}' for k, v in flags.items())}); robosuite {robosuite.__version__}, mujoco {mujoco.__version__}; "
+        f"{args.steps} scripted steps per task, best of {args.repeats}, process CPU time"
+    )
+    print(
+        "| task | physics alone (mj_step x substeps) | robosuite env.step | demolearn RobosuiteEnv.step "
+        "| demolearn / robosuite | demolearn / physics |"
+    )
     print("|---|---|---|---|---|---|")
     lines = []
     for task in args.tasks.split(","):
@@ -119,15 +135,21 @@ def main() -> None:
         perturbed[1 + ref.sim.model.nq] += 1e-15
         _, s_pert = play(ref.env.step, ref, perturbed, xml, actions)
         self_drift = np.abs(s_pert - s_ref).max(axis=1)
-        print(f"| {task} | {rate['physics']:.0f} | {rate['robosuite']:.0f} | {rate['demolearn']:.0f} "
-              f"| {rate['demolearn'] / rate['robosuite']:.2f}x | {rate['demolearn'] / rate['physics']:.2f}x |")
-        lines.append(f"ratio: {task} demolearn/robosuite={rate['demolearn'] / rate['robosuite']:.2f} "
-                     f"demolearn/physics={rate['demolearn'] / rate['physics']:.2f} "
-                     f"steps_per_s robosuite={rate['robosuite']:.0f} demolearn={rate['demolearn']:.0f} "
-                     f"physics={rate['physics']:.0f}")
-        lines.append(f"drift: {task} ours-vs-robosuite max|dstate| 50 steps {drift[:50].max():.1e}, "
-                     f"{len(actions)} steps {drift.max():.1e}; robosuite-vs-itself (start +1e-15) "
-                     f"{self_drift[:50].max():.1e} / {self_drift.max():.1e}")
+        print(
+            f"| {task} | {rate['physics']:.0f} | {rate['robosuite']:.0f} | {rate['demolearn']:.0f} "
+            f"| {rate['demolearn'] / rate['robosuite']:.2f}x | {rate['demolearn'] / rate['physics']:.2f}x |"
+        )
+        lines.append(
+            f"ratio: {task} demolearn/robosuite={rate['demolearn'] / rate['robosuite']:.2f} "
+            f"demolearn/physics={rate['demolearn'] / rate['physics']:.2f} "
+            f"steps_per_s robosuite={rate['robosuite']:.0f} demolearn={rate['demolearn']:.0f} "
+            f"physics={rate['physics']:.0f}"
+        )
+        lines.append(
+            f"drift: {task} ours-vs-robosuite max|dstate| 50 steps {drift[:50].max():.1e}, "
+            f"{len(actions)} steps {drift.max():.1e}; robosuite-vs-itself (start +1e-15) "
+            f"{self_drift[:50].max():.1e} / {self_drift.max():.1e}"
+        )
         ref.close()
         ours.close()
     print("\n".join(lines))

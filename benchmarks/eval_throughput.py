@@ -43,9 +43,11 @@ def main() -> None:
         if w == 1:
             serial = r.wall_s
         ideal = (serial / w) if serial else float("nan")
-        print(f"eval_throughput: workers={w} episodes={r.episodes} wall_s={r.wall_s:.1f} "
-              f"env_steps_per_s={r.env_steps / r.wall_s:.1f} success_rate={r.success_rate:.2f} "
-              f"vs_ideal={r.wall_s / ideal:.2f}")
+        print(
+            f"eval_throughput: workers={w} episodes={r.episodes} wall_s={r.wall_s:.1f} "
+            f"env_steps_per_s={r.env_steps / r.wall_s:.1f} success_rate={r.success_rate:.2f} "
+            f"vs_ideal={r.wall_s / ideal:.2f}"
+        )
 
 
 if __name__ == "__main__":

@@ -30,12 +30,22 @@ def main() -> None:
             for w in (int(x) for x in args.workers.split(",")):
                 out = Path(tmp) / f"{task}_{w}.hdf5"
                 t0 = time.time()
-                _, stats = build_dataset(task=task, recipe=args.recipe, num_demos=args.num_demos, out=out, seed=0,
-                                         workers=w, show_progress=False)
+                _, stats = build_dataset(
+                    task=task,
+                    recipe=args.recipe,
+                    num_demos=args.num_demos,
+                    out=out,
+                    seed=0,
+                    workers=w,
+                    show_progress=False,
+                )
                 dt = time.time() - t0
-                print(f"generation: task={task} workers={w} demos={stats['kept']} wall_s={dt:.1f} "
-                      f"first_demo_s={stats['first_demo_s']:.1f} "
-                      f"demos_per_min={60 * stats['kept'] / dt:.1f} attempts={stats['attempts']}", flush=True)
+                print(
+                    f"generation: task={task} workers={w} demos={stats['kept']} wall_s={dt:.1f} "
+                    f"first_demo_s={stats['first_demo_s']:.1f} "
+                    f"demos_per_min={60 * stats['kept'] / dt:.1f} attempts={stats['attempts']}",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

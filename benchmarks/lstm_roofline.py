@@ -117,8 +117,11 @@ def peak_gflops(sizes: list[int], dtype: torch.dtype, min_repeats: int, seconds:
         for path, product in square_products(n, dtype).items():
             product()  # warm-up: packing buffers, thread pool
             t_size, done = time.perf_counter(), 0
-            while (done == 0 or time.perf_counter() - t_size < seconds
-                   or (done < min_repeats and time.perf_counter() - t_size < 4 * seconds)):
+            while (
+                done == 0
+                or time.perf_counter() - t_size < seconds
+                or (done < min_repeats and time.perf_counter() - t_size < 4 * seconds)
+            ):
                 t0 = time.perf_counter()
                 product()
                 rate = 2.0 * n**3 / (time.perf_counter() - t0) / 1e9
@@ -143,10 +146,10 @@ def model_products(args: argparse.Namespace) -> tuple[list[tuple[str, int, int, 
         for layer in range(args.layers):
             k_in = args.input_dim if layer == 0 else h
             shapes += [
-                (f"L{layer} fwd input proj", bt, k_in, g, 1),      # all T steps' inputs in one product
-                (f"L{layer} fwd recurrent", b, h, g, t),          # sequential: h_t needs h_(t-1)
-                (f"L{layer} bwd recurrent dh", b, g, h, t),       # sequential too
-                (f"L{layer} bwd dW_hh", g, bt, h, 1),             # summed over T: one product
+                (f"L{layer} fwd input proj", bt, k_in, g, 1),  # all T steps' inputs in one product
+                (f"L{layer} fwd recurrent", b, h, g, t),  # sequential: h_t needs h_(t-1)
+                (f"L{layer} bwd recurrent dh", b, g, h, t),  # sequential too
+                (f"L{layer} bwd dW_hh", g, bt, h, 1),  # summed over T: one product
                 (f"L{layer} bwd dW_ih", g, bt, k_in, 1),
             ]
             if layer > 0:  # the first layer's input needs no gradient
@@ -188,29 +191,52 @@ def main() -> None:
     ap.add_argument("--seq", type=int, default=10)
     ap.add_argument("--hidden", type=int, default=400)
     ap.add_argument("--layers", type=int, default=2)
-    ap.add_argument("--input-dim", type=int, default=19, help="Lift low-dim: eef pos 3 + quat 4 + gripper 2 + object 10")
+    ap.add_argument(
+        "--input-dim", type=int, default=19, help="Lift low-dim: eef pos 3 + quat 4 + gripper 2 + object 10"
+    )
     ap.add_argument("--repeats", type=int, default=30, help="timed repeats of each per-shape product and the network")
-    ap.add_argument("--peak-sizes", default="1024,2048,3072",
-                    help="sides of the square products that measure the peak (comma-separated; the fastest is kept)")
-    ap.add_argument("--peak-repeats", type=int, default=3, help="timed square products per size and precision, at least")
-    ap.add_argument("--peak-seconds", type=float, default=1.5,
-                    help="time square products of each size and precision for this long (after --peak-repeats)")
-    ap.add_argument("--measured", default="",
-                    help="measured steps/s of implementations of the same model, printed beside the bound of their "
-                         "precision: NAME_fp32=X,NAME_bf16=Y (a name ending in _bf16 is held to the bf16 bound, any other "
-                         "to the fp32 one); a figure above its bound raises that bound to it, with a warning")
-    ap.add_argument("--robomimic-steps-per-s", type=float, default=None,
-                    help="robomimic's steps/s of the same model at the precision compared, measured in this session "
-                         "(compare_robomimic.py)")
+    ap.add_argument(
+        "--peak-sizes",
+        default="1024,2048,3072",
+        help="sides of the square products that measure the peak (comma-separated; the fastest is kept)",
+    )
+    ap.add_argument(
+        "--peak-repeats", type=int, default=3, help="timed square products per size and precision, at least"
+    )
+    ap.add_argument(
+        "--peak-seconds",
+        type=float,
+        default=1.5,
+        help="time square products of each size and precision for this long (after --peak-repeats)",
+    )
+    ap.add_argument(
+        "--measured",
+        default="",
+        help="measured steps/s of implementations of the same model, printed beside the bound of their "
+        "precision: NAME_fp32=X,NAME_bf16=Y (a name ending in _bf16 is held to the bf16 bound, any other "
+        "to the fp32 one); a figure above its bound raises that bound to it, with a warning",
+    )
+    ap.add_argument(
+        "--robomimic-steps-per-s",
+        type=float,
+        default=None,
+        help="robomimic's steps/s of the same model at the precision compared, measured in this session "
+        "(compare_robomimic.py)",
+    )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
 
     cpu, flags = cpu_facts()
-    print(f"cpu: {cpu}; " + ", ".join(f"{f}={'yes' if v else 'no'}" for f, v in flags.items())
-          + f"; torch {torch.__version__}")
-    print(f"model={args.model} threads={args.threads} B={args.batch} input_dim={args.input_dim}"
-          + (f" T={args.seq} H={args.hidden} layers={args.layers}" if args.model == "bc_rnn" else ""))
+    print(
+        f"cpu: {cpu}; "
+        + ", ".join(f"{f}={'yes' if v else 'no'}" for f, v in flags.items())
+        + f"; torch {torch.__version__}"
+    )
+    print(
+        f"model={args.model} threads={args.threads} B={args.batch} input_dim={args.input_dim}"
+        + (f" T={args.seq} H={args.hidden} layers={args.layers}" if args.model == "bc_rnn" else "")
+    )
     shapes, net, x = model_products(args)
     flops = sum(2.0 * m * k * n * count for _, m, k, n, count in shapes)
     gflop = flops / 1e9
@@ -220,8 +246,10 @@ def main() -> None:
     for name, dtype in PRECISIONS.items():
         peaks[name], what = peak_gflops(sizes, dtype, args.peak_repeats, args.peak_seconds)
         note = "" if name == "fp32" or any(flags.values()) else " (no avx512_bf16 / amx_bf16: emulated, slow)"
-        print(f"peak GEMM {name}: {peaks[name]:.1f} GFLOP/s (the fastest square product of sides {args.peak_sizes}: "
-              f"{what}){note}")
+        print(
+            f"peak GEMM {name}: {peaks[name]:.1f} GFLOP/s (the fastest square product of sides {args.peak_sizes}: "
+            f"{what}){note}"
+        )
 
     print(f"model FLOPs per gradient step (the products, forward + backward): {gflop:.3f} GFLOP")
 
@@ -231,17 +259,23 @@ def main() -> None:
         sec = gemm_seconds(m, k, n, args.repeats)
         per_shape += sec * count
         fastest["fp32"] = max(fastest["fp32"], 2 * m * k * n / sec / 1e9)
-        print(f"  {name:22s} ({m} x {k}) @ ({k} x {n}) x{count}: {sec * 1e3:.3f} ms each, "
-              f"{2 * m * k * n / sec / 1e9:.0f} GFLOP/s")
-    print(f"  sum of the products at their own shapes: {per_shape * 1e3:.1f} ms ({1 / per_shape:.2f} steps/s; "
-          "not a bound: robomimic has run faster than it)")
+        print(
+            f"  {name:22s} ({m} x {k}) @ ({k} x {n}) x{count}: {sec * 1e3:.3f} ms each, "
+            f"{2 * m * k * n / sec / 1e9:.0f} GFLOP/s"
+        )
+    print(
+        f"  sum of the products at their own shapes: {per_shape * 1e3:.1f} ms ({1 / per_shape:.2f} steps/s; "
+        "not a bound: robomimic has run faster than it)"
+    )
     for name in PRECISIONS:
         sec = net_seconds(net, x, args.repeats, bf16=name == "bf16")
         if sec is not None:
             rate = flops / sec / 1e9
             fastest[name] = max(fastest[name], rate)
-            print(f"  the network's forward + backward, {name}: {sec * 1e3:.1f} ms ({1 / sec:.2f} steps/s, "
-                  f"{rate:.0f} GFLOP/s, {rate / peaks[name]:.0%} of the {name} peak)")
+            print(
+                f"  the network's forward + backward, {name}: {sec * 1e3:.1f} ms ({1 / sec:.2f} steps/s, "
+                f"{rate:.0f} GFLOP/s, {rate / peaks[name]:.0%} of the {name} peak)"
+            )
     if args.model == "bc":  # demolearn's layers: the same MLP with its fp32 products on oneDNN
         from demolearn.models.linear import Linear
 
@@ -250,13 +284,17 @@ def main() -> None:
         if sec is not None:
             rate = flops / sec / 1e9
             fastest["fp32"] = max(fastest["fp32"], rate)
-            print(f"  the network with demolearn's Linear (oneDNN), fp32: {sec * 1e3:.1f} ms ({1 / sec:.2f} steps/s, "
-                  f"{rate:.0f} GFLOP/s, {rate / peaks['fp32']:.0%} of the fp32 peak)")
+            print(
+                f"  the network with demolearn's Linear (oneDNN), fp32: {sec * 1e3:.1f} ms ({1 / sec:.2f} steps/s, "
+                f"{rate:.0f} GFLOP/s, {rate / peaks['fp32']:.0%} of the fp32 peak)"
+            )
     for name in PRECISIONS:  # the peak is the fastest rate seen: a bound below a measurement is no bound
         if fastest[name] > peaks[name]:
-            print(f"warning: a product or the network ran at {fastest[name]:.1f} GFLOP/s, faster than the square "
-                  f"{name} products' {peaks[name]:.1f} (busy machine? more --peak-seconds); "
-                  "the bound below uses the faster rate")
+            print(
+                f"warning: a product or the network ran at {fastest[name]:.1f} GFLOP/s, faster than the square "
+                f"{name} products' {peaks[name]:.1f} (busy machine? more --peak-seconds); "
+                "the bound below uses the faster rate"
+            )
             peaks[name] = fastest[name]
 
     measured: dict[str, tuple[str, float]] = {}
@@ -265,31 +303,42 @@ def main() -> None:
         measured[label] = ("bf16" if label.endswith("_bf16") else "fp32", float(value))
     for label, (name, sps) in measured.items():  # a bound below a measured step rate is no bound
         if sps * gflop > peaks[name]:
-            print(f"warning: {label} measured {sps:.2f} steps/s, above the {name} bound {peaks[name] / gflop:.2f} "
-                  f"(peak measured too low: a busy machine?); the bound below is raised to it")
+            print(
+                f"warning: {label} measured {sps:.2f} steps/s, above the {name} bound {peaks[name] / gflop:.2f} "
+                f"(peak measured too low: a busy machine?); the bound below is raised to it"
+            )
             peaks[name] = sps * gflop
 
     bounds = {name: peak / gflop for name, peak in peaks.items()}
     for label, (name, sps) in measured.items():
-        print(f"measured {label}: {sps:.2f} steps/s beside the {name} bound {bounds[name]:.2f} "
-              f"({sps / bounds[name]:.0%} of it)")
+        print(
+            f"measured {label}: {sps:.2f} steps/s beside the {name} bound {bounds[name]:.2f} "
+            f"({sps / bounds[name]:.0%} of it)"
+        )
     for name, bound in bounds.items():
-        line = (f"upper bound {name}: peak {peaks[name]:.1f} GFLOP/s / {gflop:.3f} GFLOP per step = "
-                f"{bound:.2f} steps/s")
+        line = f"upper bound {name}: peak {peaks[name]:.1f} GFLOP/s / {gflop:.3f} GFLOP per step = {bound:.2f} steps/s"
         if args.robomimic_steps_per_s:
-            line += (f"; at most {bound / args.robomimic_steps_per_s:.2f}x robomimic's "
-                     f"{args.robomimic_steps_per_s:g} steps/s")
+            line += (
+                f"; at most {bound / args.robomimic_steps_per_s:.2f}x robomimic's "
+                f"{args.robomimic_steps_per_s:g} steps/s"
+            )
         print(line)
     if args.robomimic_steps_per_s and args.robomimic_steps_per_s > bounds["fp32"]:
-        print("warning: robomimic's steps/s is above the fp32 bound, so the peak was measured too low "
-              "(a busy machine?); rerun on a quiet one")
+        print(
+            "warning: robomimic's steps/s is above the fp32 bound, so the peak was measured too low "
+            "(a busy machine?); rerun on a quiet one"
+        )
 
-    line = (f"roofline: model={args.model} threads={args.threads} fp32_peak_gflops={peaks['fp32']:.1f} "
-            f"bf16_peak_gflops={peaks['bf16']:.1f} gflop_per_step={gflop:.3f} "
-            f"fp32_bound_steps_per_s={bounds['fp32']:.2f} bf16_bound_steps_per_s={bounds['bf16']:.2f}")
+    line = (
+        f"roofline: model={args.model} threads={args.threads} fp32_peak_gflops={peaks['fp32']:.1f} "
+        f"bf16_peak_gflops={peaks['bf16']:.1f} gflop_per_step={gflop:.3f} "
+        f"fp32_bound_steps_per_s={bounds['fp32']:.2f} bf16_bound_steps_per_s={bounds['bf16']:.2f}"
+    )
     if args.robomimic_steps_per_s:
-        line += (f" fp32_max_ratio={bounds['fp32'] / args.robomimic_steps_per_s:.2f}"
-                 f" bf16_max_ratio={bounds['bf16'] / args.robomimic_steps_per_s:.2f}")
+        line += (
+            f" fp32_max_ratio={bounds['fp32'] / args.robomimic_steps_per_s:.2f}"
+            f" bf16_max_ratio={bounds['bf16'] / args.robomimic_steps_per_s:.2f}"
+        )
     print(line)
 
 

@@ -61,9 +61,14 @@ def measure(dataset: str, algo_name: str, steps: int, batch_size: int) -> dict[s
     for _ in range(steps):
         algo.train_step(sampler.sample())
     params = sum(p.numel() * p.element_size() for p in algo.nets.parameters())
-    return {"samples": data.num_samples, "baseline_mb": base, "loaded_mb": loaded, "peak_mb": rss_mb(),
-            "images_mb": sum(v.nbytes for k, v in data.obs.items() if k in rgb) / MB,
-            "params_x4_mb": 4 * params / MB}  # weights, gradients, Adam's two moments
+    return {
+        "samples": data.num_samples,
+        "baseline_mb": base,
+        "loaded_mb": loaded,
+        "peak_mb": rss_mb(),
+        "images_mb": sum(v.nbytes for k, v in data.obs.items() if k in rgb) / MB,
+        "params_x4_mb": 4 * params / MB,
+    }  # weights, gradients, Adam's two moments
 
 
 def copy_first_demos(src: str, dst: Path, n: int) -> None:
@@ -79,8 +84,19 @@ def copy_first_demos(src: str, dst: Path, n: int) -> None:
 
 
 def run_child(dataset: str, args: argparse.Namespace) -> dict[str, float]:
-    cmd = [sys.executable, __file__, "--dataset", dataset, "--algo", args.algo, "--steps", str(args.steps),
-           "--batch-size", str(args.batch_size), "--single"]
+    cmd = [
+        sys.executable,
+        __file__,
+        "--dataset",
+        dataset,
+        "--algo",
+        args.algo,
+        "--steps",
+        str(args.steps),
+        "--batch-size",
+        str(args.batch_size),
+        "--single",
+    ]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
@@ -107,14 +123,20 @@ def main() -> None:
     above_base = full["peak_mb"] - full["baseline_mb"]
     goal = 1.3 * full["images_mb"] + footprint
     for label, r in (("full", full), (f"first {args.reference_demos} demos", small)):
-        print(f"{label}: samples={r['samples']} images_mb={r['images_mb']:.0f} baseline_rss_mb={r['baseline_mb']:.0f} "
-              f"after_load_rss_mb={r['loaded_mb']:.0f} peak_rss_mb={r['peak_mb']:.0f} "
-              f"load_overhead={(r['loaded_mb'] - r['baseline_mb']) / max(r['images_mb'], 1e-9):.2f}x")
-    print(f"model training footprint (small run, above baseline, less its images): {footprint:.0f} MB "
-          f"(weights+grads+Adam alone: {full['params_x4_mb']:.0f} MB; the rest is activations and allocator)")
+        print(
+            f"{label}: samples={r['samples']} images_mb={r['images_mb']:.0f} baseline_rss_mb={r['baseline_mb']:.0f} "
+            f"after_load_rss_mb={r['loaded_mb']:.0f} peak_rss_mb={r['peak_mb']:.0f} "
+            f"load_overhead={(r['loaded_mb'] - r['baseline_mb']) / max(r['images_mb'], 1e-9):.2f}x"
+        )
+    print(
+        f"model training footprint (small run, above baseline, less its images): {footprint:.0f} MB "
+        f"(weights+grads+Adam alone: {full['params_x4_mb']:.0f} MB; the rest is activations and allocator)"
+    )
     print(f"full run above baseline: {above_base:.0f} MB; goal 1.3 x images + footprint = {goal:.0f} MB")
-    print(f"memory: peak_rss_mb={full['peak_mb']:.0f} dataset_mb={full['images_mb']:.0f} "
-          f"model_footprint_mb={footprint:.0f} data_overhead={overhead:.2f} goal_met={above_base <= goal}")
+    print(
+        f"memory: peak_rss_mb={full['peak_mb']:.0f} dataset_mb={full['images_mb']:.0f} "
+        f"model_footprint_mb={footprint:.0f} data_overhead={overhead:.2f} goal_met={above_base <= goal}"
+    )
 
 
 if __name__ == "__main__":

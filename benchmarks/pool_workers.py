@@ -60,9 +60,11 @@ def main() -> None:
                 pool.call({i: ("reset", (step + i, False)) for i in range(n)})
         wall = time.perf_counter() - t
         per_cpu = [args.steps / (cpu_s(p) - c) for p, c in zip(pids, cpu0)]
-    print(f"pool_workers: task={args.task} workers={n} start_s={start_s:.1f} idle_rss_mb={idle} "
-          f"torch_in_worker={any(torch_in)} wall_steps_per_s={args.steps / wall:.1f} "
-          f"steps_per_cpu_s={[round(x) for x in per_cpu]} load={os.getloadavg()[0]:.2f}")
+    print(
+        f"pool_workers: task={args.task} workers={n} start_s={start_s:.1f} idle_rss_mb={idle} "
+        f"torch_in_worker={any(torch_in)} wall_steps_per_s={args.steps / wall:.1f} "
+        f"steps_per_cpu_s={[round(x) for x in per_cpu]} load={os.getloadavg()[0]:.2f}"
+    )
 
 
 if __name__ == "__main__":

@@ -36,8 +36,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--algo", required=True)
     ap.add_argument("--dataset", required=True)
-    ap.add_argument("--obs", default="low_dim", choices=["low_dim", "image"],
-                    help="image: eef pos / quat / gripper + every *_image key, the paper's image preset")
+    ap.add_argument(
+        "--obs",
+        default="low_dim",
+        choices=["low_dim", "image"],
+        help="image: eef pos / quat / gripper + every *_image key, the paper's image preset",
+    )
     ap.add_argument("--image-encoder", default="resnet18", choices=["resnet18", "shallow_conv"])
     ap.add_argument("--batch-size", type=int, default=None, help="default 100 low-dim, 16 image")
     ap.add_argument("--steps", type=int, default=None, help="timed steps (default bc 1000, bc_rnn 300)")
@@ -54,16 +58,19 @@ def main() -> None:
         rgb = tuple(k for k in first if k.endswith("_image")) if args.obs == "image" else ()
     keys = KEYS if args.obs == "low_dim" else KEYS[:3] + rgb
     batch_size = args.batch_size or (100 if args.obs == "low_dim" else 16)
-    cfg = resolve_config(algo=args.algo, dataset=args.dataset, obs_space=args.obs,
-                         obs=ObsConfig(low_dim=keys[:3] if rgb else keys, rgb=rgb, image_encoder=args.image_encoder),
-                         overrides=[("train.precision", args.precision), ("train.device", args.device)])
+    cfg = resolve_config(
+        algo=args.algo,
+        dataset=args.dataset,
+        obs_space=args.obs,
+        obs=ObsConfig(low_dim=keys[:3] if rgb else keys, rgb=rgb, image_encoder=args.image_encoder),
+        overrides=[("train.precision", args.precision), ("train.device", args.device)],
+    )
     cls = get_algo(args.algo)
     if not rgb:  # low-dim: the algorithm's defaults (the shapes the targets name)
         cfg = dataclasses.replace(cfg, algo_config=cls.config_cls())
     data = load_demo_arrays(args.dataset, keys, filter_key=fk, next_obs=cls.needs_next_obs)
     algo = build_algo(cfg, data.obs_specs(), data.action_dim, low_dim_stats(data), args.device)
-    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=batch_size, seed=0,
-                              history=algo.seq_history)
+    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=batch_size, seed=0, history=algo.seq_history)
     steps = args.steps or (20 if rgb else 1000 if args.algo == "bc" else 300)
     cuda = algo.device.type == "cuda"
     for _ in range(args.warmup):
@@ -77,9 +84,11 @@ def main() -> None:
         torch.cuda.synchronize()
     dt = time.perf_counter() - t0
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"dataset={args.dataset} demos={len(data.demo_names)} samples={data.num_samples} "
-          f"threads={args.threads} device={args.device} precision={args.precision} batch={batch_size} steps={steps} obs={args.obs} "
-          f"seconds={dt:.1f} peak_rss_mb={rss:.0f} load={Path('/proc/loadavg').read_text().split()[0]}")
+    print(
+        f"dataset={args.dataset} demos={len(data.demo_names)} samples={data.num_samples} "
+        f"threads={args.threads} device={args.device} precision={args.precision} batch={batch_size} steps={steps} obs={args.obs} "
+        f"seconds={dt:.1f} peak_rss_mb={rss:.0f} load={Path('/proc/loadavg').read_text().split()[0]}"
+    )
     name = args.algo + (f"_image_{args.image_encoder}" if rgb else "")
     print(f"throughput: algo={name} steps_per_s={steps / dt:.3f}")
 

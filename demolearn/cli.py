@@ -32,9 +32,17 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
 def cmd_generate(args: argparse.Namespace) -> int:
     from demolearn.demos.dataset_build import build_dataset
 
-    path, stats = build_dataset(task=args.task, recipe=args.recipe, num_demos=args.num_demos, out=args.out,
-                                seed=args.seed, workers=args.workers, force=args.force,
-                                cameras=tuple(c for c in args.cameras.split(",") if c), image_size=args.image_size)
+    path, stats = build_dataset(
+        task=args.task,
+        recipe=args.recipe,
+        num_demos=args.num_demos,
+        out=args.out,
+        seed=args.seed,
+        workers=args.workers,
+        force=args.force,
+        cameras=tuple(c for c in args.cameras.split(",") if c),
+        image_size=args.image_size,
+    )
     print(f"wrote {path}: {stats['kept']} demos ({stats['attempts']} attempts, {stats['wall_s']:.0f} s)")
     return 0
 
@@ -45,19 +53,39 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     from demolearn.train.setup import ObsVariant
 
     p = sub.add_parser("train", help="train a policy")
-    p.add_argument("--algo", default="bc_rnn", help="bc, bc_rnn, bc_transformer, hbc, bcq, cql, iris, iql, td3_bc, diffusion_policy")
+    p.add_argument(
+        "--algo",
+        default="bc_rnn",
+        help="bc, bc_rnn, bc_transformer, hbc, bcq, cql, iris, iql, td3_bc, diffusion_policy",
+    )
     p.add_argument("--dataset", type=Path, help="robomimic-layout .hdf5")
     p.add_argument("--seed", type=natural_int, default=0)
-    p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<algo>_<dataset>_s<seed>; "
-                                                          "a new one, unless --force)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="run folder (default runs/<algo>_<dataset>_s<seed>; a new one, unless --force)",
+    )
     p.add_argument("--force", action="store_true", help="replace the run --out holds")
-    p.add_argument("--preset", default=None, choices=values_of(DatasetType),
-                   help="ph, mh or mg hyperparameters (default: the dataset's type)")
+    p.add_argument(
+        "--preset",
+        default=None,
+        choices=values_of(DatasetType),
+        help="ph, mh or mg hyperparameters (default: the dataset's type)",
+    )
     p.add_argument("--obs", default="low_dim", choices=values_of(ObsSpace), help="low_dim or image")
-    p.add_argument("--obs-variant", default="default", choices=values_of(ObsVariant),
-                   help="observation study: default, eef_vel, joint, no_rand, no_wrist")
-    p.add_argument("--profile", default="quick", choices=values_of(Profile),
-                   help="quick (minutes on a CPU), paper (the paper's schedule), converge (that, stopped when done)")
+    p.add_argument(
+        "--obs-variant",
+        default="default",
+        choices=values_of(ObsVariant),
+        help="observation study: default, eef_vel, joint, no_rand, no_wrist",
+    )
+    p.add_argument(
+        "--profile",
+        default="quick",
+        choices=values_of(Profile),
+        help="quick (minutes on a CPU), paper (the paper's schedule), converge (that, stopped when done)",
+    )
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
     p.add_argument("--config", type=Path, default=None, help="rerun from RUN_DIR/config.json")
     p.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR", help="continue a run")
@@ -72,8 +100,20 @@ def cmd_train(args: argparse.Namespace) -> int:
     config, resume = config_from_args(args)
     result = train(config, resume=resume, force=args.force, show_progress=not args.quiet)
     s = result.summary
-    print(json.dumps({k: s[k] for k in ("best_success_rate", "best_epoch", "last_success_rate",
-                                         "lowest_valid_loss_success_rate", "lowest_valid_loss_epoch")}))
+    print(
+        json.dumps(
+            {
+                k: s[k]
+                for k in (
+                    "best_success_rate",
+                    "best_epoch",
+                    "last_success_rate",
+                    "lowest_valid_loss_success_rate",
+                    "lowest_valid_loss_epoch",
+                )
+            }
+        )
+    )
     print(f"run folder: {result.run_dir}")
     print(f"best checkpoint: {result.best_checkpoint}")
     return 0
@@ -88,8 +128,12 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=natural_int, default=1000)
     p.add_argument("--video", type=Path, default=None, help="write the first episodes to this mp4 (a new file)")
     p.add_argument("--video-episodes", type=natural_int, default=2)
-    p.add_argument("--video-skip", type=positive_int, default=None,
-                   help="a frame every N steps (default: the run's eval.video_skip, 5; 1: every step)")
+    p.add_argument(
+        "--video-skip",
+        type=positive_int,
+        default=None,
+        help="a frame every N steps (default: the run's eval.video_skip, 5; 1: every step)",
+    )
     p.add_argument("--force", action="store_true", help="overwrite --video if it exists")
     p.set_defaults(func=cmd_eval)
 
@@ -101,14 +145,30 @@ def cmd_eval(args: argparse.Namespace) -> int:
         check_output(args.video, force=args.force, what="--video")
     from demolearn.train.evaluate_checkpoint import evaluate_checkpoint
 
-    result = evaluate_checkpoint(args.checkpoint, episodes=args.episodes, horizon=args.horizon,
-                                 workers=args.workers, seed=args.seed, video=args.video,
-                                 video_episodes=args.video_episodes if args.video else 0,
-                                 video_skip=args.video_skip)
+    result = evaluate_checkpoint(
+        args.checkpoint,
+        episodes=args.episodes,
+        horizon=args.horizon,
+        workers=args.workers,
+        seed=args.seed,
+        video=args.video,
+        video_episodes=args.video_episodes if args.video else 0,
+        video_skip=args.video_skip,
+    )
     pace = result.success_length
-    print(json.dumps({"success_rate": result.success_rate, "episodes": result.episodes,
-                      "success_length": None if pace is None else round(pace, 1), "lengths": result.lengths,
-                      "crashes": result.crashes, "wall_s": round(result.wall_s, 1), "videos": result.videos}))
+    print(
+        json.dumps(
+            {
+                "success_rate": result.success_rate,
+                "episodes": result.episodes,
+                "success_length": None if pace is None else round(pace, 1),
+                "lengths": result.lengths,
+                "crashes": result.crashes,
+                "wall_s": round(result.wall_s, 1),
+                "videos": result.videos,
+            }
+        )
+    )
     return 0
 
 
@@ -157,8 +217,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
-        logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                            format="%(levelname)s %(name)s: %(message)s")
+        logging.basicConfig(
+            level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
+        )
         return int(args.func(args) or 0)
     except DemolearnError as exc:
         return _fail(str(exc), exc.exit_code)
@@ -180,15 +241,17 @@ def _fail(message: str, code: int) -> int:
     return code
 
 
-_OS_FIXES = {errno.ENOSPC: ("no space left on the device", "free disk space, or write elsewhere", 1),
-             errno.EDQUOT: ("disk quota exceeded", "free disk space, or write elsewhere", 1),
-             errno.EACCES: ("permission denied", "check the path's permissions, or use another path", 2),
-             errno.EPERM: ("operation not permitted", "check the path's permissions, or use another path", 2),
-             errno.EROFS: ("read-only file system", "write to a writable folder", 2),
-             errno.ENOENT: ("no such file or folder", "check the path", 2),
-             errno.ENOTDIR: ("a part of the path is not a folder", "check the path", 2),
-             errno.EISDIR: ("is a folder", "pass a file path", 2),
-             errno.EMFILE: ("too many open files", "raise the limit (`ulimit -n`)", 1)}
+_OS_FIXES = {
+    errno.ENOSPC: ("no space left on the device", "free disk space, or write elsewhere", 1),
+    errno.EDQUOT: ("disk quota exceeded", "free disk space, or write elsewhere", 1),
+    errno.EACCES: ("permission denied", "check the path's permissions, or use another path", 2),
+    errno.EPERM: ("operation not permitted", "check the path's permissions, or use another path", 2),
+    errno.EROFS: ("read-only file system", "write to a writable folder", 2),
+    errno.ENOENT: ("no such file or folder", "check the path", 2),
+    errno.ENOTDIR: ("a part of the path is not a folder", "check the path", 2),
+    errno.EISDIR: ("is a folder", "pass a file path", 2),
+    errno.EMFILE: ("too many open files", "raise the limit (`ulimit -n`)", 1),
+}
 
 
 def _os_error(exc: OSError) -> tuple[str, int]:

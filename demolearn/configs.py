@@ -40,9 +40,11 @@ def _json(text: str, where: str) -> Any:
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
-        raise DemolearnError(f"{text!r} is not valid JSON ({exc.msg} at column {exc.colno})",
-                             "quote it as JSON, e.g. [\"a\", \"b\"] or {\"k\": 1}, or give a comma list",
-                             key=where) from None
+        raise DemolearnError(
+            f"{text!r} is not valid JSON ({exc.msg} at column {exc.colno})",
+            'quote it as JSON, e.g. ["a", "b"] or {"k": 1}, or give a comma list',
+            key=where,
+        ) from None
 
 
 def _coerce(tp: Any, value: Any, where: str) -> Any:
@@ -75,15 +77,17 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
         try:
             return tp(value)
         except ValueError:
-            raise DemolearnError(f"{value!r} is not one of {[e.value for e in tp]}", "pick one of those",
-                                 key=where) from None
+            raise DemolearnError(
+                f"{value!r} is not one of {[e.value for e in tp]}", "pick one of those", key=where
+            ) from None
     if origin in (tuple, list):
         if isinstance(value, str):
             text = value.strip()
             value = _json(text, where) if text.startswith("[") else [v for v in text.split(",") if v.strip()]
         if not isinstance(value, (list, tuple)):
-            raise DemolearnError(f"expected a list, got {type(value).__name__}", "give a JSON list or a comma list",
-                                 key=where)
+            raise DemolearnError(
+                f"expected a list, got {type(value).__name__}", "give a JSON list or a comma list", key=where
+            )
         item = args[0] if args else Any
         seq = [_coerce(item, v, where) for v in value]
         return tuple(seq) if origin is tuple else seq
@@ -150,8 +154,11 @@ def from_dict(cls: type[C], data: dict[str, Any], where: str = "") -> C:
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - names)
     if unknown:
-        raise DemolearnError(f"unknown config key '{unknown[0]}' in {cls.__name__}",
-                             f"use one of {sorted(names)}", key=f"{where}{unknown[0]}")
+        raise DemolearnError(
+            f"unknown config key '{unknown[0]}' in {cls.__name__}",
+            f"use one of {sorted(names)}",
+            key=f"{where}{unknown[0]}",
+        )
     kwargs = {k: _coerce(hints[k], v, f"{where}{k}") for k, v in data.items()}
     try:
         return cls(**kwargs)
@@ -167,8 +174,9 @@ def apply_override(obj: Any, dotted: str, value: Any, _above: str = "") -> Any:
         raise DemolearnError(f"'{full}' goes below a plain value", "check the key", key=full)
     names = {f.name for f in dataclasses.fields(obj)}
     if head not in names:
-        raise DemolearnError(f"unknown config key '{head}' in {type(obj).__name__}",
-                             f"use one of {sorted(names)}", key=full)
+        raise DemolearnError(
+            f"unknown config key '{head}' in {type(obj).__name__}", f"use one of {sorted(names)}", key=full
+        )
     hints = typing.get_type_hints(type(obj))
     current = getattr(obj, head)
     new = apply_override(current, rest, value, f"{_above}{head}.") if rest else _coerce(hints[head], value, full)
@@ -201,6 +209,7 @@ def merge_dict(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
 # `argparse.ArgumentParser` of every `demolearn` (sub)command: its usage errors print one line
 # instead of the usage block; the type functions check ranges where argparse reads the value.
 
+
 class Parser(argparse.ArgumentParser):
     """ArgumentParser whose usage errors are one line: `PROG: error: MESSAGE (fix: see PROG --help)`."""
 
@@ -228,22 +237,26 @@ def _float(text: str) -> float:
 
 def int_at_least(low: int) -> Callable[[str], int]:
     """An int type function: `--workers 0` with `int_at_least(1)` is a usage error."""
+
     def parse(text: str) -> int:
         value = _int(text)
         if value < low:
             raise argparse.ArgumentTypeError(f"{value} is below {low}")
         return value
+
     parse.__name__ = f"integer >= {low}"
     return parse
 
 
 def float_at_least(low: float, *, above: bool = False) -> Callable[[str], float]:
     """A float type function: finite, >= low (or > low with `above`)."""
+
     def parse(text: str) -> float:
         value = _float(text)
         if value < low or (above and value == low):
             raise argparse.ArgumentTypeError(f"{value:g} is not {'above' if above else 'at least'} {low:g}")
         return value
+
     parse.__name__ = "number"
     return parse
 

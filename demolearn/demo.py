@@ -38,8 +38,9 @@ def run_demo(args: argparse.Namespace) -> int:
     dataset = work / "lift_ph.hdf5"
     if not dataset.exists():
         print(f"[1/3] generating {args.num_demos} scripted Lift demos -> {dataset}")
-        build_dataset(task="lift", recipe="ph", num_demos=args.num_demos, out=dataset, seed=args.seed,
-                      workers=args.workers)
+        build_dataset(
+            task="lift", recipe="ph", num_demos=args.num_demos, out=dataset, seed=args.seed, workers=args.workers
+        )
     else:
         print(f"[1/3] using existing dataset {dataset}")
     t_gen = time.time() - t0
@@ -51,16 +52,25 @@ def run_demo(args: argparse.Namespace) -> int:
 
     print("[2/3] training BC-RNN (paper PH low-dim hyperparameters)")
     overrides = DEMO_OVERRIDES + parse_overrides(args.set)
-    cfg = resolve_config(algo="bc_rnn", dataset=str(dataset), seed=args.seed, out_dir=str(work / "run"),
-                         preset="ph", obs_space="low_dim", profile="quick", horizon=get_task("lift").horizon("ph"),
-                         obs=default_obs("lift", ObsSpace.LOW_DIM),
-                         overrides=overrides)
+    cfg = resolve_config(
+        algo="bc_rnn",
+        dataset=str(dataset),
+        seed=args.seed,
+        out_dir=str(work / "run"),
+        preset="ph",
+        obs_space="low_dim",
+        profile="quick",
+        horizon=get_task("lift").horizon("ph"),
+        obs=default_obs("lift", ObsSpace.LOW_DIM),
+        overrides=overrides,
+    )
     result = train(cfg, force=True)  # the demo's run folder is its own: a rerun replaces it
     t_train = time.time() - t0 - t_gen
     print("[3/3] evaluating the best checkpoint with 50 rollouts")
     video = work / "rollout.mp4"
-    ev = evaluate_checkpoint(result.best_checkpoint, episodes=50, workers=args.workers, seed=10_000,
-                             video=video, video_episodes=2)
+    ev = evaluate_checkpoint(
+        result.best_checkpoint, episodes=50, workers=args.workers, seed=10_000, video=video, video_episodes=2
+    )
     wall = time.time() - t0
     print(f"dataset:    {dataset}")
     print(f"run folder: {result.run_dir}")

@@ -104,11 +104,13 @@ def _check_writable_ancestor(p: Path, what: str) -> None:
     while not ancestor.exists() and ancestor != ancestor.parent:
         ancestor = ancestor.parent
     if not ancestor.is_dir():
-        raise DemolearnError(f"cannot create the {what}: {ancestor} is not a directory", "pass a path in a folder",
-                             path=p)
+        raise DemolearnError(
+            f"cannot create the {what}: {ancestor} is not a directory", "pass a path in a folder", path=p
+        )
     if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise DemolearnError(f"cannot write the {what}: folder {ancestor} is not writable",
-                             "pass a path in a writable folder", path=p)
+        raise DemolearnError(
+            f"cannot write the {what}: folder {ancestor} is not writable", "pass a path in a writable folder", path=p
+        )
 
 
 def check_output(path: str | os.PathLike[str], *, force: bool = False, what: str = "output") -> Path:
@@ -133,8 +135,9 @@ def check_output(path: str | os.PathLike[str], *, force: bool = False, what: str
     return p
 
 
-def check_output_dir(path: str | os.PathLike[str], *, force: bool = False, what: str = "output folder",
-                     marker: str | None = None) -> Path:
+def check_output_dir(
+    path: str | os.PathLike[str], *, force: bool = False, what: str = "output folder", marker: str | None = None
+) -> Path:
     """Refuse, before any work, an output folder that cannot or should not be written.
 
     An existing file is an error; an existing folder is one unless `force`, and even then unless it
@@ -151,8 +154,11 @@ def check_output_dir(path: str | os.PathLike[str], *, force: bool = False, what:
         if not force:
             raise DemolearnError(f"the {what} already exists", "pass --force to replace it, or a new path", path=p)
         if any(p.iterdir()) and not (marker and (p / marker).is_file()):
-            raise DemolearnError(f"the {what} is not empty and holds no {marker}: --force replaces only a "
-                                 "folder this command wrote", "pass a new or empty folder", path=p)
+            raise DemolearnError(
+                f"the {what} is not empty and holds no {marker}: --force replaces only a folder this command wrote",
+                "pass a new or empty folder",
+                path=p,
+            )
     _check_writable_ancestor(p, what)
     return p
 

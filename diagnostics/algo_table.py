@@ -30,9 +30,11 @@ def row(summary: dict, algo: str, wall_s: float) -> str:
     def pct(v: float | None) -> str:
         return "-" if v is None else f"{v:.2f}"
 
-    return (f"| {algo} | {pct(summary['best_success_rate'])} (ep {summary['best_epoch']}) "
-            f"| {pct(summary['lowest_valid_loss_success_rate'])} | {pct(summary['last_success_rate'])} "
-            f"| {summary['train_steps_per_s']:.1f} | {wall_s:.0f} |")
+    return (
+        f"| {algo} | {pct(summary['best_success_rate'])} (ep {summary['best_epoch']}) "
+        f"| {pct(summary['lowest_valid_loss_success_rate'])} | {pct(summary['last_success_rate'])} "
+        f"| {summary['train_steps_per_s']:.1f} | {wall_s:.0f} |"
+    )
 
 
 def main() -> None:
@@ -54,10 +56,18 @@ def main() -> None:
     for algo in args.algos.split(","):
         if algo not in algo_names():
             raise SystemExit(f"unknown algorithm '{algo}': choose from {', '.join(algo_names())}")
-        cfg = resolve_config(algo=algo, dataset=args.dataset, seed=args.seed, out_dir=str(out / algo),
-                             preset=args.preset, obs_space="low_dim", profile="quick",
-                             horizon=task.horizon(args.preset), obs=default_obs(task.name, ObsSpace.LOW_DIM),
-                             overrides=parse_overrides(args.set))
+        cfg = resolve_config(
+            algo=algo,
+            dataset=args.dataset,
+            seed=args.seed,
+            out_dir=str(out / algo),
+            preset=args.preset,
+            obs_space="low_dim",
+            profile="quick",
+            horizon=task.horizon(args.preset),
+            obs=default_obs(task.name, ObsSpace.LOW_DIM),
+            overrides=parse_overrides(args.set),
+        )
         t0 = time.time()
         summary = train(cfg, show_progress=False).summary
         wall = time.time() - t0

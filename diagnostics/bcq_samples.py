@@ -45,10 +45,20 @@ def main() -> None:
         if flag == "noactor":
             algo.nets["bcq"].actor = None
         actor = "yes" if algo.nets["bcq"].actor is not None else "no"
-        res = evaluate_checkpoint(args.checkpoint, episodes=args.episodes, horizon=args.horizon,
-                                  workers=args.workers, seed=args.seed, show_progress=False, policy=algo)
-        print(f"bcq_samples: N={n} actor={actor} success={res.success_rate:.2f} episodes={args.episodes} "
-              f"seed={args.seed}", flush=True)
+        res = evaluate_checkpoint(
+            args.checkpoint,
+            episodes=args.episodes,
+            horizon=args.horizon,
+            workers=args.workers,
+            seed=args.seed,
+            show_progress=False,
+            policy=algo,
+        )
+        print(
+            f"bcq_samples: N={n} actor={actor} success={res.success_rate:.2f} episodes={args.episodes} "
+            f"seed={args.seed}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -69,10 +69,14 @@ def spread(run: Path, dataset: str | None, filter_key: str, *, states: int) -> N
     gen = generating_std(d.path, list(d.arrays.demo_names), d.arrays.lengths)
     gen_std = "-" if gen is None else f"{float(np.sqrt(np.mean(gen[idx.numpy()] ** 2))):.3f}"
     log = epoch_log(run)
-    print(f"# {run}  (bcq, {Path(d.path).name}:{filter_key}, {len(idx)} of {d.arrays.num_samples} steps, "
-          f"N = {N_DRAWS}, use_actor={d.cfg['algo_config'].get('use_actor')})")
-    print(f"{'epoch':>5} {'success':>7} {'kl':>8} {'draw_std':>8} {'resid_std':>9} {'gen_std':>7} "
-          f"{'actor_shift':>11} {'pick_vs_mean':>12} {'q_gain':>7}")
+    print(
+        f"# {run}  (bcq, {Path(d.path).name}:{filter_key}, {len(idx)} of {d.arrays.num_samples} steps, "
+        f"N = {N_DRAWS}, use_actor={d.cfg['algo_config'].get('use_actor')})"
+    )
+    print(
+        f"{'epoch':>5} {'success':>7} {'kl':>8} {'draw_std':>8} {'resid_std':>9} {'gen_std':>7} "
+        f"{'actor_shift':>11} {'pick_vs_mean':>12} {'q_gain':>7}"
+    )
     for epoch, p in d.ckpts:
         torch.manual_seed(0)
         algo = algo_from_checkpoint(load_checkpoint(p))
@@ -86,13 +90,22 @@ def spread(run: Path, dataset: str | None, filter_key: str, *, states: int) -> N
         row = log.get(epoch, {})
         s = row.get("eval/success_rate")
         kl = row.get("train/action_sampler/kl", float("nan"))
-        vals = {"draw_std": rms(raw.std(dim=1)), "resid_std": rms(acts - mean), "actor_shift": rms(cands - raw),
-                "pick_vs_mean": rms(pick - mean), "q_gain": float((q.max(dim=1).values - q.mean(dim=1)).mean())}
+        vals = {
+            "draw_std": rms(raw.std(dim=1)),
+            "resid_std": rms(acts - mean),
+            "actor_shift": rms(cands - raw),
+            "pick_vs_mean": rms(pick - mean),
+            "q_gain": float((q.max(dim=1).values - q.mean(dim=1)).mean()),
+        }
         succ = "-" if s is None else f"{s:.2f}"
-        print(f"{epoch:>5} {succ:>7} {kl:>8.5f} {vals['draw_std']:>8.4f} {vals['resid_std']:>9.4f} {gen_std:>7} "
-              f"{vals['actor_shift']:>11.4f} {vals['pick_vs_mean']:>12.4f} {vals['q_gain']:>7.4f}")
-        print(f"spread: run={run.name} epoch={epoch} success={succ} kl={kl:.5f} gen_std={gen_std} "
-              + " ".join(f"{k}={v:.4f}" for k, v in vals.items()))
+        print(
+            f"{epoch:>5} {succ:>7} {kl:>8.5f} {vals['draw_std']:>8.4f} {vals['resid_std']:>9.4f} {gen_std:>7} "
+            f"{vals['actor_shift']:>11.4f} {vals['pick_vs_mean']:>12.4f} {vals['q_gain']:>7.4f}"
+        )
+        print(
+            f"spread: run={run.name} epoch={epoch} success={succ} kl={kl:.5f} gen_std={gen_std} "
+            + " ".join(f"{k}={v:.4f}" for k, v in vals.items())
+        )
 
 
 def main() -> None:

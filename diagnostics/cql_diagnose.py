@@ -43,8 +43,9 @@ def bad_input(line: str) -> NoReturn:
     raise SystemExit(2)
 
 
-def mc_returns(rewards: np.ndarray, dones: np.ndarray, starts: np.ndarray, lengths: np.ndarray,
-               gamma: float) -> np.ndarray:
+def mc_returns(
+    rewards: np.ndarray, dones: np.ndarray, starts: np.ndarray, lengths: np.ndarray, gamma: float
+) -> np.ndarray:
     """Discounted return from every step to the end of its episode (a done ends the sum)."""
     out = np.zeros_like(rewards, dtype=np.float64)
     for s, n in zip(starts, lengths, strict=True):
@@ -89,8 +90,9 @@ class RunDemos:
     acts: torch.Tensor
 
 
-def load_run_demos(run: Path, dataset: str | None, filter_key: str, *, algo: str | None = None,
-                   fix: str = "") -> RunDemos:
+def load_run_demos(
+    run: Path, dataset: str | None, filter_key: str, *, algo: str | None = None, fix: str = ""
+) -> RunDemos:
     """The run's `checkpoints/epoch_*.pt`, and the demos of `filter_key` with the checkpoint's observation keys.
 
     `algo`: the algorithm the caller reads; another run's is refused before its demos are loaded
@@ -107,12 +109,21 @@ def load_run_demos(run: Path, dataset: str | None, filter_key: str, *, algo: str
     arrays = load_demo_arrays(path, keys, filter_key=filter_key)
     gamma = float(cfg["algo_config"].get("discount", 0.99))
     g = mc_returns(arrays.rewards, arrays.dones, arrays.starts, arrays.lengths, gamma)
-    return RunDemos(ckpts, cfg, path, arrays, gamma, g, {k: torch.from_numpy(v) for k, v in arrays.obs.items()},
-                    torch.from_numpy(arrays.actions))
+    return RunDemos(
+        ckpts,
+        cfg,
+        path,
+        arrays,
+        gamma,
+        g,
+        {k: torch.from_numpy(v) for k, v in arrays.obs.items()},
+        torch.from_numpy(arrays.actions),
+    )
 
 
-def main_over_runs(description: str, per_run: Callable[..., None], filter_key: str,
-                   int_options: Mapping[str, int] | None = None) -> None:
+def main_over_runs(
+    description: str, per_run: Callable[..., None], filter_key: str, int_options: Mapping[str, int] | None = None
+) -> None:
     """`SCRIPT RUN_DIR [RUN_DIR ...] [--dataset FILE] [--filter-key KEY] [--NAME N ...]`: `per_run` on
     each run, one thread; each of `int_options` (name: default) is a `--name` flag passed on as a keyword."""
     ap = argparse.ArgumentParser(description=description)
@@ -129,15 +140,24 @@ def main_over_runs(description: str, per_run: Callable[..., None], filter_key: s
 
 @torch.no_grad()
 def diagnose(run: Path, dataset: str | None, filter_key: str) -> None:
-    d = load_run_demos(run, dataset, filter_key, algo="cql",
-                       fix="; for the critic of BCQ, IQL or TD3-BC use diagnostics/critic_reach.py")
+    d = load_run_demos(
+        run,
+        dataset,
+        filter_key,
+        algo="cql",
+        fix="; for the critic of BCQ, IQL or TD3-BC use diagnostics/critic_reach.py",
+    )
     ckpts, cfg, path, arrays, gamma, g, obs, acts = d.ckpts, d.cfg, d.path, d.arrays, d.gamma, d.returns, d.obs, d.acts
     rand = torch.rand(acts.shape, generator=torch.Generator().manual_seed(0)) * 2 - 1
     log = epoch_log(run)
-    print(f"# {run}  ({cfg['algo']}, {Path(path).name}:{filter_key}, {arrays.num_samples} steps, "
-          f"{len(arrays.demo_names)} demos, gamma {gamma})")
-    print(f"{'epoch':>5} {'success':>7} {'alpha':>6} {'alpha_p':>7} {'act_mse':>7} {'grip_agree':>10} "
-          f"{'q_data':>8} {'mc':>6} {'corr':>6} {'q_pi-q_data':>11} {'q_rand-q_data':>13}")
+    print(
+        f"# {run}  ({cfg['algo']}, {Path(path).name}:{filter_key}, {arrays.num_samples} steps, "
+        f"{len(arrays.demo_names)} demos, gamma {gamma})"
+    )
+    print(
+        f"{'epoch':>5} {'success':>7} {'alpha':>6} {'alpha_p':>7} {'act_mse':>7} {'grip_agree':>10} "
+        f"{'q_data':>8} {'mc':>6} {'corr':>6} {'q_pi-q_data':>11} {'q_rand-q_data':>13}"
+    )
     succ = []
     for epoch, p in ckpts:
         algo = algo_from_checkpoint(load_checkpoint(p))
@@ -156,9 +176,11 @@ def diagnose(run: Path, dataset: str | None, filter_key: str) -> None:
         succ.append("-" if s is None else f"{s:.2f}")
         alpha = row.get("train/actor/alpha", float("nan"))
         alpha_p = row.get("train/critic/alpha_prime", float("nan"))
-        print(f"{epoch:>5} {succ[-1]:>7} {alpha:>6.3f} {alpha_p:>7.3f} {act_mse:>7.4f} {grip_agree:>10.3f} "
-              f"{q_data.mean():>8.3f} {g.mean():>6.3f} {corr:>6.3f} {(q_pi - q_data).mean():>11.3f} "
-              f"{(q_rand - q_data).mean():>13.3f}")
+        print(
+            f"{epoch:>5} {succ[-1]:>7} {alpha:>6.3f} {alpha_p:>7.3f} {act_mse:>7.4f} {grip_agree:>10.3f} "
+            f"{q_data.mean():>8.3f} {g.mean():>6.3f} {corr:>6.3f} {(q_pi - q_data).mean():>11.3f} "
+            f"{(q_rand - q_data).mean():>13.3f}"
+        )
     print(f"diagnose: run={run.name} epochs={','.join(str(e) for e, _ in ckpts)} success={','.join(succ)}")
 
 

@@ -53,7 +53,9 @@ def critic_of(algo: torch.nn.Module, path: Path) -> torch.nn.Module:
         return nets["critic"]
     if "bcq" in nets:
         return nets["bcq"].critic
-    bad_input(f"{path}: no critic in this checkpoint's networks ({', '.join(nets)}) (fix: pass a BCQ, CQL, IQL or TD3-BC run)")
+    bad_input(
+        f"{path}: no critic in this checkpoint's networks ({', '.join(nets)}) (fix: pass a BCQ, CQL, IQL or TD3-BC run)"
+    )
 
 
 @torch.no_grad()
@@ -63,9 +65,13 @@ def reach(run: Path, dataset: str | None, filter_key: str) -> None:
     tau = float(cfg["algo_config"].get("target_tau", 0.005))
     steps_per_epoch = int(cfg["train"]["steps_per_epoch"])
     k = steps_to_reward(arrays.rewards, arrays.starts, arrays.lengths)
-    n_success = int(sum(1 for s, n in zip(arrays.starts, arrays.lengths, strict=True) if (arrays.rewards[s:s + n] > 0).any()))
-    print(f"# {run}  ({cfg['algo']}, {Path(path).name}:{filter_key}, {arrays.num_samples} steps, "
-          f"{len(arrays.demo_names)} demos, {n_success} reach a reward; gamma {gamma}, tau {tau})")
+    n_success = int(
+        sum(1 for s, n in zip(arrays.starts, arrays.lengths, strict=True) if (arrays.rewards[s : s + n] > 0).any())
+    )
+    print(
+        f"# {run}  ({cfg['algo']}, {Path(path).name}:{filter_key}, {arrays.num_samples} steps, "
+        f"{len(arrays.demo_names)} demos, {n_success} reach a reward; gamma {gamma}, tau {tau})"
+    )
     for epoch, p in ckpts:
         algo = algo_from_checkpoint(load_checkpoint(p))
         algo.nets.eval()

@@ -41,12 +41,22 @@ def main() -> None:
         for i in range(args.rollouts):
             s = demo_seed(args.seed, 1000 * c + i, 0)
             env.seed(s)
-            ep = record_episode(env, cls, policy.profile, np.random.default_rng(s), max_steps=MG_LENGTH,
-                                fixed_length=MG_LENGTH, checkpoint=policy)
+            ep = record_episode(
+                env,
+                cls,
+                policy.profile,
+                np.random.default_rng(s),
+                max_steps=MG_LENGTH,
+                fixed_length=MG_LENGTH,
+                checkpoint=policy,
+            )
             wins += ep.success
         rates.append(wins / args.rollouts)
-        print(f"mg: task={args.task} skill={skill:g} success={wins}/{args.rollouts} rate={rates[-1]:.2f} "
-              f"noise_std={policy.noise_std:.3f} speed={policy.profile.speed:.2f}", flush=True)
+        print(
+            f"mg: task={args.task} skill={skill:g} success={wins}/{args.rollouts} rate={rates[-1]:.2f} "
+            f"noise_std={policy.noise_std:.3f} speed={policy.profile.speed:.2f}",
+            flush=True,
+        )
     if args.table or not args.skills:
         print(f"mg: task={args.task} mix={np.mean(rates):.3f} target={mg.target_mix:.3f}")
     env.close()

@@ -23,15 +23,38 @@ from pathlib import Path
 
 
 def _runs(datasets: dict[str, str], precisions: list[str], seeds: list[int], out: Path) -> list[dict[str, object]]:
-    return [{"task": t, "dataset": d, "precision": p, "seed": s, "dir": out / f"{t}_{p}_s{s}"}
-            for t, d in datasets.items() for p in precisions for s in seeds]
+    return [
+        {"task": t, "dataset": d, "precision": p, "seed": s, "dir": out / f"{t}_{p}_s{s}"}
+        for t, d in datasets.items()
+        for p in precisions
+        for s in seeds
+    ]
 
 
 def _command(run: dict[str, object], algo: str, episodes: int) -> list[str]:
-    return [sys.executable, "-m", "demolearn.cli", "train", "--algo", algo, "--dataset", str(run["dataset"]),
-            "--seed", str(run["seed"]), "--out", str(run["dir"]), "--profile", "quick", "--quiet",
-            "--set", "train.num_threads=1", "--set", f"train.precision={run['precision']}",
-            "--set", f"eval.episodes={episodes}"]
+    return [
+        sys.executable,
+        "-m",
+        "demolearn.cli",
+        "train",
+        "--algo",
+        algo,
+        "--dataset",
+        str(run["dataset"]),
+        "--seed",
+        str(run["seed"]),
+        "--out",
+        str(run["dir"]),
+        "--profile",
+        "quick",
+        "--quiet",
+        "--set",
+        "train.num_threads=1",
+        "--set",
+        f"train.precision={run['precision']}",
+        "--set",
+        f"eval.episodes={episodes}",
+    ]
 
 
 def _mean_std(values: list[float]) -> str:
@@ -69,20 +92,26 @@ def main() -> None:
             if proc.poll() is not None:
                 active.remove(item)
                 status = "ok" if proc.returncode == 0 else f"FAILED (exit {proc.returncode}, see {run['dir']}.log)"
-                print(f"{run['task']} {run['precision']} seed {run['seed']}: {status} in {time.time() - t0:.0f} s",
-                      flush=True)
+                print(
+                    f"{run['task']} {run['precision']} seed {run['seed']}: {status} in {time.time() - t0:.0f} s",
+                    flush=True,
+                )
     print("| task | precision | best success (%) | last success (%) | train steps/s |")
     print("|---|---|---|---|---|")
     for task in datasets:
         for precision in args.precisions.split(","):
-            summaries = [json.loads((Path(str(r["dir"])) / "summary.json").read_text()) for r in runs
-                         if r["task"] == task and r["precision"] == precision
-                         and (Path(str(r["dir"])) / "summary.json").exists()]
+            summaries = [
+                json.loads((Path(str(r["dir"])) / "summary.json").read_text())
+                for r in runs
+                if r["task"] == task and r["precision"] == precision and (Path(str(r["dir"])) / "summary.json").exists()
+            ]
             best = [s["best_success_rate"] for s in summaries if s.get("best_success_rate") is not None]
             last = [s["last_success_rate"] for s in summaries if s.get("last_success_rate") is not None]
             speed = [s["train_steps_per_s"] for s in summaries if s.get("train_steps_per_s")]
-            print(f"| {task} | {precision} | {_mean_std(best)} | {_mean_std(last)} | "
-                  f"{statistics.mean(speed) if speed else float('nan'):.1f} |")
+            print(
+                f"| {task} | {precision} | {_mean_std(best)} | {_mean_std(last)} | "
+                f"{statistics.mean(speed) if speed else float('nan'):.1f} |"
+            )
 
 
 if __name__ == "__main__":

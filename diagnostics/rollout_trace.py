@@ -42,8 +42,10 @@ def main() -> None:
             obs, _, _, _ = env.step(action)
             done = env.is_success()
             if t % args.every == 0 or done:
-                print(f"episode {ep} step {t:3d} action {action} gripper_qpos {obs['robot0_gripper_qpos']} "
-                      f"object_z {float(obs['object'][2]):.3f}")
+                print(
+                    f"episode {ep} step {t:3d} action {action} gripper_qpos {obs['robot0_gripper_qpos']} "
+                    f"object_z {float(obs['object'][2]):.3f}"
+                )
             if done:
                 print(f"episode {ep}: success at step {t}")
                 break

@@ -18,8 +18,15 @@ NO_CUDA = "gpu_check: no CUDA device (torch.cuda.is_available() is False); nothi
 def test_without_cuda_it_says_so_and_exits_2(tmp_path: Path) -> None:
     work = tmp_path / "work"
     env = {**os.environ, "PYTHON": sys.executable, "GPU_CHECK_DIR": str(work)}
-    out = subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu_check.sh")], cwd=tmp_path, env=env,
-                         capture_output=True, text=True, timeout=120, check=False)
+    out = subprocess.run(
+        ["bash", str(ROOT / "benchmarks" / "gpu_check.sh")],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert out.returncode == 2, out.stdout + out.stderr
     assert out.stdout.splitlines() == [NO_CUDA], out.stdout
     assert not work.exists(), "nothing should run (nor a work folder be made) without CUDA"

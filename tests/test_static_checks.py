@@ -16,8 +16,7 @@ def _run(tool: str, *args: str) -> subprocess.CompletedProcess[str]:
     exe = BIN / tool
     if not exe.exists():
         pytest.fail(f"{exe} is missing (fix: `make setup` installs the dev extras)")
-    return subprocess.run([str(exe), *args], cwd=ROOT, capture_output=True, text=True, timeout=900,
-                          check=False)
+    return subprocess.run([str(exe), *args], cwd=ROOT, capture_output=True, text=True, timeout=900, check=False)
 
 
 def test_ruff_finds_nothing() -> None:

@@ -76,8 +76,9 @@ def main() -> None:
         config.observation.modalities.obs.low_dim = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"]
         config.observation.modalities.obs.rgb = rgb
     ObsUtils.initialize_obs_utils_with_config(config)
-    shape_meta = FileUtils.get_shape_metadata_from_dataset(dataset_path=config.train.data,
-                                                           all_obs_keys=config.all_obs_keys, verbose=False)
+    shape_meta = FileUtils.get_shape_metadata_from_dataset(
+        dataset_path=config.train.data, all_obs_keys=config.all_obs_keys, verbose=False
+    )
     base = rss_mb()
     trainset, _ = TrainUtils.load_data_for_training(config, obs_keys=shape_meta["all_obs_keys"])
     loaded = rss_mb()
@@ -87,10 +88,21 @@ def main() -> None:
         for n in names:
             for k in rgb:
                 image_bytes += f[f"data/{n}/obs/{k}"].size
-    model = algo_factory(algo_name=config.algo_name, config=config, obs_key_shapes=shape_meta["all_shapes"],
-                         ac_dim=shape_meta["ac_dim"], device=torch.device(args.device))
-    loader = torch.utils.data.DataLoader(trainset, sampler=trainset.get_dataset_sampler(),
-                                         batch_size=args.batch_size, shuffle=True, num_workers=0, drop_last=True)
+    model = algo_factory(
+        algo_name=config.algo_name,
+        config=config,
+        obs_key_shapes=shape_meta["all_shapes"],
+        ac_dim=shape_meta["ac_dim"],
+        device=torch.device(args.device),
+    )
+    loader = torch.utils.data.DataLoader(
+        trainset,
+        sampler=trainset.get_dataset_sampler(),
+        batch_size=args.batch_size,
+        shuffle=True,
+        num_workers=0,
+        drop_last=True,
+    )
     it = iter(loader)
 
     def step() -> None:
@@ -115,11 +127,15 @@ def main() -> None:
     sync()
     dt = time.perf_counter() - t0
     params = sum(p.numel() * p.element_size() for p in model.nets.parameters())
-    print(f"peer-memory: robomimic={robomimic.__version__} baseline_rss_mb={base:.0f} after_load_rss_mb={loaded:.0f} "
-          f"load_overhead={(loaded - base) * 2**20 / image_bytes:.2f}x_of_images peak_rss_mb={peak_mb():.0f} "
-          f"image_mb={image_bytes / 2**20:.0f} model_mb={3 * params / 2**20:.0f}")
-    print(f"peer-throughput: algo=bc_rnn_image device={args.device} batch={args.batch_size} steps={args.steps} "
-          f"steps_per_s={args.steps / dt:.3f}")
+    print(
+        f"peer-memory: robomimic={robomimic.__version__} baseline_rss_mb={base:.0f} after_load_rss_mb={loaded:.0f} "
+        f"load_overhead={(loaded - base) * 2**20 / image_bytes:.2f}x_of_images peak_rss_mb={peak_mb():.0f} "
+        f"image_mb={image_bytes / 2**20:.0f} model_mb={3 * params / 2**20:.0f}"
+    )
+    print(
+        f"peer-throughput: algo=bc_rnn_image device={args.device} batch={args.batch_size} steps={args.steps} "
+        f"steps_per_s={args.steps / dt:.3f}"
+    )
 
 
 if __name__ == "__main__":

@@ -18,17 +18,29 @@ from demolearn.errors import DemolearnError
 from demolearn.study.store import ResultStore
 
 DATASET_ORDER = ("mg", "ph", "mh")
-COLUMNS = (("entropy", "train/actor/entropy", 1), ("alpha'", "train/critic/alpha_prime", 2),
-           ("CQL gap", "train/critic/cql_gap", 1), ("Q target", "train/critic/q_target", 1))
+COLUMNS = (
+    ("entropy", "train/actor/entropy", 1),
+    ("alpha'", "train/critic/alpha_prime", 2),
+    ("CQL gap", "train/critic/cql_gap", 1),
+    ("Q target", "train/critic/q_target", 1),
+)
 
 
 def cql_rows(store: ResultStore, study: str) -> list[str]:
     """Markdown table lines for the study's finished CQL runs, by dataset type, task, seed."""
     runs = [r for r in store.runs(study) if r.labels["algo"] == "cql" and r.status == "done"]
-    runs.sort(key=lambda r: (DATASET_ORDER.index(r.labels["dataset"]) if r.labels["dataset"] in DATASET_ORDER
-                             else len(DATASET_ORDER), r.labels["task"] != "lift", r.labels["task"], r.labels["seed"]))
-    lines = ["| CQL | seed | success by epoch | " + " | ".join(c[0] for c in COLUMNS) + " | wall |",
-             "|---|---|---|" + "---|" * len(COLUMNS) + "---|"]
+    runs.sort(
+        key=lambda r: (
+            DATASET_ORDER.index(r.labels["dataset"]) if r.labels["dataset"] in DATASET_ORDER else len(DATASET_ORDER),
+            r.labels["task"] != "lift",
+            r.labels["task"],
+            r.labels["seed"],
+        )
+    )
+    lines = [
+        "| CQL | seed | success by epoch | " + " | ".join(c[0] for c in COLUMNS) + " | wall |",
+        "|---|---|---|" + "---|" * len(COLUMNS) + "---|",
+    ]
     for run in runs:
         epochs = store.epochs(run.run_id)
         evals = [e for e in epochs if "eval/success_rate" in e]

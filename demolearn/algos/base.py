@@ -46,9 +46,16 @@ class Algo(ABC):
     needs_next_obs: ClassVar[bool] = False
     """Batches carry `next_obs` (value-based algorithms)."""
 
-    def __init__(self, config: Any, obs_specs: Sequence[ObsKeySpec], action_dim: int, obs_stats: Stats,
-                 device: torch.device | str = "cpu", image_encoder_factory: ImageEncoderFactory | None = None,
-                 bf16: bool = False) -> None:
+    def __init__(
+        self,
+        config: Any,
+        obs_specs: Sequence[ObsKeySpec],
+        action_dim: int,
+        obs_stats: Stats,
+        device: torch.device | str = "cpu",
+        image_encoder_factory: ImageEncoderFactory | None = None,
+        bf16: bool = False,
+    ) -> None:
         self.config = config
         self.bf16 = bf16
         self.obs_specs = list(obs_specs)
@@ -138,8 +145,16 @@ class Algo(ABC):
 A = TypeVar("A", bound=type[Algo])
 ALGOS: dict[str, type[Algo]] = {}
 ALGO_TITLES: dict[str, str] = {
-    "bc": "BC", "bc_rnn": "BC-RNN", "bc_transformer": "BC-Transformer", "hbc": "HBC", "bcq": "BCQ", "cql": "CQL",
-    "iris": "IRIS", "iql": "IQL", "td3_bc": "TD3-BC", "diffusion_policy": "Diffusion Policy",
+    "bc": "BC",
+    "bc_rnn": "BC-RNN",
+    "bc_transformer": "BC-Transformer",
+    "hbc": "HBC",
+    "bcq": "BCQ",
+    "cql": "CQL",
+    "iris": "IRIS",
+    "iql": "IQL",
+    "td3_bc": "TD3-BC",
+    "diffusion_policy": "Diffusion Policy",
 }
 """Every algorithm's command-line name and display name, in the order help texts and tables list them."""
 ALGO_MODULES = tuple(ALGO_TITLES)

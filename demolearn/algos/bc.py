@@ -46,8 +46,15 @@ BC_PRESETS: Presets = {
 
 
 class MLPPolicy(nn.Module):
-    def __init__(self, encoder: nn.Module, enc_dim: int, layers: tuple[int, ...], action_dim: int, head: HeadConfig,
-                 bf16: bool = False):
+    def __init__(
+        self,
+        encoder: nn.Module,
+        enc_dim: int,
+        layers: tuple[int, ...],
+        action_dim: int,
+        head: HeadConfig,
+        bf16: bool = False,
+    ):
         super().__init__()
         self.bf16 = bf16
         self.encoder = encoder
@@ -73,10 +80,12 @@ class BC(Algo):
 
     def build(self) -> None:
         enc = self.make_encoder()
-        self.nets["policy"] = MLPPolicy(enc, enc.out_dim, self.config.actor_layers, self.action_dim, self.config.head,
-                                          bf16=self.bf16)
-        self.optimizers["policy"] = adam(self.nets["policy"].parameters(), lr=self.config.lr,
-                                                     weight_decay=self.config.weight_decay)
+        self.nets["policy"] = MLPPolicy(
+            enc, enc.out_dim, self.config.actor_layers, self.action_dim, self.config.head, bf16=self.bf16
+        )
+        self.optimizers["policy"] = adam(
+            self.nets["policy"].parameters(), lr=self.config.lr, weight_decay=self.config.weight_decay
+        )
 
     def compute_losses(self, batch: Batch) -> dict[str, torch.Tensor]:
         policy = self.policy

@@ -97,8 +97,9 @@ class RolloutMemory:
 class RNNPolicy(nn.Module):
     """Encoder -> LSTM -> (MLP) -> action head, over (B, T) sequences."""
 
-    def __init__(self, encoder: nn.Module, enc_dim: int, cfg: BCRNNConfig, action_dim: int,
-                 extra_in: int = 0, bf16: bool = False) -> None:
+    def __init__(
+        self, encoder: nn.Module, enc_dim: int, cfg: BCRNNConfig, action_dim: int, extra_in: int = 0, bf16: bool = False
+    ) -> None:
         super().__init__()
         self.bf16 = bf16
         self.encoder = encoder
@@ -106,8 +107,12 @@ class RNNPolicy(nn.Module):
         self.trunk = mlp(cfg.rnn_hidden, cfg.actor_layers)
         self.head = ActionHead(mlp_out_dim(cfg.rnn_hidden, cfg.actor_layers), action_dim, cfg.head)
 
-    def features(self, obs: Mapping[str, torch.Tensor], state: tuple[torch.Tensor, torch.Tensor] | None = None,
-                 extra: torch.Tensor | None = None) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+    def features(
+        self,
+        obs: Mapping[str, torch.Tensor],
+        state: tuple[torch.Tensor, torch.Tensor] | None = None,
+        extra: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         x = self.encoder(obs)
         if extra is not None:
             x = torch.cat([x, extra], dim=-1)
@@ -116,8 +121,12 @@ class RNNPolicy(nn.Module):
             out = self.trunk(out)
         return out.float(), (h.float(), c.float())
 
-    def step(self, obs: Mapping[str, torch.Tensor], state: tuple[torch.Tensor, torch.Tensor],
-             extra: torch.Tensor | None = None) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+    def step(
+        self,
+        obs: Mapping[str, torch.Tensor],
+        state: tuple[torch.Tensor, torch.Tensor],
+        extra: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """One time step of `features` for rollouts (obs (N, 1, ...)), in fp32: (N, 1, F) and the new state.
 
         The LSTM cell's equations written out, equal to `nn.LSTM` within float rounding. On one
@@ -130,9 +139,9 @@ class RNNPolicy(nn.Module):
         h0, c0 = state
         hs, cs = [], []
         for layer in range(self.rnn.num_layers):
-            gates = (F.linear(x, getattr(self.rnn, f"weight_ih_l{layer}"), getattr(self.rnn, f"bias_ih_l{layer}"))
-                     + F.linear(h0[layer], getattr(self.rnn, f"weight_hh_l{layer}"),
-                                getattr(self.rnn, f"bias_hh_l{layer}")))
+            gates = F.linear(
+                x, getattr(self.rnn, f"weight_ih_l{layer}"), getattr(self.rnn, f"bias_ih_l{layer}")
+            ) + F.linear(h0[layer], getattr(self.rnn, f"weight_hh_l{layer}"), getattr(self.rnn, f"bias_hh_l{layer}"))
             i, f, g, o = gates.chunk(4, dim=-1)  # nn.LSTM's gate order
             c = torch.sigmoid(f) * c0[layer] + torch.sigmoid(i) * torch.tanh(g)
             x = torch.sigmoid(o) * torch.tanh(c)
@@ -159,8 +168,9 @@ class BCRNN(Algo):
     def build(self) -> None:
         enc = self.make_encoder()
         self.nets["policy"] = RNNPolicy(enc, enc.out_dim, self.config, self.action_dim, bf16=self.bf16)
-        self.optimizers["policy"] = adam(self.nets["policy"].parameters(), lr=self.config.lr,
-                                                     weight_decay=self.config.weight_decay)
+        self.optimizers["policy"] = adam(
+            self.nets["policy"].parameters(), lr=self.config.lr, weight_decay=self.config.weight_decay
+        )
         self._memory: RolloutMemory | None = None
 
     def compute_losses(self, batch: Batch) -> dict[str, torch.Tensor]:

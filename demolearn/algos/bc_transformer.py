@@ -58,16 +58,22 @@ class BCTransformerConfig:
 
     def __post_init__(self) -> None:
         if self.pred_future_acs and not self.supervise_all_steps:
-            raise ValueError("pred_future_acs=true needs supervise_all_steps=true: set "
-                             "algo_config.supervise_all_steps=true, or pred_future_acs=false")
+            raise ValueError(
+                "pred_future_acs=true needs supervise_all_steps=true: set "
+                "algo_config.supervise_all_steps=true, or pred_future_acs=false"
+            )
         if self.lr_decay_steps < 0 or not 0.0 < self.lr_decay_factor <= 1.0:
-            raise ValueError(f"lr_decay_steps={self.lr_decay_steps} must be >= 0 and "
-                             f"lr_decay_factor={self.lr_decay_factor} in (0, 1]")
+            raise ValueError(
+                f"lr_decay_steps={self.lr_decay_steps} must be >= 0 and "
+                f"lr_decay_factor={self.lr_decay_factor} in (0, 1]"
+            )
 
 
 BC_TRANSFORMER_PRESETS: Presets = {
     # robomimic ships one template for every dataset type (no MG variant as BC / BC-RNN have)
-    (space, kind): {} for space in ("low_dim", "image") for kind in ("ph", "mh", "mg")
+    (space, kind): {}
+    for space in ("low_dim", "image")
+    for kind in ("ph", "mh", "mg")
 }
 
 QUICK: dict[str, Any] = {
@@ -82,8 +88,9 @@ QUICK: dict[str, Any] = {
 class TransformerPolicy(nn.Module):
     """Encoder -> causal transformer -> action head, over (B, T) windows of observations."""
 
-    def __init__(self, encoder: nn.Module, enc_dim: int, cfg: BCTransformerConfig, action_dim: int,
-                 bf16: bool = False) -> None:
+    def __init__(
+        self, encoder: nn.Module, enc_dim: int, cfg: BCTransformerConfig, action_dim: int, bf16: bool = False
+    ) -> None:
         super().__init__()
         self.bf16 = bf16
         self.encoder = encoder
@@ -160,8 +167,9 @@ class BCTransformer(Algo):
         cfg = self.config
         enc = self.make_encoder()
         self.nets["policy"] = TransformerPolicy(enc, enc.out_dim, cfg, self.action_dim, bf16=self.bf16)
-        self.optimizers["policy"] = torch.optim.AdamW(self.nets["policy"].parameters(), lr=cfg.lr,
-                                                      weight_decay=cfg.weight_decay, fused=True)
+        self.optimizers["policy"] = torch.optim.AdamW(
+            self.nets["policy"].parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True
+        )
         self._steps = 0
         self._windows: ContextWindows | None = None
 

@@ -54,9 +54,17 @@ class ActionSamplerKind(str, Enum):
 
 def bcq_vae_config() -> VAEConfig:
     """The paper's BCQ action-sampler cVAE: latent 14, [300, 400] MLPs, KL 0.05, N(0, 1) prior."""
-    return VAEConfig(latent_dim=14, encoder_layers=(300, 400), decoder_layers=(300, 400), prior_layers=(300, 400),
-                     kl_weight=0.05, prior=PriorKind.STANDARD, prior_modes=10, prior_learn_weights=True,
-                     tanh_output=True)
+    return VAEConfig(
+        latent_dim=14,
+        encoder_layers=(300, 400),
+        decoder_layers=(300, 400),
+        prior_layers=(300, 400),
+        kl_weight=0.05,
+        prior=PriorKind.STANDARD,
+        prior_modes=10,
+        prior_learn_weights=True,
+        tanh_output=True,
+    )
 
 
 @dataclass
@@ -121,14 +129,26 @@ WIDE_VAE = {"encoder_layers": WIDE, "decoder_layers": WIDE, "prior_layers": WIDE
 
 BCQ_PRESETS: Presets = {
     ("low_dim", "ph"): {},
-    ("low_dim", "mh"): {"critic_layers": WIDE, "actor_layers": WIDE,
-                        "vae": {**WIDE_VAE, "kl_weight": 0.5, "prior": PriorKind.GMM.value}},
-    ("low_dim", "mg"): {"critic_lr": 1e-3, "action_sampler_lr": 1e-3, "use_actor": True, "target_tau": 5e-3,
-                        "vae": {"kl_weight": 0.5}},
+    ("low_dim", "mh"): {
+        "critic_layers": WIDE,
+        "actor_layers": WIDE,
+        "vae": {**WIDE_VAE, "kl_weight": 0.5, "prior": PriorKind.GMM.value},
+    },
+    ("low_dim", "mg"): {
+        "critic_lr": 1e-3,
+        "action_sampler_lr": 1e-3,
+        "use_actor": True,
+        "target_tau": 5e-3,
+        "vae": {"kl_weight": 0.5},
+    },
     ("image", "ph"): {"critic_lr": 1e-3, "vae": WIDE_VAE},
     ("image", "mh"): {"critic_layers": WIDE, "actor_layers": WIDE, "vae": {**WIDE_VAE, "prior": PriorKind.GMM.value}},
-    ("image", "mg"): {"critic_lr": 1e-3, "action_sampler_lr": 1e-3, "target_tau": 5e-3,
-                      "vae": {**WIDE_VAE, "kl_weight": 0.5}},
+    ("image", "mg"): {
+        "critic_lr": 1e-3,
+        "action_sampler_lr": 1e-3,
+        "target_tau": 5e-3,
+        "vae": {**WIDE_VAE, "kl_weight": 0.5},
+    },
 }
 
 
@@ -167,8 +187,9 @@ class GMMActionSampler(nn.Module):
 class PerturbationActor(nn.Module):
     """xi(s, a) = Phi * tanh(MLP(enc(s), a)); returns a + xi (clipped to [-1, 1] when bounded)."""
 
-    def __init__(self, encoder: ObsEncoder, action_dim: int, layers: tuple[int, ...], scale: float,
-                 bounded: bool) -> None:
+    def __init__(
+        self, encoder: ObsEncoder, action_dim: int, layers: tuple[int, ...], scale: float, bounded: bool
+    ) -> None:
         super().__init__()
         self.encoder = encoder
         self.net = mlp(encoder.out_dim + action_dim, layers, action_dim)
@@ -189,25 +210,34 @@ class BCQNetworks(nn.Module):
     `obs` are observation dicts (B, ...) and actions flat (B, A); an encoder is made per network.
     """
 
-    def __init__(self, cfg: BCQConfig, make_encoder: Callable[[], ObsEncoder], action_dim: int,
-                 bounded: bool = True, bf16: bool = False) -> None:
+    def __init__(
+        self,
+        cfg: BCQConfig,
+        make_encoder: Callable[[], ObsEncoder],
+        action_dim: int,
+        bounded: bool = True,
+        bf16: bool = False,
+    ) -> None:
         super().__init__()
         self.cfg = cfg
         if cfg.action_sampler is ActionSamplerKind.VAE:
             vae_cfg = cfg.vae if bounded else dataclasses.replace(cfg.vae, tanh_output=False)
-            self.action_sampler: VAEActionSampler | GMMActionSampler = VAEActionSampler(make_encoder(), action_dim,
-                                                                                        vae_cfg)
+            self.action_sampler: VAEActionSampler | GMMActionSampler = VAEActionSampler(
+                make_encoder(), action_dim, vae_cfg
+            )
         else:
             enc = make_encoder()
-            self.action_sampler = GMMActionSampler(MLPPolicy(enc, enc.out_dim, cfg.gmm_layers, action_dim,
-                                                             cfg.gmm_head, bf16=bf16))
+            self.action_sampler = GMMActionSampler(
+                MLPPolicy(enc, enc.out_dim, cfg.gmm_layers, action_dim, cfg.gmm_head, bf16=bf16)
+            )
 
         self.critic = CriticEnsemble.of_q_networks(make_encoder, action_dim, cfg.critic_layers, cfg.num_critics, bf16)
         self.actor: PerturbationActor | None = None
         self.actor_target: PerturbationActor | None = None
         if cfg.use_actor:
-            self.actor = PerturbationActor(make_encoder(), action_dim, cfg.actor_layers, cfg.perturbation_scale,
-                                           bounded)
+            self.actor = PerturbationActor(
+                make_encoder(), action_dim, cfg.actor_layers, cfg.perturbation_scale, bounded
+            )
             self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
 
     @property
@@ -284,8 +314,9 @@ class BCQNetworks(nn.Module):
         out["loss"] = total
         return out
 
-    def update(self, opts: Mapping[str, torch.optim.Optimizer], tr: Transition, discount: float,
-               tau: float) -> dict[str, torch.Tensor]:
+    def update(
+        self, opts: Mapping[str, torch.optim.Optimizer], tr: Transition, discount: float, tau: float
+    ) -> dict[str, torch.Tensor]:
         """One gradient step: action sampler, critics (targets from the updated sampler), actor, targets."""
         out = self.sampler_losses(tr.obs, tr.actions)
         optimizer_step(opts["action_sampler"], out["action_sampler/loss"])

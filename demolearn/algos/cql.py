@@ -117,8 +117,16 @@ CQL_TRAIN_PRESETS: Presets = {
 class TanhGaussianActor(nn.Module):
     """pi(a | s) = tanh(u), u ~ N(mu(s), sigma(s)); log-probabilities include the tanh Jacobian."""
 
-    def __init__(self, encoder: nn.Module, enc_dim: int, layers: tuple[int, ...], action_dim: int,
-                 init_std: float, init_last_fc_weight: float, bf16: bool = False) -> None:
+    def __init__(
+        self,
+        encoder: nn.Module,
+        enc_dim: int,
+        layers: tuple[int, ...],
+        action_dim: int,
+        init_std: float,
+        init_last_fc_weight: float,
+        bf16: bool = False,
+    ) -> None:
         super().__init__()
         self.bf16 = bf16
         self.encoder = encoder
@@ -193,10 +201,12 @@ class CQL(Algo):
         cfg = self.config
 
         enc = self.make_encoder()
-        self.nets["actor"] = TanhGaussianActor(enc, enc.out_dim, cfg.actor_layers, self.action_dim, cfg.init_std,
-                                               cfg.init_last_fc_weight, bf16=self.bf16)
-        self.nets["critic"] = CriticEnsemble.of_q_networks(self.make_encoder, self.action_dim, cfg.critic_layers,
-                                                            cfg.num_critics, self.bf16)
+        self.nets["actor"] = TanhGaussianActor(
+            enc, enc.out_dim, cfg.actor_layers, self.action_dim, cfg.init_std, cfg.init_last_fc_weight, bf16=self.bf16
+        )
+        self.nets["critic"] = CriticEnsemble.of_q_networks(
+            self.make_encoder, self.action_dim, cfg.critic_layers, cfg.num_critics, self.bf16
+        )
         self.nets["log_alpha"] = LogScalar(0.0)
         self.nets["log_alpha_prime"] = LogScalar(0.0)
         self.nets["step"] = StepCounter()
@@ -204,8 +214,7 @@ class CQL(Algo):
         self.optimizers["critic"] = adam(self.critic.online_parameters(), lr=cfg.critic_lr)
         self.optimizers["alpha"] = adam(self.nets["log_alpha"].parameters(), lr=cfg.actor_lr)
         if cfg.lagrange_threshold is not None:
-            self.optimizers["alpha_prime"] = adam(self.nets["log_alpha_prime"].parameters(),
-                                                              lr=cfg.critic_lr)
+            self.optimizers["alpha_prime"] = adam(self.nets["log_alpha_prime"].parameters(), lr=cfg.critic_lr)
 
     @property
     def actor(self) -> TanhGaussianActor:
@@ -235,8 +244,12 @@ class CQL(Algo):
         else:
             objective = self.critic(obs, new_actions).min(0).values
         actor_loss = (alpha.detach() * log_pi - objective).mean()
-        return {"actor/loss": actor_loss, "actor/alpha_loss": alpha_loss, "actor/alpha": alpha.detach(),
-                "actor/entropy": -log_pi.detach().mean()}
+        return {
+            "actor/loss": actor_loss,
+            "actor/alpha_loss": alpha_loss,
+            "actor/alpha": alpha.detach(),
+            "actor/entropy": -log_pi.detach().mean(),
+        }
 
     def _critic_losses(self, batch: Batch) -> dict[str, torch.Tensor]:
         cfg = self.config
@@ -276,8 +289,13 @@ class CQL(Algo):
             alpha_prime = self.nets["log_alpha_prime"]().exp().clamp(0.0, 1e6)
         # each critic: TD error + alpha' * conservative gap (the constant -alpha' * tau has no gradient here)
         critic_loss = td + (alpha_prime.detach() * gap).sum()
-        out = {"critic/loss": critic_loss, "critic/td_loss": td.detach(), "critic/cql_gap": gap.mean().detach(),
-               "critic/alpha_prime": alpha_prime.detach(), "critic/q_target": y.mean()}
+        out = {
+            "critic/loss": critic_loss,
+            "critic/td_loss": td.detach(),
+            "critic/cql_gap": gap.mean().detach(),
+            "critic/alpha_prime": alpha_prime.detach(),
+            "critic/q_target": y.mean(),
+        }
         if cfg.lagrange_threshold is not None:
             # gradient ascent on alpha' (descent on its negation); the gaps themselves are fixed here
             out["critic/alpha_prime_loss"] = -(alpha_prime * (gap.detach() - cfg.lagrange_threshold)).mean()
@@ -314,4 +332,3 @@ class CQL(Algo):
         self.eval_mode()
         mean, _ = self.actor(self.to_device(obs))
         return torch.tanh(mean)
-

@@ -49,8 +49,9 @@ class NoiseSchedule(Protocol):
 
     def set_timesteps(self, num_inference_steps: int) -> None: ...
 
-    def add_noise(self, original_samples: torch.Tensor, noise: torch.Tensor,
-                  timesteps: torch.Tensor) -> torch.Tensor: ...
+    def add_noise(
+        self, original_samples: torch.Tensor, noise: torch.Tensor, timesteps: torch.Tensor
+    ) -> torch.Tensor: ...
 
     def step(self, model_output: torch.Tensor, timestep: torch.Tensor, sample: torch.Tensor) -> Any: ...
 
@@ -147,8 +148,10 @@ class DiffusionPolicyConfig:
         if not 1 <= ta <= tp - to + 1:
             raise ValueError(f"action_horizon={ta}: use 1 .. prediction_horizon - obs_horizon + 1 = {tp - to + 1}")
         if tp % 2 ** (len(self.unet.down_dims) - 1):
-            raise ValueError(f"prediction_horizon={tp}: the {len(self.unet.down_dims)}-level U-Net needs a multiple "
-                             f"of {2 ** (len(self.unet.down_dims) - 1)}")
+            raise ValueError(
+                f"prediction_horizon={tp}: the {len(self.unet.down_dims)}-level U-Net needs a multiple "
+                f"of {2 ** (len(self.unet.down_dims) - 1)}"
+            )
         if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
             raise ValueError(f"num_inference_steps={self.num_inference_steps}: use 1 .. num_train_timesteps")
         if self.lr_warmup_steps < 0:
@@ -188,8 +191,12 @@ def noise_schedulers(cfg: DiffusionPolicyConfig) -> tuple[NoiseSchedule, NoiseSc
     """
     from diffusers import DDIMScheduler, DDPMScheduler
 
-    common = {"num_train_timesteps": cfg.num_train_timesteps, "beta_schedule": cfg.beta_schedule.value,
-              "clip_sample": cfg.clip_sample, "prediction_type": cfg.prediction_type.value}
+    common = {
+        "num_train_timesteps": cfg.num_train_timesteps,
+        "beta_schedule": cfg.beta_schedule.value,
+        "clip_sample": cfg.clip_sample,
+        "prediction_type": cfg.prediction_type.value,
+    }
     train = cast(NoiseSchedule, DDPMScheduler(**common))
     if cfg.sampler is Sampler.DDPM:
         sampler = cast(NoiseSchedule, DDPMScheduler(**common))
@@ -202,14 +209,16 @@ def noise_schedulers(cfg: DiffusionPolicyConfig) -> tuple[NoiseSchedule, NoiseSc
 class NoisePredictor(nn.Module):
     """Observation encoder + conditional U-Net: eps_theta(a^k, k, c(o))."""
 
-    def __init__(self, encoder: nn.Module, enc_dim: int, cfg: DiffusionPolicyConfig, action_dim: int,
-                 bf16: bool = False) -> None:
+    def __init__(
+        self, encoder: nn.Module, enc_dim: int, cfg: DiffusionPolicyConfig, action_dim: int, bf16: bool = False
+    ) -> None:
         super().__init__()
         self.bf16 = bf16
         self.encoder = encoder
         u = cfg.unet
-        self.unet = ConditionalUNet1D(action_dim, enc_dim * cfg.obs_horizon, u.down_dims, u.step_embed_dim,
-                                      u.kernel_size, u.n_groups)
+        self.unet = ConditionalUNet1D(
+            action_dim, enc_dim * cfg.obs_horizon, u.down_dims, u.step_embed_dim, u.kernel_size, u.n_groups
+        )
 
     def condition(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """(B, To, ...) observations -> (B, To * F) condition."""
@@ -293,8 +302,9 @@ class DiffusionPolicy(Algo):
             batch_norm_to_group_norm(enc)
         self.nets["policy"] = NoisePredictor(enc, enc.out_dim, cfg, self.action_dim, bf16=self.bf16)
         self.nets["ema"] = EMA(self.nets["policy"], cfg.ema_power, cfg.ema_max_decay)
-        self.optimizers["policy"] = torch.optim.AdamW(self.nets["policy"].parameters(), lr=cfg.lr,
-                                                      weight_decay=cfg.weight_decay, fused=True)
+        self.optimizers["policy"] = torch.optim.AdamW(
+            self.nets["policy"].parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True
+        )
         self.train_schedule, self.inference_schedule = noise_schedulers(cfg)
         self._horizon: RecedingHorizon | None = None
 
@@ -322,10 +332,12 @@ class DiffusionPolicy(Algo):
         """AdamW step at the scheduled learning rate, then the EMA update."""
         cfg = self.config
         if cfg.clip_sample and bool((batch.actions.abs() > 1.0 + 1e-6).any()):
-            raise DemolearnError(f"dataset actions leave [-1, 1] (max |a| = {float(batch.actions.abs().max()):.3g}), "
-                                 "and the sampler clips its actions to [-1, 1]",
-                                 "train on actions scaled to [-1, 1], or set algo_config.clip_sample=false",
-                                 key="actions")
+            raise DemolearnError(
+                f"dataset actions leave [-1, 1] (max |a| = {float(batch.actions.abs().max()):.3g}), "
+                "and the sampler clips its actions to [-1, 1]",
+                "train on actions scaled to [-1, 1], or set algo_config.clip_sample=false",
+                key="actions",
+            )
         self.nets.train()
         opt = self.optimizers["policy"]
         lr = cfg.lr * lr_factor(int(self.ema.steps), cfg.lr_warmup_steps, cfg.lr_decay_steps)
@@ -377,24 +389,30 @@ class DiffusionPolicy(Algo):
     def state_dict(self) -> dict[str, Any]:
         """Networks (online and EMA, with the EMA's step count), optimizer, and the noise schedule."""
         state = super().state_dict()
-        state["noise_schedule"] = {"alphas_cumprod": self.train_schedule.alphas_cumprod.detach().cpu().clone(),
-                                   "train_config": _config_json(self.train_schedule.config),
-                                   "sampler_config": _config_json(self.inference_schedule.config),
-                                   "sampler_timesteps": self.inference_schedule.timesteps.detach().cpu().clone()}
+        state["noise_schedule"] = {
+            "alphas_cumprod": self.train_schedule.alphas_cumprod.detach().cpu().clone(),
+            "train_config": _config_json(self.train_schedule.config),
+            "sampler_config": _config_json(self.inference_schedule.config),
+            "sampler_timesteps": self.inference_schedule.timesteps.detach().cpu().clone(),
+        }
         return state
 
     def load_state_dict(self, state: Mapping[str, Any], *, with_optimizers: bool = True) -> None:
         """Refuses weights trained against another noise schedule than this config builds."""
         saved = state.get("noise_schedule")
         ours = self.train_schedule.alphas_cumprod.detach().cpu()
-        if saved is not None and (saved["alphas_cumprod"].shape != ours.shape
-                                  or not torch.allclose(saved["alphas_cumprod"].cpu(), ours, rtol=0.0, atol=1e-7)):
+        if saved is not None and (
+            saved["alphas_cumprod"].shape != ours.shape
+            or not torch.allclose(saved["alphas_cumprod"].cpu(), ours, rtol=0.0, atol=1e-7)
+        ):
             import diffusers
 
-            raise DemolearnError("the checkpoint's noise schedule differs from the one this config builds "
-                                 f"(diffusers {diffusers.__version__})",
-                                 "load it with the diffusers version it was trained with (see pyproject.toml)",
-                                 key="noise_schedule")
+            raise DemolearnError(
+                "the checkpoint's noise schedule differs from the one this config builds "
+                f"(diffusers {diffusers.__version__})",
+                "load it with the diffusers version it was trained with (see pyproject.toml)",
+                key="noise_schedule",
+            )
         super().load_state_dict(state, with_optimizers=with_optimizers)
 
 

@@ -139,19 +139,21 @@ class HBC(Algo):
     def build(self) -> None:
         images = [s.key for s in self.obs_specs if s.modality is not Modality.LOW_DIM]
         if images:
-            raise DemolearnError(f"HBC predicts low-dim subgoal observations and cannot use image keys {images}",
-                                 "train HBC on low-dim observations only (as the paper does), e.g. drop obs.rgb",
-                                 key="obs.rgb")
+            raise DemolearnError(
+                f"HBC predicts low-dim subgoal observations and cannot use image keys {images}",
+                "train HBC on low-dim observations only (as the paper does), e.g. drop obs.rgb",
+                key="obs.rgb",
+            )
         cfg = self.config
         planner = SubgoalPlanner(self.make_encoder(), cfg.planner.vae)
         enc = self.make_encoder()
         actor = RNNPolicy(enc, enc.out_dim, cfg.actor, self.action_dim, extra_in=planner.subgoal_dim, bf16=self.bf16)
         self.nets["planner"] = planner
         self.nets["actor"] = actor
-        self.optimizers["planner"] = adam(planner.parameters(), lr=cfg.planner.lr,
-                                                      weight_decay=cfg.planner.weight_decay)
-        self.optimizers["actor"] = adam(actor.parameters(), lr=cfg.actor.lr,
-                                                    weight_decay=cfg.actor.weight_decay)
+        self.optimizers["planner"] = adam(
+            planner.parameters(), lr=cfg.planner.lr, weight_decay=cfg.planner.weight_decay
+        )
+        self.optimizers["actor"] = adam(actor.parameters(), lr=cfg.actor.lr, weight_decay=cfg.actor.weight_decay)
         self._memory: RolloutMemory | None = None
         self._subgoals = torch.zeros(0, planner.subgoal_dim, device=self.device)
 
@@ -179,9 +181,13 @@ class HBC(Algo):
     def compute_losses(self, batch: Batch) -> dict[str, torch.Tensor]:
         planner = self.planner_losses(batch)
         actor = self.actor_loss(batch)
-        return {"loss": planner["loss"] + actor, "planner_loss": planner["loss"],
-                "planner_reconstruction": planner["reconstruction"], "planner_kl": planner["kl"],
-                "actor_loss": actor}
+        return {
+            "loss": planner["loss"] + actor,
+            "planner_loss": planner["loss"],
+            "planner_reconstruction": planner["reconstruction"],
+            "planner_kl": planner["kl"],
+            "actor_loss": actor,
+        }
 
     def train_step(self, batch: Batch) -> dict[str, float]:
         """One step of each optimizer. The planner and actor share no parameters (the subgoal target

@@ -112,8 +112,9 @@ def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
     return (weight * diff.square()).mean()
 
 
-def advantage_weights(adv: torch.Tensor, beta: float, adv_clip: float | None = None,
-                      max_weight: float | None = None) -> torch.Tensor:
+def advantage_weights(
+    adv: torch.Tensor, beta: float, adv_clip: float | None = None, max_weight: float | None = None
+) -> torch.Tensor:
     """w = min(exp(min(A, adv_clip) / beta), max_weight), elementwise."""
     if adv_clip is not None:
         adv = adv.clamp(max=adv_clip)
@@ -148,8 +149,9 @@ class IQL(Algo):
         if cfg.head.kind is HeadKind.GAUSSIAN and cfg.init_last_fc_weight is not None:
             init_gaussian_head(actor, cfg.init_std, cfg.init_last_fc_weight)
         self.nets["actor"] = actor
-        self.nets["critic"] = CriticEnsemble.of_q_networks(self.make_encoder, self.action_dim, cfg.critic_layers,
-                                                            cfg.num_critics, self.bf16)
+        self.nets["critic"] = CriticEnsemble.of_q_networks(
+            self.make_encoder, self.action_dim, cfg.critic_layers, cfg.num_critics, self.bf16
+        )
         enc = self.make_encoder()
         self.nets["value"] = ValueNetwork(enc, enc.out_dim, cfg.value_layers, bf16=self.bf16)
         self.optimizers["critic"] = adam(self.critic.online_parameters(), lr=cfg.critic_lr)
@@ -182,11 +184,19 @@ class IQL(Algo):
         weights = advantage_weights(adv, cfg.beta, cfg.adv_clip, cfg.max_weight)
         log_prob = self.actor.head.log_prob(self.actor.features(tr.obs), tr.actions)
         actor_loss = -(weights * log_prob).mean()
-        return {"loss": critic_loss + value_loss + actor_loss,
-                "critic/loss": critic_loss, "critic/q": q.detach().mean(), "critic/q_target": y.mean(),
-                "value/loss": value_loss, "value/v": v.detach().mean(),
-                "actor/loss": actor_loss, "actor/log_prob": log_prob.detach().mean(),
-                "adv/mean": adv.mean(), "adv/weight_mean": weights.mean(), "adv/weight_max": weights.max()}
+        return {
+            "loss": critic_loss + value_loss + actor_loss,
+            "critic/loss": critic_loss,
+            "critic/q": q.detach().mean(),
+            "critic/q_target": y.mean(),
+            "value/loss": value_loss,
+            "value/v": v.detach().mean(),
+            "actor/loss": actor_loss,
+            "actor/log_prob": log_prob.detach().mean(),
+            "adv/mean": adv.mean(),
+            "adv/weight_mean": weights.mean(),
+            "adv/weight_max": weights.max(),
+        }
 
     def train_step(self, batch: Batch) -> dict[str, float]:
         """Critics, V and actor from one forward pass (disjoint parameters), then the target critics."""

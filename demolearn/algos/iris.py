@@ -37,8 +37,13 @@ from demolearn.models.critics import Transition
 
 def iris_value() -> BCQConfig:
     """The paper's IRIS value: BCQ with value LR 1e-3, action-sampler LR 1e-4, KL 0.5, tau 5e-4, no actor."""
-    return BCQConfig(critic_lr=1e-3, action_sampler_lr=1e-4, target_tau=5e-4, use_actor=False,
-                     vae=dataclasses.replace(bcq_vae_config(), kl_weight=0.5))
+    return BCQConfig(
+        critic_lr=1e-3,
+        action_sampler_lr=1e-4,
+        target_tau=5e-4,
+        use_actor=False,
+        vae=dataclasses.replace(bcq_vae_config(), kl_weight=0.5),
+    )
 
 
 @dataclass
@@ -80,8 +85,9 @@ class IRIS(HBC):
 
     def build(self) -> None:
         super().build()
-        value = BCQNetworks(self.config.value, self.make_encoder, self.planner.subgoal_dim, bounded=False,
-                            bf16=self.bf16)
+        value = BCQNetworks(
+            self.config.value, self.make_encoder, self.planner.subgoal_dim, bounded=False, bf16=self.bf16
+        )
         self.nets["value"] = value
         self.optimizers.update({f"value_{k}": opt for k, opt in value.optimizers().items()})
 
@@ -108,7 +114,7 @@ class IRIS(HBC):
     @property
     def value_discount(self) -> float:
         """gamma^T: one high-level step spans T low-level steps."""
-        return self.config.value.discount ** self.config.subgoal_horizon
+        return self.config.value.discount**self.config.subgoal_horizon
 
     # ------------------------------------------------------------------ losses and updates
     def compute_losses(self, batch: Batch) -> dict[str, torch.Tensor]:
@@ -129,8 +135,9 @@ class IRIS(HBC):
         for opt in opts:
             opt.step()
         value_opts = {k.removeprefix("value_"): o for k, o in self.optimizers.items() if k.startswith("value_")}
-        value = self.value.update(value_opts, self.value_transition(batch), self.value_discount,
-                                  self.config.value.target_tau)
+        value = self.value.update(
+            value_opts, self.value_transition(batch), self.value_discount, self.config.value.target_tau
+        )
         out = {k: float(v.detach()) for k, v in losses.items()}
         out.update({f"value/{k}": float(v) for k, v in value.items()})
         out["loss"] = out["loss"] + out["value/loss"]

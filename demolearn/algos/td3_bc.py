@@ -100,8 +100,9 @@ TD3_BC_TRAIN_PRESETS: Presets = {("low_dim", d): {"batch_size": 256} for d in ("
 class TanhActor(nn.Module):
     """pi(s) = tanh(MLP(enc(s))), differentiable (the actor gradient flows through Q(s, pi(s)))."""
 
-    def __init__(self, encoder: nn.Module, enc_dim: int, layers: tuple[int, ...], action_dim: int,
-                 bf16: bool = False) -> None:
+    def __init__(
+        self, encoder: nn.Module, enc_dim: int, layers: tuple[int, ...], action_dim: int, bf16: bool = False
+    ) -> None:
         super().__init__()
         self.bf16 = bf16
         self.encoder = encoder
@@ -121,8 +122,9 @@ def smoothed_actions(actions: torch.Tensor, noise_std: float, noise_clip: float)
     return (actions + noise).clamp(-1.0, 1.0)
 
 
-def actor_objective(q: torch.Tensor, policy_actions: torch.Tensor, data_actions: torch.Tensor,
-                    alpha: float) -> tuple[torch.Tensor, torch.Tensor]:
+def actor_objective(
+    q: torch.Tensor, policy_actions: torch.Tensor, data_actions: torch.Tensor, alpha: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(L_pi, lambda): -lambda * mean Q + mean (pi(s) - a)^2 with lambda = alpha / mean |Q| held fixed."""
     lam = alpha / q.abs().mean().detach()
     return -lam * q.mean() + F.mse_loss(policy_actions, data_actions), lam
@@ -145,8 +147,9 @@ class TD3BC(Algo):
         actor = TanhActor(enc, enc.out_dim, cfg.actor_layers, self.action_dim, bf16=self.bf16)
         self.nets["actor"] = actor
         self.nets["actor_target"] = copy.deepcopy(actor).requires_grad_(False)
-        self.nets["critic"] = CriticEnsemble.of_q_networks(self.make_encoder, self.action_dim, cfg.critic_layers,
-                                                            cfg.num_critics, self.bf16)
+        self.nets["critic"] = CriticEnsemble.of_q_networks(
+            self.make_encoder, self.action_dim, cfg.critic_layers, cfg.num_critics, self.bf16
+        )
         self.nets["step"] = StepCounter()
         self.optimizers["critic"] = adam(self.critic.online_parameters(), lr=cfg.critic_lr)
         self.optimizers["actor"] = adam(actor.parameters(), lr=cfg.actor_lr)
@@ -218,4 +221,3 @@ class TD3BC(Algo):
     def act(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         self.eval_mode()
         return self.actor(self.to_device(obs))
-

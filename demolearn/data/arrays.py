@@ -112,8 +112,12 @@ def load_demo_arrays(
             actions = np.asarray(demo["actions"][()])
             n = actions.shape[0]
             if action_dim is not None and actions.shape[1] != action_dim:
-                raise DemolearnError(f"actions are {actions.shape[1]}-dim but the env takes {action_dim}",
-                                     "use a dataset recorded on this task", path=p, key=f"{where}/actions")
+                raise DemolearnError(
+                    f"actions are {actions.shape[1]}-dim but the env takes {action_dim}",
+                    "use a dataset recorded on this task",
+                    path=p,
+                    key=f"{where}/actions",
+                )
             rewards = demo["rewards"][()].astype(np.float32) if "rewards" in demo else np.zeros(n, np.float32)
             if done_mode is not None or "dones" not in demo:
                 dones = compute_dones(rewards > 0, 2 if done_mode is None else done_mode)
@@ -123,14 +127,21 @@ def load_demo_arrays(
                 if not parts:
                     continue
                 if group_name not in demo:
-                    raise DemolearnError("is missing", "extract observations with `demolearn dataset extract-obs`",
-                                         path=p, key=f"{where}/{group_name}")
+                    raise DemolearnError(
+                        "is missing",
+                        "extract observations with `demolearn dataset extract-obs`",
+                        path=p,
+                        key=f"{where}/{group_name}",
+                    )
                 g = demo[group_name]
                 for key in obs_keys:
                     if key not in g:
-                        raise DemolearnError(f"observation key missing (has {sorted(g.keys())})",
-                                             "choose keys the dataset has, or re-extract with `demolearn dataset extract-obs`",
-                                             path=p, key=f"{where}/{group_name}/{key}")
+                        raise DemolearnError(
+                            f"observation key missing (has {sorted(g.keys())})",
+                            "choose keys the dataset has, or re-extract with `demolearn dataset extract-obs`",
+                            path=p,
+                            key=f"{where}/{group_name}/{key}",
+                        )
                     parts[key].append(g[key])
             acts.append(actions.astype(np.float32))
             rews.append(rewards)
@@ -141,14 +152,22 @@ def load_demo_arrays(
         obs = _fill(obs_parts, starts, lengths_arr, p)
         nxt = _fill(next_parts, starts, lengths_arr, p)
     return DemoArrays(
-        path=p, demo_names=names, starts=starts, lengths=lengths_arr, obs=obs,
-        actions=np.concatenate(acts), rewards=np.concatenate(rews), dones=np.concatenate(dns),
-        env_args=env_args, next_obs=nxt,
+        path=p,
+        demo_names=names,
+        starts=starts,
+        lengths=lengths_arr,
+        obs=obs,
+        actions=np.concatenate(acts),
+        rewards=np.concatenate(rews),
+        dones=np.concatenate(dns),
+        env_args=env_args,
+        next_obs=nxt,
     )
 
 
-def _fill(parts: dict[str, list[h5py.Dataset]], starts: np.ndarray, lengths: np.ndarray,
-          path: Path) -> dict[str, np.ndarray]:
+def _fill(
+    parts: dict[str, list[h5py.Dataset]], starts: np.ndarray, lengths: np.ndarray, path: Path
+) -> dict[str, np.ndarray]:
     """Read each key's per-demo datasets straight into one preallocated array (one copy in RAM).
 
     Shapes, dtypes and finiteness were checked by the validator; what is left to fail here is a
@@ -168,8 +187,12 @@ def _fill(parts: dict[str, list[h5py.Dataset]], starts: np.ndarray, lengths: np.
                 else:
                     buf[start : start + n] = np.asarray(ds[()], dtype=np.float32).reshape(n, -1)
             except OSError as exc:
-                raise DemolearnError(f"cannot be read ({exc})", "the file is corrupt: regenerate or re-download it",
-                                     path=path, key=ds.name.lstrip("/")) from exc
+                raise DemolearnError(
+                    f"cannot be read ({exc})",
+                    "the file is corrupt: regenerate or re-download it",
+                    path=path,
+                    key=ds.name.lstrip("/"),
+                ) from exc
         out[key] = buf
     return out
 

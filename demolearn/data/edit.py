@@ -46,8 +46,9 @@ def operator_groups(f: h5py.File, names: Sequence[str]) -> dict[str, list[str]]:
     return {k: sorted(v, key=demo_sort_key) for k, v in groups.items()}
 
 
-def sample_per_group(groups: dict[str, list[str]], fraction: float, rng: np.random.Generator, *,
-                     keep_rest: bool = False) -> list[str]:
+def sample_per_group(
+    groups: dict[str, list[str]], fraction: float, rng: np.random.Generator, *, keep_rest: bool = False
+) -> list[str]:
     """`fraction` of each group, at random (at least one per non-empty group).
 
     With `keep_rest`, a group of one demo gives none, and no group gives all its demos, so the
@@ -77,12 +78,17 @@ def _refuse_existing_keys(f: h5py.File, keys: Sequence[str], path: str | Path, f
         return
     for key in keys:
         if key in list_filter_keys(f):
-            raise DemolearnError(f"filter key '{key}' exists", "pass --force to replace it, or choose another name",
-                                 path=path, key=f"mask/{key}")
+            raise DemolearnError(
+                f"filter key '{key}' exists",
+                "pass --force to replace it, or choose another name",
+                path=path,
+                key=f"mask/{key}",
+            )
 
 
-def split(path: str | Path, *, filter_key: str | None = None, ratio: float = 0.1, seed: int = 0,
-          force: bool = False) -> dict[str, list[str]]:
+def split(
+    path: str | Path, *, filter_key: str | None = None, ratio: float = 0.1, seed: int = 0, force: bool = False
+) -> dict[str, list[str]]:
     """Write `<K>_train` / `<K>_valid` (or `train` / `valid`): `ratio` of each operator's demos validate.
 
     Existing keys of those names are an error unless `force`.
@@ -93,9 +99,12 @@ def split(path: str | Path, *, filter_key: str | None = None, ratio: float = 0.1
         names = list_demos(f, filter_key)
         _refuse_existing_keys(f, (f"{prefix}train", f"{prefix}valid"), path, force)
         if len(names) < 2:
-            raise DemolearnError(f"has {len(names)} demo(s) under {filter_key or 'data/'}: cannot split",
-                                 "split a filter key with at least 2 demos", path=path,
-                                 key=f"mask/{filter_key}" if filter_key else "data")
+            raise DemolearnError(
+                f"has {len(names)} demo(s) under {filter_key or 'data/'}: cannot split",
+                "split a filter key with at least 2 demos",
+                path=path,
+                key=f"mask/{filter_key}" if filter_key else "data",
+            )
         groups = operator_groups(f, names)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1717]))
     valid = set(sample_per_group(groups, ratio, rng, keep_rest=True))
@@ -104,23 +113,37 @@ def split(path: str | Path, *, filter_key: str | None = None, ratio: float = 0.1
     return masks
 
 
-def subset(path: str | Path, *, fraction: float | None = None, tier: str | None = None,
-           exclude: Sequence[str] | None = None, name: str | None = None, filter_key: str | None = None,
-           seed: int = 0, force: bool = False) -> tuple[str, list[str]]:
+def subset(
+    path: str | Path,
+    *,
+    fraction: float | None = None,
+    tier: str | None = None,
+    exclude: Sequence[str] | None = None,
+    name: str | None = None,
+    filter_key: str | None = None,
+    seed: int = 0,
+    force: bool = False,
+) -> tuple[str, list[str]]:
     """Write a filter key: `fraction` of the demos (per operator), one operator tier, or all but `exclude`.
 
     An existing key of that name is an error unless `force`.
     """
     if sum(x is not None for x in (fraction, tier, exclude)) != 1:
-        raise DemolearnError("give exactly one of --fraction, --tier and --exclude",
-                             "e.g. --fraction 0.2, --tier better or --exclude demo_3,demo_7")
+        raise DemolearnError(
+            "give exactly one of --fraction, --tier and --exclude",
+            "e.g. --fraction 0.2, --tier better or --exclude demo_3,demo_7",
+        )
     with open_dataset(path) as f:
         names = list_demos(f, filter_key)
         if exclude is not None:
             unknown = [n for n in exclude if n not in f["data"]]
             if unknown:
-                raise DemolearnError(f"--exclude names missing demo '{unknown[0]}'", "name demos under data/",
-                                     path=path, key=f"data/{unknown[0]}")
+                raise DemolearnError(
+                    f"--exclude names missing demo '{unknown[0]}'",
+                    "name demos under data/",
+                    path=path,
+                    key=f"data/{unknown[0]}",
+                )
             if not name:
                 raise DemolearnError("--exclude needs --name", "e.g. --exclude demo_3 --name clean")
             picked = [n for n in names if n not in set(exclude)]
@@ -130,12 +153,20 @@ def subset(path: str | Path, *, fraction: float | None = None, tier: str | None 
         elif tier is not None:
             tiers = {n: _text(f["data"][n].attrs["tier"]) for n in names if "tier" in f["data"][n].attrs}
             if not tiers:
-                raise DemolearnError("demos carry no 'tier' attribute", "use --fraction, or a multi-human dataset",
-                                     path=path, key=f"data/{names[0]}/tier")
+                raise DemolearnError(
+                    "demos carry no 'tier' attribute",
+                    "use --fraction, or a multi-human dataset",
+                    path=path,
+                    key=f"data/{names[0]}/tier",
+                )
             picked = [n for n in names if tiers.get(n) == tier]
             if not picked:
-                raise DemolearnError(f"no demo has tier '{tier}'", f"use one of {sorted(set(tiers.values()))}",
-                                     path=path, key="data/*/tier")
+                raise DemolearnError(
+                    f"no demo has tier '{tier}'",
+                    f"use one of {sorted(set(tiers.values()))}",
+                    path=path,
+                    key="data/*/tier",
+                )
             key = name or tier
         else:
             assert fraction is not None
@@ -163,8 +194,9 @@ def _env_diff(a: Any, b: Any, where: str = "env_args") -> str | None:
     return None if a == b else where
 
 
-def merge(out: str | Path, inputs: Sequence[str | Path], *, force: bool = False,
-          show_progress: bool = True) -> dict[str, Any]:
+def merge(
+    out: str | Path, inputs: Sequence[str | Path], *, force: bool = False, show_progress: bool = True
+) -> dict[str, Any]:
     """Concatenate datasets of one env: demos renumbered, filter keys carried over (renamed demos).
 
     `out` must be new unless `force`; it is never one of the inputs.
@@ -181,27 +213,43 @@ def merge(out: str | Path, inputs: Sequence[str | Path], *, force: bool = False,
     for p in paths:  # every input fully validated before anything is written
         sc = require_valid(p)
         if sc.raw:
-            raise DemolearnError("has no observations", "run `demolearn dataset extract-obs` on it first, then merge",
-                                 path=p, key=f"data/{sc.demos[0].name}/obs")
+            raise DemolearnError(
+                "has no observations",
+                "run `demolearn dataset extract-obs` on it first, then merge",
+                path=p,
+                key=f"data/{sc.demos[0].name}/obs",
+            )
         scans.append(sc)
     first = scans[0]
     for p, sc in zip(paths[1:], scans[1:]):
         if (first.env_args is None) != (sc.env_args is None):
-            raise DemolearnError(f"has {'no ' if sc.env_args is None else ''}env metadata, {paths[0].name} "
-                                 f"{'has' if sc.env_args is None else 'has none'}", "merge datasets of one env",
-                                 path=p, key="data/env_args")
+            raise DemolearnError(
+                f"has {'no ' if sc.env_args is None else ''}env metadata, {paths[0].name} "
+                f"{'has' if sc.env_args is None else 'has none'}",
+                "merge datasets of one env",
+                path=p,
+                key="data/env_args",
+            )
         diff = _env_diff(first.env_args, sc.env_args)
         if diff:
-            raise DemolearnError(f"env_args differ from {paths[0]} at '{diff}'",
-                                 "merge only datasets recorded on the same env and settings (re-extract one of "
-                                 "them with `demolearn dataset extract-obs` to match)", path=p, key=diff)
+            raise DemolearnError(
+                f"env_args differ from {paths[0]} at '{diff}'",
+                "merge only datasets recorded on the same env and settings (re-extract one of "
+                "them with `demolearn dataset extract-obs` to match)",
+                path=p,
+                key=diff,
+            )
         differ = sorted(set(sc.obs) ^ set(first.obs)) or sorted(
-            k for k in sc.obs if sc.obs[k][0] != first.obs[k][0])  # shapes; dtypes may differ
+            k for k in sc.obs if sc.obs[k][0] != first.obs[k][0]
+        )  # shapes; dtypes may differ
         if differ or sc.has_next_obs != first.has_next_obs:
             what = f"'{differ[0]}'" if differ else "next_obs present in only one file"
-            raise DemolearnError(f"observation keys differ from {paths[0]} (first: {what})",
-                                 "re-extract both with the same `demolearn dataset extract-obs` options",
-                                 path=p, key=f"data/{sc.demos[0].name}/obs")
+            raise DemolearnError(
+                f"observation keys differ from {paths[0]} (first: {what})",
+                "re-extract both with the same `demolearn dataset extract-obs` options",
+                path=p,
+                key=f"data/{sc.demos[0].name}/obs",
+            )
     with open_dataset(paths[0]) as f:
         data_attrs = {k: v for k, v in f["data"].attrs.items() if k not in ("env_args", "total")}
     data_attrs["merged_from"] = json.dumps([str(p) for p in paths])
@@ -231,23 +279,37 @@ def merge(out: str | Path, inputs: Sequence[str | Path], *, force: bool = False,
         raise
     bar.close()
     partial = sorted(k for k, c in key_files.items() if c < len(paths))
-    return {"path": out, "num_demos": total_demos, "filter_keys": {k: len(v) for k, v in sorted(masks.items())},
-            "partial_filter_keys": partial}
+    return {
+        "path": out,
+        "num_demos": total_demos,
+        "filter_keys": {k: len(v) for k, v in sorted(masks.items())},
+        "partial_filter_keys": partial,
+    }
 
 
 def _copy_demo(writer: DatasetWriter, demo: h5py.Group, src: Path) -> str:
     n = int(demo["actions"].shape[0])
     arrays = {k: demo[k][()] for k in STANDARD_DATASETS if k in demo}
     obs = {g: {k: demo[g][k][()] for k in demo[g]} for g in OBS_GROUPS if g in demo}
-    extra = {k: demo[k][()] for k in demo if k not in STANDARD_DATASETS and k not in OBS_GROUPS
-             and isinstance(demo[k], h5py.Dataset)}
+    extra = {
+        k: demo[k][()]
+        for k in demo
+        if k not in STANDARD_DATASETS and k not in OBS_GROUPS and isinstance(demo[k], h5py.Dataset)
+    }
     attrs = {k: v for k, v in demo.attrs.items() if k not in ("num_samples", "model_file")}
     attrs["source_file"], attrs["source_demo"] = src.name, demo.name.rsplit("/", 1)[-1]
     rewards = arrays.get("rewards", np.zeros(n))
-    name = writer.add(actions=arrays["actions"], states=arrays.get("states", np.zeros((n, 0))),
-                      obs=obs.get("obs", {}), next_obs=obs.get("next_obs", {}), rewards=rewards,
-                      dones=arrays.get("dones", compute_dones(np.asarray(rewards) > 0, 2)),
-                      model_xml=_text(demo.attrs.get("model_file", "")), attrs=attrs, extra=extra)
+    name = writer.add(
+        actions=arrays["actions"],
+        states=arrays.get("states", np.zeros((n, 0))),
+        obs=obs.get("obs", {}),
+        next_obs=obs.get("next_obs", {}),
+        rewards=rewards,
+        dones=arrays.get("dones", compute_dones(np.asarray(rewards) > 0, 2)),
+        model_xml=_text(demo.attrs.get("model_file", "")),
+        attrs=attrs,
+        extra=extra,
+    )
     grp = writer.data[name]
     if "model_file" not in demo.attrs:
         del grp.attrs["model_file"]
@@ -256,5 +318,3 @@ def _copy_demo(writer: DatasetWriter, demo: h5py.Group, src: Path) -> str:
     if "next_obs" not in demo:
         del grp["next_obs"]
     return name
-
-

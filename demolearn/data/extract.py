@@ -61,8 +61,13 @@ def parse_image_size(text: str | int) -> tuple[int, int]:
     return parts[0], parts[1]
 
 
-def extraction_env_args(env_args: dict[str, Any], cameras: tuple[str, ...], image_hw: tuple[int, int],
-                        reflections: bool = False, layout: ObjectLayout | None = None) -> dict[str, Any]:
+def extraction_env_args(
+    env_args: dict[str, Any],
+    cameras: tuple[str, ...],
+    image_hw: tuple[int, int],
+    reflections: bool = False,
+    layout: ObjectLayout | None = None,
+) -> dict[str, Any]:
     """The source env with robomimic's data-processing settings and the requested cameras.
 
     Frames are rendered without table reflections unless `reflections` (see `make_env_args`).
@@ -74,8 +79,15 @@ def extraction_env_args(env_args: dict[str, Any], cameras: tuple[str, ...], imag
     args["render"] = {"reflections": reflections}
     kw = args.setdefault("env_kwargs", {})
     kw.pop("env_name", None)  # convert_robosuite.py stores env_info (with env_name) as env_kwargs
-    kw.update(has_renderer=False, has_offscreen_renderer=bool(cameras), use_camera_obs=bool(cameras),
-              use_object_obs=True, ignore_done=True, reward_shaping=False, camera_depths=False)
+    kw.update(
+        has_renderer=False,
+        has_offscreen_renderer=bool(cameras),
+        use_camera_obs=bool(cameras),
+        use_object_obs=True,
+        ignore_done=True,
+        reward_shaping=False,
+        camera_depths=False,
+    )
     kw.setdefault("control_freq", 20)
     kw.pop("renderer", None)
     kw.pop("render_camera", None)
@@ -135,14 +147,17 @@ def _keys(obs: dict[str, np.ndarray], extra: bool) -> tuple[str, ...]:
     return stored_obs_keys(obs)
 
 
-def replay_observations(env: Any, states: np.ndarray, actions: np.ndarray, model_xml: str, *,
-                        low_dim_extra: bool = False) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray]:
+def replay_observations(
+    env: Any, states: np.ndarray, actions: np.ndarray, model_xml: str, *, low_dim_extra: bool = False
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray]:
     """(obs, next_obs, success in each next state) of one demo."""
     frames = [env.reset_to(states[0], relocate_model_xml(model_xml))]
     width = len(env.get_state())
     if states.shape[1] != width:
-        raise DemolearnError(f"states are {states.shape[1]}-wide but this env's state is {width}-wide",
-                             "the demo was recorded on another task, robot or robosuite version")
+        raise DemolearnError(
+            f"states are {states.shape[1]}-wide but this env's state is {width}-wide",
+            "the demo was recorded on another task, robot or robosuite version",
+        )
     success = []
     n = len(states)
     for t in range(1, n + 1):
@@ -155,8 +170,11 @@ def replay_observations(env: Any, states: np.ndarray, actions: np.ndarray, model
             success.append(done)
     keys = _keys(frames[0], low_dim_extra)
     stacked = {k: np.stack([fr[k] for fr in frames]) for k in keys}
-    return ({k: v[:-1] for k, v in stacked.items()}, {k: v[1:] for k, v in stacked.items()},
-            np.asarray(success, dtype=bool))
+    return (
+        {k: v[:-1] for k, v in stacked.items()},
+        {k: v[1:] for k, v in stacked.items()},
+        np.asarray(success, dtype=bool),
+    )
 
 
 def _run(job: tuple[str, np.ndarray, np.ndarray, str, bool]) -> tuple[str, Any]:
@@ -169,12 +187,18 @@ def _run(job: tuple[str, np.ndarray, np.ndarray, str, bool]) -> tuple[str, Any]:
     except DemolearnError as exc:
         return name, str(exc)
     except Exception as exc:  # noqa: BLE001 - an unstable or incompatible replay names its demo
-        return name, (f"replay failed ({type(exc).__name__}: {exc}) (fix: check the demo was recorded with this "
-                      "task and robosuite version, or leave it out with --filter-key)")
+        return name, (
+            f"replay failed ({type(exc).__name__}: {exc}) (fix: check the demo was recorded with this "
+            "task and robosuite version, or leave it out with --filter-key)"
+        )
 
 
-def _results(jobs: Sequence[tuple[str, np.ndarray, np.ndarray, str, bool]], env_args: dict[str, Any],
-             workers: int, timeout_s: float) -> Iterator[tuple[str, Any]]:
+def _results(
+    jobs: Sequence[tuple[str, np.ndarray, np.ndarray, str, bool]],
+    env_args: dict[str, Any],
+    workers: int,
+    timeout_s: float,
+) -> Iterator[tuple[str, Any]]:
     if workers <= 1:
         if env_args.get("env_kwargs", {}).get("has_offscreen_renderer"):
             preload_torch_before_gl()
@@ -182,9 +206,17 @@ def _results(jobs: Sequence[tuple[str, np.ndarray, np.ndarray, str, bool]], env_
         for job in jobs:
             yield _run(job)
         return
-    yield from ordered_map(_run, jobs, workers=workers, start_method="spawn", initializer=_init_worker,
-                           initargs=(env_args,), timeout_s=timeout_s, name="extraction",
-                           label=lambda job: f"replaying {job[0]}")
+    yield from ordered_map(
+        _run,
+        jobs,
+        workers=workers,
+        start_method="spawn",
+        initializer=_init_worker,
+        initargs=(env_args,),
+        timeout_s=timeout_s,
+        name="extraction",
+        label=lambda job: f"replaying {job[0]}",
+    )
 
 
 # ---------------------------------------------------------------------------------------- parent
@@ -196,12 +228,19 @@ def read_replay_source(f: Any, path: Path, names: list[str]) -> dict[str, Any]:
     """Env metadata (checked) for replaying demos of an open file, or a clear error."""
     env_args = env_metadata(f)
     if env_args is None:
-        raise DemolearnError("has no env metadata (data.attrs 'env_args', or 'env' + 'env_info')",
-                             "replaying needs the robosuite env: add env_args, or regenerate the dataset",
-                             path=path, key="data/env_args")
+        raise DemolearnError(
+            "has no env metadata (data.attrs 'env_args', or 'env' + 'env_info')",
+            "replaying needs the robosuite env: add env_args, or regenerate the dataset",
+            path=path,
+            key="data/env_args",
+        )
     if env_args.get("type", 1) != 1:
-        raise DemolearnError(f"env type {env_args.get('type')} is not a robosuite env",
-                             "only robosuite datasets can be replayed", path=path, key="data/env_args/type")
+        raise DemolearnError(
+            f"env type {env_args.get('type')} is not a robosuite env",
+            "only robosuite datasets can be replayed",
+            path=path,
+            key="data/env_args/type",
+        )
     check_env_name(env_args, path)
     want = action_dim(env_args)
     for name in names:
@@ -209,20 +248,34 @@ def read_replay_source(f: Any, path: Path, names: list[str]) -> dict[str, Any]:
         where = f"data/{name}"
         for key in ("states", "actions"):
             if key not in demo:
-                raise DemolearnError("is missing", "replaying needs per-step states and actions: regenerate the demo",
-                                     path=path, key=f"{where}/{key}")
+                raise DemolearnError(
+                    "is missing",
+                    "replaying needs per-step states and actions: regenerate the demo",
+                    path=path,
+                    key=f"{where}/{key}",
+                )
         s, a = demo["states"].shape, demo["actions"].shape
         if len(s) != 2 or len(a) != 2 or s[0] != a[0] or s[0] == 0:
-            raise DemolearnError(f"states {s} and actions {a} do not have the same number of (T > 0) steps",
-                                 "regenerate the demo", path=path, key=f"{where}/states")
+            raise DemolearnError(
+                f"states {s} and actions {a} do not have the same number of (T > 0) steps",
+                "regenerate the demo",
+                path=path,
+                key=f"{where}/states",
+            )
         if want is not None and a[1] != want:
-            raise DemolearnError(f"actions are {a[1]}-dim but the env '{env_args['env_name']}' takes {want}",
-                                 "use a dataset recorded on this task, or fix data.attrs['env_args']",
-                                 path=path, key=f"{where}/actions")
+            raise DemolearnError(
+                f"actions are {a[1]}-dim but the env '{env_args['env_name']}' takes {want}",
+                "use a dataset recorded on this task, or fix data.attrs['env_args']",
+                path=path,
+                key=f"{where}/actions",
+            )
         if "model_file" not in demo.attrs:
-            raise DemolearnError("demo has no model_file attribute: its scene cannot be restored",
-                                 "regenerate the demo (the xml protocol needs the recorded MuJoCo model)",
-                                 path=path, key=f"{where}/model_file")
+            raise DemolearnError(
+                "demo has no model_file attribute: its scene cannot be restored",
+                "regenerate the demo (the xml protocol needs the recorded MuJoCo model)",
+                path=path,
+                key=f"{where}/model_file",
+            )
         for key in ("states", "actions"):
             arr = demo[key][()]
             if not np.isfinite(arr).all():
@@ -230,8 +283,14 @@ def read_replay_source(f: Any, path: Path, names: list[str]) -> dict[str, Any]:
     return env_args
 
 
-def extract_obs(src: str | Path, out: str | Path, options: ExtractOptions = ExtractOptions(), *,
-                force: bool = False, show_progress: bool = True) -> dict[str, Any]:
+def extract_obs(
+    src: str | Path,
+    out: str | Path,
+    options: ExtractOptions = ExtractOptions(),
+    *,
+    force: bool = False,
+    show_progress: bool = True,
+) -> dict[str, Any]:
     """Write `out`: the demos of `src` with observations regenerated by replaying their states."""
     src, out = Path(src), Path(out)
     if options.done_mode not in DONE_MODES:
@@ -248,8 +307,9 @@ def extract_obs(src: str | Path, out: str | Path, options: ExtractOptions = Extr
             if options.num_demos < 1:
                 raise DemolearnError(f"--demos {options.num_demos}", "ask for at least 1 demo")
             names = names[: options.num_demos]
-        env_args = extraction_env_args(read_replay_source(f, src, names), options.cameras, options.image_hw,
-                                       options.reflections, options.layout)
+        env_args = extraction_env_args(
+            read_replay_source(f, src, names), options.cameras, options.image_hw, options.reflections, options.layout
+        )
         data_attrs = {k: v for k, v in f["data"].attrs.items() if k not in ("env_args", "env_info", "env", "total")}
         masks = {}
         if "mask" in f:
@@ -264,8 +324,16 @@ def extract_obs(src: str | Path, out: str | Path, options: ExtractOptions = Extr
 
     try:
         with open_dataset(src) as f:
-            jobs = [(n, f["data"][n]["states"][()], f["data"][n]["actions"][()],
-                     _text(f["data"][n].attrs["model_file"]), options.low_dim_extra) for n in names]
+            jobs = [
+                (
+                    n,
+                    f["data"][n]["states"][()],
+                    f["data"][n]["actions"][()],
+                    _text(f["data"][n].attrs["model_file"]),
+                    options.low_dim_extra,
+                )
+                for n in names
+            ]
             for name, result in _results(jobs, env_args, min(options.workers, len(names)), options.timeout_s):
                 if isinstance(result, str):
                     raise DemolearnError(result, path=src, key=f"data/{name}")
@@ -273,12 +341,22 @@ def extract_obs(src: str | Path, out: str | Path, options: ExtractOptions = Extr
                 demo = f["data"][name]
                 attrs = {k: v for k, v in demo.attrs.items() if k not in ("num_samples", "model_file")}
                 attrs["source_demo"] = name
-                extra = {k: demo[k][()] for k in demo if k not in STANDARD_DATASETS and k not in OBS_GROUPS
-                         and hasattr(demo[k], "shape")}
-                renamed[name] = writer.add(actions=demo["actions"][()], states=demo["states"][()], obs=obs,
-                                           next_obs=next_obs, rewards=success.astype(np.float64),
-                                           dones=compute_dones(success, options.done_mode),
-                                           model_xml=_text(demo.attrs["model_file"]), attrs=attrs, extra=extra)
+                extra = {
+                    k: demo[k][()]
+                    for k in demo
+                    if k not in STANDARD_DATASETS and k not in OBS_GROUPS and hasattr(demo[k], "shape")
+                }
+                renamed[name] = writer.add(
+                    actions=demo["actions"][()],
+                    states=demo["states"][()],
+                    obs=obs,
+                    next_obs=next_obs,
+                    rewards=success.astype(np.float64),
+                    dones=compute_dones(success, options.done_mode),
+                    model_xml=_text(demo.attrs["model_file"]),
+                    attrs=attrs,
+                    extra=extra,
+                )
                 bar.update(1)
         for key, members in masks.items():
             if members:  # a key whose demos were all left out (--demos, --filter-key) is dropped
@@ -292,5 +370,10 @@ def extract_obs(src: str | Path, out: str | Path, options: ExtractOptions = Extr
     first = next(iter(renamed.values()))
     with open_dataset(out) as f:
         keys = {k: list(f["data"][first]["obs"][k].shape[1:]) for k in f["data"][first]["obs"]}
-    return {"path": out, "num_demos": len(renamed), "obs": keys, "filter_keys": sorted(k for k, v in masks.items() if v),
-            "env_args": json.loads(json.dumps(env_args))}
+    return {
+        "path": out,
+        "num_demos": len(renamed),
+        "obs": keys,
+        "filter_keys": sorted(k for k, v in masks.items() if v),
+        "env_args": json.loads(json.dumps(env_args)),
+    }

@@ -65,8 +65,9 @@ def remove_stale_temps(path: Path) -> None:
 class DatasetWriter:
     """Writes demos one at a time into a temp file; `commit` renames it into place."""
 
-    def __init__(self, path: str | os.PathLike[str], env_args: Mapping[str, Any],
-                 attrs: Mapping[str, Any] | None = None) -> None:
+    def __init__(
+        self, path: str | os.PathLike[str], env_args: Mapping[str, Any], attrs: Mapping[str, Any] | None = None
+    ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         remove_stale_temps(self.path)
@@ -80,10 +81,20 @@ class DatasetWriter:
         self.names: list[str] = []
         self.masks: dict[str, list[str]] = {}
 
-    def add(self, *, actions: np.ndarray, states: np.ndarray, obs: Mapping[str, np.ndarray],
-            next_obs: Mapping[str, np.ndarray], rewards: np.ndarray, dones: np.ndarray,
-            model_xml: str, attrs: Mapping[str, Any] | None = None,
-            extra: Mapping[str, np.ndarray] | None = None, name: str | None = None) -> str:
+    def add(
+        self,
+        *,
+        actions: np.ndarray,
+        states: np.ndarray,
+        obs: Mapping[str, np.ndarray],
+        next_obs: Mapping[str, np.ndarray],
+        rewards: np.ndarray,
+        dones: np.ndarray,
+        model_xml: str,
+        attrs: Mapping[str, Any] | None = None,
+        extra: Mapping[str, np.ndarray] | None = None,
+        name: str | None = None,
+    ) -> str:
         """Add one demo, named `name` (default `demo_<i>`, i counting from 0)."""
         name = name or f"demo_{len(self.names)}"
         grp = self.data.create_group(name)
@@ -103,8 +114,9 @@ class DatasetWriter:
             for key, value in arrays.items():
                 value = np.asarray(value)
                 if value.dtype == np.uint8 and value.ndim == 4:
-                    g.create_dataset(key, data=value, chunks=(1, *value.shape[1:]), compression="gzip",
-                                     compression_opts=1)
+                    g.create_dataset(
+                        key, data=value, chunks=(1, *value.shape[1:]), compression="gzip", compression_opts=1
+                    )
                 else:
                     g.create_dataset(key, data=value)
         self.total += n
@@ -167,8 +179,12 @@ def write_masks(path: str | os.PathLike[str], masks: Mapping[str, Iterable[str]]
                 names = sorted(names, key=demo_sort_key)
                 missing = [n for n in names if n not in demos]
                 if missing:
-                    raise DemolearnError(f"filter key names missing demo '{missing[0]}'",
-                                         "only name demos under data/", path=path, key=f"mask/{key}")
+                    raise DemolearnError(
+                        f"filter key names missing demo '{missing[0]}'",
+                        "only name demos under data/",
+                        path=path,
+                        key=f"mask/{key}",
+                    )
                 if key in grp:
                     del grp[key]
                 grp.create_dataset(key, data=np.array(names, dtype="S"))
@@ -201,8 +217,12 @@ def open_dataset(path: str | os.PathLike[str], *, chunk_cache: bool = True) -> h
     try:
         if not isinstance(f.get("data", getlink=True), h5py.HardLink) or not isinstance(f["data"], h5py.Group):
             what = "has no 'data' group" if "data" not in f else "has 'data' but it is not a group in this file"
-            raise DemolearnError(f"{what}: not a robomimic-layout dataset",
-                                 "pass a robomimic / robosuite demonstration file", path=p, key="data")
+            raise DemolearnError(
+                f"{what}: not a robomimic-layout dataset",
+                "pass a robomimic / robosuite demonstration file",
+                path=p,
+                key="data",
+            )
         refuse_outside_storage(f, p)
     except BaseException:
         f.close()
@@ -226,8 +246,9 @@ def refuse_outside_storage(f: h5py.File, path: Path) -> None:
                 where = f"{grp.name.rstrip('/')}/{name}".lstrip("/")
                 link = grp.get(name, getlink=True)
                 if isinstance(link, h5py.ExternalLink):
-                    raise DemolearnError(f"is an external link to {link.filename}:{link.path}", fix, path=path,
-                                         key=where)
+                    raise DemolearnError(
+                        f"is an external link to {link.filename}:{link.path}", fix, path=path, key=where
+                    )
                 if isinstance(link, h5py.SoftLink):
                     raise DemolearnError(f"is a soft link to {link.path}", fix, path=path, key=where)
                 obj = grp.get(name)
@@ -235,14 +256,17 @@ def refuse_outside_storage(f: h5py.File, path: Path) -> None:
                     groups.append(obj)
                 elif isinstance(obj, h5py.Dataset):
                     if obj.is_virtual:
-                        raise DemolearnError("is a virtual dataset (its data lives in other files)", fix, path=path,
-                                             key=where)
+                        raise DemolearnError(
+                            "is a virtual dataset (its data lives in other files)", fix, path=path, key=where
+                        )
                     if obj.external:
-                        raise DemolearnError(f"keeps its data in external file(s) {obj.external[0][0]!r}", fix,
-                                             path=path, key=where)
+                        raise DemolearnError(
+                            f"keeps its data in external file(s) {obj.external[0][0]!r}", fix, path=path, key=where
+                        )
     except (OSError, RuntimeError, KeyError, ValueError) as exc:
-        raise DemolearnError(f"cannot be read: the file is corrupt ({exc})", "regenerate or re-download it",
-                             path=path) from exc
+        raise DemolearnError(
+            f"cannot be read: the file is corrupt ({exc})", "regenerate or re-download it", path=path
+        ) from exc
 
 
 def json_object_attr(f: h5py.File, name: str) -> dict[str, Any] | None:
@@ -255,11 +279,13 @@ def json_object_attr(f: h5py.File, name: str) -> dict[str, Any] | None:
     try:
         value = json.loads(raw)
     except json.JSONDecodeError as exc:
-        raise DemolearnError(f"{name} is not valid JSON ({exc})", f"rewrite data.attrs['{name}']",
-                             path=f.filename, key=f"data/{name}") from exc
+        raise DemolearnError(
+            f"{name} is not valid JSON ({exc})", f"rewrite data.attrs['{name}']", path=f.filename, key=f"data/{name}"
+        ) from exc
     if not isinstance(value, dict):
-        raise DemolearnError(f"{name} is not a JSON object", f"rewrite data.attrs['{name}']",
-                             path=f.filename, key=f"data/{name}")
+        raise DemolearnError(
+            f"{name} is not a JSON object", f"rewrite data.attrs['{name}']", path=f.filename, key=f"data/{name}"
+        )
     return value
 
 
@@ -268,16 +294,29 @@ def read_env_args(f: h5py.File) -> dict[str, Any] | None:
     value = json_object_attr(f, "env_args")
     if value is None:
         return None
-    for field, types, what in (("env_name", (str,), "a string"), ("type", (int,), "an integer"),
-                               ("env_kwargs", (dict,), "a JSON object"), ("env_version", (str,), "a string")):
+    for field, types, what in (
+        ("env_name", (str,), "a string"),
+        ("type", (int,), "an integer"),
+        ("env_kwargs", (dict,), "a JSON object"),
+        ("env_version", (str,), "a string"),
+    ):
         if field in value and (not isinstance(value[field], types) or isinstance(value[field], bool)):
-            raise DemolearnError(f"env_args '{field}' is {value[field]!r}, expected {what}",
-                                 "rewrite data.attrs['env_args']", path=f.filename, key=f"data/env_args/{field}")
+            raise DemolearnError(
+                f"env_args '{field}' is {value[field]!r}, expected {what}",
+                "rewrite data.attrs['env_args']",
+                path=f.filename,
+                key=f"data/env_args/{field}",
+            )
     robots = value.get("env_kwargs", {}).get("robots")
-    if robots is not None and not (isinstance(robots, str) or isinstance(robots, list)
-                                   and all(isinstance(r, str) for r in robots)):
-        raise DemolearnError(f"env_args robots is {robots!r}, expected a robot name or a list of names",
-                             "rewrite data.attrs['env_args']", path=f.filename, key="data/env_args/env_kwargs/robots")
+    if robots is not None and not (
+        isinstance(robots, str) or isinstance(robots, list) and all(isinstance(r, str) for r in robots)
+    ):
+        raise DemolearnError(
+            f"env_args robots is {robots!r}, expected a robot name or a list of names",
+            "rewrite data.attrs['env_args']",
+            path=f.filename,
+            key="data/env_args/env_kwargs/robots",
+        )
     return value
 
 
@@ -290,24 +329,43 @@ def list_demos(f: h5py.File, filter_key: str | None = None) -> list[str]:
         return demos
     masks = _mask_group(f)
     if filter_key not in masks:
-        raise DemolearnError(f"no filter key '{filter_key}'",
-                             f"use one of {sorted(masks) or '(none)'} or `demolearn dataset split`",
-                             path=f.filename, key=f"mask/{filter_key}")
+        raise DemolearnError(
+            f"no filter key '{filter_key}'",
+            f"use one of {sorted(masks) or '(none)'} or `demolearn dataset split`",
+            path=f.filename,
+            key=f"mask/{filter_key}",
+        )
     if not isinstance(masks[filter_key], h5py.Dataset):
-        raise DemolearnError("is a group, expected an array of demo names", "rebuild it with `demolearn dataset split`",
-                             path=f.filename, key=f"mask/{filter_key}")
+        raise DemolearnError(
+            "is a group, expected an array of demo names",
+            "rebuild it with `demolearn dataset split`",
+            path=f.filename,
+            key=f"mask/{filter_key}",
+        )
     names = [n.decode() if isinstance(n, bytes) else str(n) for n in np.atleast_1d(masks[filter_key][()])]
     if not names:
-        raise DemolearnError(f"filter key '{filter_key}' selects no demos", "use a larger filter key or dataset",
-                             path=f.filename, key=f"mask/{filter_key}")
+        raise DemolearnError(
+            f"filter key '{filter_key}' selects no demos",
+            "use a larger filter key or dataset",
+            path=f.filename,
+            key=f"mask/{filter_key}",
+        )
     present, seen = set(demos), set()
     for n in names:
         if n not in present:
-            raise DemolearnError(f"filter key names missing demo '{n}'", "rebuild the filter keys",
-                                 path=f.filename, key=f"mask/{filter_key}")
+            raise DemolearnError(
+                f"filter key names missing demo '{n}'",
+                "rebuild the filter keys",
+                path=f.filename,
+                key=f"mask/{filter_key}",
+            )
         if n in seen:
-            raise DemolearnError(f"filter key names demo '{n}' twice", "rebuild the filter keys "
-                                 "(`demolearn dataset split --force`)", path=f.filename, key=f"mask/{filter_key}")
+            raise DemolearnError(
+                f"filter key names demo '{n}' twice",
+                "rebuild the filter keys (`demolearn dataset split --force`)",
+                path=f.filename,
+                key=f"mask/{filter_key}",
+            )
         seen.add(n)
     return sorted(names, key=demo_sort_key)
 
@@ -315,8 +373,12 @@ def list_demos(f: h5py.File, filter_key: str | None = None) -> list[str]:
 def _mask_group(f: h5py.File) -> h5py.Group | dict[str, Any]:
     masks = f.get("mask", {})
     if not isinstance(masks, (h5py.Group, dict)):
-        raise DemolearnError("'mask' is an array, expected a group of filter keys",
-                             "rebuild the filter keys with `demolearn dataset split`", path=f.filename, key="mask")
+        raise DemolearnError(
+            "'mask' is an array, expected a group of filter keys",
+            "rebuild the filter keys with `demolearn dataset split`",
+            path=f.filename,
+            key="mask",
+        )
     return masks
 
 

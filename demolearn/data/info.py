@@ -21,8 +21,7 @@ def _length_stats(lengths: list[int]) -> dict[str, float]:
     a = np.asarray(lengths, dtype=np.float64)
     if not len(a):
         return {"count": 0, "mean": 0.0, "std": 0.0, "min": 0, "max": 0}
-    return {"count": len(a), "mean": float(a.mean()), "std": float(a.std()), "min": int(a.min()),
-            "max": int(a.max())}
+    return {"count": len(a), "mean": float(a.mean()), "std": float(a.std()), "min": int(a.min()), "max": int(a.max())}
 
 
 def dataset_info(path: str | Path, *, full: bool = True, show_progress: bool = False) -> dict[str, Any]:
@@ -49,8 +48,10 @@ def dataset_info(path: str | Path, *, full: bool = True, show_progress: bool = F
     # success is reported per skill instead)
     if "generation_stats" in sc.attrs and not by_skill:
         try:
-            generation = {op: {**v, "success_rate": v["kept"] / v["attempts"] if v["attempts"] else None}
-                          for op, v in json.loads(as_text(sc.attrs["generation_stats"])).items()}
+            generation = {
+                op: {**v, "success_rate": v["kept"] / v["attempts"] if v["attempts"] else None}
+                for op, v in json.loads(as_text(sc.attrs["generation_stats"])).items()
+            }
         except (json.JSONDecodeError, KeyError, TypeError, AttributeError):
             generation = {}
     return {
@@ -65,8 +66,10 @@ def dataset_info(path: str | Path, *, full: bool = True, show_progress: bool = F
         "has_obs": not sc.raw,
         "obs": {k: {"shape": list(s), "dtype": dt} for k, (s, dt) in sc.obs.items()},
         "has_next_obs": sc.has_next_obs,
-        "actions": {"min": [] if sc.action_min is None else sc.action_min.tolist(),
-                    "max": [] if sc.action_max is None else sc.action_max.tolist()},
+        "actions": {
+            "min": [] if sc.action_min is None else sc.action_min.tolist(),
+            "max": [] if sc.action_max is None else sc.action_max.tolist(),
+        },
         "filter_keys": {k: len(v) for k, v in sorted(sc.masks.items())},
         "length": {
             "all": _length_stats(list(lengths.values())),
@@ -75,16 +78,23 @@ def dataset_info(path: str | Path, *, full: bool = True, show_progress: bool = F
             "by_operator": {k: _length_stats(v) for k, v in sorted(by_op.items())},
         },
         "generation": generation,
-        "success": {"demos": len(rewarded), "successful": int(sum(rewarded)),
-                    "by_skill": {k: {"demos": len(v), "successful": int(sum(v))}
-                                 for k, v in sorted(by_skill.items(), key=lambda kv: float(kv[0]))}},
-        "attrs": {k: v for k, v in sc.attrs.items()
-                  if isinstance(v, (str, int, float, bool)) and k != "generation_stats"},
+        "success": {
+            "demos": len(rewarded),
+            "successful": int(sum(rewarded)),
+            "by_skill": {
+                k: {"demos": len(v), "successful": int(sum(v))}
+                for k, v in sorted(by_skill.items(), key=lambda kv: float(kv[0]))
+            },
+        },
+        "attrs": {
+            k: v for k, v in sc.attrs.items() if isinstance(v, (str, int, float, bool)) and k != "generation_stats"
+        },
     }
 
 
 def format_info(info: dict[str, Any]) -> str:
     """Human-readable form of `dataset_info`."""
+
     def stats(s: dict[str, float]) -> str:
         if not s["count"]:
             return "(empty)"
@@ -128,8 +138,10 @@ def format_info(info: dict[str, Any]) -> str:
                 lines.append(line)
     succ = info["success"]
     if succ["demos"]:
-        lines.append(f"successful demos (reward reaches 1): {succ['successful']}/{succ['demos']} "
-                     f"= {succ['successful'] / succ['demos']:.2f}")
+        lines.append(
+            f"successful demos (reward reaches 1): {succ['successful']}/{succ['demos']} "
+            f"= {succ['successful'] / succ['demos']:.2f}"
+        )
         for skill, v in succ["by_skill"].items():
             lines.append(f"  skill {skill:<5} {v['successful']:>4}/{v['demos']} = {v['successful'] / v['demos']:.2f}")
     return "\n".join(lines)

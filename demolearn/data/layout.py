@@ -29,8 +29,15 @@ def dataset_layout(path: str | Path) -> ObjectLayout:
         return layout_of(read_env_args(f), path=path)
 
 
-def convert_layout(src: str | Path, out: str | Path, to: ObjectLayout, *, source: ObjectLayout | None = None,
-                   force: bool = False, show_progress: bool = True) -> dict[str, Any]:
+def convert_layout(
+    src: str | Path,
+    out: str | Path,
+    to: ObjectLayout,
+    *,
+    source: ObjectLayout | None = None,
+    force: bool = False,
+    show_progress: bool = True,
+) -> dict[str, Any]:
     """Write `out`: `src` with `object` in layout `to`. `source` overrides the layout `src` is stamped with."""
     src, out = Path(src), Path(out)
     if src.exists() and out.exists() and src.resolve() == out.resolve():
@@ -39,8 +46,12 @@ def convert_layout(src: str | Path, out: str | Path, to: ObjectLayout, *, source
     with open_dataset(src) as f:
         env_args = read_env_args(f)
         if env_args is None or "env_name" not in env_args:
-            raise DemolearnError("has no env metadata: the task, and so the layout, is unknown",
-                                 "convert a file with data.attrs['env_args']", path=src, key="data/env_args")
+            raise DemolearnError(
+                "has no env metadata: the task, and so the layout, is unknown",
+                "convert a file with data.attrs['env_args']",
+                path=src,
+                key="data/env_args",
+            )
         stamped = layout_of(env_args, path=src)
         names = list_demos(f)
         has_object = any("object" in f["data"][n].get(g, {}) for n in names for g in ("obs", "next_obs"))
@@ -59,10 +70,13 @@ def convert_layout(src: str | Path, out: str | Path, to: ObjectLayout, *, source
                         continue
                     values = grp["object"][()]
                     if values.ndim != 2 or values.shape[1] != len(index):
-                        raise DemolearnError(f"object observations have shape {values.shape}, "
-                                             f"{env_args['env_name']}'s are (T, {len(index)})",
-                                             "convert a file of this task", path=src,
-                                             key=f"data/{name}/{group}/object")
+                        raise DemolearnError(
+                            f"object observations have shape {values.shape}, "
+                            f"{env_args['env_name']}'s are (T, {len(index)})",
+                            "convert a file of this task",
+                            path=src,
+                            key=f"data/{name}/{group}/object",
+                        )
                     grp["object"][...] = (values[:, index] * sign).astype(values.dtype, copy=False)
                 bar.update(1)
             f["data"].attrs["env_args"] = json.dumps({**env_args, LAYOUT_FIELD: to.value})
@@ -75,5 +89,11 @@ def convert_layout(src: str | Path, out: str | Path, to: ObjectLayout, *, source
         tmp.unlink(missing_ok=True)
         raise
     bar.close()
-    return {"path": out, "num_demos": len(names), "from": from_layout.value, "to": to.value,
-            "stamped": stamped.value, "rewritten": has_object and from_layout is not to}
+    return {
+        "path": out,
+        "num_demos": len(names),
+        "from": from_layout.value,
+        "to": to.value,
+        "stamped": stamped.value,
+        "rewritten": has_object and from_layout is not to,
+    }

@@ -114,11 +114,14 @@ class ObsLayout:
         out, start = [], 0
         for key, shape, dtype in self.low_dim:
             stop = start + int(np.prod(shape, dtype=np.int64))
-            out.append({"key": key, "feature": STATE, "start": start, "stop": stop, "shape": list(shape),
-                        "dtype": dtype})
+            out.append(
+                {"key": key, "feature": STATE, "start": start, "stop": stop, "shape": list(shape), "dtype": dtype}
+            )
             start = stop
-        out += [{"key": key, "feature": camera_feature(key), "shape": list(shape), "dtype": "uint8"}
-                for key, shape in self.images]
+        out += [
+            {"key": key, "feature": camera_feature(key), "shape": list(shape), "dtype": "uint8"}
+            for key, shape in self.images
+        ]
         return out
 
 
@@ -167,32 +170,50 @@ def episode_splits(masks: dict[str, list[str]], order: list[str]) -> tuple[dict[
     return splits, others
 
 
-def export_lerobot(src: str | Path, out_dir: str | Path, options: ExportOptions = ExportOptions(), *,
-                   force: bool = False, show_progress: bool = True) -> dict[str, Any]:
+def export_lerobot(
+    src: str | Path,
+    out_dir: str | Path,
+    options: ExportOptions = ExportOptions(),
+    *,
+    force: bool = False,
+    show_progress: bool = True,
+) -> dict[str, Any]:
     """Write `out_dir`, a LeRobot v3.0 dataset of `src` (plus demolearn's side file)."""
     src, out = Path(src), Path(out_dir)
     check_output_dir(out, force=force, what="output folder", marker=INFO_PATH)
     sc = require_valid(src)
     if sc.raw:
-        raise DemolearnError("has no observations", "run `demolearn dataset extract-obs` on it first", path=src,
-                             key=f"data/{sc.demos[0].name}/obs")
+        raise DemolearnError(
+            "has no observations",
+            "run `demolearn dataset extract-obs` on it first",
+            path=src,
+            key=f"data/{sc.demos[0].name}/obs",
+        )
     layout = obs_layout(sc)
     if options.images is ImageStorage.VIDEO:
         for key, (h, w, _) in layout.images:
             if h % 2 or w % 2:
-                raise DemolearnError(f"images are {h}x{w}: H.264 in {VIDEO_PIX_FMT} needs even sides",
-                                     "export with --images (lossless PNG), or re-extract at an even size",
-                                     path=src, key=f"data/{sc.demos[0].name}/obs/{key}")
+                raise DemolearnError(
+                    f"images are {h}x{w}: H.264 in {VIDEO_PIX_FMT} needs even sides",
+                    "export with --images (lossless PNG), or re-extract at an even size",
+                    path=src,
+                    key=f"data/{sc.demos[0].name}/obs/{key}",
+                )
     fps = options.fps or int((sc.env_args or {}).get("env_kwargs", {}).get("control_freq", 20))
     summary: dict[str, Any] = {}
-    atomic_dir(out, lambda root: summary.update(
-        _Export(src, root, sc, layout, options, fps, options.task or task_text(sc.env_args)).run(show_progress)))
+    atomic_dir(
+        out,
+        lambda root: summary.update(
+            _Export(src, root, sc, layout, options, fps, options.task or task_text(sc.env_args)).run(show_progress)
+        ),
+    )
     return {"path": out, **summary}
 
 
 class _Export:
-    def __init__(self, src: Path, root: Path, sc: Scan, layout: ObsLayout, options: ExportOptions, fps: int,
-                 task: str) -> None:
+    def __init__(
+        self, src: Path, root: Path, sc: Scan, layout: ObsLayout, options: ExportOptions, fps: int, task: str
+    ) -> None:
         self.src, self.root, self.sc, self.layout, self.options = src, root, sc, layout, options
         self.fps, self.task = fps, task
         self.float = np.dtype(np.float64 if options.float64 else np.float32)
@@ -204,12 +225,22 @@ class _Export:
         if lay.low_dim:
             feats[STATE] = {"dtype": fname, "shape": [lay.state_dim], "names": lay.state_names()}
         for key, (h, w, c) in lay.images:
-            ft: dict[str, Any] = {"dtype": self.options.images.value, "shape": [h, w, c],
-                                  "names": ["height", "width", "channels"]}
+            ft: dict[str, Any] = {
+                "dtype": self.options.images.value,
+                "shape": [h, w, c],
+                "names": ["height", "width", "channels"],
+            }
             if self.options.images is ImageStorage.VIDEO:
-                ft["info"] = {"video.height": h, "video.width": w, "video.codec": "h264",
-                              "video.pix_fmt": VIDEO_PIX_FMT, "video.is_depth_map": False, "video.fps": self.fps,
-                              "video.channels": c, "has_audio": False}
+                ft["info"] = {
+                    "video.height": h,
+                    "video.width": w,
+                    "video.codec": "h264",
+                    "video.pix_fmt": VIDEO_PIX_FMT,
+                    "video.is_depth_map": False,
+                    "video.fps": self.fps,
+                    "video.channels": c,
+                    "has_audio": False,
+                }
             feats[camera_feature(key)] = ft
         adim = int(self.sc.action_min.shape[0]) if self.sc.action_min is not None else 0
         feats[ACTION] = {"dtype": fname, "shape": [adim], "names": action_names(adim, self.sc.env_args)}
@@ -238,8 +269,16 @@ class _Export:
 
         schema = self._schema()
         data = RollingParquet(self.root, self.options.data_file_mb, schema)
-        videos = {k: RollingVideo(self.root, camera_feature(k), (shape[0], shape[1]), self.fps,
-                                  self.options.video_file_mb) for k, shape in self.layout.images} if self.options.images is ImageStorage.VIDEO else {}
+        videos = (
+            {
+                k: RollingVideo(
+                    self.root, camera_feature(k), (shape[0], shape[1]), self.fps, self.options.video_file_mb
+                )
+                for k, shape in self.layout.images
+            }
+            if self.options.images is ImageStorage.VIDEO
+            else {}
+        )
         stats: dict[str, list[dict[str, np.ndarray]]] = defaultdict(list)
         rows: list[dict[str, Any]] = []
         index = 0
@@ -260,17 +299,26 @@ class _Export:
                         if key in videos:
                             row.update(videos[key].write(obs[key]))
                         else:
-                            cols[feature] = pa.array([{"bytes": encode_png(x), "path": None} for x in obs[key]],
-                                                     type=schema.field(feature).type)
+                            cols[feature] = pa.array(
+                                [{"bytes": encode_png(x), "path": None} for x in obs[key]],
+                                type=schema.field(feature).type,
+                            )
                         stats[feature].append(episode_stats(obs[key], image=True))
                     for name, values in cols.items():
                         if isinstance(values, np.ndarray):
                             stats[name].append(episode_stats(values))
                     table = pa.Table.from_arrays([_arrow(cols[fld.name], fld.type) for fld in schema], schema=schema)
                     chunk, file = data.write(table)
-                    row.update({"data/chunk_index": chunk, "data/file_index": file, "dataset_from_index": index,
-                                "dataset_to_index": index + n, "meta/episodes/chunk_index": 0,
-                                "meta/episodes/file_index": 0})
+                    row.update(
+                        {
+                            "data/chunk_index": chunk,
+                            "data/file_index": file,
+                            "dataset_from_index": index,
+                            "dataset_to_index": index + n,
+                            "meta/episodes/chunk_index": 0,
+                            "meta/episodes/file_index": 0,
+                        }
+                    )
                     for feature, parts in stats.items():
                         row.update({f"stats/{feature}/{k}": v.tolist() for k, v in parts[-1].items()})
                     rows.append(row)
@@ -285,12 +333,14 @@ class _Export:
             side.close()
         return self._write_meta(rows, {k: aggregate_stats(v) for k, v in stats.items()}, index)
 
-    def _numeric_columns(self, demo: h5py.Group, obs: dict[str, np.ndarray], ep: int, index: int,
-                         n: int) -> dict[str, Any]:
+    def _numeric_columns(
+        self, demo: h5py.Group, obs: dict[str, np.ndarray], ep: int, index: int, n: int
+    ) -> dict[str, Any]:
         cols: dict[str, Any] = {}
         if self.layout.low_dim:
-            cols[STATE] = np.concatenate([obs[k].reshape(n, -1) for k, _, _ in self.layout.low_dim],
-                                         axis=1).astype(self.float)
+            cols[STATE] = np.concatenate([obs[k].reshape(n, -1) for k, _, _ in self.layout.low_dim], axis=1).astype(
+                self.float
+            )
         cols[ACTION] = np.asarray(demo["actions"][()], dtype=self.float)
         rewards = np.asarray(demo["rewards"][()]) if "rewards" in demo else np.zeros(n)
         cols[REWARD] = rewards.astype(self.float)
@@ -338,8 +388,9 @@ class _Export:
             g.create_dataset(where, data=nxt[-1:] if shifted else nxt, compression="gzip", compression_opts=1)
 
     # --------------------------------------------------------------------------------- meta
-    def _write_meta(self, rows: list[dict[str, Any]], stats: dict[str, dict[str, np.ndarray]],
-                    frames: int) -> dict[str, Any]:
+    def _write_meta(
+        self, rows: list[dict[str, Any]], stats: dict[str, dict[str, np.ndarray]], frames: int
+    ) -> dict[str, Any]:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
@@ -350,14 +401,31 @@ class _Export:
         (self.root / STATS_PATH).write_text(json.dumps(stats_json(stats), indent=2))
         splits, others = episode_splits(self.sc.masks, [d.name for d in self.sc.demos])
         videos = self.options.images is ImageStorage.VIDEO and bool(self.layout.images)
-        info = {"codebase_version": CODEBASE_VERSION, "robot_type": robot_type(self.sc.env_args),
-                "total_episodes": len(rows), "total_frames": frames, "total_tasks": 1, "chunks_size": CHUNKS_SIZE,
-                "data_files_size_in_mb": self.options.data_file_mb, "video_files_size_in_mb": self.options.video_file_mb,
-                "fps": self.fps, "splits": splits, "data_path": DATA_PATH, "video_path": VIDEO_PATH if videos else None,
-                "features": self.features}
+        info = {
+            "codebase_version": CODEBASE_VERSION,
+            "robot_type": robot_type(self.sc.env_args),
+            "total_episodes": len(rows),
+            "total_frames": frames,
+            "total_tasks": 1,
+            "chunks_size": CHUNKS_SIZE,
+            "data_files_size_in_mb": self.options.data_file_mb,
+            "video_files_size_in_mb": self.options.video_file_mb,
+            "fps": self.fps,
+            "splits": splits,
+            "data_path": DATA_PATH,
+            "video_path": VIDEO_PATH if videos else None,
+            "features": self.features,
+        }
         (self.root / INFO_PATH).write_text(json.dumps(info, indent=4))
-        return {"episodes": len(rows), "frames": frames, "fps": self.fps, "task": self.task, "splits": splits,
-                "side_filter_keys": others, "features": list(self.features)}
+        return {
+            "episodes": len(rows),
+            "frames": frames,
+            "fps": self.fps,
+            "task": self.task,
+            "splits": splits,
+            "side_filter_keys": others,
+            "features": list(self.features),
+        }
 
 
 def _arrow(values: Any, arrow_type: Any) -> Any:
@@ -377,10 +445,20 @@ def _tasks_table(tasks: list[str]) -> Any:
     import pyarrow as pa
 
     table = pa.table({"task_index": pa.array(range(len(tasks)), type=pa.int64()), "task": pa.array(tasks)})
-    pandas = {"index_columns": ["task"], "column_indexes": [],
-              "columns": [{"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
-                           "numpy_type": "int64", "metadata": None},
-                          {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object",
-                           "metadata": None}],
-              "creator": {"library": "pyarrow", "version": pa.__version__}, "pandas_version": "2.2.3"}
+    pandas = {
+        "index_columns": ["task"],
+        "column_indexes": [],
+        "columns": [
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
+            {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
+        ],
+        "creator": {"library": "pyarrow", "version": pa.__version__},
+        "pandas_version": "2.2.3",
+    }
     return table.replace_schema_metadata({"pandas": json.dumps(pandas)})

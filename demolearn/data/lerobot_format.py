@@ -50,9 +50,21 @@ SIDE_PATH = "meta/demolearn.hdf5"
 SIDE_FORMAT = "demolearn-lerobot-side"
 SIDE_VERSION = 1
 
-INFO_FIELDS = ("codebase_version", "robot_type", "total_episodes", "total_frames", "total_tasks", "chunks_size",
-               "data_files_size_in_mb", "video_files_size_in_mb", "fps", "splits", "data_path", "video_path",
-               "features")
+INFO_FIELDS = (
+    "codebase_version",
+    "robot_type",
+    "total_episodes",
+    "total_frames",
+    "total_tasks",
+    "chunks_size",
+    "data_files_size_in_mb",
+    "video_files_size_in_mb",
+    "fps",
+    "splits",
+    "data_path",
+    "video_path",
+    "features",
+)
 """The keys of LeRobot's `create_empty_dataset_info` (v3.0)."""
 
 DEFAULT_FEATURES: dict[str, dict[str, Any]] = {
@@ -154,8 +166,12 @@ def aggregate_stats(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndar
     means = np.stack([p["mean"] for p in parts])
     mean = (w * means).sum(axis=0)
     var = (w * (np.stack([p["std"] for p in parts]) ** 2 + (means - mean) ** 2)).sum(axis=0)
-    out = {"min": np.min([p["min"] for p in parts], axis=0), "max": np.max([p["max"] for p in parts], axis=0),
-           "mean": mean, "std": np.sqrt(np.maximum(var, 0.0))}
+    out = {
+        "min": np.min([p["min"] for p in parts], axis=0),
+        "max": np.max([p["max"] for p in parts], axis=0),
+        "mean": mean,
+        "std": np.sqrt(np.maximum(var, 0.0)),
+    }
     for q in QUANTILES:
         key = f"q{round(q * 100):02d}"
         out[key] = (w * np.stack([p[key] for p in parts])).sum(axis=0)
@@ -192,8 +208,9 @@ def decode_image(data: bytes) -> np.ndarray:
             with Image.open(io.BytesIO(data)) as img:
                 width, height = img.size
                 if width * height * 3 > decode_budget(len(data)):
-                    raise ValueError(f"a {width}x{height} image in {len(data)} bytes: more than "
-                                     f"{MAX_EXPANSION}x its size decoded")
+                    raise ValueError(
+                        f"a {width}x{height} image in {len(data)} bytes: more than {MAX_EXPANSION}x its size decoded"
+                    )
                 return np.asarray(img.convert("RGB"))
     except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
         raise ValueError(str(exc)) from None
@@ -209,9 +226,17 @@ class VideoWriter:
         self.frames = 0
         path.parent.mkdir(parents=True, exist_ok=True)
         self._gen = imageio_ffmpeg.write_frames(
-            str(path), (width, height), fps=fps, codec=VIDEO_CODEC, pix_fmt_in="rgb24", pix_fmt_out=VIDEO_PIX_FMT,
-            quality=None, macro_block_size=1, ffmpeg_log_level="error",
-            output_params=["-crf", str(VIDEO_CRF), "-g", str(VIDEO_GOP), "-bf", "0"])
+            str(path),
+            (width, height),
+            fps=fps,
+            codec=VIDEO_CODEC,
+            pix_fmt_in="rgb24",
+            pix_fmt_out=VIDEO_PIX_FMT,
+            quality=None,
+            macro_block_size=1,
+            ffmpeg_log_level="error",
+            output_params=["-crf", str(VIDEO_CRF), "-g", str(VIDEO_GOP), "-bf", "0"],
+        )
         self._gen.send(None)
 
     def write(self, frames: np.ndarray) -> None:
@@ -247,9 +272,12 @@ class VideoReader:
 
         if self._gen is not None:
             self._gen.close()  # type: ignore[attr-defined]
-        self._gen = imageio_ffmpeg.read_frames(f"file:{self.path.resolve()}", pix_fmt="rgb24",
-                                               input_params=["-protocol_whitelist", "file", "-f", "mov"],
-                                               output_params=["-fps_mode", "passthrough"])
+        self._gen = imageio_ffmpeg.read_frames(
+            f"file:{self.path.resolve()}",
+            pix_fmt="rgb24",
+            input_params=["-protocol_whitelist", "file", "-f", "mov"],
+            output_params=["-fps_mode", "passthrough"],
+        )
         try:
             meta: Any = next(self._gen)
         except (OSError, RuntimeError) as exc:  # imageio-ffmpeg appends ffmpeg's whole log: keep its last line
@@ -270,8 +298,10 @@ class VideoReader:
         assert self._gen is not None
         h, w = self._hw
         if stop * h * w * 3 > self._budget:
-            raise ValueError(f"{stop} frames of {w}x{h} from a {self.path.stat().st_size}-byte file: more than "
-                             f"{MAX_EXPANSION}x its size decoded")
+            raise ValueError(
+                f"{stop} frames of {w}x{h} from a {self.path.stat().st_size}-byte file: more than "
+                f"{MAX_EXPANSION}x its size decoded"
+            )
         out = np.empty((stop - start, h, w, 3), dtype=np.uint8)
         while self._pos < stop:
             try:
@@ -335,8 +365,12 @@ class RollingVideo:
         start = self.writer.frames
         self.writer.write(frames)
         p = f"videos/{self.feature}/"
-        return {p + "chunk_index": self.chunk, p + "file_index": self.file, p + "from_timestamp": start / self.fps,
-                p + "to_timestamp": (start + len(frames)) / self.fps}
+        return {
+            p + "chunk_index": self.chunk,
+            p + "file_index": self.file,
+            p + "from_timestamp": start / self.fps,
+            p + "to_timestamp": (start + len(frames)) / self.fps,
+        }
 
     def close(self) -> None:
         if self.writer is not None:

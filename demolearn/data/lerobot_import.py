@@ -64,6 +64,8 @@ from demolearn.progress import progress
 
 _NOT_LEROBOT = "pass the root folder of a LeRobot v3.0 dataset (the one holding meta/ and data/)"
 _SIDE_FIX = "remove meta/demolearn.hdf5 to import the folder as a plain LeRobot dataset"
+
+
 def read_info(root: Path) -> dict[str, Any]:
     """meta/info.json of a LeRobot v3.0 dataset, checked for the fields the import reads."""
     if not root.exists():
@@ -81,21 +83,33 @@ def read_info(root: Path) -> dict[str, Any]:
         raise DemolearnError("is not a JSON object", "restore the dataset's meta/info.json", path=path)
     version = info.get("codebase_version")
     if not isinstance(version, str) or not version.startswith("v3."):
-        raise DemolearnError(f"is a LeRobot {version} dataset, not v3.0",
-                             "convert it first with lerobot's `python -m lerobot.datasets.v30.convert_dataset_v21_to_v30`",
-                             path=path, key="codebase_version")
+        raise DemolearnError(
+            f"is a LeRobot {version} dataset, not v3.0",
+            "convert it first with lerobot's `python -m lerobot.datasets.v30.convert_dataset_v21_to_v30`",
+            path=path,
+            key="codebase_version",
+        )
     for field in INFO_FIELDS:
         if field not in info:
-            raise DemolearnError(f"lacks '{field}', a v3.0 field", "restore the dataset's meta/info.json", path=path,
-                                 key=field)
+            raise DemolearnError(
+                f"lacks '{field}', a v3.0 field", "restore the dataset's meta/info.json", path=path, key=field
+            )
     features = info["features"]
     if not isinstance(features, dict) or not all(isinstance(v, dict) and "dtype" in v for v in features.values()):
-        raise DemolearnError("is not an object of {name: {dtype, shape, ...}}", "restore the dataset's meta/info.json",
-                             path=path, key="features")
+        raise DemolearnError(
+            "is not an object of {name: {dtype, shape, ...}}",
+            "restore the dataset's meta/info.json",
+            path=path,
+            key="features",
+        )
     for name in (ACTION, "episode_index", "frame_index"):
         if name not in features:
-            raise DemolearnError(f"has no feature '{name}': demolearn needs one to make demos",
-                                 "import a dataset with actions", path=path, key=f"features/{name}")
+            raise DemolearnError(
+                f"has no feature '{name}': demolearn needs one to make demos",
+                "import a dataset with actions",
+                path=path,
+                key=f"features/{name}",
+            )
     if not isinstance(info["fps"], int | float) or isinstance(info["fps"], bool) or info["fps"] <= 0:
         raise DemolearnError(f"fps is {info['fps']!r}", "restore the dataset's meta/info.json", path=path, key="fps")
     return info
@@ -106,32 +120,44 @@ def _episodes(root: Path, info: dict[str, Any]) -> list[dict[str, Any]]:
 
     found = sorted((root / "meta" / "episodes").glob("*/*.parquet"))
     if not found:
-        raise DemolearnError(f"has no episode metadata ({EPISODES_PATH.format(chunk_index=0, file_index=0)})",
-                             _NOT_LEROBOT, path=root)
+        raise DemolearnError(
+            f"has no episode metadata ({EPISODES_PATH.format(chunk_index=0, file_index=0)})", _NOT_LEROBOT, path=root
+        )
     files = [inside(root, str(p.relative_to(root)), source=root, key="meta/episodes") for p in found]
     tables = [read_parquet(p) for p in files]
     cols = [c for c in tables[0].column_names if not c.startswith("stats/")]
     try:
         rows = pa.concat_tables([t.select(cols) for t in tables]).to_pylist()
     except (pa.ArrowException, KeyError) as exc:
-        raise DemolearnError(f"episode files disagree on their columns ({exc})", "restore meta/episodes/",
-                             path=files[0]) from exc
+        raise DemolearnError(
+            f"episode files disagree on their columns ({exc})", "restore meta/episodes/", path=files[0]
+        ) from exc
     for need in ("episode_index", "length", "data/chunk_index", "data/file_index"):
         if need not in cols:
             raise DemolearnError(f"has no column '{need}'", "restore meta/episodes/", path=files[0], key=need)
         for i, r in enumerate(rows):
             if not is_index(r[need]) or (need == "length" and r[need] < 1):
-                raise DemolearnError(f"row {i} has {need}={r[need]!r}, expected an integer >= "
-                                     f"{1 if need == 'length' else 0}", "restore meta/episodes/", path=files[0],
-                                     key=need)
+                raise DemolearnError(
+                    f"row {i} has {need}={r[need]!r}, expected an integer >= {1 if need == 'length' else 0}",
+                    "restore meta/episodes/",
+                    path=files[0],
+                    key=need,
+                )
     rows.sort(key=lambda r: r["episode_index"])
     for a, b in itertools.pairwise(rows):
         if a["episode_index"] == b["episode_index"]:
-            raise DemolearnError(f"lists episode_index {a['episode_index']} twice", "restore meta/episodes/",
-                                 path=files[0], key="episode_index")
+            raise DemolearnError(
+                f"lists episode_index {a['episode_index']} twice",
+                "restore meta/episodes/",
+                path=files[0],
+                key="episode_index",
+            )
     if len(rows) != info["total_episodes"]:
-        raise DemolearnError(f"lists {len(rows)} episodes, info.json total_episodes={info['total_episodes']}",
-                             "restore the dataset", path=root / "meta" / "episodes")
+        raise DemolearnError(
+            f"lists {len(rows)} episodes, info.json total_episodes={info['total_episodes']}",
+            "restore the dataset",
+            path=root / "meta" / "episodes",
+        )
     return rows
 
 
@@ -140,19 +166,23 @@ def _tasks(root: Path) -> dict[int, str]:
     names = table.column_names
     text = next((c for c in ("task", "__index_level_0__") if c in names), None)
     if text is None or "task_index" not in names:
-        raise DemolearnError(f"has columns {names}, expected task_index and the task text",
-                             "restore meta/tasks.parquet", path=root / TASKS_PATH)
+        raise DemolearnError(
+            f"has columns {names}, expected task_index and the task text",
+            "restore meta/tasks.parquet",
+            path=root / TASKS_PATH,
+        )
     return dict(zip(table["task_index"].to_pylist(), table[text].to_pylist()))
 
 
 def _plain_key(feature: str) -> str:
     if feature.startswith(IMAGES):
-        return feature[len(IMAGES):] + "_image"
+        return feature[len(IMAGES) :] + "_image"
     return feature.removeprefix("observation.").replace(".", "_")
 
 
-def import_lerobot(root: str | Path, out: str | Path, *, force: bool = False,
-                   show_progress: bool = True) -> dict[str, Any]:
+def import_lerobot(
+    root: str | Path, out: str | Path, *, force: bool = False, show_progress: bool = True
+) -> dict[str, Any]:
     """Write `out`, a robomimic-layout dataset of the LeRobot v3.0 dataset at `root`."""
     root, out = Path(root), Path(out)
     info = read_info(root)
@@ -163,21 +193,29 @@ def import_lerobot(root: str | Path, out: str | Path, *, force: bool = False,
     side = open_dataset(side_path) if side_path.is_file() else None
     frames = Frames(root, info)
     try:
-        plan: _SidePlan | _PlainPlan = (_SidePlan(side, side_path, episodes, info) if side is not None
-                                        else _PlainPlan(root, info, episodes, tasks))
+        plan: _SidePlan | _PlainPlan = (
+            _SidePlan(side, side_path, episodes, info) if side is not None else _PlainPlan(root, info, episodes, tasks)
+        )
         sc = _write(plan, frames, episodes, out, show_progress)
     finally:
         frames.close()
         if side is not None:
             side.close()
-    return {"path": out, "num_demos": len(sc.demos), "frames": sum(d.length for d in sc.demos),
-            "side_file": side is not None, "env_args": sc.env_args is not None,
-            "obs": {k: list(s) for k, (s, _) in sc.obs.items()}, "filter_keys": sorted(sc.masks),
-            "ignored": plan.ignored}
+    return {
+        "path": out,
+        "num_demos": len(sc.demos),
+        "frames": sum(d.length for d in sc.demos),
+        "side_file": side is not None,
+        "env_args": sc.env_args is not None,
+        "obs": {k: list(s) for k, (s, _) in sc.obs.items()},
+        "filter_keys": sorted(sc.masks),
+        "ignored": plan.ignored,
+    }
 
 
-def _write(plan: _SidePlan | _PlainPlan, frames: Frames, episodes: list[dict[str, Any]], out: Path,
-           show_progress: bool) -> Scan:
+def _write(
+    plan: _SidePlan | _PlainPlan, frames: Frames, episodes: list[dict[str, Any]], out: Path, show_progress: bool
+) -> Scan:
     """Every episode into a temp file, validated before it replaces `out`."""
     writer = plan.writer(out)
     scans: list[Scan] = []
@@ -201,8 +239,9 @@ def _checked(tmp: Path, out: Path) -> Scan:
         return require_valid(tmp)
     except DemolearnError as exc:
         where = f"{out} is left as it was" if out.exists() else f"{out} is not written"
-        raise DemolearnError(f"the import is not a valid dataset ({where}): "
-                             + str(exc).replace(str(tmp), str(out))) from exc
+        raise DemolearnError(
+            f"the import is not a valid dataset ({where}): " + str(exc).replace(str(tmp), str(out))
+        ) from exc
 
 
 class _PlainPlan:
@@ -217,12 +256,14 @@ class _PlainPlan:
             if name.startswith("observation.") and ft["dtype"] not in ("string", "audio"):
                 key = _plain_key(name)
                 if key in self.obs.values():
-                    raise DemolearnError(f"features '{name}' and another both map to obs key '{key}'",
-                                         "rename one of them in meta/info.json", path=root / INFO_PATH,
-                                         key=f"features/{name}")
+                    raise DemolearnError(
+                        f"features '{name}' and another both map to obs key '{key}'",
+                        "rename one of them in meta/info.json",
+                        path=root / INFO_PATH,
+                        key=f"features/{name}",
+                    )
                 self.obs[name] = key
-            elif name not in (ACTION, REWARD, DONE, "timestamp", "frame_index", "episode_index", "index",
-                              "task_index"):
+            elif name not in (ACTION, REWARD, DONE, "timestamp", "frame_index", "episode_index", "index", "task_index"):
                 self.ignored.append(name)
         self.names = {ep["episode_index"]: f"demo_{i}" for i, ep in enumerate(episodes)}
         self.masks = self._splits(root, info.get("splits") or {})
@@ -230,15 +271,23 @@ class _PlainPlan:
     def _splits(self, root: Path, splits: Any) -> dict[str, list[str]]:
         """`splits` ("start:stop" episode ranges) as filter keys of the episodes there are."""
         if not isinstance(splits, dict):
-            raise DemolearnError(f"splits is {splits!r}, expected {{name: \"start:stop\"}}", "fix meta/info.json",
-                                 path=root / INFO_PATH, key="splits")
+            raise DemolearnError(
+                f'splits is {splits!r}, expected {{name: "start:stop"}}',
+                "fix meta/info.json",
+                path=root / INFO_PATH,
+                key="splits",
+            )
         masks: dict[str, list[str]] = {}
         for key, span in splits.items():
             try:
                 a, b = (int(x) for x in str(span).split(":"))
             except ValueError:
-                raise DemolearnError(f"split '{key}' is {span!r}, expected \"start:stop\"", "fix meta/info.json",
-                                     path=root / INFO_PATH, key=f"splits/{key}") from None
+                raise DemolearnError(
+                    f"split '{key}' is {span!r}, expected \"start:stop\"",
+                    "fix meta/info.json",
+                    path=root / INFO_PATH,
+                    key=f"splits/{key}",
+                ) from None
             picked = [name for e, name in self.names.items() if a <= e < b]
             if picked:
                 masks[key] = picked
@@ -263,15 +312,27 @@ class _PlainPlan:
                 obs[key] = frames.column(rows, name, n)
         nxt = {k: np.concatenate([v[1:], v[-1:]]) for k, v in obs.items()}
         rewards = frames.column(rows, REWARD, n, scalar=True) if REWARD in rows.column_names else np.zeros(n)
-        dones = (frames.column(rows, DONE, n, scalar=True).astype(np.int64) if DONE in rows.column_names
-                 else compute_dones(np.zeros(n, dtype=bool), 1))
+        dones = (
+            frames.column(rows, DONE, n, scalar=True).astype(np.int64)
+            if DONE in rows.column_names
+            else compute_dones(np.zeros(n, dtype=bool), 1)
+        )
         task_names = ep.get("tasks")
         if not (isinstance(task_names, list) and task_names and all(isinstance(t, str) for t in task_names)):
-            task_names = sorted({str(self.tasks.get(int(t), t)) for t in frames.column(rows, "task_index", n,
-                                                                                        scalar=True)})
-        name = w.add(actions=frames.column(rows, ACTION, n), states=np.zeros((n, 0)), obs=obs, next_obs=nxt,
-                     rewards=rewards, dones=dones, model_xml="", attrs={"lerobot_tasks": json.dumps(task_names)},
-                     name=self.names[ep["episode_index"]])
+            task_names = sorted(
+                {str(self.tasks.get(int(t), t)) for t in frames.column(rows, "task_index", n, scalar=True)}
+            )
+        name = w.add(
+            actions=frames.column(rows, ACTION, n),
+            states=np.zeros((n, 0)),
+            obs=obs,
+            next_obs=nxt,
+            rewards=rewards,
+            dones=dones,
+            model_xml="",
+            attrs={"lerobot_tasks": json.dumps(task_names)},
+            name=self.names[ep["episode_index"]],
+        )
         del w.data[name]["states"]
         del w.data[name].attrs["model_file"]
 
@@ -297,8 +358,9 @@ def _side_read(obj: Any, path: Path, key: str) -> np.ndarray:
     try:
         claimed = obj.size * obj.dtype.itemsize
         if claimed > decode_budget(obj.id.get_storage_size()):
-            raise DemolearnError(f"claims {claimed} bytes from {obj.id.get_storage_size()} stored", _SIDE_FIX,
-                                 path=path, key=key)
+            raise DemolearnError(
+                f"claims {claimed} bytes from {obj.id.get_storage_size()} stored", _SIDE_FIX, path=path, key=key
+            )
         return np.asarray(obj[()])
     except (OSError, RuntimeError, TypeError, ValueError) as exc:
         raise DemolearnError(f"cannot be read ({exc})", _SIDE_FIX, path=path, key=key) from exc
@@ -309,21 +371,33 @@ def _check_layout(layout: list[Any], info: dict[str, Any], path: Path) -> None:
     from (a span of observation.state, or a camera feature of info.json)."""
     seen: set[str] = set()
     for i, e in enumerate(layout):
-        ok = (isinstance(e, dict) and isinstance(e.get("key"), str) and e["key"] not in seen
-              and isinstance(e.get("feature"), str) and isinstance(e.get("shape"), list)
-              and all(is_index(d) for d in e["shape"]))
+        ok = (
+            isinstance(e, dict)
+            and isinstance(e.get("key"), str)
+            and e["key"] not in seen
+            and isinstance(e.get("feature"), str)
+            and isinstance(e.get("shape"), list)
+            and all(is_index(d) for d in e["shape"])
+        )
         try:
             ok = ok and np.dtype(e["dtype"]).kind in "biuf"
         except (TypeError, ValueError, KeyError):
             ok = False
         if ok and e["feature"] == STATE:
-            ok = (is_index(e.get("start")) and is_index(e.get("stop"))
-                  and e["stop"] - e["start"] == int(np.prod(e["shape"], dtype=np.int64)))
+            ok = (
+                is_index(e.get("start"))
+                and is_index(e.get("stop"))
+                and e["stop"] - e["start"] == int(np.prod(e["shape"], dtype=np.int64))
+            )
         elif ok:
             ok = info["features"].get(e["feature"], {}).get("dtype") in ("image", "video")
         if not ok:
-            raise DemolearnError(f"obs_layout entry {i} is not an observation of this dataset ({e!r:.120})",
-                                 _SIDE_FIX, path=path, key="obs_layout")
+            raise DemolearnError(
+                f"obs_layout entry {i} is not an observation of this dataset ({e!r:.120})",
+                _SIDE_FIX,
+                path=path,
+                key="obs_layout",
+            )
         seen.add(e["key"])
 
 
@@ -332,8 +406,11 @@ class _SidePlan:
 
     def __init__(self, side: h5py.File, path: Path, episodes: list[dict[str, Any]], info: dict[str, Any]) -> None:
         version = side.attrs.get("version", -1)
-        if (side.attrs.get("format") != SIDE_FORMAT or not isinstance(version, int | np.integer)
-                or int(version) != SIDE_VERSION):
+        if (
+            side.attrs.get("format") != SIDE_FORMAT
+            or not isinstance(version, int | np.integer)
+            or int(version) != SIDE_VERSION
+        ):
             raise DemolearnError(f"is not a version-{SIDE_VERSION} demolearn side file", _SIDE_FIX, path=path)
         self.side, self.path = side, path
         self.demos: list[str] = _side_json(side, path, "demos", list)
@@ -342,17 +419,23 @@ class _SidePlan:
         self.ignored: list[str] = []
         _check_layout(self.layout, info, path)
         if len(self.demos) != len(episodes):
-            raise DemolearnError(f"describes {len(self.demos)} demos, the dataset has {len(episodes)} episodes",
-                                 _SIDE_FIX, path=path)
+            raise DemolearnError(
+                f"describes {len(self.demos)} demos, the dataset has {len(episodes)} episodes", _SIDE_FIX, path=path
+            )
         if len(set(self.demos)) != len(self.demos) or not all(isinstance(d, str) and d for d in self.demos):
-            raise DemolearnError("attribute 'demos' is not a list of distinct demo names", _SIDE_FIX, path=path,
-                                 key="demos")
+            raise DemolearnError(
+                "attribute 'demos' is not a list of distinct demo names", _SIDE_FIX, path=path, key="demos"
+            )
         for ep, name in zip(episodes, self.demos):
             g = side["data"].get(name)
             want = g.attrs.get("num_samples", ep["length"]) if isinstance(g, h5py.Group) else None
             if not isinstance(want, int | np.integer) or int(want) != ep["length"]:
-                raise DemolearnError(f"says {name} has {want} steps, episode {ep['episode_index']} has {ep['length']}",
-                                     _SIDE_FIX, path=path, key=f"data/{name}")
+                raise DemolearnError(
+                    f"says {name} has {want} steps, episode {ep['episode_index']} has {ep['length']}",
+                    _SIDE_FIX,
+                    path=path,
+                    key=f"data/{name}",
+                )
 
     def writer(self, out: Path) -> DatasetWriter:
         w = DatasetWriter(out, {})
@@ -362,8 +445,9 @@ class _SidePlan:
         masks = self.side.get("mask", {})
         for key in masks:
             names = _side_read(masks[key], self.path, f"mask/{key}")
-            w.set_mask(key, [n.decode(errors="replace") if isinstance(n, bytes) else str(n)
-                             for n in np.atleast_1d(names)])
+            w.set_mask(
+                key, [n.decode(errors="replace") if isinstance(n, bytes) else str(n) for n in np.atleast_1d(names)]
+            )
         return w
 
     def add(self, w: DatasetWriter, i: int, ep: dict[str, Any], rows: Any, frames: Frames) -> None:
@@ -374,18 +458,33 @@ class _SidePlan:
         if self.has_next:
             for k, v in obs.items():
                 whole = f"next_obs/{k}"
-                nxt[k] = (_side_read(g.get(whole), self.path, f"data/{name}/{whole}") if whole in g else
-                          np.concatenate([v[1:], _side_read(g.get(f"next_obs_tail/{k}"), self.path,
-                                                            f"data/{name}/next_obs_tail/{k}")]))
+                nxt[k] = (
+                    _side_read(g.get(whole), self.path, f"data/{name}/{whole}")
+                    if whole in g
+                    else np.concatenate(
+                        [v[1:], _side_read(g.get(f"next_obs_tail/{k}"), self.path, f"data/{name}/next_obs_tail/{k}")]
+                    )
+                )
         skip = ("states", "next_obs", "next_obs_tail")
-        extra = {k: _side_read(g[k], self.path, f"data/{name}/{k}") for k in g
-                 if k not in skip and isinstance(g[k], h5py.Dataset)}
+        extra = {
+            k: _side_read(g[k], self.path, f"data/{name}/{k}")
+            for k in g
+            if k not in skip and isinstance(g[k], h5py.Dataset)
+        }
         attrs = {k: v for k, v in g.attrs.items() if k not in ("num_samples", "model_file", "__absent__")}
         states = _side_read(g["states"], self.path, f"data/{name}/states") if "states" in g else np.zeros((n, 0))
-        w.add(actions=frames.column(rows, ACTION, n), states=states, obs=obs, next_obs=nxt,
-              rewards=frames.column(rows, REWARD, n, scalar=True),
-              dones=frames.column(rows, DONE, n, scalar=True).astype(np.int64),
-              model_xml=g.attrs.get("model_file", ""), attrs=attrs, extra=extra, name=name)
+        w.add(
+            actions=frames.column(rows, ACTION, n),
+            states=states,
+            obs=obs,
+            next_obs=nxt,
+            rewards=frames.column(rows, REWARD, n, scalar=True),
+            dones=frames.column(rows, DONE, n, scalar=True).astype(np.int64),
+            model_xml=g.attrs.get("model_file", ""),
+            attrs=attrs,
+            extra=extra,
+            name=name,
+        )
         grp = w.data[name]
         if "model_file" not in g.attrs:
             del grp.attrs["model_file"]
@@ -406,13 +505,21 @@ class _SidePlan:
             if e["feature"] == STATE:
                 assert state is not None
                 if state.shape[1] < e["stop"]:
-                    raise DemolearnError(f"has {state.shape[1]} values per frame, the side file's '{e['key']}' "
-                                         f"needs {e['stop']}", _SIDE_FIX, path=frames._path, key=STATE)
-                values = state[:, e["start"]:e["stop"]].reshape(n, *e["shape"])
+                    raise DemolearnError(
+                        f"has {state.shape[1]} values per frame, the side file's '{e['key']}' needs {e['stop']}",
+                        _SIDE_FIX,
+                        path=frames._path,
+                        key=STATE,
+                    )
+                values = state[:, e["start"] : e["stop"]].reshape(n, *e["shape"])
             else:
                 values = frames.camera(rows, e["feature"], ep)
                 if values.shape[1:] != tuple(e["shape"]):
-                    raise DemolearnError(f"frames of '{e['feature']}' are {values.shape[1:]}, the side file says "
-                                         f"{tuple(e['shape'])}", _SIDE_FIX, path=self.path, key="obs_layout")
+                    raise DemolearnError(
+                        f"frames of '{e['feature']}' are {values.shape[1:]}, the side file says {tuple(e['shape'])}",
+                        _SIDE_FIX,
+                        path=self.path,
+                        key="obs_layout",
+                    )
             obs[e["key"]] = values.astype(e["dtype"])
         return obs

@@ -18,8 +18,10 @@ import numpy as np
 from demolearn.data.lerobot_format import INFO_PATH, VideoReader, decode_budget, decode_image
 from demolearn.errors import DemolearnError
 
-_TEMPLATE_FIELDS = {"data_path": ("chunk_index", "file_index"),
-                    "video_path": ("video_key", "chunk_index", "file_index")}
+_TEMPLATE_FIELDS = {
+    "data_path": ("chunk_index", "file_index"),
+    "video_path": ("video_key", "chunk_index", "file_index"),
+}
 
 
 def inside(root: Path, rel: str, *, source: Path, key: str) -> Path:
@@ -27,17 +29,23 @@ def inside(root: Path, rel: str, *, source: Path, key: str) -> Path:
     symlink resolved still under `root.resolve()` (`source` and `key` name where `rel` came from)."""
     parts = Path(rel).parts
     if not rel or Path(rel).is_absolute() or ".." in parts or "\0" in rel:
-        raise DemolearnError(f"names {rel!r}, a path outside the dataset folder",
-                             "restore the dataset: it may name only files under its own folder", path=source, key=key)
+        raise DemolearnError(
+            f"names {rel!r}, a path outside the dataset folder",
+            "restore the dataset: it may name only files under its own folder",
+            path=source,
+            key=key,
+        )
     base = root.resolve()
     try:
         real = (base / rel).resolve()
     except (OSError, RuntimeError) as exc:  # a symlink loop
         raise DemolearnError(f"cannot be resolved ({exc})", "restore the file", path=root / rel) from exc
     if not real.is_relative_to(base):
-        raise DemolearnError(f"leads through a symlink to {real}, outside the dataset folder",
-                             "copy the dataset with its links resolved (`cp -rL`, or `huggingface-cli download "
-                             "--local-dir DIR`)", path=root / rel)
+        raise DemolearnError(
+            f"leads through a symlink to {real}, outside the dataset folder",
+            "copy the dataset with its links resolved (`cp -rL`, or `huggingface-cli download --local-dir DIR`)",
+            path=root / rel,
+        )
     return root / rel
 
 
@@ -51,26 +59,37 @@ def dataset_path(root: Path, info: dict[str, Any], field: str, **values: Any) ->
     where, template = root / INFO_PATH, info.get(field)
     allowed = _TEMPLATE_FIELDS[field]
     if not isinstance(template, str):
-        raise DemolearnError(f"{field} is {template!r}, expected a path template", "restore meta/info.json",
-                             path=where, key=field)
+        raise DemolearnError(
+            f"{field} is {template!r}, expected a path template", "restore meta/info.json", path=where, key=field
+        )
     try:
         names = [name for _, name, _, _ in string.Formatter().parse(template) if name is not None]
     except ValueError as exc:
-        raise DemolearnError(f"{field} {template!r} is not a path template ({exc})", "restore meta/info.json",
-                             path=where, key=field) from exc
+        raise DemolearnError(
+            f"{field} {template!r} is not a path template ({exc})", "restore meta/info.json", path=where, key=field
+        ) from exc
     odd = [name for name in names if name not in allowed]
     if odd:
-        raise DemolearnError(f"{field} {template!r} uses {{{odd[0]}}}; a template may use only "
-                             f"{', '.join(allowed)}", "restore meta/info.json", path=where, key=field)
+        raise DemolearnError(
+            f"{field} {template!r} uses {{{odd[0]}}}; a template may use only {', '.join(allowed)}",
+            "restore meta/info.json",
+            path=where,
+            key=field,
+        )
     for name, value in values.items():
         if name != "video_key" and not is_index(value):
-            raise DemolearnError(f"{name} is {value!r}, expected an index >= 0", "restore meta/episodes/",
-                                 path=root / "meta" / "episodes", key=name)
+            raise DemolearnError(
+                f"{name} is {value!r}, expected an index >= 0",
+                "restore meta/episodes/",
+                path=root / "meta" / "episodes",
+                key=name,
+            )
     try:
         rel = template.format(**values)
     except (ValueError, TypeError) as exc:
-        raise DemolearnError(f"{field} {template!r} is not a path template ({exc})", "restore meta/info.json",
-                             path=where, key=field) from exc
+        raise DemolearnError(
+            f"{field} {template!r} is not a path template ({exc})", "restore meta/info.json", path=where, key=field
+        ) from exc
     return inside(root, rel, source=where, key=field)
 
 
@@ -82,16 +101,23 @@ def read_parquet(path: Path, columns: list[str] | None = None) -> Any:
         raise DemolearnError("is missing", "restore the file from the dataset", path=path)
     try:
         meta = pq.read_metadata(path)
-        claimed = sum(max(8 * c.num_values, c.total_uncompressed_size)
-                      for rg in (meta.row_group(i) for i in range(meta.num_row_groups))
-                      for c in (rg.column(j) for j in range(rg.num_columns)))
+        claimed = sum(
+            max(8 * c.num_values, c.total_uncompressed_size)
+            for rg in (meta.row_group(i) for i in range(meta.num_row_groups))
+            for c in (rg.column(j) for j in range(rg.num_columns))
+        )
         if claimed > decode_budget(path.stat().st_size):
-            raise DemolearnError(f"its footer claims {meta.num_rows} rows, about {claimed} bytes decoded, in a "
-                                 f"{path.stat().st_size}-byte file", "restore the file from the dataset", path=path)
+            raise DemolearnError(
+                f"its footer claims {meta.num_rows} rows, about {claimed} bytes decoded, in a "
+                f"{path.stat().st_size}-byte file",
+                "restore the file from the dataset",
+                path=path,
+            )
         return pq.read_table(path, columns=columns)
     except (pa.ArrowException, OSError, KeyError) as exc:
-        raise DemolearnError(f"cannot be read as parquet ({exc})", "restore the file from the dataset",
-                             path=path) from exc
+        raise DemolearnError(
+            f"cannot be read as parquet ({exc})", "restore the file from the dataset", path=path
+        ) from exc
 
 
 def _numbers(column: Any, n: int) -> np.ndarray:
@@ -131,8 +157,9 @@ class Frames:
         import pyarrow as pa
         import pyarrow.compute as pc
 
-        path = dataset_path(self.root, self.info, "data_path", chunk_index=ep["data/chunk_index"],
-                            file_index=ep["data/file_index"])
+        path = dataset_path(
+            self.root, self.info, "data_path", chunk_index=ep["data/chunk_index"], file_index=ep["data/file_index"]
+        )
         if path != self._path:
             self._table, self._path = read_parquet(path), path
         table = self._table
@@ -143,39 +170,64 @@ class Frames:
             if "frame_index" in rows.column_names:
                 rows = rows.sort_by("frame_index")
         except pa.ArrowException as exc:
-            raise DemolearnError(f"cannot select episode {ep['episode_index']} ({exc})", "restore the file",
-                                 path=path, key="episode_index") from exc
+            raise DemolearnError(
+                f"cannot select episode {ep['episode_index']} ({exc})",
+                "restore the file",
+                path=path,
+                key="episode_index",
+            ) from exc
         if rows.num_rows != ep["length"]:
-            raise DemolearnError(f"holds {rows.num_rows} frames of episode {ep['episode_index']}, its metadata says "
-                                 f"{ep['length']}", "restore the dataset", path=path)
+            raise DemolearnError(
+                f"holds {rows.num_rows} frames of episode {ep['episode_index']}, its metadata says {ep['length']}",
+                "restore the dataset",
+                path=path,
+            )
         return rows
 
     def column(self, rows: Any, name: str, n: int, *, scalar: bool = False) -> np.ndarray:
         """Column `name` of an episode's rows: (n,) numbers if `scalar`, else (n, D)."""
         if name not in rows.column_names:
-            raise DemolearnError(f"has no column '{name}'", "restore the file from the dataset", path=self._path,
-                                 key=name)
+            raise DemolearnError(
+                f"has no column '{name}'", "restore the file from the dataset", path=self._path, key=name
+            )
         try:
             values = _numbers(rows[name], n)
             if scalar and values.size != n:
                 raise ValueError(f"it holds {values.size // max(n, 1)} values per frame, expected 1")
         except ValueError as exc:
-            raise DemolearnError(f"column '{name}' is not {n} frames of numbers: {exc}", "restore the file from "
-                                 "the dataset", path=self._path, key=name) from exc
+            raise DemolearnError(
+                f"column '{name}' is not {n} frames of numbers: {exc}",
+                "restore the file from the dataset",
+                path=self._path,
+                key=name,
+            ) from exc
         return values.reshape(n) if scalar else values.reshape(n, -1)
 
     def video(self, feature: str, ep: dict[str, Any]) -> np.ndarray:
         p = f"videos/{feature}/"
         start_s = ep.get(p + "from_timestamp")
         if start_s is None or not self.info.get("video_path"):
-            raise DemolearnError(f"has no video of '{feature}' for episode {ep['episode_index']}", "restore the dataset",
-                                 path=self.root / "meta" / "episodes", key=p + "from_timestamp")
+            raise DemolearnError(
+                f"has no video of '{feature}' for episode {ep['episode_index']}",
+                "restore the dataset",
+                path=self.root / "meta" / "episodes",
+                key=p + "from_timestamp",
+            )
         if not isinstance(start_s, int | float) or isinstance(start_s, bool) or not 0 <= start_s < 1e9:
-            raise DemolearnError(f"episode {ep['episode_index']} starts at {start_s!r} s, expected a time >= 0",
-                                 "restore meta/episodes/", path=self.root / "meta" / "episodes",
-                                 key=p + "from_timestamp")
-        path = dataset_path(self.root, self.info, "video_path", video_key=feature, chunk_index=ep.get(p + "chunk_index"),
-                            file_index=ep.get(p + "file_index"))
+            raise DemolearnError(
+                f"episode {ep['episode_index']} starts at {start_s!r} s, expected a time >= 0",
+                "restore meta/episodes/",
+                path=self.root / "meta" / "episodes",
+                key=p + "from_timestamp",
+            )
+        path = dataset_path(
+            self.root,
+            self.info,
+            "video_path",
+            video_key=feature,
+            chunk_index=ep.get(p + "chunk_index"),
+            file_index=ep.get(p + "file_index"),
+        )
         if not path.is_file():
             raise DemolearnError("is missing", "restore the dataset's videos", path=path)
         reader = self._videos.setdefault(path, VideoReader(path))
@@ -183,22 +235,31 @@ class Frames:
         try:
             return reader.frames(start, start + ep["length"])
         except (ValueError, OSError, RuntimeError) as exc:
-            raise DemolearnError(f"cannot be decoded for episode {ep['episode_index']} ({exc})",
-                                 "restore the video, or check that this ffmpeg decodes its codec", path=path) from exc
+            raise DemolearnError(
+                f"cannot be decoded for episode {ep['episode_index']} ({exc})",
+                "restore the video, or check that this ffmpeg decodes its codec",
+                path=path,
+            ) from exc
 
     def images(self, rows: Any, feature: str) -> np.ndarray:
         if feature not in rows.column_names:
-            raise DemolearnError(f"has no column '{feature}'", "restore the file from the dataset", path=self._path,
-                                 key=feature)
+            raise DemolearnError(
+                f"has no column '{feature}'", "restore the file from the dataset", path=self._path, key=feature
+            )
         data: list[Any] = [v.get("bytes") if isinstance(v, dict) else v for v in rows[feature].to_pylist()]
         try:
             return np.stack([decode_image(b) for b in data])
         except (OSError, ValueError, TypeError) as exc:
-            raise DemolearnError(f"holds an image that cannot be decoded ({exc})", "restore the dataset",
-                                 path=self._path, key=feature) from exc
+            raise DemolearnError(
+                f"holds an image that cannot be decoded ({exc})", "restore the dataset", path=self._path, key=feature
+            ) from exc
 
     def camera(self, rows: Any, feature: str, ep: dict[str, Any]) -> np.ndarray:
-        return self.video(feature, ep) if self.info["features"][feature]["dtype"] == "video" else self.images(rows, feature)
+        return (
+            self.video(feature, ep)
+            if self.info["features"][feature]["dtype"] == "video"
+            else self.images(rows, feature)
+        )
 
     def close(self) -> None:
         for r in self._videos.values():

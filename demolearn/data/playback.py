@@ -52,13 +52,25 @@ def playback_env_args(env_args: dict[str, Any]) -> dict[str, Any]:
     return args
 
 
-def replay_demo(env: Any, name: str, states: np.ndarray, actions: np.ndarray, model_xml: str, *,
-                use_actions: bool, rewards: np.ndarray | None = None, frames: list[np.ndarray] | None = None,
-                camera: str = "agentview", size: int = 256) -> DemoReplay:
+def replay_demo(
+    env: Any,
+    name: str,
+    states: np.ndarray,
+    actions: np.ndarray,
+    model_xml: str,
+    *,
+    use_actions: bool,
+    rewards: np.ndarray | None = None,
+    frames: list[np.ndarray] | None = None,
+    camera: str = "agentview",
+    size: int = 256,
+) -> DemoReplay:
     env.reset_to(states[0], relocate_model_xml(model_xml))
     if len(env.get_state()) != states.shape[1]:
-        raise DemolearnError(f"states are {states.shape[1]}-wide but this env's state is {len(env.get_state())}-wide",
-                             "the demo was recorded on another task, robot or robosuite version")
+        raise DemolearnError(
+            f"states are {states.shape[1]}-wide but this env's state is {len(env.get_state())}-wide",
+            "the demo was recorded on another task, robot or robosuite version",
+        )
     n = len(actions)
     solved = []
     errors = np.zeros(n)
@@ -77,14 +89,28 @@ def replay_demo(env: Any, name: str, states: np.ndarray, actions: np.ndarray, mo
     if frames is not None:
         frames.append(env.render(camera, size))
     recorded = None if rewards is None or not len(rewards) else bool(np.max(rewards) > 0)
-    return DemoReplay(name=name, length=n, success=any(solved), final_success=solved[-1], recorded_success=recorded,
-                      drift=float(errors.max()) if use_actions else None,
-                      drift_step=int(errors.argmax()) if use_actions else None)
+    return DemoReplay(
+        name=name,
+        length=n,
+        success=any(solved),
+        final_success=solved[-1],
+        recorded_success=recorded,
+        drift=float(errors.max()) if use_actions else None,
+        drift_step=int(errors.argmax()) if use_actions else None,
+    )
 
 
-def playback(path: str | Path, *, use_actions: bool = False, num_demos: int | None = None,
-             filter_key: str | None = None, video: str | Path | None = None, camera: str = "agentview",
-             video_size: int = 256, show_progress: bool = True) -> dict[str, Any]:
+def playback(
+    path: str | Path,
+    *,
+    use_actions: bool = False,
+    num_demos: int | None = None,
+    filter_key: str | None = None,
+    video: str | Path | None = None,
+    camera: str = "agentview",
+    video_size: int = 256,
+    show_progress: bool = True,
+) -> dict[str, Any]:
     """Replay demos; returns per-demo results and a summary."""
     from demolearn.envs.robosuite_env import RobosuiteEnv
 
@@ -99,8 +125,11 @@ def playback(path: str | Path, *, use_actions: bool = False, num_demos: int | No
             preload_torch_before_gl()
         env = RobosuiteEnv(playback_env_args(env_args), render_size=video_size if video else None, source=str(p))
         if video is not None and camera not in env.env.sim.model.camera_names:
-            raise DemolearnError(f"env '{env.env_name}' has no camera '{camera}'",
-                                 f"use one of {', '.join(env.env.sim.model.camera_names)}", key="--camera")
+            raise DemolearnError(
+                f"env '{env.env_name}' has no camera '{camera}'",
+                f"use one of {', '.join(env.env.sim.model.camera_names)}",
+                key="--camera",
+            )
         frames: list[np.ndarray] | None = [] if video is not None else None
         results = []
         bar = progress(total=len(names), desc="playback", enabled=show_progress)
@@ -109,15 +138,29 @@ def playback(path: str | Path, *, use_actions: bool = False, num_demos: int | No
                 d = f["data"][name]
                 rewards = d["rewards"][()] if "rewards" in d else None
                 try:
-                    results.append(replay_demo(env, name, d["states"][()], d["actions"][()],
-                                               str(d.attrs["model_file"]), use_actions=use_actions, rewards=rewards,
-                                               frames=frames, camera=camera, size=video_size))
+                    results.append(
+                        replay_demo(
+                            env,
+                            name,
+                            d["states"][()],
+                            d["actions"][()],
+                            str(d.attrs["model_file"]),
+                            use_actions=use_actions,
+                            rewards=rewards,
+                            frames=frames,
+                            camera=camera,
+                            size=video_size,
+                        )
+                    )
                 except DemolearnError as exc:
                     raise DemolearnError(str(exc), path=p, key=f"data/{name}") from exc
                 except Exception as exc:
-                    raise DemolearnError(f"replay failed ({type(exc).__name__}: {exc})",
-                                         "the demo does not replay in this robosuite / MuJoCo version",
-                                         path=p, key=f"data/{name}") from exc
+                    raise DemolearnError(
+                        f"replay failed ({type(exc).__name__}: {exc})",
+                        "the demo does not replay in this robosuite / MuJoCo version",
+                        path=p,
+                        key=f"data/{name}",
+                    ) from exc
                 bar.update(1)
         finally:
             bar.close()
@@ -126,7 +169,9 @@ def playback(path: str | Path, *, use_actions: bool = False, num_demos: int | No
         write_video(Path(video), frames)  # type: ignore[arg-type]
     drifts = [r.drift for r in results if r.drift is not None]
     return {
-        "path": str(p), "mode": "actions" if use_actions else "states", "num_demos": len(results),
+        "path": str(p),
+        "mode": "actions" if use_actions else "states",
+        "num_demos": len(results),
         "num_success": sum(r.success for r in results),
         "max_drift": max(drifts) if drifts else None,
         "video": str(video) if frames else None,

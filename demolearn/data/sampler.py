@@ -41,7 +41,9 @@ class Batch:
         for name, group in (("obs", self.obs), ("next_obs", self.next_obs)):
             for key, value in group.items():
                 if value.shape[:2] != (b, t):
-                    raise ValueError(f"Batch.{name}[{key}] has leading shape {tuple(value.shape[:2])}, expected {(b, t)}")
+                    raise ValueError(
+                        f"Batch.{name}[{key}] has leading shape {tuple(value.shape[:2])}, expected {(b, t)}"
+                    )
         if self.mask.shape != (b, t) or self.rewards.shape != (b, t) or self.dones.shape != (b, t):
             raise ValueError("Batch: mask, rewards and dones must be (B, T)")
 
@@ -53,15 +55,30 @@ class Batch:
         def mv(d: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
             return {k: v.to(device, non_blocking=True) for k, v in d.items()}
 
-        return Batch(mv(self.obs), self.actions.to(device), self.rewards.to(device), self.dones.to(device),
-                     self.mask.to(device), mv(self.next_obs), mv(self.goal_obs))
+        return Batch(
+            mv(self.obs),
+            self.actions.to(device),
+            self.rewards.to(device),
+            self.dones.to(device),
+            self.mask.to(device),
+            mv(self.next_obs),
+            mv(self.goal_obs),
+        )
 
 
 class SequenceSampler:
     """Shuffled epochs over all sequence starts; the sampler state is part of a checkpoint."""
 
-    def __init__(self, arrays: DemoArrays, *, seq_length: int, batch_size: int, seed: int,
-                 goal_offset: int | None = None, history: int = 0) -> None:
+    def __init__(
+        self,
+        arrays: DemoArrays,
+        *,
+        seq_length: int,
+        batch_size: int,
+        seed: int,
+        goal_offset: int | None = None,
+        history: int = 0,
+    ) -> None:
         if seq_length < 1 or batch_size < 1 or history < 0:
             raise ValueError("SequenceSampler: seq_length and batch_size must be >= 1, history >= 0")
         self.seq_length = seq_length

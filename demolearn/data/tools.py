@@ -66,8 +66,16 @@ def cmd_subset(args: argparse.Namespace) -> int:
     from demolearn.data.edit import subset
 
     exclude = [n.strip() for n in args.exclude.split(",") if n.strip()] if args.exclude is not None else None
-    key, names = subset(args.file, fraction=args.fraction, tier=args.tier, exclude=exclude, name=args.name,
-                        filter_key=args.filter_key, seed=args.seed, force=args.force)
+    key, names = subset(
+        args.file,
+        fraction=args.fraction,
+        tier=args.tier,
+        exclude=exclude,
+        name=args.name,
+        filter_key=args.filter_key,
+        seed=args.seed,
+        force=args.force,
+    )
     print(f"filter key '{key}': {len(names)} demos  (written to {args.file})")
     return 0
 
@@ -76,11 +84,16 @@ def cmd_merge(args: argparse.Namespace) -> int:
     from demolearn.data.edit import merge
 
     result = merge(args.out, args.inputs, force=args.force, show_progress=_progress(args))
-    print(f"wrote {result['path']}: {result['num_demos']} demos from {len(args.inputs)} files; filter keys: "
-          + (", ".join(f"{k} ({n})" for k, n in result["filter_keys"].items()) or "none"))
+    print(
+        f"wrote {result['path']}: {result['num_demos']} demos from {len(args.inputs)} files; filter keys: "
+        + (", ".join(f"{k} ({n})" for k, n in result["filter_keys"].items()) or "none")
+    )
     if result["partial_filter_keys"]:
-        print("note: filter keys present in only some inputs (they hold only those inputs' demos): "
-              + ", ".join(result["partial_filter_keys"]), file=sys.stderr)
+        print(
+            "note: filter keys present in only some inputs (they hold only those inputs' demos): "
+            + ", ".join(result["partial_filter_keys"]),
+            file=sys.stderr,
+        )
     return 0
 
 
@@ -89,14 +102,22 @@ def cmd_extract(args: argparse.Namespace) -> int:
     from demolearn.data.extract import ExtractOptions, extract_obs, parse_image_size
     from demolearn.envs.object_layout import parse_layout
 
-    options = ExtractOptions(cameras=tuple(c.strip() for c in args.cameras.split(",") if c.strip()),
-                             image_hw=parse_image_size(args.image_size), done_mode=args.done_mode,
-                             workers=args.workers, low_dim_extra=args.low_dim_extra, filter_key=args.filter_key,
-                             num_demos=args.demos, reflections=args.reflections,
-                             layout=parse_layout(args.layout, key="--layout") if args.layout else None)
+    options = ExtractOptions(
+        cameras=tuple(c.strip() for c in args.cameras.split(",") if c.strip()),
+        image_hw=parse_image_size(args.image_size),
+        done_mode=args.done_mode,
+        workers=args.workers,
+        low_dim_extra=args.low_dim_extra,
+        filter_key=args.filter_key,
+        num_demos=args.demos,
+        reflections=args.reflections,
+        layout=parse_layout(args.layout, key="--layout") if args.layout else None,
+    )
     result = extract_obs(args.input, args.output, options, force=args.force, show_progress=_progress(args))
-    print(f"wrote {result['path']}: {result['num_demos']} demos, obs keys: "
-          + ", ".join(f"{k} {tuple(s)}" for k, s in result["obs"].items()))
+    print(
+        f"wrote {result['path']}: {result['num_demos']} demos, obs keys: "
+        + ", ".join(f"{k} {tuple(s)}" for k, s in result["obs"].items())
+    )
     return 0
 
 
@@ -108,8 +129,10 @@ def cmd_convert_layout(args: argparse.Namespace) -> int:
     source = parse_layout(args.source, key="--from") if args.source else None
     result = convert_layout(args.input, args.output, to, source=source, force=args.force, show_progress=_progress(args))
     how = "rewrote obs/object and next_obs/object" if result["rewritten"] else "object unchanged"
-    print(f"wrote {result['path']}: {result['num_demos']} demos, layout {result['from']} -> {result['to']} ({how}; "
-          f"the input was stamped {result['stamped']})")
+    print(
+        f"wrote {result['path']}: {result['num_demos']} demos, layout {result['from']} -> {result['to']} ({how}; "
+        f"the input was stamped {result['stamped']})"
+    )
     return 0
 
 
@@ -120,9 +143,16 @@ def cmd_playback(args: argparse.Namespace) -> int:
     if args.video is not None:
         check_output(args.video, force=args.force, what="--video")
 
-    summary = playback(args.file, use_actions=args.use_actions, num_demos=args.demos, filter_key=args.filter_key,
-                       video=args.video, camera=args.camera, video_size=args.video_size,
-                       show_progress=_progress(args))
+    summary = playback(
+        args.file,
+        use_actions=args.use_actions,
+        num_demos=args.demos,
+        filter_key=args.filter_key,
+        video=args.video,
+        camera=args.camera,
+        video_size=args.video_size,
+        show_progress=_progress(args),
+    )
     print(json.dumps(summary) if args.json else format_playback(summary))
     return 0
 
@@ -132,12 +162,18 @@ def cmd_export_lerobot(args: argparse.Namespace) -> int:
     from demolearn.data.lerobot_export import ExportOptions, export_lerobot
     from demolearn.data.lerobot_format import ImageStorage
 
-    options = ExportOptions(images=ImageStorage.IMAGE if args.images else ImageStorage.VIDEO, fps=args.fps,
-                            task=args.task, float64=args.float64)
+    options = ExportOptions(
+        images=ImageStorage.IMAGE if args.images else ImageStorage.VIDEO,
+        fps=args.fps,
+        task=args.task,
+        float64=args.float64,
+    )
     r = export_lerobot(args.input, args.out_dir, options, force=args.force, show_progress=_progress(args))
-    print(f"wrote {r['path']}: LeRobot v3.0, {r['episodes']} episodes, {r['frames']} frames at {r['fps']} fps, "
-          f"task '{r['task']}'; splits: {', '.join(f'{k} {v}' for k, v in r['splits'].items())}"
-          + (f"; filter keys in the side file only: {', '.join(r['side_filter_keys'])}" if r["side_filter_keys"] else ""))
+    print(
+        f"wrote {r['path']}: LeRobot v3.0, {r['episodes']} episodes, {r['frames']} frames at {r['fps']} fps, "
+        f"task '{r['task']}'; splits: {', '.join(f'{k} {v}' for k, v in r['splits'].items())}"
+        + (f"; filter keys in the side file only: {', '.join(r['side_filter_keys'])}" if r["side_filter_keys"] else "")
+    )
     return 0
 
 
@@ -145,11 +181,16 @@ def cmd_import_lerobot(args: argparse.Namespace) -> int:
     from demolearn.data.lerobot_import import import_lerobot
 
     r = import_lerobot(args.dir, args.output, force=args.force, show_progress=_progress(args))
-    how = "restored from demolearn's side file" if r["side_file"] else "a plain LeRobot dataset: no env metadata, " \
-        "train with rollouts off (--set eval.every_epochs=0)"
-    print(f"wrote {r['path']}: {r['num_demos']} demos, {r['frames']} samples ({how}); obs keys: "
-          + ", ".join(f"{k} {tuple(s)}" for k, s in r["obs"].items())
-          + f"; filter keys: {', '.join(r['filter_keys']) or 'none'}")
+    how = (
+        "restored from demolearn's side file"
+        if r["side_file"]
+        else "a plain LeRobot dataset: no env metadata, train with rollouts off (--set eval.every_epochs=0)"
+    )
+    print(
+        f"wrote {r['path']}: {r['num_demos']} demos, {r['frames']} samples ({how}); obs keys: "
+        + ", ".join(f"{k} {tuple(s)}" for k, s in r["obs"].items())
+        + f"; filter keys: {', '.join(r['filter_keys']) or 'none'}"
+    )
     if r["ignored"]:
         print(f"note: features not imported: {', '.join(r['ignored'])}", file=sys.stderr)
     return 0
@@ -163,9 +204,12 @@ def _file(p: argparse.ArgumentParser, name: str = "file", help: str = "dataset .
 def add_dataset_commands(sub: argparse._SubParsersAction) -> None:
     """Register `demolearn dataset {info,validate,split,subset,merge,extract-obs,convert-layout,playback,
     export-lerobot,import-lerobot}`."""
-    top = sub.add_parser("dataset", help="inspect, split, merge, convert and replay datasets",
-                         description="Dataset tools. Files are never modified in place: edits go to a copy "
-                                     "that is renamed over the original when complete.")
+    top = sub.add_parser(
+        "dataset",
+        help="inspect, split, merge, convert and replay datasets",
+        description="Dataset tools. Files are never modified in place: edits go to a copy "
+        "that is renamed over the original when complete.",
+    )
     ds = top.add_subparsers(dest="dataset_command", required=True, metavar="COMMAND")
     _add_inspect_commands(ds)
     _add_mask_commands(ds)
@@ -175,9 +219,12 @@ def add_dataset_commands(sub: argparse._SubParsersAction) -> None:
 
 def _add_inspect_commands(ds: argparse._SubParsersAction) -> None:
     """`demolearn dataset info, validate`."""
-    p = ds.add_parser("info", help="demos, samples, obs keys, action ranges, filter keys, lengths",
-                      description="Summarize a dataset after a full validation scan (stops at the first problem; "
-                                  "`validate` lists them all).")
+    p = ds.add_parser(
+        "info",
+        help="demos, samples, obs keys, action ranges, filter keys, lengths",
+        description="Summarize a dataset after a full validation scan (stops at the first problem; "
+        "`validate` lists them all).",
+    )
     _file(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quick", action="store_true", help="check images by shape and dtype only (no decompression)")
@@ -192,9 +239,12 @@ def _add_inspect_commands(ds: argparse._SubParsersAction) -> None:
 
 def _add_mask_commands(ds: argparse._SubParsersAction) -> None:
     """`demolearn dataset split, subset, merge`."""
-    p = ds.add_parser("split", help="write train/valid filter keys (per operator)",
-                      description="Write K_train / K_valid (or train / valid): a random --ratio of each operator's "
-                                  "demos goes to validation.")
+    p = ds.add_parser(
+        "split",
+        help="write train/valid filter keys (per operator)",
+        description="Write K_train / K_valid (or train / valid): a random --ratio of each operator's "
+        "demos goes to validation.",
+    )
     _file(p)
     p.add_argument("--filter-key", default=None, help="split this filter key instead of all demos")
     p.add_argument("--ratio", type=float, default=0.1, help="validation fraction (default 0.1)")
@@ -214,9 +264,12 @@ def _add_mask_commands(ds: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="replace the filter key if the file has it")
     p.set_defaults(func=cmd_subset)
 
-    p = ds.add_parser("merge", help="concatenate datasets of one env into a new file",
-                      description="Demos are renumbered demo_0.. in input order; filter keys are carried over "
-                                  "with the new demo names; env_args and obs keys must match.")
+    p = ds.add_parser(
+        "merge",
+        help="concatenate datasets of one env into a new file",
+        description="Demos are renumbered demo_0.. in input order; filter keys are carried over "
+        "with the new demo names; env_args and obs keys must match.",
+    )
     _file(p, "out", "output .hdf5 (a new file, unless --force)")
     p.add_argument("inputs", nargs="+", type=Path, help="input datasets")
     p.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
@@ -226,49 +279,79 @@ def _add_mask_commands(ds: argparse._SubParsersAction) -> None:
 
 def _add_replay_commands(ds: argparse._SubParsersAction) -> None:
     """`demolearn dataset extract-obs, convert-layout, playback`."""
-    p = ds.add_parser("extract-obs", help="regenerate obs / rewards / dones by replaying states",
-                      description="Replay each demo's states (xml protocol) to regenerate obs and next_obs "
-                                  "(proprio, object, camera images), rewards (task success in the next state) "
-                                  "and dones. Also converts raw robosuite demonstration files and robomimic "
-                                  "convert_robosuite.py output. The output is written atomically.")
+    p = ds.add_parser(
+        "extract-obs",
+        help="regenerate obs / rewards / dones by replaying states",
+        description="Replay each demo's states (xml protocol) to regenerate obs and next_obs "
+        "(proprio, object, camera images), rewards (task success in the next state) "
+        "and dones. Also converts raw robosuite demonstration files and robomimic "
+        "convert_robosuite.py output. The output is written atomically.",
+    )
     _file(p, "input", "input .hdf5 (robomimic layout, or raw robosuite demonstrations)")
     _file(p, "output", "output .hdf5 (a new file, unless --force)")
     p.add_argument("--force", action="store_true", help="overwrite OUTPUT if it exists")
-    p.add_argument("--cameras", default="", help="comma-separated cameras, e.g. agentview,robot0_eye_in_hand "
-                                                 "(default none: low-dim only)")
+    p.add_argument(
+        "--cameras",
+        default="",
+        help="comma-separated cameras, e.g. agentview,robot0_eye_in_hand (default none: low-dim only)",
+    )
     p.add_argument("--image-size", default="84", help="image side, or HxW (default 84)")
-    p.add_argument("--done-mode", type=int, default=2, choices=(0, 1, 2),
-                   help="0: done on success, 1: at the end of each demo, 2: either (default)")
+    p.add_argument(
+        "--done-mode",
+        type=int,
+        default=2,
+        choices=(0, 1, 2),
+        help="0: done on success, 1: at the end of each demo, 2: either (default)",
+    )
     p.add_argument("--workers", type=positive_int, default=1, help="parallel worker processes (default 1)")
-    p.add_argument("--reflections", action="store_true",
-                   help="render table reflections (robosuite's default look; 2.4x slower on a CPU renderer)")
-    p.add_argument("--low-dim-extra", action="store_true",
-                   help="also store robosuite's per-object keys (e.g. cube_pos, gripper_to_cube_pos)")
+    p.add_argument(
+        "--reflections",
+        action="store_true",
+        help="render table reflections (robosuite's default look; 2.4x slower on a CPU renderer)",
+    )
+    p.add_argument(
+        "--low-dim-extra",
+        action="store_true",
+        help="also store robosuite's per-object keys (e.g. cube_pos, gripper_to_cube_pos)",
+    )
     p.add_argument("--filter-key", default=None, help="only the demos of this filter key")
     p.add_argument("--demos", type=positive_int, default=None, metavar="N", help="only the first N demos")
-    p.add_argument("--layout", default=None, help="object layout of the output: legacy (robosuite <= 1.4) or "
-                                                  "robosuite_1_5 (default: the input's)")
+    p.add_argument(
+        "--layout",
+        default=None,
+        help="object layout of the output: legacy (robosuite <= 1.4) or robosuite_1_5 (default: the input's)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_extract)
 
-    p = ds.add_parser("convert-layout", help="rewrite obs/object in another layout (robosuite <= 1.4 or 1.5)",
-                      description="robosuite 1.5 reordered the object observation (and negated Lift's "
-                                  "gripper_to_cube_pos). Rewrite obs/object and next_obs/object of every demo "
-                                  "from the input's layout (its env_args: object_layout, else env_version < 1.5 "
-                                  "is legacy) to --to, and record it. The input is not modified.")
+    p = ds.add_parser(
+        "convert-layout",
+        help="rewrite obs/object in another layout (robosuite <= 1.4 or 1.5)",
+        description="robosuite 1.5 reordered the object observation (and negated Lift's "
+        "gripper_to_cube_pos). Rewrite obs/object and next_obs/object of every demo "
+        "from the input's layout (its env_args: object_layout, else env_version < 1.5 "
+        "is legacy) to --to, and record it. The input is not modified.",
+    )
     _file(p, "input", "input .hdf5")
     _file(p, "output", "output .hdf5 (a new file, unless --force)")
     p.add_argument("--force", action="store_true", help="overwrite OUTPUT if it exists")
     p.add_argument("--to", required=True, help="legacy or robosuite_1_5")
-    p.add_argument("--from", dest="source", default=None,
-                   help="the input's real layout, where its stamp is wrong (legacy or robosuite_1_5)")
+    p.add_argument(
+        "--from",
+        dest="source",
+        default=None,
+        help="the input's real layout, where its stamp is wrong (legacy or robosuite_1_5)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_convert_layout)
 
     p = ds.add_parser("playback", help="replay demos by states (or actions) and report drift and success")
     _file(p)
-    p.add_argument("--use-actions", action="store_true",
-                   help="restore the first state and step the recorded actions; report state drift")
+    p.add_argument(
+        "--use-actions",
+        action="store_true",
+        help="restore the first state and step the recorded actions; report state drift",
+    )
     p.add_argument("--demos", type=positive_int, default=None, metavar="N", help="only the first N demos")
     p.add_argument("--filter-key", default=None, help="only the demos of this filter key")
     p.add_argument("--video", type=Path, default=None, help="write the replay to this .mp4 (a new file)")
@@ -282,33 +365,43 @@ def _add_replay_commands(ds: argparse._SubParsersAction) -> None:
 
 def _add_lerobot_commands(ds: argparse._SubParsersAction) -> None:
     """`demolearn dataset export-lerobot, import-lerobot`."""
-    p = ds.add_parser("export-lerobot", help="write a LeRobot v3.0 dataset folder (and demolearn's side file)",
-                      description="Write the dataset as a LeRobot v3.0 dataset: low-dim obs -> observation.state, "
-                                  "cameras -> observation.images.<camera>, actions -> action, rewards / dones -> "
-                                  "next.reward / next.done, filter keys that are episode ranges -> splits. env_args, "
-                                  "states, model files, attributes and all filter keys go to meta/demolearn.hdf5, "
-                                  "so that import-lerobot restores the file. The folder is written beside OUT_DIR "
-                                  "and renamed into place.")
+    p = ds.add_parser(
+        "export-lerobot",
+        help="write a LeRobot v3.0 dataset folder (and demolearn's side file)",
+        description="Write the dataset as a LeRobot v3.0 dataset: low-dim obs -> observation.state, "
+        "cameras -> observation.images.<camera>, actions -> action, rewards / dones -> "
+        "next.reward / next.done, filter keys that are episode ranges -> splits. env_args, "
+        "states, model files, attributes and all filter keys go to meta/demolearn.hdf5, "
+        "so that import-lerobot restores the file. The folder is written beside OUT_DIR "
+        "and renamed into place.",
+    )
     _file(p, "input", "input .hdf5 (robomimic layout, with observations)")
     p.add_argument("out_dir", type=Path, help="output folder (a new one, unless --force)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--video", action="store_true", help="cameras as H.264 mp4 (default; lossy, small)")
     g.add_argument("--images", action="store_true", help="cameras as PNG image columns (lossless)")
-    p.add_argument("--fps", type=positive_int, default=None, help="frames per second (default: the env's "
-                                                                  "control_freq, else 20)")
+    p.add_argument(
+        "--fps", type=positive_int, default=None, help="frames per second (default: the env's control_freq, else 20)"
+    )
     p.add_argument("--task", default=None, help="task text (default: the task's instruction)")
-    p.add_argument("--float64", action="store_true",
-                   help="keep float64 state / action / reward (bit-exact round trip; LeRobot policies read float32)")
+    p.add_argument(
+        "--float64",
+        action="store_true",
+        help="keep float64 state / action / reward (bit-exact round trip; LeRobot policies read float32)",
+    )
     p.add_argument("--force", action="store_true", help="replace OUT_DIR if it holds a LeRobot dataset (or is empty)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_export_lerobot)
 
-    p = ds.add_parser("import-lerobot", help="read a LeRobot v3.0 dataset folder into a robomimic-layout file",
-                      description="Convert a LeRobot v3.0 dataset to robomimic's layout. A folder export-lerobot "
-                                  "wrote comes back whole (env_args, states, filter keys, attributes); any other "
-                                  "becomes an env-less dataset (obs/state, obs/<camera>_image, splits as filter "
-                                  "keys) that trains with rollouts off. The output is written atomically and "
-                                  "validated.")
+    p = ds.add_parser(
+        "import-lerobot",
+        help="read a LeRobot v3.0 dataset folder into a robomimic-layout file",
+        description="Convert a LeRobot v3.0 dataset to robomimic's layout. A folder export-lerobot "
+        "wrote comes back whole (env_args, states, filter keys, attributes); any other "
+        "becomes an env-less dataset (obs/state, obs/<camera>_image, splits as filter "
+        "keys) that trains with rollouts off. The output is written atomically and "
+        "validated.",
+    )
     p.add_argument("dir", type=Path, help="LeRobot dataset root folder (holding meta/ and data/)")
     _file(p, "output", "output .hdf5 (a new file, unless --force)")
     p.add_argument("--force", action="store_true", help="overwrite OUTPUT if it exists")

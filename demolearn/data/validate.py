@@ -37,8 +37,10 @@ from demolearn.progress import progress
 
 STANDARD_DATASETS = ("actions", "states", "rewards", "dones")
 OBS_GROUPS = ("obs", "next_obs")
-_REGENERATE = ("regenerate this demo, or leave it out: `demolearn dataset subset FILE --exclude DEMO --name clean` "
-               "and train with --set train.filter_key=clean")
+_REGENERATE = (
+    "regenerate this demo, or leave it out: `demolearn dataset subset FILE --exclude DEMO --name clean` "
+    "and train with --set train.filter_key=clean"
+)
 
 
 def is_image_key(key: str, shape: tuple[int, ...]) -> bool:
@@ -60,8 +62,12 @@ def env_metadata(f: h5py.File) -> dict[str, Any] | None:
         return None
     env_kwargs = json_object_attr(f, "env_info") or {}
     env_kwargs.pop("env_name", None)
-    return {"env_name": as_text(attrs["env"]), "type": 1, "env_kwargs": env_kwargs,
-            "env_version": as_text(attrs.get("repository_version", "unknown"))}
+    return {
+        "env_name": as_text(attrs["env"]),
+        "type": 1,
+        "env_kwargs": env_kwargs,
+        "env_version": as_text(attrs.get("repository_version", "unknown")),
+    }
 
 
 def check_env_name(env_args: dict[str, Any], path: object) -> None:
@@ -74,17 +80,21 @@ def check_env_name(env_args: dict[str, Any], path: object) -> None:
     if name in ENV_NAME_TO_TASK:
         return
     if not isinstance(name, str) or not name:
-        raise DemolearnError("env metadata has no 'env_name'", "rewrite data.attrs['env_args']",
-                             path=path, key="data/env_args/env_name")
+        raise DemolearnError(
+            "env metadata has no 'env_name'", "rewrite data.attrs['env_args']", path=path, key="data/env_args/env_name"
+        )
     import importlib
 
     importlib.import_module("demolearn.envs")  # first: it quiets robosuite's import chatter
     import robosuite
 
     if name not in robosuite.ALL_ENVIRONMENTS:
-        raise DemolearnError(f"unknown robosuite env '{name}'",
-                             f"use one of {', '.join(sorted(ENV_NAME_TO_TASK))} in data.attrs['env_args']",
-                             path=path, key="data/env_args/env_name")
+        raise DemolearnError(
+            f"unknown robosuite env '{name}'",
+            f"use one of {', '.join(sorted(ENV_NAME_TO_TASK))} in data.attrs['env_args']",
+            path=path,
+            key="data/env_args/env_name",
+        )
 
 
 class Part(str, Enum):
@@ -120,9 +130,12 @@ def _storage_problem(ds: h5py.Dataset) -> str | None:
         return None
     stored = ds.id.get_storage_size()
     filtered = ds.compression is not None or ds.shuffle or ds.fletcher32 or ds.scaleoffset is not None
-    if stored == 0 or (not filtered and stored < declared) or (filtered and declared > 2**30 and declared > 1000 * stored):
-        return (f"declares shape {ds.shape} ({declared} bytes) but stores {stored} bytes: it was never written "
-                "in full")
+    if (
+        stored == 0
+        or (not filtered and stored < declared)
+        or (filtered and declared > 2**30 and declared > 1000 * stored)
+    ):
+        return f"declares shape {ds.shape} ({declared} bytes) but stores {stored} bytes: it was never written in full"
     return None
 
 
@@ -192,8 +205,11 @@ class _Scanner:
         if arr.dtype.kind == "f" and arr.dtype.itemsize > 4 and arr.size and np.abs(arr).max() > _FLOAT32_MAX:
             big = np.abs(arr.reshape(len(arr), -1)) > _FLOAT32_MAX if arr.ndim else np.array([[True]])
             t = int(np.argwhere(big.any(axis=1))[0][0])
-            self.problem(f"has values beyond float32's range, |x| > 3.4e38 (first at step {t}): training would "
-                         "see inf", _REGENERATE, key)
+            self.problem(
+                f"has values beyond float32's range, |x| > 3.4e38 (first at step {t}): training would see inf",
+                _REGENERATE,
+                key,
+            )
             return False
         if arr.dtype.kind not in "fciub":
             self.problem(f"has non-numeric dtype {arr.dtype}", _REGENERATE, key)
@@ -217,8 +233,11 @@ def scan(path: str | Path, *, full: bool = True, part: Part = Part.ALL, show_pro
         except DemolearnError as exc:
             sc.problems.append(exc)
             env_args = None
-        out = Scan(path=p, env_args=env_args, attrs={k: _attr(v) for k, v in f["data"].attrs.items()
-                                                     if k not in ("env_args", "env_info")})
+        out = Scan(
+            path=p,
+            env_args=env_args,
+            attrs={k: _attr(v) for k, v in f["data"].attrs.items() if k not in ("env_args", "env_info")},
+        )
         want_dim = action_dim(env_args)
         names = sorted(f["data"].keys(), key=demo_sort_key)
         if not names:
@@ -248,19 +267,28 @@ def scan(path: str | Path, *, full: bool = True, part: Part = Part.ALL, show_pro
                 if n == 0:
                     sc.problem("has no steps (0 rows)", _REGENERATE, f"{where}/actions")
                 if want_dim is not None and actions.shape[1] != want_dim:
-                    sc.problem(f"actions are {actions.shape[1]}-dim but the env '{env_args['env_name']}' "  # type: ignore[index]
-                               f"takes {want_dim}", "use a dataset recorded on this task, or fix data.attrs['env_args']",
-                               f"{where}/actions")
+                    sc.problem(
+                        f"actions are {actions.shape[1]}-dim but the env '{env_args['env_name']}' "  # type: ignore[index]
+                        f"takes {want_dim}",
+                        "use a dataset recorded on this task, or fix data.attrs['env_args']",
+                        f"{where}/actions",
+                    )
                 if amin and actions.shape[1] != amin[0].shape[0]:
-                    sc.problem(f"actions are {actions.shape[1]}-dim, earlier demos {amin[0].shape[0]}-dim",
-                               "merge only datasets of one task", f"{where}/actions")
+                    sc.problem(
+                        f"actions are {actions.shape[1]}-dim, earlier demos {amin[0].shape[0]}-dim",
+                        "merge only datasets of one task",
+                        f"{where}/actions",
+                    )
                 elif sc.finite(actions, f"{where}/actions") and n:
                     amin.append(actions.min(axis=0))
                     amax.append(actions.max(axis=0))
                 declared = _int_attr(demo.attrs, "num_samples")
                 if declared is not None and declared != n:
-                    sc.problem(f"num_samples={declared} but actions has {n} rows",
-                               "fix the attribute or regenerate the demo", f"{where}/num_samples")
+                    sc.problem(
+                        f"num_samples={declared} but actions has {n} rows",
+                        "fix the attribute or regenerate the demo",
+                        f"{where}/num_samples",
+                    )
                 ref_state_dim = _scan_states(sc, demo, where, n, ref_state_dim)
                 success = _scan_rewards(sc, demo, where, n) if part is Part.ALL else None
                 obs_here = _scan_obs(sc, demo, where, n) if part is Part.ALL else {}
@@ -269,8 +297,11 @@ def scan(path: str | Path, *, full: bool = True, part: Part = Part.ALL, show_pro
                 else:
                     _compare_obs(sc, ref_obs, obs_here, where)
                 skill = float(demo.attrs["skill"]) if "skill" in demo.attrs else None
-                out.demos.append(DemoRecord(name, n, _opt_attr(demo, "operator_id", "partner_id"),
-                                            _opt_attr(demo, "tier"), skill, success))
+                out.demos.append(
+                    DemoRecord(
+                        name, n, _opt_attr(demo, "operator_id", "partner_id"), _opt_attr(demo, "tier"), skill, success
+                    )
+                )
             except (OSError, RuntimeError, KeyError, ValueError) as exc:  # corrupt objects, odd attributes
                 sc.problem(f"cannot be read: the file is corrupt ({exc})", "regenerate or re-download the file", where)
         bar.close()
@@ -280,8 +311,13 @@ def scan(path: str | Path, *, full: bool = True, part: Part = Part.ALL, show_pro
     return out
 
 
-def _summarize(out: Scan, sc: _Scanner, ref_obs: dict[str, dict[str, tuple[tuple[int, ...], str]]],
-               amin: list[np.ndarray], amax: list[np.ndarray]) -> None:
+def _summarize(
+    out: Scan,
+    sc: _Scanner,
+    ref_obs: dict[str, dict[str, tuple[tuple[int, ...], str]]],
+    amin: list[np.ndarray],
+    amax: list[np.ndarray],
+) -> None:
     """The scan's problems, the first demo's obs layout and the action range into `out`."""
     out.problems = sc.problems
     out.obs = ref_obs.get("obs", {})
@@ -299,8 +335,11 @@ def _check_total(sc: _Scanner, f: h5py.File, total: int) -> None:
         sc.problem(str(exc), "fix data.attrs['total'] or regenerate the dataset", "data/total")
         declared_total = None
     if declared_total is not None and declared_total != total and not sc.problems:
-        sc.problem(f"total={declared_total} but the demos hold {total} samples",
-                   "fix data.attrs['total'] or regenerate the dataset", "data/total")
+        sc.problem(
+            f"total={declared_total} but the demos hold {total} samples",
+            "fix data.attrs['total'] or regenerate the dataset",
+            "data/total",
+        )
 
 
 def _scan_masks(sc: _Scanner, f: h5py.File, present: set[str], out: Scan) -> None:
@@ -312,8 +351,11 @@ def _scan_masks(sc: _Scanner, f: h5py.File, present: set[str], out: Scan) -> Non
             sc.problem(f"cannot be read ({exc})", "rebuild it with `demolearn dataset split`", f"mask/{key}")
             continue
         if not isinstance(obj, h5py.Dataset):
-            sc.problem("is a group, expected an array of demo names", "rebuild it with `demolearn dataset split`",
-                       f"mask/{key}")
+            sc.problem(
+                "is a group, expected an array of demo names",
+                "rebuild it with `demolearn dataset split`",
+                f"mask/{key}",
+            )
             continue
         try:
             masked = [as_text(v) for v in np.atleast_1d(obj[()])]
@@ -322,12 +364,18 @@ def _scan_masks(sc: _Scanner, f: h5py.File, present: set[str], out: Scan) -> Non
             continue
         missing = [m for m in masked if m not in present]
         if missing:
-            sc.problem(f"filter key names missing demo '{missing[0]}'",
-                       "rebuild the filter keys with `demolearn dataset split` / `subset`", f"mask/{key}")
+            sc.problem(
+                f"filter key names missing demo '{missing[0]}'",
+                "rebuild the filter keys with `demolearn dataset split` / `subset`",
+                f"mask/{key}",
+            )
         twice = sorted((m for m, c in Counter(masked).items() if c > 1), key=demo_sort_key)
         if twice:
-            sc.problem(f"filter key names demo '{twice[0]}' twice",
-                       "rebuild the filter keys with `demolearn dataset split --force` / `subset`", f"mask/{key}")
+            sc.problem(
+                f"filter key names demo '{twice[0]}' twice",
+                "rebuild the filter keys with `demolearn dataset split --force` / `subset`",
+                f"mask/{key}",
+            )
         out.masks[key] = sorted((m for m in masked if m in present), key=demo_sort_key)
 
 
@@ -337,12 +385,16 @@ def _scan_states(sc: _Scanner, demo: h5py.Group, where: str, n: int, ref_state_d
         states = sc.read(demo, "states", f"{where}/states")
         if states is not None:
             if states.ndim != 2 or states.shape[0] != n:
-                sc.problem(f"has shape {states.shape}, expected ({n}, state_dim) like actions",
-                           _REGENERATE, f"{where}/states")
+                sc.problem(
+                    f"has shape {states.shape}, expected ({n}, state_dim) like actions", _REGENERATE, f"{where}/states"
+                )
             elif sc.finite(states, f"{where}/states"):
                 if ref_state_dim is not None and states.shape[1] != ref_state_dim:
-                    sc.problem(f"states are {states.shape[1]}-wide, earlier demos {ref_state_dim}-wide",
-                               "merge only datasets of one task and robosuite version", f"{where}/states")
+                    sc.problem(
+                        f"states are {states.shape[1]}-wide, earlier demos {ref_state_dim}-wide",
+                        "merge only datasets of one task and robosuite version",
+                        f"{where}/states",
+                    )
                 ref_state_dim = ref_state_dim or int(states.shape[1])
     return ref_state_dim
 
@@ -355,8 +407,7 @@ def _scan_rewards(sc: _Scanner, demo: h5py.Group, where: str, n: int) -> bool | 
             arr = sc.read(demo, key, f"{where}/{key}")
             if arr is not None:
                 if arr.shape != (n,):
-                    sc.problem(f"has shape {arr.shape}, expected ({n},) like actions", _REGENERATE,
-                               f"{where}/{key}")
+                    sc.problem(f"has shape {arr.shape}, expected ({n},) like actions", _REGENERATE, f"{where}/{key}")
                 elif not sc.finite(arr, f"{where}/{key}"):
                     pass
                 elif key == "rewards" and n:
@@ -403,8 +454,11 @@ def _scan_obs(sc: _Scanner, demo: h5py.Group, where: str, n: int) -> dict[str, d
                 sc.problem(f"has {shape[0] if shape else 0} steps but actions has {n}", _REGENERATE, k)
             elif is_image_key(key, shape):
                 if ds.dtype != np.uint8 or len(shape) != 4 or shape[-1] != 3:
-                    sc.problem(f"images must be uint8 HWC (T, H, W, 3), got {ds.dtype} {shape}",
-                               "re-extract images with `demolearn dataset extract-obs`", k)
+                    sc.problem(
+                        f"images must be uint8 HWC (T, H, W, 3), got {ds.dtype} {shape}",
+                        "re-extract images with `demolearn dataset extract-obs`",
+                        k,
+                    )
                 elif sc.full:
                     sc.read(g, key, k)  # decompresses every chunk: finds corrupt ones
             else:
@@ -415,27 +469,42 @@ def _scan_obs(sc: _Scanner, demo: h5py.Group, where: str, n: int) -> dict[str, d
     return found
 
 
-def _compare_obs(sc: _Scanner, ref: dict[str, dict[str, tuple[tuple[int, ...], str]]],
-                 here: dict[str, dict[str, tuple[tuple[int, ...], str]]], where: str) -> None:
+def _compare_obs(
+    sc: _Scanner,
+    ref: dict[str, dict[str, tuple[tuple[int, ...], str]]],
+    here: dict[str, dict[str, tuple[tuple[int, ...], str]]],
+    where: str,
+) -> None:
     for group_name in OBS_GROUPS:
         a, b = ref.get(group_name), here.get(group_name)
         if a is None and b is None:
             continue
         if a is None or b is None:
-            sc.problem("is missing" if b is None else "is present here but not in the first demo",
-                       "extract observations for all demos with `demolearn dataset extract-obs`",
-                       f"{where}/{group_name}")
+            sc.problem(
+                "is missing" if b is None else "is present here but not in the first demo",
+                "extract observations for all demos with `demolearn dataset extract-obs`",
+                f"{where}/{group_name}",
+            )
             continue
         for key in sorted(set(a) - set(b)):
-            sc.problem("observation key missing (the first demo has it)", "re-extract with `demolearn dataset "
-                       "extract-obs`", f"{where}/{group_name}/{key}")
+            sc.problem(
+                "observation key missing (the first demo has it)",
+                "re-extract with `demolearn dataset extract-obs`",
+                f"{where}/{group_name}/{key}",
+            )
         for key in sorted(set(b) - set(a)):
-            sc.problem("observation key the first demo does not have", "re-extract with `demolearn dataset "
-                       "extract-obs`, or delete the key", f"{where}/{group_name}/{key}")
+            sc.problem(
+                "observation key the first demo does not have",
+                "re-extract with `demolearn dataset extract-obs`, or delete the key",
+                f"{where}/{group_name}/{key}",
+            )
         for key in sorted(set(a) & set(b)):
             if a[key][0] != b[key][0] and "unreadable" not in (a[key][1], b[key][1]):
-                sc.problem(f"has per-step shape {b[key][0]}, the first demo {a[key][0]}",
-                           "re-extract with `demolearn dataset extract-obs`", f"{where}/{group_name}/{key}")
+                sc.problem(
+                    f"has per-step shape {b[key][0]}, the first demo {a[key][0]}",
+                    "re-extract with `demolearn dataset extract-obs`",
+                    f"{where}/{group_name}/{key}",
+                )
 
 
 def validate(path: str | Path, *, full: bool = True, show_progress: bool = False) -> list[DemolearnError]:
@@ -443,8 +512,7 @@ def validate(path: str | Path, *, full: bool = True, show_progress: bool = False
     return scan(path, full=full, show_progress=show_progress).problems
 
 
-def require_valid(path: str | Path, *, full: bool = True, part: Part = Part.ALL,
-                  show_progress: bool = False) -> Scan:
+def require_valid(path: str | Path, *, full: bool = True, part: Part = Part.ALL, show_progress: bool = False) -> Scan:
     """The scan of a usable dataset; raises the first problem it found."""
     sc = scan(path, full=full, part=part, show_progress=show_progress)
     if sc.problems:

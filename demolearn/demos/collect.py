@@ -33,25 +33,43 @@ def cmd_collect(args: argparse.Namespace) -> int:
     if args.scene_seed is not None:  # the scenes the attempts start from, reproducibly
         env.seed(args.scene_seed)
     try:
-        device = open_device(args.device, env, pos_sensitivity=args.pos_sensitivity,
-                             rot_sensitivity=args.rot_sensitivity)
-        result = collect_demos(env, device, out=args.out, env_args=env_args, task=spec.name,
-                               num_demos=args.num_demos, max_steps=args.max_steps, operator_id=args.operator,
-                               tier=args.tier, device_name=args.device, render=env.env.render, seed=args.seed,
-                               max_rate_hz=args.max_fr or None, force=args.force)
+        device = open_device(
+            args.device, env, pos_sensitivity=args.pos_sensitivity, rot_sensitivity=args.rot_sensitivity
+        )
+        result = collect_demos(
+            env,
+            device,
+            out=args.out,
+            env_args=env_args,
+            task=spec.name,
+            num_demos=args.num_demos,
+            max_steps=args.max_steps,
+            operator_id=args.operator,
+            tier=args.tier,
+            device_name=args.device,
+            render=env.env.render,
+            seed=args.seed,
+            max_rate_hz=args.max_fr or None,
+            force=args.force,
+        )
     finally:
         env.close()
-    print(f"wrote {result['path']}: {result['num_demos']} demos ({result['attempts']} attempts)"
-          + (" - interrupted" if result["interrupted"] else ""))
+    print(
+        f"wrote {result['path']}: {result['num_demos']} demos ({result['attempts']} attempts)"
+        + (" - interrupted" if result["interrupted"] else "")
+    )
     return 130 if result["interrupted"] else 0
 
 
 def add_collect_command(sub: argparse._SubParsersAction) -> None:
     """Register `demolearn collect` (teleoperation with robosuite's keyboard / SpaceMouse drivers)."""
-    p = sub.add_parser("collect", help="record demonstrations by teleoperation (needs a display)",
-                       description="Teleoperate a task with robosuite's Keyboard or SpaceMouse and write the "
-                                   "successful attempts in the dataset layout `generate` writes (low-dim obs; "
-                                   "add images later with `demolearn dataset extract-obs`).")
+    p = sub.add_parser(
+        "collect",
+        help="record demonstrations by teleoperation (needs a display)",
+        description="Teleoperate a task with robosuite's Keyboard or SpaceMouse and write the "
+        "successful attempts in the dataset layout `generate` writes (low-dim obs; "
+        "add images later with `demolearn dataset extract-obs`).",
+    )
     p.add_argument("--task", required=True, help="lift, can, square, transport, tool_hang")
     p.add_argument("--device", default="keyboard", choices=("keyboard", "spacemouse"))
     p.add_argument("--out", required=True, type=Path, help="output .hdf5 (a new file, unless --force)")
@@ -62,9 +80,17 @@ def add_collect_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tier", default=None, help="operator tier stored with each demo (worse, okay, better)")
     p.add_argument("--pos-sensitivity", type=positive_float, default=1.0)
     p.add_argument("--rot-sensitivity", type=positive_float, default=1.0)
-    p.add_argument("--max-fr", type=natural_float, default=20.0,
-                   help="at most this many steps a second (20 = real time at 20 Hz control; 0: unlimited)")
+    p.add_argument(
+        "--max-fr",
+        type=natural_float,
+        default=20.0,
+        help="at most this many steps a second (20 = real time at 20 Hz control; 0: unlimited)",
+    )
     p.add_argument("--seed", type=natural_int, default=0, help="seed of the train/valid split")
-    p.add_argument("--scene-seed", type=natural_int, default=None,
-                   help="seed of the attempts' initial scenes (default: a fresh draw each run)")
+    p.add_argument(
+        "--scene-seed",
+        type=natural_int,
+        default=None,
+        help="seed of the attempts' initial scenes (default: a fresh draw each run)",
+    )
     p.set_defaults(func=cmd_collect)

@@ -13,9 +13,19 @@ from demolearn.envs.tasks import get_task
 from demolearn.errors import DemolearnError
 
 
-def build_dataset(*, task: str, recipe: str = "ph", num_demos: int | None = None, out: Path, seed: int = 0,
-                  workers: int = 1, cameras: tuple[str, ...] = (), image_size: int | None = None,
-                  show_progress: bool = True, force: bool = False) -> tuple[Path, dict[str, Any]]:
+def build_dataset(
+    *,
+    task: str,
+    recipe: str = "ph",
+    num_demos: int | None = None,
+    out: Path,
+    seed: int = 0,
+    workers: int = 1,
+    cameras: tuple[str, ...] = (),
+    image_size: int | None = None,
+    show_progress: bool = True,
+    force: bool = False,
+) -> tuple[Path, dict[str, Any]]:
     """Generate the recipe's demos into `out` (refused up front if it exists, unless `force`)."""
     from demolearn.envs.robosuite_env import make_env_args
     from demolearn.fileio import check_output
@@ -34,10 +44,22 @@ def build_dataset(*, task: str, recipe: str = "ph", num_demos: int | None = None
     dataset_type = {"paired": "ph"}.get(rec.value, rec.value)
     max_steps = spec.horizon(dataset_type) * 2
     t0 = time.time()
-    writer, written, stats = generate(task=spec.name, jobs=jobs, out=Path(out), env_args=env_args, seed=seed,
-                                      max_steps=max_steps, workers=workers, show_progress=show_progress,
-                                      attrs={"task": spec.name, "dataset_type": rec.value, "seed": seed,
-                                             "generator": "demolearn scripted demonstrators"})
+    writer, written, stats = generate(
+        task=spec.name,
+        jobs=jobs,
+        out=Path(out),
+        env_args=env_args,
+        seed=seed,
+        max_steps=max_steps,
+        workers=workers,
+        show_progress=show_progress,
+        attrs={
+            "task": spec.name,
+            "dataset_type": rec.value,
+            "seed": seed,
+            "generator": "demolearn scripted demonstrators",
+        },
+    )
     try:
         # the demonstrators' success per operator: attempts that did not reach the goal are dropped
         writer.data.attrs["generation_stats"] = json.dumps(stats["by_operator"])

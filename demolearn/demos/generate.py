@@ -122,8 +122,17 @@ def _run_job(args: tuple[DemoJob, str, int, int]) -> JobResult:
         if job.partner_id is not None:
             kwargs["partner"] = profile_for(job.partner_id, task)
         try:
-            ep = record_episode(_ENV, cls, profile, rng, max_steps=max_steps, variant=job.variant,
-                                fixed_length=job.fixed_length, demo_kwargs=kwargs, checkpoint=policy)
+            ep = record_episode(
+                _ENV,
+                cls,
+                profile,
+                rng,
+                max_steps=max_steps,
+                variant=job.variant,
+                fixed_length=job.fixed_length,
+                demo_kwargs=kwargs,
+                checkpoint=policy,
+            )
         except SimulationError as exc:
             unstable.append(f"attempt {attempt + 1}: {exc}")
             continue
@@ -132,8 +141,16 @@ def _run_job(args: tuple[DemoJob, str, int, int]) -> JobResult:
     return JobResult(job, None, MAX_ATTEMPTS, tuple(unstable))
 
 
-def run_jobs(jobs: list[DemoJob], *, task: str, env_args: dict[str, Any], seed: int, max_steps: int,
-             workers: int, timeout_s: float = DEMO_TIMEOUT_S) -> Iterator[JobResult]:
+def run_jobs(
+    jobs: list[DemoJob],
+    *,
+    task: str,
+    env_args: dict[str, Any],
+    seed: int,
+    max_steps: int,
+    workers: int,
+    timeout_s: float = DEMO_TIMEOUT_S,
+) -> Iterator[JobResult]:
     """Yield each job's result in job order; a worker that dies or hangs (`timeout_s` for one
     demo) raises `WorkerError`."""
     payload = [(j, task, seed, max_steps) for j in jobs]
@@ -142,30 +159,58 @@ def run_jobs(jobs: list[DemoJob], *, task: str, env_args: dict[str, Any], seed: 
         for item in payload:
             yield _run_job(item)
         return
-    yield from ordered_map(_run_job, payload, workers=workers, start_method=start_method(env_args),
-                           initializer=_init_worker, initargs=(env_args,), timeout_s=timeout_s,
-                           name="generation", label=lambda item: f"making demo {item[0].index}")
+    yield from ordered_map(
+        _run_job,
+        payload,
+        workers=workers,
+        start_method=start_method(env_args),
+        initializer=_init_worker,
+        initargs=(env_args,),
+        timeout_s=timeout_s,
+        name="generation",
+        label=lambda item: f"making demo {item[0].index}",
+    )
 
 
 def write_episode(writer: DatasetWriter, ep: Episode, job: DemoJob, keys: tuple[str, ...]) -> str:
     rewards = ep.success_flags.astype(np.float64)
-    attrs: dict[str, Any] = {"operator_id": ep.operator_id, "tier": ep.tier, "variant": ep.variant,
-                             "success": bool(ep.success)}
+    attrs: dict[str, Any] = {
+        "operator_id": ep.operator_id,
+        "tier": ep.tier,
+        "variant": ep.variant,
+        "success": bool(ep.success),
+    }
     if job.partner_id is not None:
         attrs["partner_id"] = job.partner_id
     if job.checkpoint is not None:
         attrs["skill"] = job.skill
         attrs["checkpoint"] = job.checkpoint
-    return writer.add(actions=ep.actions, states=ep.states, obs={k: ep.obs[k] for k in keys},
-                      next_obs={k: ep.next_obs[k] for k in keys}, rewards=rewards,
-                      dones=compute_dones(ep.success_flags, 2), model_xml=ep.model_xml, attrs=attrs,
-                      extra=ep.extra)
+    return writer.add(
+        actions=ep.actions,
+        states=ep.states,
+        obs={k: ep.obs[k] for k in keys},
+        next_obs={k: ep.next_obs[k] for k in keys},
+        rewards=rewards,
+        dones=compute_dones(ep.success_flags, 2),
+        model_xml=ep.model_xml,
+        attrs=attrs,
+        extra=ep.extra,
+    )
 
 
-def generate(*, task: str, jobs: list[DemoJob], out: Path, env_args: dict[str, Any], seed: int,
-             max_steps: int, workers: int, attrs: dict[str, Any], show_progress: bool = True,
-             timeout_s: float = DEMO_TIMEOUT_S
-             ) -> tuple[DatasetWriter, list[tuple[DemoJob, str]], dict[str, Any]]:
+def generate(
+    *,
+    task: str,
+    jobs: list[DemoJob],
+    out: Path,
+    env_args: dict[str, Any],
+    seed: int,
+    max_steps: int,
+    workers: int,
+    attrs: dict[str, Any],
+    show_progress: bool = True,
+    timeout_s: float = DEMO_TIMEOUT_S,
+) -> tuple[DatasetWriter, list[tuple[DemoJob, str]], dict[str, Any]]:
     """Run all jobs and write the demos; returns the open writer (masks still to set) and stats."""
     writer = DatasetWriter(out, env_args, attrs=attrs)
     written: list[tuple[DemoJob, str]] = []
@@ -176,12 +221,17 @@ def generate(*, task: str, jobs: list[DemoJob], out: Path, env_args: dict[str, A
     first_demo_s: float | None = None
     bar = progress(total=len(jobs), desc=f"generate {task}", enabled=show_progress)
     try:
-        for res in run_jobs(jobs, task=task, env_args=env_args, seed=seed, max_steps=max_steps,
-                            workers=workers, timeout_s=timeout_s):
+        for res in run_jobs(
+            jobs, task=task, env_args=env_args, seed=seed, max_steps=max_steps, workers=workers, timeout_s=timeout_s
+        ):
             job, ep, n = res.job, res.episode, res.attempts
             for line in res.unstable:
-                log.warning("demo %d (%s): unstable simulation, retried with the next seed: %s",
-                            job.index, job.operator_id, line)
+                log.warning(
+                    "demo %d (%s): unstable simulation, retried with the next seed: %s",
+                    job.index,
+                    job.operator_id,
+                    line,
+                )
             unstable += len(res.unstable)
             attempts += n
             op = by_operator.setdefault(job.operator_id, {"attempts": 0, "kept": 0})
@@ -189,8 +239,11 @@ def generate(*, task: str, jobs: list[DemoJob], out: Path, env_args: dict[str, A
             op["kept"] += ep is not None
             if ep is None:
                 why = f", {len(res.unstable)} of them unstable" if res.unstable else ""
-                raise DemolearnError(f"demo {job.index} ({job.operator_id}, {job.variant}) failed "
-                                     f"{MAX_ATTEMPTS} attempts{why}", "check the demonstrator for this task", path=out)
+                raise DemolearnError(
+                    f"demo {job.index} ({job.operator_id}, {job.variant}) failed {MAX_ATTEMPTS} attempts{why}",
+                    "check the demonstrator for this task",
+                    path=out,
+                )
             keys = keys or stored_obs_keys(ep.obs)
             written.append((job, write_episode(writer, ep, job, keys)))
             first_demo_s = first_demo_s if first_demo_s is not None else time.perf_counter() - t0
@@ -201,5 +254,14 @@ def generate(*, task: str, jobs: list[DemoJob], out: Path, env_args: dict[str, A
         writer.abort()
         raise
     bar.close()
-    return writer, written, {"attempts": attempts, "kept": len(written), "by_operator": by_operator,
-                             "unstable_attempts": unstable, "first_demo_s": first_demo_s}
+    return (
+        writer,
+        written,
+        {
+            "attempts": attempts,
+            "kept": len(written),
+            "by_operator": by_operator,
+            "unstable_attempts": unstable,
+            "first_demo_s": first_demo_s,
+        },
+    )

@@ -94,8 +94,12 @@ class CheckpointModel:
         """The checkpoint of this skill (`index`: its place in the saving order)."""
         if not 0.0 <= skill <= 1.0:
             raise ValueError(f"skill={skill}: use a value in [0, 1]")
-        profile = replace(MACHINE, speed=self.speed(skill), grasp_offset=self.grasp_offset(skill),
-                          release_prob=self.release_prob(skill))
+        profile = replace(
+            MACHINE,
+            speed=self.speed(skill),
+            grasp_offset=self.grasp_offset(skill),
+            release_prob=self.release_prob(skill),
+        )
         return CheckpointPolicy(index, skill, profile, self.noise_std(skill), self.noise_corr)
 
 
@@ -131,7 +135,7 @@ class ActionSampler:
         if self._eps is None:
             self._eps = z
         else:
-            self._eps = self.corr * self._eps + math.sqrt(1.0 - self.corr ** 2) * z
+            self._eps = self.corr * self._eps + math.sqrt(1.0 - self.corr**2) * z
         return np.clip(np.asarray(mean, dtype=np.float64) + self._eps, -1.0, 1.0)
 
 
@@ -168,9 +172,11 @@ _MODEL = CheckpointModel(
 )
 
 MG_TASKS: dict[str, MGTask] = {
-    "lift": MGTask(skills=(0.0, 0.03, 0.08, 0.55, 0.62),
-                   target_success=(0.0, 0.0, 0.0, 0.7, 0.8), model=_MODEL),
-    "can": MGTask(skills=(0.0, 0.07, 0.14, 0.21, 0.28, 0.35, 0.42, 0.49, 0.56, 0.68, 0.73, 0.76, 0.8),
-                  target_success=(0.0,) * 9 + (0.4, 0.7, 0.75, 0.8), model=_MODEL),
+    "lift": MGTask(skills=(0.0, 0.03, 0.08, 0.55, 0.62), target_success=(0.0, 0.0, 0.0, 0.7, 0.8), model=_MODEL),
+    "can": MGTask(
+        skills=(0.0, 0.07, 0.14, 0.21, 0.28, 0.35, 0.42, 0.49, 0.56, 0.68, 0.73, 0.76, 0.8),
+        target_success=(0.0,) * 9 + (0.4, 0.7, 0.75, 0.8),
+        model=_MODEL,
+    ),
 }
 """Lift: 5 checkpoints, Can: 13, as in the paper. Targets: Lift 30%, Can 20% successful rollouts."""

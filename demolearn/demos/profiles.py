@@ -65,8 +65,14 @@ class OperatorProfile:
     def __post_init__(self) -> None:
         if not 0.05 <= self.speed <= 1.5:
             raise ValueError(f"OperatorProfile.speed={self.speed}: use a value in [0.05, 1.5]")
-        for name in ("persistence", "pause_prob", "hesitation_prob", "miss_grasp_prob", "strategy_spread",
-                     "release_prob"):
+        for name in (
+            "persistence",
+            "pause_prob",
+            "hesitation_prob",
+            "miss_grasp_prob",
+            "strategy_spread",
+            "release_prob",
+        ):
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"OperatorProfile.{name}={value}: use a probability in [0, 1]")
@@ -84,36 +90,111 @@ class OperatorProfile:
         """
         if not 0.0 <= k <= 1.0:
             raise ValueError(f"OperatorProfile.moderated(k={k}): use k in [0, 1]")
-        return replace(self, speed=1.0 - (1.0 - self.speed) * k, action_noise=self.action_noise * k,
-                       lag_steps=round(self.lag_steps * k), persistence=self.persistence * k,
-                       pause_prob=self.pause_prob * k, hesitation_prob=self.hesitation_prob * k,
-                       miss_grasp_prob=self.miss_grasp_prob * k, precision=1.0 + (self.precision - 1.0) * k,
-                       grasp_offset=self.grasp_offset * k, release_prob=self.release_prob * k)
+        return replace(
+            self,
+            speed=1.0 - (1.0 - self.speed) * k,
+            action_noise=self.action_noise * k,
+            lag_steps=round(self.lag_steps * k),
+            persistence=self.persistence * k,
+            pause_prob=self.pause_prob * k,
+            hesitation_prob=self.hesitation_prob * k,
+            miss_grasp_prob=self.miss_grasp_prob * k,
+            precision=1.0 + (self.precision - 1.0) * k,
+            grasp_offset=self.grasp_offset * k,
+            release_prob=self.release_prob * k,
+        )
 
 
-PROFICIENT = OperatorProfile("proficient", Tier.BETTER, speed=1.0, action_noise=0.02, persistence=0.05,
-                             settle_before_grasp=False)
+PROFICIENT = OperatorProfile(
+    "proficient", Tier.BETTER, speed=1.0, action_noise=0.02, persistence=0.05, settle_before_grasp=False
+)
 """The single experienced operator of the PH datasets."""
 
 MULTI_HUMAN: tuple[OperatorProfile, ...] = (
-    OperatorProfile("better_1", Tier.BETTER, speed=0.85, action_noise=0.03, lag_steps=0,
-                    persistence=0.10, pause_prob=0.005, pause_steps=(2, 6),
-                    hesitation_prob=0.10, miss_grasp_prob=0.05, strategy_spread=0.3, precision=1.0),
-    OperatorProfile("better_2", Tier.BETTER, speed=0.80, action_noise=0.04, lag_steps=1,
-                    persistence=0.10, pause_prob=0.008, pause_steps=(2, 8),
-                    hesitation_prob=0.15, miss_grasp_prob=0.08, strategy_spread=0.4, precision=1.1),
-    OperatorProfile("okay_1", Tier.OKAY, speed=0.65, action_noise=0.06, lag_steps=1,
-                    persistence=0.20, pause_prob=0.012, pause_steps=(3, 10),
-                    hesitation_prob=0.25, miss_grasp_prob=0.15, strategy_spread=0.6, precision=1.3),
-    OperatorProfile("okay_2", Tier.OKAY, speed=0.60, action_noise=0.07, lag_steps=2,
-                    persistence=0.25, pause_prob=0.015, pause_steps=(3, 12),
-                    hesitation_prob=0.30, miss_grasp_prob=0.18, strategy_spread=0.7, precision=1.4),
-    OperatorProfile("worse_1", Tier.WORSE, speed=0.42, action_noise=0.10, lag_steps=2,
-                    persistence=0.35, pause_prob=0.025, pause_steps=(4, 18),
-                    hesitation_prob=0.45, miss_grasp_prob=0.30, strategy_spread=1.0, precision=1.7),
-    OperatorProfile("worse_2", Tier.WORSE, speed=0.38, action_noise=0.12, lag_steps=3,
-                    persistence=0.40, pause_prob=0.030, pause_steps=(4, 20),
-                    hesitation_prob=0.50, miss_grasp_prob=0.35, strategy_spread=1.0, precision=1.8),
+    OperatorProfile(
+        "better_1",
+        Tier.BETTER,
+        speed=0.85,
+        action_noise=0.03,
+        lag_steps=0,
+        persistence=0.10,
+        pause_prob=0.005,
+        pause_steps=(2, 6),
+        hesitation_prob=0.10,
+        miss_grasp_prob=0.05,
+        strategy_spread=0.3,
+        precision=1.0,
+    ),
+    OperatorProfile(
+        "better_2",
+        Tier.BETTER,
+        speed=0.80,
+        action_noise=0.04,
+        lag_steps=1,
+        persistence=0.10,
+        pause_prob=0.008,
+        pause_steps=(2, 8),
+        hesitation_prob=0.15,
+        miss_grasp_prob=0.08,
+        strategy_spread=0.4,
+        precision=1.1,
+    ),
+    OperatorProfile(
+        "okay_1",
+        Tier.OKAY,
+        speed=0.65,
+        action_noise=0.06,
+        lag_steps=1,
+        persistence=0.20,
+        pause_prob=0.012,
+        pause_steps=(3, 10),
+        hesitation_prob=0.25,
+        miss_grasp_prob=0.15,
+        strategy_spread=0.6,
+        precision=1.3,
+    ),
+    OperatorProfile(
+        "okay_2",
+        Tier.OKAY,
+        speed=0.60,
+        action_noise=0.07,
+        lag_steps=2,
+        persistence=0.25,
+        pause_prob=0.015,
+        pause_steps=(3, 12),
+        hesitation_prob=0.30,
+        miss_grasp_prob=0.18,
+        strategy_spread=0.7,
+        precision=1.4,
+    ),
+    OperatorProfile(
+        "worse_1",
+        Tier.WORSE,
+        speed=0.42,
+        action_noise=0.10,
+        lag_steps=2,
+        persistence=0.35,
+        pause_prob=0.025,
+        pause_steps=(4, 18),
+        hesitation_prob=0.45,
+        miss_grasp_prob=0.30,
+        strategy_spread=1.0,
+        precision=1.7,
+    ),
+    OperatorProfile(
+        "worse_2",
+        Tier.WORSE,
+        speed=0.38,
+        action_noise=0.12,
+        lag_steps=3,
+        persistence=0.40,
+        pause_prob=0.030,
+        pause_steps=(4, 20),
+        hesitation_prob=0.50,
+        miss_grasp_prob=0.35,
+        strategy_spread=1.0,
+        precision=1.8,
+    ),
 )
 """The six MH operators, two per tier (paper section 3.2)."""
 

@@ -35,8 +35,14 @@ class Recipe(str, Enum):
     PAIRED = "paired"
 
 
-TRANSPORT_PAIRS = (("better_1", "better_2"), ("okay_1", "okay_2"), ("worse_1", "worse_2"),
-                   ("worse_1", "better_1"), ("okay_1", "better_2"), ("worse_2", "okay_2"))
+TRANSPORT_PAIRS = (
+    ("better_1", "better_2"),
+    ("okay_1", "okay_2"),
+    ("worse_1", "worse_2"),
+    ("worse_1", "better_1"),
+    ("okay_1", "better_2"),
+    ("worse_2", "okay_2"),
+)
 """Transport MH: Better-Better, Okay-Okay, Worse-Worse, Worse-Better, Okay-Better, Worse-Okay."""
 
 

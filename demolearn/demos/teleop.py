@@ -53,9 +53,11 @@ def device_base_class() -> type:
 def require_display() -> None:
     """Teleoperation shows the scene and reads a keyboard / 3D mouse: it needs a display."""
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise DemolearnError("no display (DISPLAY is not set): teleoperation needs a screen and an input device",
-                             "run `demolearn collect` in a desktop session (or ssh -X), or make demos with "
-                             "`demolearn generate`", key="DISPLAY")
+        raise DemolearnError(
+            "no display (DISPLAY is not set): teleoperation needs a screen and an input device",
+            "run `demolearn collect` in a desktop session (or ssh -X), or make demos with `demolearn generate`",
+            key="DISPLAY",
+        )
 
 
 def open_device(kind: str, env: Any, *, pos_sensitivity: float = 1.0, rot_sensitivity: float = 1.0) -> Any:
@@ -69,15 +71,19 @@ def open_device(kind: str, env: Any, *, pos_sensitivity: float = 1.0, rot_sensit
             from robosuite.devices.spacemouse import SpaceMouse as cls
     except ImportError as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        fix = ("install hidapi (`pip install hidapi`) and plug in a 3Dconnexion SpaceMouse" if "hid" in first
-               else "run in a desktop session with a working X display (robosuite's drivers read input "
-                    "through pynput, which needs one)")
+        fix = (
+            "install hidapi (`pip install hidapi`) and plug in a 3Dconnexion SpaceMouse"
+            if "hid" in first
+            else "run in a desktop session with a working X display (robosuite's drivers read input "
+            "through pynput, which needs one)"
+        )
         raise DemolearnError(f"cannot load robosuite's {kind} driver ({first})", fix, key="--device") from exc
     try:
         return cls(env=env.env, pos_sensitivity=pos_sensitivity, rot_sensitivity=rot_sensitivity)
     except (OSError, RuntimeError) as exc:
-        raise DemolearnError(f"cannot open the {kind} ({exc})", "plug the device in, or use --device keyboard",
-                             key="--device") from exc
+        raise DemolearnError(
+            f"cannot open the {kind} ({exc})", "plug the device in, or use --device keyboard", key="--device"
+        ) from exc
 
 
 def device_action(env: Any, device: Any, prev_gripper: list[dict[str, np.ndarray]]) -> np.ndarray | None:
@@ -103,8 +109,9 @@ def device_action(env: Any, device: Any, prev_gripper: list[dict[str, np.ndarray
 
 
 def _gripper_memory(env: Any) -> list[dict[str, np.ndarray]]:
-    return [{f"{arm}_gripper": np.zeros(r.gripper[arm].dof) for arm in r.arms if r.gripper[arm].dof > 0}
-            for r in env.robots]
+    return [
+        {f"{arm}_gripper": np.zeros(r.gripper[arm].dof) for arm in r.arms if r.gripper[arm].dof > 0} for r in env.robots
+    ]
 
 
 @dataclass
@@ -117,8 +124,15 @@ class Attempt:
     model_xml: str = ""
 
 
-def record_attempt(env: Any, device: Any, *, max_steps: int, hold_steps: int = 10,
-                   render: Callable[[], None] | None = None, max_rate_hz: float | None = None) -> Attempt:
+def record_attempt(
+    env: Any,
+    device: Any,
+    *,
+    max_steps: int,
+    hold_steps: int = 10,
+    render: Callable[[], None] | None = None,
+    max_rate_hz: float | None = None,
+) -> Attempt:
     """One teleoperated attempt on a freshly reset scene (at most `max_rate_hz` steps a second)."""
     from demolearn.envs.robosuite_env import stored_obs_keys
 
@@ -158,12 +172,27 @@ def record_attempt(env: Any, device: Any, *, max_steps: int, hold_steps: int = 1
     return att
 
 
-def collect_demos(env: Any, device: Any, *, out: str | Path, env_args: dict[str, Any], task: str,
-                  num_demos: int = 1, max_steps: int = 2000, hold_steps: int = 10, operator_id: str = "human",
-                  tier: str | None = None, device_name: str = "device", render: Callable[[], None] | None = None,
-                  show_progress: bool = True, log: Callable[[str], None] = print, seed: int = 0,
-                  max_rate_hz: float | None = None, max_attempts: int | None = None,
-                  force: bool = False) -> dict[str, Any]:
+def collect_demos(
+    env: Any,
+    device: Any,
+    *,
+    out: str | Path,
+    env_args: dict[str, Any],
+    task: str,
+    num_demos: int = 1,
+    max_steps: int = 2000,
+    hold_steps: int = 10,
+    operator_id: str = "human",
+    tier: str | None = None,
+    device_name: str = "device",
+    render: Callable[[], None] | None = None,
+    show_progress: bool = True,
+    log: Callable[[str], None] = print,
+    seed: int = 0,
+    max_rate_hz: float | None = None,
+    max_attempts: int | None = None,
+    force: bool = False,
+) -> dict[str, Any]:
     """Record until `num_demos` successful attempts are kept (or `max_attempts` were made).
 
     Every kept demo is committed at once: `out` is rewritten atomically and durably with all the
@@ -183,11 +212,15 @@ def collect_demos(env: Any, device: Any, *, out: str | Path, env_args: dict[str,
     try:
         while len(kept) < num_demos:
             if max_attempts is not None and attempts >= max_attempts:
-                raise DemolearnError(f"only {len(kept)} of {num_demos} demos solved the task in {attempts} attempts",
-                                     "keep trying with more attempts", path=out)
+                raise DemolearnError(
+                    f"only {len(kept)} of {num_demos} demos solved the task in {attempts} attempts",
+                    "keep trying with more attempts",
+                    path=out,
+                )
             attempts += 1
-            att = record_attempt(env, device, max_steps=max_steps, hold_steps=hold_steps, render=render,
-                                 max_rate_hz=max_rate_hz)
+            att = record_attempt(
+                env, device, max_steps=max_steps, hold_steps=hold_steps, render=render, max_rate_hz=max_rate_hz
+            )
             if not att.actions or not any(att.success):
                 log(f"attempt {attempts}: not solved ({att.ended_by} after {len(att.actions)} steps), discarded")
                 continue
@@ -215,14 +248,26 @@ def _demo_record(att: Attempt, operator_id: str, device_name: str, tier: str | N
     attrs: dict[str, Any] = {"operator_id": operator_id, "success": True, "device": device_name}
     if tier is not None:
         attrs["tier"] = tier
-    return {"actions": np.asarray(att.actions), "states": np.asarray(att.states),
-            "obs": {k: v[:-1] for k, v in stacked.items()}, "next_obs": {k: v[1:] for k, v in stacked.items()},
-            "rewards": flags.astype(np.float64), "dones": compute_dones(flags, 2), "model_xml": att.model_xml,
-            "attrs": attrs}
+    return {
+        "actions": np.asarray(att.actions),
+        "states": np.asarray(att.states),
+        "obs": {k: v[:-1] for k, v in stacked.items()},
+        "next_obs": {k: v[1:] for k, v in stacked.items()},
+        "rewards": flags.astype(np.float64),
+        "dones": compute_dones(flags, 2),
+        "model_xml": att.model_xml,
+        "attrs": attrs,
+    }
 
 
-def _commit(out: str | Path, env_args: dict[str, Any], attrs: dict[str, Any], demos: list[dict[str, Any]],
-            operator_id: str, seed: int) -> Path:
+def _commit(
+    out: str | Path,
+    env_args: dict[str, Any],
+    attrs: dict[str, Any],
+    demos: list[dict[str, Any]],
+    operator_id: str,
+    seed: int,
+) -> Path:
     """Write all `demos` to `out` (temp file, fsync, rename): `out` is always a complete dataset."""
     writer = DatasetWriter(out, env_args, attrs=attrs)
     try:

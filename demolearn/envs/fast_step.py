@@ -119,9 +119,13 @@ class FastStepper:
             act = np.asarray(a.robot._ref_actuators_indexes_dict[a.part], dtype=np.int64)
             if len(act) != nj or len(c.qpos_index) != nj:
                 raise RuntimeError("actuators and joints of an arm differ in number")
-            self._arms_int[k] = (sim.model.site_name2id(c.ref_name),
-                                 sim.model.site_name2id(f"{c.naming_prefix}{c.part_name}_center"),
-                                 int(bool(c.uncoupling)), int(c.input_ref_frame == "base"), nj)
+            self._arms_int[k] = (
+                sim.model.site_name2id(c.ref_name),
+                sim.model.site_name2id(f"{c.naming_prefix}{c.part_name}_center"),
+                int(bool(c.uncoupling)),
+                int(c.input_ref_frame == "base"),
+                nj,
+            )
             self._qvel_idx[k, :nj] = c.qvel_index
             self._qpos_idx[k, :nj] = c.qpos_index
             self._act_idx[k, :nj] = act
@@ -145,8 +149,12 @@ class FastStepper:
 
     def _key(self) -> tuple[int, ...]:
         env = self.env
-        return (id(env.sim), id(env.sim.model._model), id(env.sim.data._data),
-                *(id(ctl) for r in env.robots for ctl in r.composite_controller.part_controllers.values()))
+        return (
+            id(env.sim),
+            id(env.sim.model._model),
+            id(env.sim.data._data),
+            *(id(ctl) for r in env.robots for ctl in r.composite_controller.part_controllers.values()),
+        )
 
     # ------------------------------------------------------------------ the step
     def step(self, action: np.ndarray, reward: bool = True) -> tuple[dict[str, Any], float, bool, dict[str, Any]]:
@@ -161,8 +169,9 @@ class FastStepper:
         if self._bound != self._key():
             self._bind()
         if len(action) != env.action_dim:
-            raise ValueError(f"environment got invalid action dimension -- expected {env.action_dim}, "
-                             f"got {len(action)}")
+            raise ValueError(
+                f"environment got invalid action dimension -- expected {env.action_dim}, got {len(action)}"
+            )
         env.timestep += 1
         sim = env.sim
         n_sub = int(env.control_timestep / env.model_timestep)
@@ -217,7 +226,7 @@ class FastStepper:
         out = []
         cutoff = 0
         for robot in self.env.robots:
-            robot_action = action[cutoff:cutoff + robot.action_dim]
+            robot_action = action[cutoff : cutoff + robot.action_dim]
             cutoff += robot.action_dim
             cc = robot.composite_controller
             cc.update_state()
@@ -227,8 +236,9 @@ class FastStepper:
                 if robot._enabled_parts.get(part, False) and part in cc.grippers:
                     index = robot._ref_actuators_indexes_dict[part]
                     applied = ctl.run_controller()
-                    sim.data.ctrl[index] = np.clip(applied, sim.model.actuator_ctrlrange[index, 0],
-                                                   sim.model.actuator_ctrlrange[index, 1])
+                    sim.data.ctrl[index] = np.clip(
+                        applied, sim.model.actuator_ctrlrange[index, 0], sim.model.actuator_ctrlrange[index, 1]
+                    )
             out.append(robot_action)
         return out
 
@@ -239,10 +249,11 @@ class FastStepper:
         groups: dict[tuple[bool, float, float, float], list[Any]] = {}
         for o in self.env._observables.values():
             if o._enabled:
-                groups.setdefault((o._sampled, o._time_since_last_sample, o._sampling_timestep,
-                                   o._current_delay), []).append(o)
+                groups.setdefault(
+                    (o._sampled, o._time_since_last_sample, o._sampling_timestep, o._current_delay), []
+                ).append(o)
         quiet = most
-        for (sampled, t, period, delay) in groups:
+        for sampled, t, period, delay in groups:
             n = 0
             while n < quiet:
                 t_next = t + dt
@@ -275,20 +286,50 @@ class FastStepper:
             self._kd[k] = c.kd
             self._goal_pos[k] = c.goal_pos
             self._goal_ori[k] = c.goal_ori
-            self._initial[k, :len(c.initial_joint)] = c.initial_joint
+            self._initial[k, : len(c.initial_joint)] = c.initial_joint
 
-    def _run(self, count: int, first_step1: bool = True, last_step2: bool = True,
-             refs_only: bool = False) -> None:
+    def _run(self, count: int, first_step1: bool = True, last_step2: bool = True, refs_only: bool = False) -> None:
         """`count` compiled substeps (`substeps`)."""
         sim = self.env.sim
         m, d = sim.model._model, sim.data._data
         jp, jr, bjp, bjr = self._jac
-        substeps(m._address, d._address, count, int(first_step1), int(last_step2), int(refs_only), d.qpos, d.qvel,
-                     d.site_xpos, d.site_xmat, d.qM, d.qfrc_bias, d.ctrl, self._arms_int, self._qvel_idx,
-                     self._qpos_idx, self._act_idx, self._act_low, self._act_high, self._kp, self._kd,
-                     self._goal_pos, self._goal_ori, self._initial, self._full_m, jp, jr, bjp, bjr,
-                     self._out_ref, self._out_ori, self._out_jfull, self._out_mass, self._out_torques,
-                     self._out_joint)
+        substeps(
+            m._address,
+            d._address,
+            count,
+            int(first_step1),
+            int(last_step2),
+            int(refs_only),
+            d.qpos,
+            d.qvel,
+            d.site_xpos,
+            d.site_xmat,
+            d.qM,
+            d.qfrc_bias,
+            d.ctrl,
+            self._arms_int,
+            self._qvel_idx,
+            self._qpos_idx,
+            self._act_idx,
+            self._act_low,
+            self._act_high,
+            self._kp,
+            self._kd,
+            self._goal_pos,
+            self._goal_ori,
+            self._initial,
+            self._full_m,
+            jp,
+            jr,
+            bjp,
+            bjr,
+            self._out_ref,
+            self._out_ori,
+            self._out_jfull,
+            self._out_mass,
+            self._out_torques,
+            self._out_joint,
+        )
 
     def _write_back(self, fresh: bool = True) -> None:
         """The last compiled substep's controller state into robosuite's arm controllers, as
@@ -328,7 +369,11 @@ def _push_proprioception(robot: Any, action: np.ndarray) -> None:
         robot.recent_ee_pose[arm].push(np.concatenate((controller.ref_pos, T.mat2quat(controller.ref_ori_mat))))
         robot.recent_ee_vel[arm].push(np.concatenate((controller.ref_pos_vel, controller.ref_ori_vel)))
         robot.recent_ee_vel_buffer[arm].push(np.concatenate((controller.ref_pos_vel, controller.ref_ori_vel)))
-        diffs = np.vstack([robot.recent_ee_acc[arm].current,
-                           robot.control_freq * np.diff(robot.recent_ee_vel_buffer[arm].buf, axis=0)])
+        diffs = np.vstack(
+            [
+                robot.recent_ee_acc[arm].current,
+                robot.control_freq * np.diff(robot.recent_ee_vel_buffer[arm].buf, axis=0),
+            ]
+        )
         ee_acc = np.array([np.convolve(col, np.ones(10) / 10.0, mode="valid")[0] for col in diffs.transpose()])
         robot.recent_ee_acc[arm].push(ee_acc)

@@ -45,8 +45,12 @@ def parse_layout(text: str, *, key: str = "--to", path: object = None) -> Object
     try:
         return ObjectLayout(text)
     except ValueError:
-        raise DemolearnError(f"unknown object layout {text!r}",
-                             f"use one of {', '.join(m.value for m in ObjectLayout)}", path=path, key=key) from None
+        raise DemolearnError(
+            f"unknown object layout {text!r}",
+            f"use one of {', '.join(m.value for m in ObjectLayout)}",
+            path=path,
+            key=key,
+        ) from None
 
 
 def _version(text: object) -> tuple[int, ...] | None:
@@ -84,8 +88,16 @@ def _to_eef(obj: str) -> tuple[str, ...]:
     return (f"{obj}_to_robot0_eef_pos", f"{obj}_to_robot0_eef_quat")
 
 
-_TRANSPORT_POSES = ("payload_pos", "payload_quat", "trash_pos", "trash_quat", "lid_handle_pos", "lid_handle_quat",
-                    "target_bin_pos", "trash_bin_pos")
+_TRANSPORT_POSES = (
+    "payload_pos",
+    "payload_quat",
+    "trash_pos",
+    "trash_quat",
+    "lid_handle_pos",
+    "lid_handle_quat",
+    "target_bin_pos",
+    "trash_bin_pos",
+)
 _TRANSPORT_EGO = ("gripper0_to_payload", "gripper0_to_lid_handle", "gripper1_to_payload", "gripper1_to_trash")
 _TRANSPORT_FLAGS = ("payload_in_target_bin", "trash_in_trash_bin")
 _TOOL_HANG = ("base", "frame", "tool")
@@ -104,10 +116,10 @@ FIELDS: dict[str, dict[ObjectLayout, tuple[str, ...]]] = {
         ObjectLayout.ROBOSUITE_1_5: _to_eef("SquareNut") + _pose("SquareNut"),
     },
     "ToolHang": {
-        ObjectLayout.LEGACY: sum((_pose(o) + _to_eef(o) for o in _TOOL_HANG), ()) + ("frame_is_assembled",
-                                                                                     "tool_on_frame"),
-        ObjectLayout.ROBOSUITE_1_5: sum((_to_eef(o) + _pose(o) for o in _TOOL_HANG), ()) + ("frame_is_assembled",
-                                                                                            "tool_on_frame"),
+        ObjectLayout.LEGACY: sum((_pose(o) + _to_eef(o) for o in _TOOL_HANG), ())
+        + ("frame_is_assembled", "tool_on_frame"),
+        ObjectLayout.ROBOSUITE_1_5: sum((_to_eef(o) + _pose(o) for o in _TOOL_HANG), ())
+        + ("frame_is_assembled", "tool_on_frame"),
     },
     "TwoArmTransport": {
         ObjectLayout.LEGACY: _TRANSPORT_POSES + _TRANSPORT_EGO + _TRANSPORT_FLAGS,
@@ -136,8 +148,9 @@ def field_size(name: str) -> int:
 def object_fields(env_name: str, layout: ObjectLayout) -> list[ObjectField]:
     """The fields of `object` for one env in one layout, in order."""
     if env_name not in FIELDS:
-        raise DemolearnError(f"env '{env_name}' has no known object layout",
-                             f"use one of {', '.join(FIELDS)}", key="env_args/env_name")
+        raise DemolearnError(
+            f"env '{env_name}' has no known object layout", f"use one of {', '.join(FIELDS)}", key="env_args/env_name"
+        )
     out = []
     for entry in FIELDS[env_name][layout]:
         name = entry.lstrip("-")
@@ -151,8 +164,12 @@ def object_dim(env_name: str) -> int:
 
 def build_object(env_name: str, layout: ObjectLayout, observables: dict[str, Any]) -> np.ndarray:
     """The `object` vector in `layout` from robosuite's named observables (robosuite 1.5 values)."""
-    return np.concatenate([f.sign * np.asarray(observables[f.name], dtype=np.float64).reshape(-1)
-                           for f in object_fields(env_name, layout)])
+    return np.concatenate(
+        [
+            f.sign * np.asarray(observables[f.name], dtype=np.float64).reshape(-1)
+            for f in object_fields(env_name, layout)
+        ]
+    )
 
 
 def conversion(env_name: str, src: ObjectLayout, dst: ObjectLayout) -> tuple[np.ndarray, np.ndarray]:
@@ -175,6 +192,9 @@ def convert_object(values: np.ndarray, env_name: str, src: ObjectLayout, dst: Ob
     """`object` observations (..., D) from layout `src` to layout `dst` (same dtype)."""
     index, sign = conversion(env_name, src, dst)
     if values.shape[-1] != len(index):
-        raise DemolearnError(f"object observations are {values.shape[-1]}-dim but {env_name}'s are {len(index)}",
-                             "convert a file of this task", key="obs/object")
+        raise DemolearnError(
+            f"object observations are {values.shape[-1]}-dim but {env_name}'s are {len(index)}",
+            "convert a file of this task",
+            key="obs/object",
+        )
     return (values[..., index] * sign).astype(values.dtype, copy=False)

@@ -75,6 +75,7 @@ def spd_inverse(a: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
             inv[j, i] = s
     return inv
 
+
 @numba.njit(cache=True)
 def inverse(a: np.ndarray, pseudo: bool) -> np.ndarray:  # pragma: no cover - compiled
     """`np.linalg.inv(a)` (`pseudo` False) or `np.linalg.pinv(a)` (True) of a symmetric
@@ -88,6 +89,7 @@ def inverse(a: np.ndarray, pseudo: bool) -> np.ndarray:  # pragma: no cover - co
             return inv
     return np.ascontiguousarray(np.linalg.pinv(a) if pseudo else np.linalg.inv(a))
 
+
 @numba.njit(cache=True)
 def mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """a @ b in plain loops (BLAS call overhead dominates at these sizes)."""
@@ -100,6 +102,7 @@ def mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # pragma: no cover - compil
                 out[i, j] += x * b[p, j]
     return out
 
+
 @numba.njit(cache=True)
 def mv(a: np.ndarray, v: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """a @ v in plain loops."""
@@ -111,9 +114,11 @@ def mv(a: np.ndarray, v: np.ndarray) -> np.ndarray:  # pragma: no cover - compil
         out[i] = acc
     return out
 
+
 @numba.njit(cache=True)
-def lambdas(mass_matrix: np.ndarray, j_full: np.ndarray, j_pos: np.ndarray,
-            j_ori: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
+def lambdas(
+    mass_matrix: np.ndarray, j_full: np.ndarray, j_pos: np.ndarray, j_ori: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
     """robosuite's `opspace_matrices`, its pseudo-inverses of the (positive-definite)
     operational-space inertias taken as inverses where well conditioned (`inverse`)."""
     mass_matrix_inv = inverse(mass_matrix, False)
@@ -127,12 +132,28 @@ def lambdas(mass_matrix: np.ndarray, j_full: np.ndarray, j_pos: np.ndarray,
     nullspace_matrix = np.eye(j_full.shape[-1], j_full.shape[-1]) - mm(jbar, j_full)
     return lambda_full, lambda_pos, lambda_ori, nullspace_matrix
 
+
 @numba.njit(cache=True)
-def arm_state(m: int, d: int, k: int, qpos: np.ndarray, qvel: np.ndarray, site_xpos: np.ndarray,
-              site_xmat: np.ndarray, full_m: np.ndarray, arms_int: np.ndarray, qvel_idx: np.ndarray,
-              qpos_idx: np.ndarray, jacp: np.ndarray, jacr: np.ndarray, out_ref: np.ndarray,
-              out_ori: np.ndarray, out_jfull: np.ndarray, out_mass: np.ndarray,
-              out_joint: np.ndarray) -> None:  # pragma: no cover - compiled
+def arm_state(
+    m: int,
+    d: int,
+    k: int,
+    qpos: np.ndarray,
+    qvel: np.ndarray,
+    site_xpos: np.ndarray,
+    site_xmat: np.ndarray,
+    full_m: np.ndarray,
+    arms_int: np.ndarray,
+    qvel_idx: np.ndarray,
+    qpos_idx: np.ndarray,
+    jacp: np.ndarray,
+    jacr: np.ndarray,
+    out_ref: np.ndarray,
+    out_ori: np.ndarray,
+    out_jfull: np.ndarray,
+    out_mass: np.ndarray,
+    out_joint: np.ndarray,
+) -> None:  # pragma: no cover - compiled
     """Arm k's `CompositeController.update_state` and `Controller.update` (lite physics: no
     forward) into the `out_*` rows: origin, reference pose and velocity, Jacobian, joint state,
     mass matrix (`full_m`, this substep's)."""
@@ -158,13 +179,32 @@ def arm_state(m: int, d: int, k: int, qpos: np.ndarray, qvel: np.ndarray, site_x
 
 
 @numba.njit(cache=True)
-def arm_torques(m: int, d: int, k: int, qvel: np.ndarray, qfrc_bias: np.ndarray, ctrl: np.ndarray,
-                arms_int: np.ndarray, qvel_idx: np.ndarray, act_idx: np.ndarray, act_low: np.ndarray,
-                act_high: np.ndarray, kp: np.ndarray, kd: np.ndarray, goal_pos: np.ndarray,
-                goal_ori: np.ndarray, initial_joint: np.ndarray, base_jacp: np.ndarray,
-                base_jacr: np.ndarray, out_ref: np.ndarray, out_ori: np.ndarray, out_jfull: np.ndarray,
-                out_mass: np.ndarray, out_joint: np.ndarray,
-                out_torques: np.ndarray) -> None:  # pragma: no cover - compiled
+def arm_torques(
+    m: int,
+    d: int,
+    k: int,
+    qvel: np.ndarray,
+    qfrc_bias: np.ndarray,
+    ctrl: np.ndarray,
+    arms_int: np.ndarray,
+    qvel_idx: np.ndarray,
+    act_idx: np.ndarray,
+    act_low: np.ndarray,
+    act_high: np.ndarray,
+    kp: np.ndarray,
+    kd: np.ndarray,
+    goal_pos: np.ndarray,
+    goal_ori: np.ndarray,
+    initial_joint: np.ndarray,
+    base_jacp: np.ndarray,
+    base_jacr: np.ndarray,
+    out_ref: np.ndarray,
+    out_ori: np.ndarray,
+    out_jfull: np.ndarray,
+    out_mass: np.ndarray,
+    out_joint: np.ndarray,
+    out_torques: np.ndarray,
+) -> None:  # pragma: no cover - compiled
     """Arm k's `OperationalSpaceController.run_controller` (no interpolators) on the state
     `arm_state` left, then `FixedBaseRobot.control`'s clip into the actuator range and `ctrl`."""
     base = arms_int[k, 1]
@@ -211,15 +251,43 @@ def arm_torques(m: int, d: int, k: int, qvel: np.ndarray, qfrc_bias: np.ndarray,
 
 
 @numba.njit(cache=True)
-def substeps(model: int, data: int, count: int, first_step1: int, last_step2: int, refs_only: int,
-             qpos: np.ndarray, qvel: np.ndarray,
-             site_xpos: np.ndarray, site_xmat: np.ndarray, qm: np.ndarray, qfrc_bias: np.ndarray,
-             ctrl: np.ndarray, arms_int: np.ndarray, qvel_idx: np.ndarray, qpos_idx: np.ndarray,
-             act_idx: np.ndarray, act_low: np.ndarray, act_high: np.ndarray, kp: np.ndarray,
-             kd: np.ndarray, goal_pos: np.ndarray, goal_ori: np.ndarray, initial_joint: np.ndarray,
-             full_m: np.ndarray, jacp: np.ndarray, jacr: np.ndarray, base_jacp: np.ndarray,
-             base_jacr: np.ndarray, out_ref: np.ndarray, out_ori: np.ndarray, out_jfull: np.ndarray,
-             out_mass: np.ndarray, out_torques: np.ndarray, out_joint: np.ndarray) -> None:  # pragma: no cover - compiled
+def substeps(
+    model: int,
+    data: int,
+    count: int,
+    first_step1: int,
+    last_step2: int,
+    refs_only: int,
+    qpos: np.ndarray,
+    qvel: np.ndarray,
+    site_xpos: np.ndarray,
+    site_xmat: np.ndarray,
+    qm: np.ndarray,
+    qfrc_bias: np.ndarray,
+    ctrl: np.ndarray,
+    arms_int: np.ndarray,
+    qvel_idx: np.ndarray,
+    qpos_idx: np.ndarray,
+    act_idx: np.ndarray,
+    act_low: np.ndarray,
+    act_high: np.ndarray,
+    kp: np.ndarray,
+    kd: np.ndarray,
+    goal_pos: np.ndarray,
+    goal_ori: np.ndarray,
+    initial_joint: np.ndarray,
+    full_m: np.ndarray,
+    jacp: np.ndarray,
+    jacr: np.ndarray,
+    base_jacp: np.ndarray,
+    base_jacr: np.ndarray,
+    out_ref: np.ndarray,
+    out_ori: np.ndarray,
+    out_jfull: np.ndarray,
+    out_mass: np.ndarray,
+    out_torques: np.ndarray,
+    out_joint: np.ndarray,
+) -> None:  # pragma: no cover - compiled
     """`count` substeps of robosuite's loop (`envs.fast_step`); the first without its
     `mj_step1` unless `first_step1`, the last without its `mj_step2` unless `last_step2`.
     `refs_only`: the controllers' state alone (`Controller.update`), no torques, no step.
@@ -233,11 +301,52 @@ def substeps(model: int, data: int, count: int, first_step1: int, last_step2: in
             mj_step1(model, data)
         mj_full_m(model, full_m.ctypes.data, qm.ctypes.data)
         for k in range(arms_int.shape[0]):
-            arm_state(model, data, k, qpos, qvel, site_xpos, site_xmat, full_m, arms_int, qvel_idx,
-                      qpos_idx, jacp, jacr, out_ref, out_ori, out_jfull, out_mass, out_joint)
+            arm_state(
+                model,
+                data,
+                k,
+                qpos,
+                qvel,
+                site_xpos,
+                site_xmat,
+                full_m,
+                arms_int,
+                qvel_idx,
+                qpos_idx,
+                jacp,
+                jacr,
+                out_ref,
+                out_ori,
+                out_jfull,
+                out_mass,
+                out_joint,
+            )
             if not refs_only:
-                arm_torques(model, data, k, qvel, qfrc_bias, ctrl, arms_int, qvel_idx, act_idx, act_low,
-                            act_high, kp, kd, goal_pos, goal_ori, initial_joint, base_jacp, base_jacr,
-                            out_ref, out_ori, out_jfull, out_mass, out_joint, out_torques)
+                arm_torques(
+                    model,
+                    data,
+                    k,
+                    qvel,
+                    qfrc_bias,
+                    ctrl,
+                    arms_int,
+                    qvel_idx,
+                    act_idx,
+                    act_low,
+                    act_high,
+                    kp,
+                    kd,
+                    goal_pos,
+                    goal_ori,
+                    initial_joint,
+                    base_jacp,
+                    base_jacr,
+                    out_ref,
+                    out_ori,
+                    out_jfull,
+                    out_mass,
+                    out_joint,
+                    out_torques,
+                )
         if not refs_only and (i < count - 1 or last_step2):
             mj_step2(model, data)

@@ -37,10 +37,8 @@ class StepResult:
 class _LocalEnv:
     """The env with the worker protocol, run in this process."""
 
-    def __init__(self, env_args: dict[str, Any], render: tuple[str, int] | None,
-                 torch_in_process: bool = True) -> None:
-        self.env = RobosuiteEnv(env_args, render_size=render[1] if render else None,
-                                torch_in_process=torch_in_process)
+    def __init__(self, env_args: dict[str, Any], render: tuple[str, int] | None, torch_in_process: bool = True) -> None:
+        self.env = RobosuiteEnv(env_args, render_size=render[1] if render else None, torch_in_process=torch_in_process)
         self.render = render
 
     def _frame(self, want: bool) -> np.ndarray | None:
@@ -89,8 +87,13 @@ def _worker(conn: Connection, env_args: dict[str, Any], render: tuple[str, int] 
 class EnvPool:
     """`num_workers` envs of one task, addressed by index."""
 
-    def __init__(self, env_args: dict[str, Any], num_workers: int = 1, render: tuple[str, int] | None = None,
-                 timeout_s: float = REPLY_TIMEOUT_S):
+    def __init__(
+        self,
+        env_args: dict[str, Any],
+        num_workers: int = 1,
+        render: tuple[str, int] | None = None,
+        timeout_s: float = REPLY_TIMEOUT_S,
+    ):
         if num_workers < 1:
             raise ValueError("EnvPool: num_workers must be >= 1")
         self.num_workers = num_workers
@@ -150,8 +153,7 @@ class EnvPool:
             self.close()  # a dead or hung worker ends the pool: nothing waits on it later
             raise
 
-    def call(self, jobs: dict[int, tuple[str, Any]], labels: Mapping[int, str] | None = None
-             ) -> dict[int, StepResult]:
+    def call(self, jobs: dict[int, tuple[str, Any]], labels: Mapping[int, str] | None = None) -> dict[int, StepResult]:
         """Send one command to each listed worker, then gather all replies (they run in parallel)."""
         self.submit(jobs, labels)
         return self.collect(jobs)

@@ -49,8 +49,11 @@ Obs = dict[str, np.ndarray]
 
 def stored_obs_keys(obs: Obs) -> tuple[str, ...]:
     """robomimic's stored keys: per-robot proprioception, `object`, and camera images."""
-    return tuple(k for k in obs if (k.startswith("robot") and not k.endswith("proprio-state"))
-                 or k == "object" or k.endswith("_image"))
+    return tuple(
+        k
+        for k in obs
+        if (k.startswith("robot") and not k.endswith("proprio-state")) or k == "object" or k.endswith("_image")
+    )
 
 
 class SimulationError(RuntimeError):
@@ -83,7 +86,9 @@ def _fault_from_environ() -> tuple[str, int | None] | None:
         return None
     kind, _, at = spec.partition(":")
     if kind not in FAULT_KINDS or not (at.isdigit() or at == "reset"):
-        raise DemolearnError(f"{FAULT_ENV}={spec!r}", f"use KIND:STEP or KIND:reset, KIND one of {', '.join(FAULT_KINDS)}")
+        raise DemolearnError(
+            f"{FAULT_ENV}={spec!r}", f"use KIND:STEP or KIND:reset, KIND one of {', '.join(FAULT_KINDS)}"
+        )
     return kind, int(at) if at.isdigit() else None
 
 
@@ -154,9 +159,14 @@ class RobosuiteEnv:
         """The dataset's `object` layout (`envs.object_layout`): evaluation builds what training saw."""
         self._own_object = self.object_layout is ObjectLayout.ROBOSUITE_1_5 or self.env_name not in FIELDS
         self.object_keys: list[str] = (
-            [f.name for f in object_fields(self.env_name, self.object_layout)] if not self._own_object else
-            [name for name, o in self.env._observables.items()
-             if o.modality == "object" and o.is_enabled() and o.is_active()])
+            [f.name for f in object_fields(self.env_name, self.object_layout)]
+            if not self._own_object
+            else [
+                name
+                for name, o in self.env._observables.items()
+                if o.modality == "object" and o.is_enabled() and o.is_active()
+            ]
+        )
         """robosuite observables concatenated, in this order, into the `object` vector."""
         self._obs: Obs | None = None
         self._t = 0
@@ -189,8 +199,12 @@ class RobosuiteEnv:
         if reason is None:
             return FastStepper(self.env)
         # the same message from this line is shown once per process (Python's default filter)
-        warnings.warn(f"{self.env_name} steps through robosuite's own env.step (slower): the "
-                      f"compiled control loop does not cover {reason}", RuntimeWarning, stacklevel=2)
+        warnings.warn(
+            f"{self.env_name} steps through robosuite's own env.step (slower): the "
+            f"compiled control loop does not cover {reason}",
+            RuntimeWarning,
+            stacklevel=2,
+        )
         return None
 
     @property
@@ -200,8 +214,14 @@ class RobosuiteEnv:
 
     # ------------------------------------------------------------------ construction helpers
     @classmethod
-    def for_task(cls, task: str, *, cameras: tuple[str, ...] | None = None, image_size: int | None = None,
-                 render_size: int | None = None) -> RobosuiteEnv:
+    def for_task(
+        cls,
+        task: str,
+        *,
+        cameras: tuple[str, ...] | None = None,
+        image_size: int | None = None,
+        render_size: int | None = None,
+    ) -> RobosuiteEnv:
         return cls(make_env_args(task, cameras=cameras, image_size=image_size), render_size=render_size)
 
     @property
@@ -219,8 +239,11 @@ class RobosuiteEnv:
             if key.endswith("_image"):
                 obs[key] = np.ascontiguousarray(np.asarray(value)[::-1])  # OpenGL origin is bottom-left
             elif key == "object-state":
-                obs["object"] = (np.asarray(value, dtype=np.float64) if self._own_object
-                                 else build_object(self.env_name, self.object_layout, raw))
+                obs["object"] = (
+                    np.asarray(value, dtype=np.float64)
+                    if self._own_object
+                    else build_object(self.env_name, self.object_layout, raw)
+                )
             else:
                 obs[key] = np.asarray(value, dtype=np.float64)
         for i, robot in enumerate(self.env.robots):  # for the paper's "+EEF vel" observation study
@@ -381,8 +404,9 @@ class RobosuiteEnv:
         from robosuite.utils.errors import SimulationError as RobosuiteSimulationError
 
         try:
-            raw, _, _, info = (self._stepper.step(action, reward=False) if self._stepper is not None
-                               else self.env.step(action))  # the reward returned is the success
+            raw, _, _, info = (
+                self._stepper.step(action, reward=False) if self._stepper is not None else self.env.step(action)
+            )  # the reward returned is the success
         except RobosuiteSimulationError as exc:
             raise SimulationError(f"robosuite: {exc}") from exc
         self._check_stable(before, f"step {self._t - 1}")
@@ -402,8 +426,11 @@ class RobosuiteEnv:
         them before counting the warning that caused it.
         """
         if before is not None and (after := self._warnings()) != before:
-            bad = [name.removeprefix("mjWARN_") for name, b, a in zip(UNSTABLE_WARNINGS, before, after, strict=True)
-                   if a != b]
+            bad = [
+                name.removeprefix("mjWARN_")
+                for name, b, a in zip(UNSTABLE_WARNINGS, before, after, strict=True)
+                if a != b
+            ]
             raise SimulationError(f"MuJoCo reported an unstable simulation ({', '.join(bad)}) at {where} and reset it")
         data = self.env.sim.data
         if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):

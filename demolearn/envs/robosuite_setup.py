@@ -133,9 +133,7 @@ def _upgrade_controller_config(env_kwargs: dict[str, Any]) -> None:
 
         robots = env_kwargs.get("robots", ["Panda"])
         robot = robots[0] if isinstance(robots, list) else robots
-        env_kwargs["controller_configs"] = refactor_composite_controller_config(
-            cfg, robot, ["right"]
-        )
+        env_kwargs["controller_configs"] = refactor_composite_controller_config(cfg, robot, ["right"])
 
 
 @functools.cache
@@ -161,16 +159,26 @@ def _check_env_args(env_args: dict[str, Any], source: str) -> None:
         )
     kwargs = env_args.get("env_kwargs", {})
     if not isinstance(kwargs, dict):
-        raise DemolearnError(f"env_kwargs is {type(kwargs).__name__}, not an object", "regenerate the dataset",
-                             path=source, key="env_args/env_kwargs")
+        raise DemolearnError(
+            f"env_kwargs is {type(kwargs).__name__}, not an object",
+            "regenerate the dataset",
+            path=source,
+            key="env_args/env_kwargs",
+        )
     for name in ("camera_heights", "camera_widths"):
         sides = kwargs.get(name, 256)
         for side in sides if isinstance(sides, list | tuple) else [sides]:
             if isinstance(side, bool) or not isinstance(side, int) or not 1 <= side <= MAX_CAMERA_SIDE:
-                raise DemolearnError(f"{name} holds {side!r}, not a camera side from 1 to {MAX_CAMERA_SIDE} pixels",
-                                     "fix the file's env_args, or re-extract its images with --image-size",
-                                     path=source, key=f"env_args/env_kwargs/{name}")
+                raise DemolearnError(
+                    f"{name} holds {side!r}, not a camera side from 1 to {MAX_CAMERA_SIDE} pixels",
+                    "fix the file's env_args, or re-extract its images with --image-size",
+                    path=source,
+                    key=f"env_args/env_kwargs/{name}",
+                )
     if kwargs.get("has_renderer") and not os.environ.get("DISPLAY"):
-        raise DemolearnError("env_kwargs asks for an on-screen viewer (has_renderer) and there is no display",
-                             "set has_renderer to false in the file's env_args (the viewer is for teleoperation)",
-                             path=source, key="env_args/env_kwargs/has_renderer")
+        raise DemolearnError(
+            "env_kwargs asks for an on-screen viewer (has_renderer) and there is no display",
+            "set has_renderer to false in the file's env_args (the viewer is for teleoperation)",
+            path=source,
+            key="env_args/env_kwargs/has_renderer",
+        )

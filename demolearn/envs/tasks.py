@@ -76,8 +76,14 @@ TASKS: dict[str, TaskSpec] = {
     spec.name: spec
     for spec in (
         TaskSpec("lift", "Lift", "Lift", object_dim=10, horizons=dict(_MG_PH_MH), instruction="lift the cube"),
-        TaskSpec("can", "PickPlaceCan", "Can", object_dim=14, horizons=dict(_MG_PH_MH),
-                 instruction="pick up the can and place it in its bin"),
+        TaskSpec(
+            "can",
+            "PickPlaceCan",
+            "Can",
+            object_dim=14,
+            horizons=dict(_MG_PH_MH),
+            instruction="pick up the can and place it in its bin",
+        ),
         TaskSpec(
             "square",
             "NutAssemblySquare",

@@ -104,12 +104,22 @@ def pack_exception(exc: BaseException) -> tuple[BaseException, str]:
 class Worker:
     """One child process running `target(conn, *args)`, and the parent's end of its pipe."""
 
-    def __init__(self, ctx: BaseContext, target: Callable[..., None], args: tuple[Any, ...], name: str,
-                 start_timeout_s: float = START_TIMEOUT_S) -> None:
+    def __init__(
+        self,
+        ctx: BaseContext,
+        target: Callable[..., None],
+        args: tuple[Any, ...],
+        name: str,
+        start_timeout_s: float = START_TIMEOUT_S,
+    ) -> None:
         parent, child = ctx.Pipe()
         self.name = name
-        self.proc = ctx.Process(target=_owned, args=(target, os.getpid(), child, *args),  # type: ignore[attr-defined]
-                                daemon=True, name=name)
+        self.proc = ctx.Process(  # type: ignore[attr-defined]
+            target=_owned,
+            args=(target, os.getpid(), child, *args),
+            daemon=True,
+            name=name,
+        )
         self.proc.start()
         child.close()  # the child holds its own copy: the pipe reads EOF once the child is gone
         self.conn: Connection = parent
@@ -135,9 +145,10 @@ class Worker:
 
     def died(self) -> WorkerError:
         self.proc.join(timeout=2)
-        return WorkerError(f"{self} {describe_exit(self.proc.exitcode)} while {self.task}",
-                           "see the worker's output above; rerun (seeded runs repeat exactly), with fewer "
-                           "workers if memory ran out")
+        return WorkerError(
+            f"{self} {describe_exit(self.proc.exitcode)} while {self.task}",
+            "see the worker's output above; rerun (seeded runs repeat exactly), with fewer workers if memory ran out",
+        )
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """Ask it to leave (a busy one is terminated at once), then terminate, then kill: it is
@@ -163,11 +174,15 @@ def replies(workers: Sequence[Worker]) -> list[tuple[Worker, Any]]:
     reply that is an exception packed by the worker is raised here.
     """
     late = min(workers, key=lambda w: w.deadline)
-    ready = wait([w.conn for w in workers] + [w.proc.sentinel for w in workers],
-                 timeout=max(0.0, late.deadline - time.monotonic()))
+    ready = wait(
+        [w.conn for w in workers] + [w.proc.sentinel for w in workers],
+        timeout=max(0.0, late.deadline - time.monotonic()),
+    )
     if not ready:
-        raise WorkerError(f"{late} sent nothing for {late.timeout_s:.0f} s while {late.task}: it hung, and was "
-                          "stopped", "see the worker's output above; raise the timeout if the task is just slow")
+        raise WorkerError(
+            f"{late} sent nothing for {late.timeout_s:.0f} s while {late.task}: it hung, and was stopped",
+            "see the worker's output above; raise the timeout if the task is just slow",
+        )
     out = []
     for w in workers:
         if w.conn in ready or (w.proc.sentinel in ready and w.conn.poll()):
@@ -184,8 +199,10 @@ def replies(workers: Sequence[Worker]) -> list[tuple[Worker, Any]]:
             exc, tb = payload
             if isinstance(exc, DemolearnError):  # bad input: its message already says what to fix
                 raise exc
-            raise WorkerError(f"{w} could not start: {type(exc).__name__}: {' '.join(str(exc).split())}",
-                              "check the env metadata and the simulator / GL set-up (MUJOCO_GL)") from exc
+            raise WorkerError(
+                f"{w} could not start: {type(exc).__name__}: {' '.join(str(exc).split())}",
+                "check the env metadata and the simulator / GL set-up (MUJOCO_GL)",
+            ) from exc
         if status == "error":
             exc, tb = payload
             exc.add_note(f"raised in {w} while {w.task}; the worker's traceback:\n{tb}")
@@ -194,8 +211,9 @@ def replies(workers: Sequence[Worker]) -> list[tuple[Worker, Any]]:
 
 
 # ----------------------------------------------------------------------------- an ordered job map
-def _serve(conn: Connection, fn: Callable[[Any], Any], initializer: Callable[..., None] | None,
-           initargs: tuple[Any, ...]) -> None:
+def _serve(
+    conn: Connection, fn: Callable[[Any], Any], initializer: Callable[..., None] | None, initargs: tuple[Any, ...]
+) -> None:
     """A job worker: initialize, say ready, then answer each job with ("ok", fn(job)) or ("error", exc)."""
     try:
         if initializer is not None:
@@ -212,10 +230,19 @@ def _serve(conn: Connection, fn: Callable[[Any], Any], initializer: Callable[...
         conn.send(reply)
 
 
-def ordered_map(fn: Callable[[Any], Any], jobs: Sequence[Any], *, workers: int, start_method: str,
-                initializer: Callable[..., None] | None = None, initargs: tuple[Any, ...] = (),
-                timeout_s: float, name: str, label: Callable[[Any], str] = str,
-                window: int | None = None) -> Iterator[Any]:
+def ordered_map(
+    fn: Callable[[Any], Any],
+    jobs: Sequence[Any],
+    *,
+    workers: int,
+    start_method: str,
+    initializer: Callable[..., None] | None = None,
+    initargs: tuple[Any, ...] = (),
+    timeout_s: float,
+    name: str,
+    label: Callable[[Any], str] = str,
+    window: int | None = None,
+) -> Iterator[Any]:
     """`fn(job)` for each job, computed by `workers` processes, yielded in job order.
 
     `timeout_s` bounds each job (`START_TIMEOUT_S` each worker's start); `label(job)` names a job in errors

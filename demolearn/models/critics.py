@@ -37,15 +37,21 @@ class Transition(NamedTuple):
     @classmethod
     def first_step(cls, batch: Batch) -> Transition:
         """The first step of each sequence of a batch (the length-1 sequences one-step TD learns from)."""
-        return cls({k: v[:, 0] for k, v in batch.obs.items()}, batch.actions[:, 0], batch.rewards[:, 0],
-                   batch.dones[:, 0], {k: v[:, 0] for k, v in batch.next_obs.items()})
+        return cls(
+            {k: v[:, 0] for k, v in batch.obs.items()},
+            batch.actions[:, 0],
+            batch.rewards[:, 0],
+            batch.dones[:, 0],
+            {k: v[:, 0] for k, v in batch.next_obs.items()},
+        )
 
 
 class QNetwork(nn.Module):
     """Q(s, a): observation encoder, concatenated with the action, through an MLP to one scalar."""
 
-    def __init__(self, encoder: nn.Module, enc_dim: int, action_dim: int, layers: tuple[int, ...],
-                 bf16: bool = False) -> None:
+    def __init__(
+        self, encoder: nn.Module, enc_dim: int, action_dim: int, layers: tuple[int, ...], bf16: bool = False
+    ) -> None:
         super().__init__()
         self.bf16 = bf16
         self.encoder = encoder
@@ -128,9 +134,16 @@ class CriticEnsemble(nn.Module):
         self.targets.requires_grad_(False)
 
     @classmethod
-    def of_q_networks(cls, make_encoder: Callable[[], nn.Module], action_dim: int, layers: tuple[int, ...],
-                      n: int = 2, bf16: bool = False) -> CriticEnsemble:
+    def of_q_networks(
+        cls,
+        make_encoder: Callable[[], nn.Module],
+        action_dim: int,
+        layers: tuple[int, ...],
+        n: int = 2,
+        bf16: bool = False,
+    ) -> CriticEnsemble:
         """`n` QNetworks, each on its own encoder from `make_encoder` (an object with `out_dim`)."""
+
         def make_critic() -> QNetwork:
             enc = make_encoder()
             return QNetwork(enc, cast(int, enc.out_dim), action_dim, layers, bf16=bf16)

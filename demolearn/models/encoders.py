@@ -20,8 +20,12 @@ ImageEncoderFactory = Callable[[ObsKeySpec], nn.Module]
 class ObsEncoder(nn.Module):
     """Encodes (..., *shape) observation tensors into (..., out_dim) features."""
 
-    def __init__(self, specs: Sequence[ObsKeySpec], stats: Mapping[str, tuple[Sequence[float], Sequence[float]]],
-                 image_encoder_factory: ImageEncoderFactory | None = None) -> None:
+    def __init__(
+        self,
+        specs: Sequence[ObsKeySpec],
+        stats: Mapping[str, tuple[Sequence[float], Sequence[float]]],
+        image_encoder_factory: ImageEncoderFactory | None = None,
+    ) -> None:
         super().__init__()
         self.specs = list(specs)
         self.low_dim_keys = [s.key for s in self.specs if s.modality is Modality.LOW_DIM]

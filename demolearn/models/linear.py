@@ -69,8 +69,15 @@ class _OneDNNLinear(torch.autograd.Function):
 
 def onednn_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
     """`F.linear(x, weight, bias)`, on oneDNN where that is the faster fp32 path (see the module doc)."""
-    if (ONEDNN and x.device.type == "cpu" and x.dtype == torch.float32 and weight.dtype == torch.float32
-            and x.shape[-1] > 0 and x.numel() >= MIN_ROWS * x.shape[-1] and not torch.is_autocast_enabled("cpu")):
+    if (
+        ONEDNN
+        and x.device.type == "cpu"
+        and x.dtype == torch.float32
+        and weight.dtype == torch.float32
+        and x.shape[-1] > 0
+        and x.numel() >= MIN_ROWS * x.shape[-1]
+        and not torch.is_autocast_enabled("cpu")
+    ):
         return _OneDNNLinear.apply(x, weight, bias)
     return F.linear(x, weight, bias)
 

@@ -73,8 +73,10 @@ class TransformerConfig:
         if self.context_length < 1 or self.num_layers < 1 or self.num_heads < 1:
             raise ValueError("transformer.context_length, num_layers and num_heads must be >= 1")
         if self.embed_dim % self.num_heads:
-            raise ValueError(f"transformer.embed_dim={self.embed_dim} is not a multiple of "
-                             f"transformer.num_heads={self.num_heads}: pick heads that divide it")
+            raise ValueError(
+                f"transformer.embed_dim={self.embed_dim} is not a multiple of "
+                f"transformer.num_heads={self.num_heads}: pick heads that divide it"
+            )
         if self.position is PositionEncoding.SINUSOIDAL and self.embed_dim % 2:
             raise ValueError(f"transformer.embed_dim={self.embed_dim}: sinusoidal positions need an even width")
         for name in ("emb_dropout", "attn_dropout", "block_output_dropout"):
@@ -118,8 +120,9 @@ class CausalBlock(nn.Module):
     def attention(self, x: torch.Tensor) -> torch.Tensor:
         b, t, e = x.shape
         q, k, v = self.qkv(x).view(b, t, 3, self.num_heads, e // self.num_heads).permute(2, 0, 3, 1, 4)
-        y = F.scaled_dot_product_attention(q, k, v, dropout_p=self.attn_dropout if self.training else 0.0,
-                                           is_causal=True)
+        y = F.scaled_dot_product_attention(
+            q, k, v, dropout_p=self.attn_dropout if self.training else 0.0, is_causal=True
+        )
         return self.proj(y.transpose(1, 2).reshape(b, t, e))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -149,8 +152,7 @@ class CausalTransformer(nn.Module):
         if cfg.position is PositionEncoding.LEARNED:
             self.position = nn.Parameter(torch.zeros(cfg.context_length, cfg.embed_dim))
         else:
-            self.register_buffer("position", sinusoidal_positions(cfg.context_length, cfg.embed_dim),
-                                 persistent=False)
+            self.register_buffer("position", sinusoidal_positions(cfg.context_length, cfg.embed_dim), persistent=False)
         self.embed_ln = nn.LayerNorm(cfg.embed_dim)
         self.embed_drop = nn.Dropout(cfg.emb_dropout)
         self.blocks = nn.Sequential(*[CausalBlock(cfg) for _ in range(cfg.num_layers)])

@@ -67,17 +67,27 @@ class FiLMResidualBlock(nn.Module):
 class ConditionalUNet1D(nn.Module):
     """eps_theta(x_k, k, c): (B, T, A) -> (B, T, A)."""
 
-    def __init__(self, action_dim: int, cond_dim: int, down_dims: Sequence[int], step_embed_dim: int,
-                 kernel_size: int, n_groups: int) -> None:
+    def __init__(
+        self,
+        action_dim: int,
+        cond_dim: int,
+        down_dims: Sequence[int],
+        step_embed_dim: int,
+        kernel_size: int,
+        n_groups: int,
+    ) -> None:
         super().__init__()
         if not down_dims:
             raise ValueError("down_dims: give at least one U-Net level")
         if any(d % n_groups for d in down_dims):
             raise ValueError(f"down_dims {tuple(down_dims)}: every width must be divisible by n_groups={n_groups}")
         self.levels = len(down_dims)
-        self.step_embedding = nn.Sequential(SinusoidalEmbedding(step_embed_dim),
-                                            nn.Linear(step_embed_dim, 4 * step_embed_dim), nn.Mish(),
-                                            nn.Linear(4 * step_embed_dim, step_embed_dim))
+        self.step_embedding = nn.Sequential(
+            SinusoidalEmbedding(step_embed_dim),
+            nn.Linear(step_embed_dim, 4 * step_embed_dim),
+            nn.Mish(),
+            nn.Linear(4 * step_embed_dim, step_embed_dim),
+        )
         g = step_embed_dim + cond_dim
         widths = [action_dim, *down_dims]
 
@@ -87,17 +97,31 @@ class ConditionalUNet1D(nn.Module):
         self.down = nn.ModuleList()
         for i, (c_in, c_out) in enumerate(pairwise(widths)):
             last = i == len(down_dims) - 1
-            self.down.append(nn.ModuleList([block(c_in, c_out), block(c_out, c_out),
-                                            nn.Conv1d(c_out, c_out, 3, stride=2, padding=1) if not last
-                                            else nn.Identity()]))
+            self.down.append(
+                nn.ModuleList(
+                    [
+                        block(c_in, c_out),
+                        block(c_out, c_out),
+                        nn.Conv1d(c_out, c_out, 3, stride=2, padding=1) if not last else nn.Identity(),
+                    ]
+                )
+            )
         self.mid = nn.ModuleList([block(down_dims[-1], down_dims[-1]), block(down_dims[-1], down_dims[-1])])
         self.up = nn.ModuleList()
         for c_out, c_in in reversed(list(pairwise(down_dims))):
             # input: the level below (c_in) concatenated with this level's skip (c_in)
-            self.up.append(nn.ModuleList([block(2 * c_in, c_out), block(c_out, c_out),
-                                          nn.ConvTranspose1d(c_out, c_out, 4, stride=2, padding=1)]))
-        self.final = nn.Sequential(conv_block(down_dims[0], down_dims[0], kernel_size, n_groups),
-                                   nn.Conv1d(down_dims[0], action_dim, 1))
+            self.up.append(
+                nn.ModuleList(
+                    [
+                        block(2 * c_in, c_out),
+                        block(c_out, c_out),
+                        nn.ConvTranspose1d(c_out, c_out, 4, stride=2, padding=1),
+                    ]
+                )
+            )
+        self.final = nn.Sequential(
+            conv_block(down_dims[0], down_dims[0], kernel_size, n_groups), nn.Conv1d(down_dims[0], action_dim, 1)
+        )
 
     def forward(self, sample: torch.Tensor, k: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """sample (B, T, A), k (B,) or a scalar, cond (B, C) -> predicted noise (B, T, A)."""

@@ -98,15 +98,30 @@ def batch_norm_to_group_norm(module: nn.Module, channels_per_group: int = 16) ->
 
 def shallow_conv_trunk() -> nn.Module:
     """Finn et al. (2016): conv 64@7x7/2, then three conv 32@5x5, ReLU."""
-    return nn.Sequential(nn.Conv2d(3, 64, 7, stride=2), nn.ReLU(), nn.Conv2d(64, 32, 5), nn.ReLU(),
-                         nn.Conv2d(32, 32, 5), nn.ReLU(), nn.Conv2d(32, 32, 5), nn.ReLU())
+    return nn.Sequential(
+        nn.Conv2d(3, 64, 7, stride=2),
+        nn.ReLU(),
+        nn.Conv2d(64, 32, 5),
+        nn.ReLU(),
+        nn.Conv2d(32, 32, 5),
+        nn.ReLU(),
+        nn.Conv2d(32, 32, 5),
+        nn.ReLU(),
+    )
 
 
 class ImageEncoder(nn.Module):
     """uint8 (..., H, W, 3) -> (..., feature_dim)."""
 
-    def __init__(self, spec: ObsKeySpec, kind: ImageEncoderKind, num_kp: int, feature_dim: int, randomize: bool,
-                 bf16: bool = False):
+    def __init__(
+        self,
+        spec: ObsKeySpec,
+        kind: ImageEncoderKind,
+        num_kp: int,
+        feature_dim: int,
+        randomize: bool,
+        bf16: bool = False,
+    ):
         super().__init__()
         self.bf16 = bf16
         """Run the conv trunk under bf16 autocast (AMX on CPU; see benchmarks/RESULTS.md)."""
@@ -149,5 +164,6 @@ class ImageEncoderConfig:
     """Conv trunk under bf16 autocast."""
 
     def build(self, spec: ObsKeySpec) -> ImageEncoder:
-        return ImageEncoder(spec, ImageEncoderKind(self.kind), self.num_keypoints, self.feature_dim,
-                            self.random_crop, bf16=self.bf16)
+        return ImageEncoder(
+            spec, ImageEncoderKind(self.kind), self.num_keypoints, self.feature_dim, self.random_crop, bf16=self.bf16
+        )

@@ -53,8 +53,14 @@ class RunCurve:
         def col(key: str) -> tuple[float | None, ...]:
             return tuple(num(r.get(key)) for r in rows)
 
-        return cls(run_id, labels, tuple(int(r["epoch"]) for r in rows), col("train/loss"), col("valid/loss"),
-                   col("eval/success_rate"))
+        return cls(
+            run_id,
+            labels,
+            tuple(int(r["epoch"]) for r in rows),
+            col("train/loss"),
+            col("valid/loss"),
+            col("eval/success_rate"),
+        )
 
     @property
     def still_rising(self) -> bool | None:
@@ -138,8 +144,10 @@ class SelectionLoss:
     n: int
 
 
-def selection_losses(rates: dict[str, dict[Criterion, float | None]], cells: dict[str, tuple[RowKey, ColKey]],
-                     ) -> list[SelectionLoss]:
+def selection_losses(
+    rates: dict[str, dict[Criterion, float | None]],
+    cells: dict[str, tuple[RowKey, ColKey]],
+) -> list[SelectionLoss]:
     """Per-cell selection losses.
 
     `rates` maps a run id to its success under each criterion; `cells` maps it to its table cell
@@ -151,13 +159,16 @@ def selection_losses(rates: dict[str, dict[Criterion, float | None]], cells: dic
         if run_id not in cells or any(v is None for v in by_crit.values()) or Criterion.BEST not in by_crit:
             continue
         row, (task, dataset, subset, obs_space, _) = cells[run_id]
-        grouped.setdefault((row, (task, dataset, subset, obs_space)), []).append({c: float(v) for c, v in by_crit.items() if v is not None})
+        grouped.setdefault((row, (task, dataset, subset, obs_space)), []).append(
+            {c: float(v) for c, v in by_crit.items() if v is not None}
+        )
     out = []
     for (row, cell), runs in grouped.items():
         crits = list(runs[0])
         success = {c: sum(r[c] for r in runs) / len(runs) for c in crits}
-        loss: dict[Criterion, float] = {c: sum(r[Criterion.BEST] - r[c] for r in runs) / len(runs)
-                                        for c in crits if c is not Criterion.BEST}
+        loss: dict[Criterion, float] = {
+            c: sum(r[Criterion.BEST] - r[c] for r in runs) / len(runs) for c in crits if c is not Criterion.BEST
+        }
         out.append(SelectionLoss(row, cell, success, loss, len(runs)))
     return out
 

@@ -48,10 +48,13 @@ def executor_named(kind: str, *, max_parallel: int, address: str | None = None) 
         return ProcessExecutor(max_parallel)
     if kind == "inline":
         if max_parallel > 1:
-            raise DemolearnError(f"--max-parallel {max_parallel} with --executor inline",
-                                 "use --executor process or ray to train runs at once")
+            raise DemolearnError(
+                f"--max-parallel {max_parallel} with --executor inline",
+                "use --executor process or ray to train runs at once",
+            )
         return InlineExecutor()
     raise DemolearnError(f"--executor {kind}", f"use one of {list(EXECUTORS)}")
+
 
 def _csv(text: str | None) -> tuple[str, ...]:
     return tuple(v.strip() for v in (text or "").split(",") if v.strip())
@@ -74,10 +77,16 @@ def resolve_spec(args: argparse.Namespace) -> StudySpec:
     name = args.spec
     looks_like_file = name.endswith(".toml") or Path(name).exists()
     spec = load_spec(Path(name)) if looks_like_file or name not in BUILTINS and "/" in name else builtin_spec(name)
-    opts = ScaleOptions(tasks=_csv(args.tasks), datasets=_enums(args.datasets, DatasetType, "--datasets"),
-                        algos=_csv(args.algos), obs_spaces=_enums(args.obs, ObsSpace, "--obs"), seeds=args.seeds,
-                        profile=Profile(args.profile) if args.profile else None, num_demos=args.num_demos,
-                        overrides=tuple(parse_overrides(args.set)))
+    opts = ScaleOptions(
+        tasks=_csv(args.tasks),
+        datasets=_enums(args.datasets, DatasetType, "--datasets"),
+        algos=_csv(args.algos),
+        obs_spaces=_enums(args.obs, ObsSpace, "--obs"),
+        seeds=args.seeds,
+        profile=Profile(args.profile) if args.profile else None,
+        num_demos=args.num_demos,
+        overrides=tuple(parse_overrides(args.set)),
+    )
     return scale_spec(spec, opts)
 
 
@@ -88,8 +97,12 @@ def _add_scale_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--algos", help="use these algorithms, e.g. bc,bc_rnn")
     p.add_argument("--obs", help="use these observation spaces: low_dim,image")
     p.add_argument("--seeds", type=positive_int, default=None, help="seeds 0..N-1")
-    p.add_argument("--profile", choices=[p.value for p in Profile], default=None,
-                   help="quick, paper or converge (the paper's schedule, each run stopped when done)")
+    p.add_argument(
+        "--profile",
+        choices=[p.value for p in Profile],
+        default=None,
+        help="quick, paper or converge (the paper's schedule, each run stopped when done)",
+    )
     p.add_argument("--num-demos", type=positive_int, default=None, help="size of every generated dataset")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
 
@@ -114,12 +127,16 @@ def cmd_show(args: argparse.Namespace) -> int:
         if ref.recipe:
             r = ref.recipe
             source = f"recipe {r.recipe.value} x{r.num_demos} seed {r.seed}" + (
-                f", cameras {','.join(r.cameras)}" if r.cameras else "")
+                f", cameras {','.join(r.cameras)}" if r.cameras else ""
+            )
         print(f"  dataset {ref.task} {ref.type.value}: {ref.path} ({source}, {state})")
     for run in runs:
         t = run.config.train
-        length = (f"{t.min_epochs}-{t.num_epochs} x {t.steps_per_epoch} steps (stops when done)" if t.patience
-                  else f"{t.num_epochs} x {t.steps_per_epoch} steps")
+        length = (
+            f"{t.min_epochs}-{t.num_epochs} x {t.steps_per_epoch} steps (stops when done)"
+            if t.patience
+            else f"{t.num_epochs} x {t.steps_per_epoch} steps"
+        )
         print(f"  {run.run_id}  {run.labels.describe():60s} {length}")
     _warn_images_without_gpu(runs)
     return 0
@@ -133,8 +150,11 @@ def _warn_images_without_gpu(runs: list[Any]) -> None:
     import torch
 
     if not torch.cuda.is_available():
-        print(f"note: {len(image)} of these runs train on images, on this machine's CPU (no GPU here): "
-              "each takes hours; `--obs low_dim` plans the low-dim runs only", file=sys.stderr)
+        print(
+            f"note: {len(image)} of these runs train on images, on this machine's CPU (no GPU here): "
+            "each takes hours; `--obs low_dim` plans the low-dim runs only",
+            file=sys.stderr,
+        )
 
 
 def parse_only(items: list[str]) -> dict[str, frozenset[str]]:
@@ -161,17 +181,26 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.address is not None and kind != "ray":
         raise DemolearnError(f"--address {args.address} with --executor {kind}", "--address needs --executor ray")
     # Ray schedules by each run's declared CPUs / GPUs, so it needs no cap; the local pools do.
-    cap = args.max_parallel if args.max_parallel is not None or kind == "ray" else (
-        1 if kind == "inline" else os.cpu_count() or 1)
+    cap = (
+        args.max_parallel
+        if args.max_parallel is not None or kind == "ray"
+        else (1 if kind == "inline" else os.cpu_count() or 1)
+    )
     if any(o == ObsSpace.IMAGE for o in spec.obs_spaces):
         from demolearn.study.runner import plan_for_db
 
         with db_errors(Path(args.db)):
             _warn_images_without_gpu(plan_for_db(spec, Path(args.db)))
     with db_errors(Path(args.db)):
-        report = run_study(spec, Path(args.db), max_parallel=cap, retry_failed=args.retry_failed,
-                           show_progress=not args.quiet, only=parse_only(args.only),
-                           executor=lambda: executor_named(kind, max_parallel=cap or 1, address=args.address))
+        report = run_study(
+            spec,
+            Path(args.db),
+            max_parallel=cap,
+            retry_failed=args.retry_failed,
+            show_progress=not args.quiet,
+            only=parse_only(args.only),
+            executor=lambda: executor_named(kind, max_parallel=cap or 1, address=args.address),
+        )
     return 1 if report.failed or report.skipped_failed else 0
 
 
@@ -230,13 +259,18 @@ def cmd_status(args: argparse.Namespace) -> int:
     for r in rows:
         counts[r.status] = counts.get(r.status, 0) + 1
         best = "-" if r.best_success_rate is None else f"{100 * r.best_success_rate:.1f}"
-        line = (f"{r.run_id:16s}  {r.status:7s} {(r.node or '-'):{width}s} {r.attempts:5d} {_fmt_s(r.wall_s):>7s} "
-                f"{best:>6s}  {RunLabels(**r.labels).describe()}")
+        line = (
+            f"{r.run_id:16s}  {r.status:7s} {(r.node or '-'):{width}s} {r.attempts:5d} {_fmt_s(r.wall_s):>7s} "
+            f"{best:>6s}  {RunLabels(**r.labels).describe()}"
+        )
         code = _other_code(r.version, r.commit)
         other += bool(code)
         print(line + (f"  ({r.error})" if r.error else "") + (f"  [{code}]" if code else ""))
-    print(f"study {name}: " + ", ".join(f"{counts.get(s, 0)} {s}" for s in ("done", "running", "pending", "failed"))
-          + (f"; {other} trained by another demolearn version or commit (marked [...])" if other else ""))
+    print(
+        f"study {name}: "
+        + ", ".join(f"{counts.get(s, 0)} {s}" for s in ("done", "running", "pending", "failed"))
+        + (f"; {other} trained by another demolearn version or commit (marked [...])" if other else "")
+    )
     return 0
 
 
@@ -250,8 +284,9 @@ def cmd_table(args: argparse.Namespace) -> int:
         if args.criterion:
             criteria = _enums(args.criterion, Criterion, "--criterion")
         else:
-            criteria = _enums(",".join(map(str, store.study_spec(name).get("criteria", ["best"]))), Criterion,
-                              "the study's criteria")
+            criteria = _enums(
+                ",".join(map(str, store.study_spec(name).get("criteria", ["best"]))), Criterion, "the study's criteria"
+            )
         labels = [r.labels for r in store.runs(name)]
         values = {c: store.criterion_values(name, c) for c in criteria}
     table = build_table(labels, values)
@@ -272,18 +307,35 @@ def add_study_command(sub: argparse._SubParsersAction) -> None:
     run = ssub.add_parser("run", help="train a study's runs not yet done (resumable)")
     _add_scale_flags(run)
     run.add_argument("--db", required=True, help="results database (SQLite); datasets/ and runs/ go next to it")
-    run.add_argument("--executor", choices=list(EXECUTORS), default="ray",
-                     help="ray (default: a local Ray, or the cluster at --address), process (spawned "
-                          "processes) or inline (this process, one run at a time: for debugging)")
-    run.add_argument("--address", default=None, metavar="auto|HOST:PORT",
-                     help="join this Ray cluster instead of starting a local Ray")
-    run.add_argument("--max-parallel", type=positive_int, default=None,
-                     help="at most K runs handed out at once (default: Ray packs runs by their CPUs/GPUs; "
-                          "process: one per CPU; inline: 1)")
+    run.add_argument(
+        "--executor",
+        choices=list(EXECUTORS),
+        default="ray",
+        help="ray (default: a local Ray, or the cluster at --address), process (spawned "
+        "processes) or inline (this process, one run at a time: for debugging)",
+    )
+    run.add_argument(
+        "--address",
+        default=None,
+        metavar="auto|HOST:PORT",
+        help="join this Ray cluster instead of starting a local Ray",
+    )
+    run.add_argument(
+        "--max-parallel",
+        type=positive_int,
+        default=None,
+        help="at most K runs handed out at once (default: Ray packs runs by their CPUs/GPUs; "
+        "process: one per CPU; inline: 1)",
+    )
     run.add_argument("--retry-failed", action="store_true", help="rerun runs recorded as failed")
-    run.add_argument("--only", action="append", default=[], metavar="LABEL=V1,V2",
-                     help="train only the runs with these labels now (repeatable, e.g. --only algo=bc "
-                          "--only seed=0); the study stays registered whole and a later call trains the rest")
+    run.add_argument(
+        "--only",
+        action="append",
+        default=[],
+        metavar="LABEL=V1,V2",
+        help="train only the runs with these labels now (repeatable, e.g. --only algo=bc "
+        "--only seed=0); the study stays registered whole and a later call trains the rest",
+    )
     run.add_argument("--quiet", action="store_true", help="no progress bars")
     run.set_defaults(func=cmd_run)
 
@@ -310,8 +362,9 @@ def add_study_command(sub: argparse._SubParsersAction) -> None:
     table = ssub.add_parser("table", help="the paper's table layout: mean ± std over seeds")
     table.add_argument("db")
     table.add_argument("--study", default=None, help="study name (default: the database's only one)")
-    table.add_argument("--criterion", default=None,
-                       help="best, lowest_valid_loss, last, or a comma list (default: the study's)")
+    table.add_argument(
+        "--criterion", default=None, help="best, lowest_valid_loss, last, or a comma list (default: the study's)"
+    )
     table.add_argument("--format", choices=["md", "csv", "latex"], default="md")
     table.add_argument("--with-paper", action="store_true", help="show the paper's number beside each cell")
     table.set_defaults(func=cmd_table)
@@ -322,12 +375,16 @@ def cmd_report(args: argparse.Namespace) -> int:
     from demolearn.study.report import write_report
 
     if not math.isfinite(args.embed_videos_mb) or not 0 <= args.embed_videos_mb <= 1e6:
-        raise DemolearnError(f"--embed-videos-mb {args.embed_videos_mb:g} is not a size",
-                             "give a size in MB (0 to 1e6), or 0 to link every video by path", key="--embed-videos-mb")
+        raise DemolearnError(
+            f"--embed-videos-mb {args.embed_videos_mb:g} is not a size",
+            "give a size in MB (0 to 1e6), or 0 to link every video by path",
+            key="--embed-videos-mb",
+        )
     check_output(args.out, force=args.force, what="--out")
     with db_errors(Path(args.db)):
-        path = write_report(Path(args.db), Path(args.out), args.study,
-                            video_budget=int(args.embed_videos_mb * 1024 * 1024))
+        path = write_report(
+            Path(args.db), Path(args.out), args.study, video_budget=int(args.embed_videos_mb * 1024 * 1024)
+        )
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB): open it in a browser, offline")
     return 0
 
@@ -335,11 +392,16 @@ def cmd_report(args: argparse.Namespace) -> int:
 def add_report_command(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="one self-contained HTML page: tables beside the paper's, curves, videos")
     p.add_argument("db", help="results database of `demolearn study run`")
-    p.add_argument("--out", default="report.html", help="HTML file to write (default ./report.html; a new file, "
-                                                        "unless --force)")
+    p.add_argument(
+        "--out", default="report.html", help="HTML file to write (default ./report.html; a new file, unless --force)"
+    )
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.add_argument("--study", default=None, help="study name (default: the database's only one)")
-    p.add_argument("--embed-videos-mb", type=float, default=32.0,
-                   help="embed rollout videos up to this many MB in all, link the rest by path (default 32; "
-                        "0: link every video, for a small page to commit or mail)")
+    p.add_argument(
+        "--embed-videos-mb",
+        type=float,
+        default=32.0,
+        help="embed rollout videos up to this many MB in all, link the rest by path (default 32; "
+        "0: link every video, for a small page to commit or mail)",
+    )
     p.set_defaults(func=cmd_report)

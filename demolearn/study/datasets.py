@@ -50,9 +50,15 @@ class DatasetRecipe:
     image_size: int | None
 
     def to_json(self) -> dict[str, object]:
-        data: dict[str, object] = {"version": RECIPE_VERSION, "task": self.task, "recipe": self.recipe.value,
-                                   "num_demos": self.num_demos, "seed": self.seed, "cameras": list(self.cameras),
-                                   "image_size": self.image_size}
+        data: dict[str, object] = {
+            "version": RECIPE_VERSION,
+            "task": self.task,
+            "recipe": self.recipe.value,
+            "num_demos": self.num_demos,
+            "seed": self.seed,
+            "cameras": list(self.cameras),
+            "image_size": self.image_size,
+        }
         if self.recipe is Recipe.MG:  # MG alone changed since version 1: PH / MH hashes stay valid
             data["mg_model"] = MG_MODEL_VERSION
         return data
@@ -89,33 +95,43 @@ def dataset_ref(entry: DatasetEntry, obs_space: ObsSpace, cache_dir: Path) -> Da
     if entry.path:
         path = Path(entry.path)
         if not path.is_file():
-            raise DemolearnError("dataset file not found", "fix the path or use a recipe (task + type)",
-                                 path=path, key="datasets.path")
+            raise DemolearnError(
+                "dataset file not found", "fix the path or use a recipe (task + type)", path=path, key="datasets.path"
+            )
         task = entry.task
         if not task:
             from demolearn.train.setup import dataset_facts
 
             task = dataset_facts(path)[0] or ""
             if not task:
-                raise DemolearnError("the file does not record its task", "add task = \"...\" to the entry",
-                                     path=path, key="datasets.task")
+                raise DemolearnError(
+                    "the file does not record its task", 'add task = "..." to the entry', path=path, key="datasets.task"
+                )
         return DatasetRef(path, file_fingerprint(path), get_task(task).name, entry.type)
     if not entry.task:
-        raise DemolearnError("a dataset entry needs a path or a task", "add task = \"lift\" (or path = ...)",
-                             key="datasets")
+        raise DemolearnError(
+            "a dataset entry needs a path or a task", 'add task = "lift" (or path = ...)', key="datasets"
+        )
     spec = get_task(entry.task)
     recipe = Recipe(entry.type.value)
     image = obs_space is ObsSpace.IMAGE
-    r = DatasetRecipe(task=spec.name, recipe=recipe,
-                num_demos=entry.num_demos or default_num_demos(spec.name, recipe), seed=entry.seed,
-                cameras=spec.cameras if image else (), image_size=spec.image_size if image else None)
+    r = DatasetRecipe(
+        task=spec.name,
+        recipe=recipe,
+        num_demos=entry.num_demos or default_num_demos(spec.name, recipe),
+        seed=entry.seed,
+        cameras=spec.cameras if image else (),
+        image_size=spec.image_size if image else None,
+    )
     digest = sha256_json(r.to_json())
-    return DatasetRef(Path(cache_dir) / "datasets" / f"{digest[:16]}.hdf5", f"recipe:{digest}", spec.name,
-                      entry.type, recipe=r)
+    return DatasetRef(
+        Path(cache_dir) / "datasets" / f"{digest[:16]}.hdf5", f"recipe:{digest}", spec.name, entry.type, recipe=r
+    )
 
 
-def ensure_dataset(ref: DatasetRef, *, workers: int = 1, show_progress: bool = True,
-                   on_wait: Callable[[str], None] | None = None) -> Path:
+def ensure_dataset(
+    ref: DatasetRef, *, workers: int = 1, show_progress: bool = True, on_wait: Callable[[str], None] | None = None
+) -> Path:
     """The dataset's path, generating a recipe dataset first if it is not cached yet.
 
     `build_dataset` writes a temp file and renames it, so a driver killed mid-generation leaves
@@ -134,7 +150,16 @@ def ensure_dataset(ref: DatasetRef, *, workers: int = 1, show_progress: bool = T
     with hold(ref.path.with_name(ref.path.name + ".lock"), on_wait=on_wait):
         if ref.exists:  # made by the process that held the lock before us
             return ref.path
-        build_dataset(task=r.task, recipe=r.recipe.value, num_demos=r.num_demos, out=ref.path, seed=r.seed,
-                      workers=workers, cameras=r.cameras, image_size=r.image_size, show_progress=show_progress)
+        build_dataset(
+            task=r.task,
+            recipe=r.recipe.value,
+            num_demos=r.num_demos,
+            out=ref.path,
+            seed=r.seed,
+            workers=workers,
+            cameras=r.cameras,
+            image_size=r.image_size,
+            show_progress=show_progress,
+        )
         atomic_write_text(ref.path.with_suffix(".json"), json.dumps(r.to_json(), indent=2))
     return ref.path

@@ -35,8 +35,11 @@ def dump_sql(db: Path, out: Path, *, force: bool = False) -> int:
     check_db_path(db, must_exist=True)
     own = {db.resolve(), *(db.resolve().with_name(db.name + s) for s in ("-wal", "-shm", "-journal", ".lock"))}
     if out.resolve() in own or (out.exists() and os.path.samefile(out, db)):
-        raise DemolearnError("OUT is the database itself (or one of its files): the dump would replace it",
-                             "name a new .sql file as OUT, e.g. study dump s.sqlite s.sql", path=out)
+        raise DemolearnError(
+            "OUT is the database itself (or one of its files): the dump would replace it",
+            "name a new .sql file as OUT, e.g. study dump s.sqlite s.sql",
+            path=out,
+        )
     check_output(out, force=force, what="dump")
     con = sqlite3.connect(readonly_uri(db), uri=True, isolation_level=None)
     try:
@@ -45,8 +48,9 @@ def dump_sql(db: Path, out: Path, *, force: bool = False) -> int:
         lines = list(con.iterdump())
         con.execute("COMMIT")
     except sqlite3.DatabaseError as exc:
-        raise DemolearnError(f"cannot read the study database ({exc})", "pass the --db file `study run` wrote",
-                             path=db) from None
+        raise DemolearnError(
+            f"cannot read the study database ({exc})", "pass the --db file `study run` wrote", path=db
+        ) from None
     finally:
         con.close()
     atomic_write_text(out, "\n".join(lines) + "\n")
@@ -56,8 +60,12 @@ def dump_sql(db: Path, out: Path, *, force: bool = False) -> int:
 def _authorizer(denied: list[str]):  # type: ignore[no-untyped-def]
     """An sqlite3 authorizer allowing a dump's own statements on the store's tables only."""
     own = TABLES | {"sqlite_master"}
-    writes = {sqlite3.SQLITE_INSERT: own, sqlite3.SQLITE_UPDATE: {"sqlite_master"}, sqlite3.SQLITE_READ: own,
-              sqlite3.SQLITE_CREATE_TABLE: TABLES}
+    writes = {
+        sqlite3.SQLITE_INSERT: own,
+        sqlite3.SQLITE_UPDATE: {"sqlite_master"},
+        sqlite3.SQLITE_READ: own,
+        sqlite3.SQLITE_CREATE_TABLE: TABLES,
+    }
 
     def check(action: int, arg1: str | None, arg2: str | None, db: str | None, source: str | None) -> int:
         if action == sqlite3.SQLITE_TRANSACTION:
@@ -68,8 +76,13 @@ def _authorizer(denied: list[str]):  # type: ignore[no-untyped-def]
             return sqlite3.SQLITE_OK
         if action == sqlite3.SQLITE_FUNCTION and (arg2 or "").lower() in _ALLOWED_FUNCTIONS:
             return sqlite3.SQLITE_OK
-        names = {v: k for k, v in vars(sqlite3).items() if k.startswith("SQLITE_") and isinstance(v, int)
-                 and not k.startswith(("SQLITE_LIMIT", "SQLITE_DENY", "SQLITE_OK", "SQLITE_IGNORE"))}
+        names = {
+            v: k
+            for k, v in vars(sqlite3).items()
+            if k.startswith("SQLITE_")
+            and isinstance(v, int)
+            and not k.startswith(("SQLITE_LIMIT", "SQLITE_DENY", "SQLITE_OK", "SQLITE_IGNORE"))
+        }
         what = " ".join(str(a) for a in (arg1, arg2) if a)
         denied.append(f"{names.get(action, action)} {what}".strip().removeprefix("SQLITE_"))
         return sqlite3.SQLITE_DENY
@@ -86,8 +99,9 @@ def restore_sql(sql: Path, db: Path) -> None:
     try:
         text = Path(sql).read_text(encoding="utf-8")
     except UnicodeDecodeError:
-        raise DemolearnError("not a study dump: not UTF-8 text", "pass a file written by `demolearn study dump`",
-                             path=sql) from None
+        raise DemolearnError(
+            "not a study dump: not UTF-8 text", "pass a file written by `demolearn study dump`", path=sql
+        ) from None
 
     def build(tmp: Path) -> None:
         con = sqlite3.connect(tmp)
@@ -98,8 +112,9 @@ def restore_sql(sql: Path, db: Path) -> None:
             con.executescript(text)
         except sqlite3.Error as exc:
             why = f"it holds a statement a dump does not ({denied[0]})" if denied else str(exc)
-            raise DemolearnError(f"not a study dump: {why}", "pass a file written by `demolearn study dump`",
-                                 path=sql) from None
+            raise DemolearnError(
+                f"not a study dump: {why}", "pass a file written by `demolearn study dump`", path=sql
+            ) from None
         finally:
             con.close()
 

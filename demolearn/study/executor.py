@@ -75,10 +75,19 @@ def code_identity() -> tuple[str, str | None]:
     if not (root / ".git").exists():
         return demolearn.__version__, None
     try:
-        head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"], capture_output=True,
-                              text=True, timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "diff", "--quiet", "HEAD", "--"], capture_output=True,
-                               timeout=30, check=False).returncode == 1
+        head = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        dirty = (
+            subprocess.run(
+                ["git", "-C", str(root), "diff", "--quiet", "HEAD", "--"], capture_output=True, timeout=30, check=False
+            ).returncode
+            == 1
+        )
     except (OSError, subprocess.SubprocessError):
         return demolearn.__version__, None
     return demolearn.__version__, head + ("-dirty" if dirty else "") if head else None
@@ -99,21 +108,29 @@ def execute_run(task: RunTask) -> RunOutcome:
         train(config, resume=task.resume, show_progress=False)
     except Exception as exc:  # noqa: BLE001 - the run failed, not the study: record it, go on
         if run_dir and folder_locked(Path(run_dir)):  # another trainer owns the folder: not ours to touch
-            return RunOutcome(task.run_id, ok=False, node=node, wall_s=time.time() - t0, error=one_line(exc),
-                              busy=True)
+            return RunOutcome(task.run_id, ok=False, node=node, wall_s=time.time() - t0, error=one_line(exc), busy=True)
         if run_dir and Path(run_dir).is_dir():
             atomic_write_text(Path(run_dir) / FAILURE_FILE, f"{node}\n{traceback.format_exc()}")
-        return RunOutcome(task.run_id, ok=False, node=node, wall_s=time.time() - t0, error=one_line(exc),
-                          epochs=read_epochs(run_dir, steps) if run_dir else [],
-                          artifacts=read_artifacts(run_dir) if run_dir else [], version=version, commit=commit)
+        return RunOutcome(
+            task.run_id,
+            ok=False,
+            node=node,
+            wall_s=time.time() - t0,
+            error=one_line(exc),
+            epochs=read_epochs(run_dir, steps) if run_dir else [],
+            artifacts=read_artifacts(run_dir) if run_dir else [],
+            version=version,
+            commit=commit,
+        )
     (Path(run_dir) / FAILURE_FILE).unlink(missing_ok=True)  # an earlier attempt's, now resumed to the end
     outcome = finished_outcome(task.run_id, Path(run_dir), steps, node=node, wall_s=time.time() - t0)
     outcome.version, outcome.commit = version, commit
     return outcome
 
 
-def finished_outcome(run_id: str, run_dir: Path, steps_per_epoch: int | None, *, node: str,
-                     wall_s: float | None = None) -> RunOutcome:
+def finished_outcome(
+    run_id: str, run_dir: Path, steps_per_epoch: int | None, *, node: str, wall_s: float | None = None
+) -> RunOutcome:
     """The outcome of a run that finished in `run_dir`, read back from its files.
 
     Without `wall_s` (a run read back, not timed here) it is the logged training and rollout time.
@@ -121,8 +138,15 @@ def finished_outcome(run_id: str, run_dir: Path, steps_per_epoch: int | None, *,
     epochs = read_epochs(run_dir, steps_per_epoch)
     if wall_s is None:
         wall_s = sum(float(e.get("train_s") or 0.0) + float(e.get("eval/wall_s") or 0.0) for e in epochs)
-    return RunOutcome(run_id, ok=True, node=node, wall_s=wall_s, summary=read_summary(run_dir), epochs=epochs,
-                      artifacts=read_artifacts(run_dir))
+    return RunOutcome(
+        run_id,
+        ok=True,
+        node=node,
+        wall_s=wall_s,
+        summary=read_summary(run_dir),
+        epochs=epochs,
+        artifacts=read_artifacts(run_dir),
+    )
 
 
 class Executor(Protocol):
@@ -167,8 +191,12 @@ class _RunProcess:
         parent, child = ctx.Pipe(duplex=False)
         self.task = task
         self.started = time.time()
-        self.proc = ctx.Process(target=_serve_run, args=(child, os.getpid(), task),  # type: ignore[attr-defined]
-                                daemon=False, name=f"run {task.run_id}")
+        self.proc = ctx.Process(  # type: ignore[attr-defined]
+            target=_serve_run,
+            args=(child, os.getpid(), task),
+            daemon=False,
+            name=f"run {task.run_id}",
+        )
         self.proc.start()
         child.close()  # the pipe reads EOF once the process is gone
         self.conn: Connection = parent
@@ -187,12 +215,15 @@ class _RunProcess:
         self.proc.join(10)
         run_dir = self.task.config.get("out_dir", "")
         steps = self.task.config.get("train", {}).get("steps_per_epoch")
-        return RunOutcome(self.task.run_id, ok=False, node=f"{socket.gethostname()}:{self.proc.pid}",
-                          wall_s=time.time() - self.started,
-                          error=f"WorkerError: the run's process (pid {self.proc.pid}) "
-                                f"{describe_exit(self.proc.exitcode)}",
-                          epochs=read_epochs(run_dir, steps) if run_dir else [],
-                          artifacts=read_artifacts(run_dir) if run_dir else [])
+        return RunOutcome(
+            self.task.run_id,
+            ok=False,
+            node=f"{socket.gethostname()}:{self.proc.pid}",
+            wall_s=time.time() - self.started,
+            error=f"WorkerError: the run's process (pid {self.proc.pid}) {describe_exit(self.proc.exitcode)}",
+            epochs=read_epochs(run_dir, steps) if run_dir else [],
+            artifacts=read_artifacts(run_dir) if run_dir else [],
+        )
 
     def stop(self, grace_s: float = 10.0) -> None:
         """SIGTERM the run's process group (the run and its rollout workers), then SIGKILL it."""
@@ -248,8 +279,9 @@ class ProcessExecutor:
         live = {h: self._live[h] for h in handles if isinstance(h, int) and h in self._live}
         if not live:
             return []
-        ready = set(connection_wait([p.conn for p in live.values()] + [p.proc.sentinel for p in live.values()],
-                                    timeout=timeout))
+        ready = set(
+            connection_wait([p.conn for p in live.values()] + [p.proc.sentinel for p in live.values()], timeout=timeout)
+        )
         out: list[tuple[object, RunOutcome]] = []
         for handle, p in live.items():
             if p.conn in ready or p.proc.sentinel in ready:

@@ -151,8 +151,14 @@ def _paper(algo: str, task: str, dataset: str, subset: str = "") -> Cell | None:
     return None if cell is None else Cell(cell.mean / 100, cell.std / 100, 3)
 
 
-def _best_of(cells: dict[CellKey, Cell], algos: Sequence[str], task: str, dataset: str, subset: str = "",
-             source: Callable[..., Cell | None] | None = None) -> tuple[str, Cell | None]:
+def _best_of(
+    cells: dict[CellKey, Cell],
+    algos: Sequence[str],
+    task: str,
+    dataset: str,
+    subset: str = "",
+    source: Callable[..., Cell | None] | None = None,
+) -> tuple[str, Cell | None]:
     """The algorithm with the highest mean among `algos` in one cell (ours, or the paper's with `source`)."""
     found = [(a, source(a, task, dataset, subset) if source else cells.get((a, task, dataset, subset))) for a in algos]
     present = [(a, c) for a, c in found if c is not None]
@@ -166,23 +172,38 @@ def _ctx(task: str, dataset: str, subset: str = "") -> str:
     return f"{TASKS.get(task, task)} ({dataset.upper()}{', ' + subset if subset else ''})"
 
 
-def _pair(cells: dict[CellKey, Cell], hi: str, lo: str, task: str, dataset: str, subset: str = "",
-          hi_subset: str | None = None) -> Row:
+def _pair(
+    cells: dict[CellKey, Cell],
+    hi: str,
+    lo: str,
+    task: str,
+    dataset: str,
+    subset: str = "",
+    hi_subset: str | None = None,
+) -> Row:
     hs = subset if hi_subset is None else hi_subset
-    return Row(_ctx(task, dataset, subset if hi_subset is None else f"{hs or '100%'} vs {subset or '100%'}"),
-               Side(NAMES.get(hi, hi), cells.get((hi, task, dataset, hs)), _paper(hi, task, dataset, hs)),
-               Side(NAMES.get(lo, lo), cells.get((lo, task, dataset, subset)), _paper(lo, task, dataset, subset)))
+    return Row(
+        _ctx(task, dataset, subset if hi_subset is None else f"{hs or '100%'} vs {subset or '100%'}"),
+        Side(NAMES.get(hi, hi), cells.get((hi, task, dataset, hs)), _paper(hi, task, dataset, hs)),
+        Side(NAMES.get(lo, lo), cells.get((lo, task, dataset, subset)), _paper(lo, task, dataset, subset)),
+    )
 
 
-def _against_best_of(lesson: Lesson, cells: dict[CellKey, Cell], high: str, rivals: tuple[str, str],
-                     where: Sequence[tuple[str, str]]) -> Lesson:
+def _against_best_of(
+    lesson: Lesson, cells: dict[CellKey, Cell], high: str, rivals: tuple[str, str], where: Sequence[tuple[str, str]]
+) -> Lesson:
     """Rows of `high` against the better of `rivals` per cell (ours and the paper's picked separately)."""
     label = "/".join(NAMES[a] for a in rivals)
     for t, d in where:
         name, ours = _best_of(cells, rivals, t, d)
         pname, paper = _best_of(cells, rivals, t, d, source=_paper)
-        lesson.rows.append(Row(_ctx(t, d), Side(NAMES[high], cells.get((high, t, d, "")), _paper(high, t, d)),
-                               Side(f"best of {label} ({name}; paper {pname})", ours, paper)))
+        lesson.rows.append(
+            Row(
+                _ctx(t, d),
+                Side(NAMES[high], cells.get((high, t, d, "")), _paper(high, t, d)),
+                Side(f"best of {label} ({name}; paper {pname})", ours, paper),
+            )
+        )
     return lesson
 
 
@@ -200,10 +221,20 @@ def lessons(store: ResultStore) -> list[Lesson]:
 
     reach = critic_reach_note(store)
     for lesson in (
-        _against_best_of(Lesson("L2a", "batch RL is weak on human data: BC-RNN above the better of BCQ and CQL "
-                                "on PH and MH"), core, "bc_rnn", ("bcq", "cql"), HUMAN),
-        _against_best_of(Lesson("L2b", "batch RL is strong on machine data: BCQ above the better of BC and "
-                                "BC-RNN on MG"), core, "bcq", ("bc", "bc_rnn"), MACHINE),
+        _against_best_of(
+            Lesson("L2a", "batch RL is weak on human data: BC-RNN above the better of BCQ and CQL on PH and MH"),
+            core,
+            "bc_rnn",
+            ("bcq", "cql"),
+            HUMAN,
+        ),
+        _against_best_of(
+            Lesson("L2b", "batch RL is strong on machine data: BCQ above the better of BC and BC-RNN on MG"),
+            core,
+            "bcq",
+            ("bc", "bc_rnn"),
+            MACHINE,
+        ),
     ):
         lesson.note = reach
         out.append(judge(lesson))
@@ -218,17 +249,20 @@ def lessons(store: ResultStore) -> list[Lesson]:
     out.append(judge(l5))
 
     mq = Lesson("MH-a", "operator quality: BC-RNN on the better operators' data above the worse ones'")
-    mq.rows = [_pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "worse", hi_subset="better"),
-               _pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "worse", hi_subset="okay"),
-               _pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "okay", hi_subset="better")]
+    mq.rows = [
+        _pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "worse", hi_subset="better"),
+        _pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "worse", hi_subset="okay"),
+        _pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "okay", hi_subset="better"),
+    ]
     pace = pace_note(store)
-    mq.note = " ".join(x for x in ("The paper finds this gap small for BC-RNN on Can (it is large for BC).", pace)
-                       if x)
+    mq.note = " ".join(x for x in ("The paper finds this gap small for BC-RNN on Can (it is large for BC).", pace) if x)
     out.append(judge(mq))
 
     mw = Lesson("MH-b", "BC-RNN gains from 100 added worse demos: worse+X above X alone")
-    mw.rows = [_pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "okay", hi_subset="worse_okay"),
-               _pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "better", hi_subset="worse_better")]
+    mw.rows = [
+        _pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "okay", hi_subset="worse_okay"),
+        _pair(quality, "bc_rnn", "bc_rnn", "can", "mh", "better", hi_subset="worse_better"),
+    ]
     mw.note = " ".join(x for x in (pace, rising_note(store, "mh-quality")) if x)
     out.append(judge(mw))
     return out
@@ -250,18 +284,21 @@ def pace_note(store: ResultStore, study: str = "mh-quality") -> str:
         epoch = crit.get(run.run_id, {}).get(Criterion.BEST, (None, None))[0]
         if epoch is None or run.labels["obs_space"] != "low_dim":
             continue
-        pace = next((row.get("eval/success_length") for row in store.epochs(run.run_id) if row.get("epoch") == epoch),
-                    None)
+        pace = next(
+            (row.get("eval/success_length") for row in store.epochs(run.run_id) if row.get("epoch") == epoch), None
+        )
         if pace is None:
             continue
         paces.setdefault(run.labels["subset"] or "all", []).append(float(pace))
         horizons.add(int((store.config_of(run.run_id) or {}).get("eval", {}).get("horizon", 0)))
     if not paces:
         return ""
-    parts = [f"{subset} {sum(v) / len(v):.0f} ({len(v)} run{'s' if len(v) > 1 else ''})"
-             for subset, v in paces.items()]
-    return ("Steps the best checkpoint's successful rollouts take, mean over runs: " + "; ".join(parts)
-            + f" (rollout horizon {', '.join(str(h) for h in sorted(horizons))}).")
+    parts = [f"{subset} {sum(v) / len(v):.0f} ({len(v)} run{'s' if len(v) > 1 else ''})" for subset, v in paces.items()]
+    return (
+        "Steps the best checkpoint's successful rollouts take, mean over runs: "
+        + "; ".join(parts)
+        + f" (rollout horizon {', '.join(str(h) for h in sorted(horizons))})."
+    )
 
 
 def rising_note(store: ResultStore, study: str, algos: Sequence[str] = (), datasets: Sequence[str] = ()) -> str:
@@ -276,8 +313,12 @@ def rising_note(store: ResultStore, study: str, algos: Sequence[str] = (), datas
     counts: dict[str, list[int]] = {}
     for run in store.runs(study):
         lab = run.labels
-        if (run.status != "done" or lab["obs_space"] != "low_dim" or (algos and lab["algo"] not in algos)
-                or (datasets and lab["dataset"] not in datasets)):
+        if (
+            run.status != "done"
+            or lab["obs_space"] != "low_dim"
+            or (algos and lab["algo"] not in algos)
+            or (datasets and lab["dataset"] not in datasets)
+        ):
             continue
         rising = RunCurve.from_log(run.run_id, lab, store.epochs(run.run_id)).still_rising
         if rising is None:
@@ -290,8 +331,10 @@ def rising_note(store: ResultStore, study: str, algos: Sequence[str] = (), datas
     if not cells:
         return ""
     n, total = sum(c[0] for c in counts.values()), sum(c[1] for c in counts.values())
-    return (f"Runs still rising at their last evaluation (best = last, above the one before): {n} of {total} "
-            "(" + "; ".join(f"{cell} {c[0]} of {c[1]}" for cell, c in cells.items()) + ").")
+    return (
+        f"Runs still rising at their last evaluation (best = last, above the one before): {n} of {total} "
+        "(" + "; ".join(f"{cell} {c[0]} of {c[1]}" for cell, c in cells.items()) + ")."
+    )
 
 
 def critic_reach_note(store: ResultStore) -> str:
@@ -317,18 +360,26 @@ def critic_reach_note(store: ResultStore) -> str:
         found[(algo, dataset)] = (steps * tau, PAPER_LOW_DIM_STEPS * tau)
     if not found:
         return ""
-    parts = [f"{NAMES[a]} {d.upper()} {ours:g} (paper's schedule {paper:g})"
-             for (a, d), (ours, paper) in sorted(found.items())]
-    return ("Steps x target tau, the transitions a critic can back the reward up here: " + "; ".join(parts)
-            + ". Below an episode's distance from its decisions to the reward, the critic ranks actions "
-            "without signal there (docs/algorithms/bcq.md).")
+    parts = [
+        f"{NAMES[a]} {d.upper()} {ours:g} (paper's schedule {paper:g})"
+        for (a, d), (ours, paper) in sorted(found.items())
+    ]
+    return (
+        "Steps x target tau, the transitions a critic can back the reward up here: "
+        + "; ".join(parts)
+        + ". Below an episode's distance from its decisions to the reward, the critic ranks actions "
+        "without signal there (docs/algorithms/bcq.md)."
+    )
 
 
 def _selection_lesson(store: ResultStore) -> Lesson:
     """L3 from core's runs: the success the lowest-validation-loss checkpoint loses against the best."""
     lesson = Lesson("L3", "validation loss is a poor selector: the best checkpoint above the lowest-loss one")
-    paper_rows = [(_paper_crit(a, t, "ph", Criterion.BEST), _paper_crit(a, t, "ph", Criterion.LOWEST_VALID_LOSS))
-                  for a in ("bc", "bc_rnn") for t in ("square", "transport")]
+    paper_rows = [
+        (_paper_crit(a, t, "ph", Criterion.BEST), _paper_crit(a, t, "ph", Criterion.LOWEST_VALID_LOSS))
+        for a in ("bc", "bc_rnn")
+        for t in ("square", "transport")
+    ]
     paper_gaps = [b.mean - lo.mean for b, lo in paper_rows if b is not None and lo is not None]
     if "core" not in store.studies():
         lesson.paper_gap = sum(paper_gaps) / len(paper_gaps)
@@ -345,15 +396,20 @@ def _selection_lesson(store: ResultStore) -> Lesson:
         g[0].append(best)
         g[1].append(low)
     for (algo, task, dataset), (bests, lows) in sorted(grouped.items()):
-        lesson.rows.append(Row(f"{NAMES.get(algo, algo)} {_ctx(task, dataset)}",
-                               Side("best", Cell.of(bests), _paper_crit(algo, task, dataset, Criterion.BEST)),
-                               Side("lowest valid loss", Cell.of(lows),
-                                    _paper_crit(algo, task, dataset, Criterion.LOWEST_VALID_LOSS))))
+        lesson.rows.append(
+            Row(
+                f"{NAMES.get(algo, algo)} {_ctx(task, dataset)}",
+                Side("best", Cell.of(bests), _paper_crit(algo, task, dataset, Criterion.BEST)),
+                Side("lowest valid loss", Cell.of(lows), _paper_crit(algo, task, dataset, Criterion.LOWEST_VALID_LOSS)),
+            )
+        )
     judge(lesson)
     lesson.paper_gap = sum(paper_gaps) / len(paper_gaps)  # the paper's cells are not ours (Lift, Can)
     if lesson.rows:
-        lesson.note = ("The paper's gap is over Square and Transport PH (table valid-full), where checkpoints "
-                       "differ most; ours is over the quick profile's three evaluated checkpoints.")
+        lesson.note = (
+            "The paper's gap is over Square and Transport PH (table valid-full), where checkpoints "
+            "differ most; ours is over the quick profile's three evaluated checkpoints."
+        )
     return lesson
 
 
@@ -376,7 +432,9 @@ def render_markdown(items: Sequence[Lesson]) -> str:
         for r in lesson.rows:
             flag = "" if _informative(r) or r.high.ours is None or r.low.ours is None else " (saturated)"
             lines.append(f"  - {r.context}: {side_text(r.high)} vs {side_text(r.low)}{flag}")
-    rule = (f"\nVerdicts: low-dim runs, best checkpoint; 'reproduced' = the lesson's side is >= "
-            f"{100 * MARGIN:.0f} points higher on average over cells not saturated (both >= {100 * SATURATED:.0f}%) "
-            f"and never {100 * MARGIN:.0f} points lower; (n) = seeds when not 3.")
+    rule = (
+        f"\nVerdicts: low-dim runs, best checkpoint; 'reproduced' = the lesson's side is >= "
+        f"{100 * MARGIN:.0f} points higher on average over cells not saturated (both >= {100 * SATURATED:.0f}%) "
+        f"and never {100 * MARGIN:.0f} points lower; (n) = seeds when not 3."
+    )
     return "\n".join(lines) + "\n" + rule + "\n"

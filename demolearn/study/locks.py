@@ -65,8 +65,11 @@ class DriverLock:
             holder = _holder(self._fd)
             os.close(self._fd)
             self._fd = None
-            raise DemolearnError(f"another study driver ({holder}) is running on this database",
-                                 "wait for it to finish, or stop it and run again", path=db)
+            raise DemolearnError(
+                f"another study driver ({holder}) is running on this database",
+                "wait for it to finish, or stop it and run again",
+                path=db,
+            )
         _stamp(self._fd)
 
     def release(self) -> None:

@@ -67,8 +67,16 @@ def load_paper_results(path: Path = PAPER_RESULTS) -> dict[PaperKey, PaperCell]:
     return out
 
 
-def paper_value(*, algo: str, task: str, dataset: str, obs_space: str = "low_dim", subset: str = "",
-                variant: str = "default", criterion: Criterion | str = Criterion.BEST) -> PaperCell | None:
+def paper_value(
+    *,
+    algo: str,
+    task: str,
+    dataset: str,
+    obs_space: str = "low_dim",
+    subset: str = "",
+    variant: str = "default",
+    criterion: Criterion | str = Criterion.BEST,
+) -> PaperCell | None:
     """The paper's number for one cell, or None when the paper does not report it."""
     key = (algo, task, dataset, subset, obs_space, variant, Criterion(criterion).value)
     return load_paper_results().get(key)
@@ -80,6 +88,7 @@ def paper_for_table(row: RowKey, col: ColKey) -> Stat | None:
     task, dataset, subset, obs_space, criterion = col
     if grid:
         return None
-    cell = paper_value(algo=algo, task=task, dataset=dataset, obs_space=obs_space, subset=subset,
-                       variant=variant, criterion=criterion)
+    cell = paper_value(
+        algo=algo, task=task, dataset=dataset, obs_space=obs_space, subset=subset, variant=variant, criterion=criterion
+    )
     return cell.stat if cell else None

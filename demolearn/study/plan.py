@@ -107,8 +107,12 @@ def _overridden(ref: DatasetRef, dataset: str, labels: RunLabels) -> DatasetRef:
         return ref
     path = Path(dataset)
     if not path.is_file():
-        raise DemolearnError(f"run {labels.describe()}: the dataset override names no file",
-                             "fix the override's path, or drop it", path=path, key="dataset")
+        raise DemolearnError(
+            f"run {labels.describe()}: the dataset override names no file",
+            "fix the override's path, or drop it",
+            path=path,
+            key="dataset",
+        )
     return DatasetRef(path, file_fingerprint(path), ref.task, ref.type)
 
 
@@ -129,29 +133,53 @@ def expand(spec: StudySpec, *, cache_dir: Path, runs_dir: Path) -> list[PlannedR
             ref = dataset_ref(entry, obs_space, cache_dir)
             horizon = get_task(ref.task).horizon(ref.type)
             for subset, variant, algo, point, seed in itertools.product(
-                    entry.subsets, spec.variants, spec.algos, points, spec.seeds):
+                entry.subsets, spec.variants, spec.algos, points, spec.seeds
+            ):
                 if not _applies(variant, obs_space):
                     continue
                 grid_label = ",".join(f"{k}={v}" for k, v in zip(grid_keys, point, strict=True))
-                labels = RunLabels(algo=algo, task=ref.task, dataset=ref.type.value, subset=subset,
-                                   obs_space=obs_space.value, variant=variant.name, grid=grid_label, seed=seed)
+                labels = RunLabels(
+                    algo=algo,
+                    task=ref.task,
+                    dataset=ref.type.value,
+                    subset=subset,
+                    obs_space=obs_space.value,
+                    variant=variant.name,
+                    grid=grid_label,
+                    seed=seed,
+                )
                 if _excluded(labels, spec.exclude):
                     continue
-                overrides = (list(STUDY_DEFAULTS) + subset_overrides(subset) + list(variant.set.items())
-                             + list(zip(grid_keys, point, strict=True)) + list(spec.overrides.items()))
+                overrides = (
+                    list(STUDY_DEFAULTS)
+                    + subset_overrides(subset)
+                    + list(variant.set.items())
+                    + list(zip(grid_keys, point, strict=True))
+                    + list(spec.overrides.items())
+                )
                 try:
-                    cfg = resolve_config(algo=algo, dataset=str(ref.path), seed=seed, preset=ref.type,
-                                         obs_space=obs_space, profile=spec.profile, horizon=horizon,
-                                         obs=default_obs(ref.task, obs_space, variant.obs_variant),
-                                         overrides=overrides)
+                    cfg = resolve_config(
+                        algo=algo,
+                        dataset=str(ref.path),
+                        seed=seed,
+                        preset=ref.type,
+                        obs_space=obs_space,
+                        profile=spec.profile,
+                        horizon=horizon,
+                        obs=default_obs(ref.task, obs_space, variant.obs_variant),
+                        overrides=overrides,
+                    )
                 except DemolearnError as exc:
-                    raise DemolearnError(f"run {labels.describe()}: {exc}",
-                                         "fix the study's overrides or exclude the combination") from exc
+                    raise DemolearnError(
+                        f"run {labels.describe()}: {exc}", "fix the study's overrides or exclude the combination"
+                    ) from exc
                 run_ref = _overridden(ref, cfg.dataset, labels)
                 run_id = run_hash(cfg, run_ref.fingerprint)
                 if run_id in seen:
-                    raise DemolearnError(f"runs '{seen[run_id].describe()}' and '{labels.describe()}' have the "
-                                         "same config", "remove the duplicate variant or grid value")
+                    raise DemolearnError(
+                        f"runs '{seen[run_id].describe()}' and '{labels.describe()}' have the same config",
+                        "remove the duplicate variant or grid value",
+                    )
                 seen[run_id] = labels
                 cfg = dataclasses.replace(cfg, out_dir=str(Path(runs_dir) / run_id))
                 runs.append(PlannedRun(run_id, labels, cfg, run_ref))

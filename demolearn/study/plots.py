@@ -25,8 +25,9 @@ VALID_COLOR = "#d62728"
 TRAIN_COLOR = "#7f7f7f"
 
 
-def mean_std(curves: Sequence[tuple[Sequence[int], Sequence[float | None]]],
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def mean_std(
+    curves: Sequence[tuple[Sequence[int], Sequence[float | None]]],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(epochs, mean, std, n) over series of (epochs, values); None values are skipped."""
     by_epoch: dict[int, list[float]] = {}
     for epochs, values in curves:
@@ -40,10 +41,10 @@ def mean_std(curves: Sequence[tuple[Sequence[int], Sequence[float | None]]],
     return np.array(xs), mean, std, n
 
 
-def _band(ax: Axes, x: np.ndarray, mean: np.ndarray, std: np.ndarray, *, color: str, label: str,
-          linestyle: str = "-") -> None:
-    ax.plot(x, mean, color=color, label=label, linestyle=linestyle, marker="o" if len(x) < 30 else None,
-            markersize=3)
+def _band(
+    ax: Axes, x: np.ndarray, mean: np.ndarray, std: np.ndarray, *, color: str, label: str, linestyle: str = "-"
+) -> None:
+    ax.plot(x, mean, color=color, label=label, linestyle=linestyle, marker="o" if len(x) < 30 else None, markersize=3)
     ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2, linewidth=0)
 
 
@@ -64,8 +65,10 @@ def learning_curves(runs: Sequence[RunCurve], title: str) -> str:
         ax_s.text(0.5, 0.5, "no rollouts", ha="center", va="center", transform=ax_s.transAxes)
     ax_s.set_xlabel("epoch")
     ax_s.set_ylabel("success rate (%)")
-    for key, color, style, name in (("valid_loss", VALID_COLOR, "-", "validation loss"),
-                                    ("train_loss", TRAIN_COLOR, "--", "training loss")):
+    for key, color, style, name in (
+        ("valid_loss", VALID_COLOR, "-", "validation loss"),
+        ("train_loss", TRAIN_COLOR, "--", "training loss"),
+    ):
         x, m, s, _ = mean_std([(r.epochs, getattr(r, key)) for r in runs])
         if len(x):
             _band(ax_l, x, m, s, color=color, label=name, linestyle=style)

@@ -59,8 +59,11 @@ def _use_cluster_token() -> None:
     local `ray.init` writes one) but not for a client joining it, whose calls are then refused
     ("InvalidAuthToken"). An explicit `RAY_AUTH_MODE` is left as it is.
     """
-    token = os.environ.get("RAY_AUTH_TOKEN") or os.environ.get("RAY_AUTH_TOKEN_PATH") or (
-        Path.home() / ".ray" / "auth_token").is_file()
+    token = (
+        os.environ.get("RAY_AUTH_TOKEN")
+        or os.environ.get("RAY_AUTH_TOKEN_PATH")
+        or (Path.home() / ".ray" / "auth_token").is_file()
+    )
     if "RAY_AUTH_MODE" not in os.environ and token:
         os.environ["RAY_AUTH_MODE"] = "token"
 
@@ -68,8 +71,7 @@ def _use_cluster_token() -> None:
 class RayExecutor:
     """Runs are Ray tasks on a local Ray (no address) or on an existing cluster (`address`)."""
 
-    def __init__(self, address: str | None = None, *, num_cpus: int | None = None,
-                 num_gpus: int | None = None) -> None:
+    def __init__(self, address: str | None = None, *, num_cpus: int | None = None, num_gpus: int | None = None) -> None:
         """Start (or join) Ray; `num_cpus` / `num_gpus` size a local Ray only (default: this machine)."""
         if address is not None:
             _use_cluster_token()  # before `import ray`: Ray reads its auth mode when imported
@@ -81,26 +83,33 @@ class RayExecutor:
         self._owns_ray = False
         if not ray.is_initialized():
             # The driver's environment reaches local workers; the package is found via its install.
-            kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
-                                      "configure_logging": False}
+            kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
             if address is None:
                 os.environ.setdefault("RAY_raylet_start_wait_time_s", RAYLET_START_WAIT_S)
                 try:
-                    ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, num_gpus=num_gpus,
-                             object_store_memory=OBJECT_STORE_BYTES, **kwargs)
+                    ray.init(
+                        address="local",
+                        num_cpus=num_cpus or os.cpu_count() or 1,
+                        num_gpus=num_gpus,
+                        object_store_memory=OBJECT_STORE_BYTES,
+                        **kwargs,
+                    )
                 except Exception as exc:  # Ray raises a bare Exception for a node that did not start
                     if "timed out during startup" not in str(exc):
                         raise
-                    raise DemolearnError(f"the local Ray did not start: {one_line(exc)}",
-                                         "retry when the CPUs are less busy, raise "
-                                         "RAY_raylet_start_wait_time_s, or use --executor process") from None
+                    raise DemolearnError(
+                        f"the local Ray did not start: {one_line(exc)}",
+                        "retry when the CPUs are less busy, raise "
+                        "RAY_raylet_start_wait_time_s, or use --executor process",
+                    ) from None
             else:
                 try:
                     ray.init(address=address, **kwargs)
                 except ConnectionError as exc:
-                    raise DemolearnError(f"no Ray cluster at --address {address}: {one_line(exc)}",
-                                         "start one (ray start --head --port PORT) or leave --address out "
-                                         "to run on a local Ray") from None
+                    raise DemolearnError(
+                        f"no Ray cluster at --address {address}: {one_line(exc)}",
+                        "start one (ray start --head --port PORT) or leave --address out to run on a local Ray",
+                    ) from None
             self._owns_ray = True
         self._remote = ray.remote(max_retries=0)(execute_run)
         self._run_ids: dict[Any, str] = {}
@@ -114,10 +123,10 @@ class RayExecutor:
         nodes = [n.get("Resources", {}) for n in self._ray.nodes() if n.get("Alive")]
         if not any(r.get("CPU", 0) >= cpus and r.get("GPU", 0) >= gpus for r in nodes):
             biggest = max((r.get("CPU", 0) for r in nodes), default=0)
-            raise DemolearnError(f"run {run_id} needs {cpus:g} CPUs and {gpus:g} GPUs; no Ray node has them "
-                                 f"(largest: {biggest:g} CPUs)",
-                                 "lower train.num_threads (--set train.num_threads=N), use train.device=cpu, "
-                                 "or add a bigger node")
+            raise DemolearnError(
+                f"run {run_id} needs {cpus:g} CPUs and {gpus:g} GPUs; no Ray node has them (largest: {biggest:g} CPUs)",
+                "lower train.num_threads (--set train.num_threads=N), use train.device=cpu, or add a bigger node",
+            )
 
     def submit(self, task: RunTask) -> object:
         cpus, gpus = run_resources(task.config)

@@ -53,8 +53,11 @@ from demolearn.study.table import (
 )
 
 TABLE_CRITERIA = (Criterion.BEST, Criterion.LAST)
-NAMES = {Criterion.BEST: "best checkpoint", Criterion.LOWEST_VALID_LOSS: "lowest validation loss",
-         Criterion.LAST: "last checkpoint"}
+NAMES = {
+    Criterion.BEST: "best checkpoint",
+    Criterion.LOWEST_VALID_LOSS: "lowest validation loss",
+    Criterion.LAST: "last checkpoint",
+}
 """Criteria as the report's prose names them (the tables' short names are for narrow columns)."""
 EMBED_VIDEO_BYTES = 2 * 1024 * 1024
 """Videos up to this size are embedded; larger ones are linked by path."""
@@ -95,8 +98,16 @@ def collect(store: ResultStore, study: str) -> ReportData:
     tables = {c: build_table(labels, {c: store.criterion_values(study, c)}) for c in Criterion}
     done = [r for r in runs if r.status == "done"]
     curves = [RunCurve.from_log(r.run_id, r.labels, store.epochs(r.run_id)) for r in done]
-    return ReportData(study, store.path, runs, tables, curves, store.criteria(study),
-                      {r.run_id: store.artifact_files(r.run_id) for r in done}, lessons(store))
+    return ReportData(
+        study,
+        store.path,
+        runs,
+        tables,
+        curves,
+        store.criteria(study),
+        {r.run_id: store.artifact_files(r.run_id) for r in done},
+        lessons(store),
+    )
 
 
 def _esc(value: object) -> str:
@@ -104,8 +115,10 @@ def _esc(value: object) -> str:
 
 
 def _keys(labels: dict[str, Any], crit: Criterion) -> tuple[RowKey, ColKey]:
-    return ((labels["algo"], labels["variant"], labels["grid"]),
-            (labels["task"], labels["dataset"], labels["subset"], labels["obs_space"], crit))
+    return (
+        (labels["algo"], labels["variant"], labels["grid"]),
+        (labels["task"], labels["dataset"], labels["subset"], labels["obs_space"], crit),
+    )
 
 
 def _paper(row: RowKey, col: ColKey) -> PaperCell | None:
@@ -113,8 +126,9 @@ def _paper(row: RowKey, col: ColKey) -> PaperCell | None:
     task, dataset, subset, obs_space, crit = col
     if grid:
         return None
-    return paper_value(algo=algo, task=task, dataset=dataset, obs_space=obs_space, subset=subset,
-                       variant=variant, criterion=crit)
+    return paper_value(
+        algo=algo, task=task, dataset=dataset, obs_space=obs_space, subset=subset, variant=variant, criterion=crit
+    )
 
 
 class _Sources:
@@ -147,8 +161,10 @@ def _study_table(table: StudyTable, sources: _Sources) -> str:
             paper = f'<br><span class="paper">paper {_esc(ref.stat.text())}{sources.mark(ref)}</span>' if ref else ""
             tds.append(f'<td><span class="ours">{_esc(text)}</span>{paper}</td>')
         body.append(f'<tr><td class="row">{_esc(table.row_labels[r])}</td>{"".join(tds)}</tr>')
-    return (f'<table class="study"><tr><th>Algorithm</th>{head}</tr>{"".join(body)}</table>'
-            f'<p class="note">{_esc(footer(table))}</p>')
+    return (
+        f'<table class="study"><tr><th>Algorithm</th>{head}</tr>{"".join(body)}</table>'
+        f'<p class="note">{_esc(footer(table))}</p>'
+    )
 
 
 def _pct(x: float | None, signed: bool = False) -> str:
@@ -179,49 +195,73 @@ def _selection(data: ReportData, sources: _Sources) -> str:
                 gap = (best_ref.mean - crit_ref.mean) / 100
                 paper_gaps[crit].append(gap)
                 ours_matched[crit].append(s.loss.get(crit, 0.0))
-                paper_cells.append(f'{_pct(gap)}{sources.mark(crit_ref)}')
+                paper_cells.append(f"{_pct(gap)}{sources.mark(crit_ref)}")
             else:
                 paper_cells.append("-")
         rows.append(_selection_row(name, s, paper_cells))
     summary = []
     for crit, (mean, worst) in mean_losses(losses).items():
-        line = (f"<li>{_esc(NAMES[crit])}: loses {_pct(mean)} points of success on average "
-                f"(at most {_pct(worst)}) over {len(losses)} cells")
+        line = (
+            f"<li>{_esc(NAMES[crit])}: loses {_pct(mean)} points of success on average "
+            f"(at most {_pct(worst)}) over {len(losses)} cells"
+        )
         if paper_gaps[crit]:
             k = len(paper_gaps[crit])
-            line += (f"; on the {k} cells the paper reports, ours {_pct(sum(ours_matched[crit]) / k)} vs "
-                     f"the paper's {_pct(sum(paper_gaps[crit]) / k)}")
+            line += (
+                f"; on the {k} cells the paper reports, ours {_pct(sum(ours_matched[crit]) / k)} vs "
+                f"the paper's {_pct(sum(paper_gaps[crit]) / k)}"
+            )
         summary.append(line + "</li>")
-    head = ("<tr><th>cell</th><th>seeds</th><th>best</th><th>lowest valid loss</th><th>last</th>"
-            "<th>loss: lowest valid loss</th><th>loss: last</th><th>paper loss: lowest valid loss</th>"
-            "<th>paper loss: last</th></tr>")
-    return (f'<ul>{"".join(summary)}</ul><table class="selection">{head}{"".join(rows)}</table>'
-            '<p class="note">Success rate (%) of the checkpoint each criterion picks, mean over the seeds that '
-            "have all three; loss = best - criterion in points, per run then averaged.</p>")
+    head = (
+        "<tr><th>cell</th><th>seeds</th><th>best</th><th>lowest valid loss</th><th>last</th>"
+        "<th>loss: lowest valid loss</th><th>loss: last</th><th>paper loss: lowest valid loss</th>"
+        "<th>paper loss: last</th></tr>"
+    )
+    return (
+        f'<ul>{"".join(summary)}</ul><table class="selection">{head}{"".join(rows)}</table>'
+        '<p class="note">Success rate (%) of the checkpoint each criterion picks, mean over the seeds that '
+        "have all three; loss = best - criterion in points, per run then averaged.</p>"
+    )
 
 
 def _selection_row(name: str, s: SelectionLoss, paper_cells: list[str]) -> str:
     lvl, last = Criterion.LOWEST_VALID_LOSS, Criterion.LAST
-    tds = [_esc(name), str(s.n), _pct(s.success.get(Criterion.BEST)), _pct(s.success.get(lvl)),
-           _pct(s.success.get(last)), _pct(s.loss.get(lvl)), _pct(s.loss.get(last)), *paper_cells]
-    return "<tr>" + "".join(f'<td{" class=row" if i == 0 else ""}>{t}</td>' for i, t in enumerate(tds)) + "</tr>"
+    tds = [
+        _esc(name),
+        str(s.n),
+        _pct(s.success.get(Criterion.BEST)),
+        _pct(s.success.get(lvl)),
+        _pct(s.success.get(last)),
+        _pct(s.loss.get(lvl)),
+        _pct(s.loss.get(last)),
+        *paper_cells,
+    ]
+    return "<tr>" + "".join(f"<td{' class=row' if i == 0 else ''}>{t}</td>" for i, t in enumerate(tds)) + "</tr>"
 
 
 def _ranking(results: list[RankResult]) -> str:
     summary = summarize_ranks(results)
     if summary.n_defined == 0:
-        head = (f"<p>No run has a defined rank correlation yet ({summary.n_runs} runs: each needs 3 or more "
-                "evaluated epochs whose success rates are not all equal).</p>")
+        head = (
+            f"<p>No run has a defined rank correlation yet ({summary.n_runs} runs: each needs 3 or more "
+            "evaluated epochs whose success rates are not all equal).</p>"
+        )
     else:
-        head = (f"<p>Spearman rho between -validation loss and rollout success over each run's evaluated epochs: "
-                f"mean <b>{summary.mean_rho:+.2f}</b> over {summary.n_defined} runs, positive in "
-                f"<b>{100 * (summary.share_positive or 0):.0f}%</b> of them; {summary.n_runs - summary.n_defined} "
-                "runs undefined (under 3 evaluated epochs, or a constant success or loss).</p>")
-    rows = "".join(f"<tr><td>{_esc(r.run.run_id)}</td><td class=row>{_esc(RunLabels(**r.run.labels).describe())}"
-                   f"</td><td>{r.n_epochs}</td><td>{'-' if r.rho is None else f'{r.rho:+.2f}'}</td></tr>"
-                   for r in results)
-    return (f'{head}<details><summary>per run</summary><table class="ranking"><tr><th>run</th><th>labels</th>'
-            f"<th>evaluated epochs</th><th>rho</th></tr>{rows}</table></details>")
+        head = (
+            f"<p>Spearman rho between -validation loss and rollout success over each run's evaluated epochs: "
+            f"mean <b>{summary.mean_rho:+.2f}</b> over {summary.n_defined} runs, positive in "
+            f"<b>{100 * (summary.share_positive or 0):.0f}%</b> of them; {summary.n_runs - summary.n_defined} "
+            "runs undefined (under 3 evaluated epochs, or a constant success or loss).</p>"
+        )
+    rows = "".join(
+        f"<tr><td>{_esc(r.run.run_id)}</td><td class=row>{_esc(RunLabels(**r.run.labels).describe())}"
+        f"</td><td>{r.n_epochs}</td><td>{'-' if r.rho is None else f'{r.rho:+.2f}'}</td></tr>"
+        for r in results
+    )
+    return (
+        f'{head}<details><summary>per run</summary><table class="ranking"><tr><th>run</th><th>labels</th>'
+        f"<th>evaluated epochs</th><th>rho</th></tr>{rows}</table></details>"
+    )
 
 
 def _curves(curves: list[RunCurve]) -> str:
@@ -233,8 +273,10 @@ def _curves(curves: list[RunCurve]) -> str:
     out = []
     for runs in groups.values():
         title = RunLabels(**runs[0].labels).describe().rsplit(" seed", 1)[0]  # the group: labels less the seed
-        out.append(f'<figure><img class="curve" alt="{_esc(title)}" src="{learning_curves(runs, title)}">'
-                   f"<figcaption class=note>{_esc(title)}: {len(runs)} seeds (mean ± std)</figcaption></figure>")
+        out.append(
+            f'<figure><img class="curve" alt="{_esc(title)}" src="{learning_curves(runs, title)}">'
+            f"<figcaption class=note>{_esc(title)}: {len(runs)} seeds (mean ± std)</figcaption></figure>"
+        )
     return "".join(out)
 
 
@@ -254,8 +296,9 @@ def _videos(data: ReportData, budget: int = EMBED_VIDEO_TOTAL) -> str:
         videos = {Path(a.path).name: a for a in data.artifacts.get(run.run_id, []) if a.kind == "video"}
         items = []
         picked: dict[int, list[str]] = {}  # epoch -> the criteria that select it: one video each
-        for crit, (epoch, rate) in sorted(data.criteria.get(run.run_id, {}).items(),
-                                          key=lambda kv: list(Criterion).index(kv[0])):
+        for crit, (epoch, rate) in sorted(
+            data.criteria.get(run.run_id, {}).items(), key=lambda kv: list(Criterion).index(kv[0])
+        ):
             if epoch is not None:
                 picked.setdefault(epoch, []).append(f"{NAMES[crit]} ({_pct(rate)}%)")
         for epoch, names in picked.items():
@@ -270,16 +313,20 @@ def _videos(data: ReportData, budget: int = EMBED_VIDEO_TOTAL) -> str:
             if size is not None and size <= EMBED_VIDEO_BYTES and size <= budget:
                 budget -= size
                 src = "data:video/mp4;base64," + base64.b64encode(path.read_bytes()).decode("ascii")
-                items.append(f'<figure><video controls muted src="{src}"></video><figcaption class=note>'
-                             f"{_esc(caption)}</figcaption></figure>")
+                items.append(
+                    f'<figure><video controls muted src="{src}"></video><figcaption class=note>'
+                    f"{_esc(caption)}</figcaption></figure>"
+                )
             else:
                 recorded = "" if art.bytes is None else f"{art.bytes / 1e6:.1f} MB, "
                 why = f"{recorded}not on this machine" if size is None else f"{size / 1e6:.1f} MB, not embedded"
                 href, shown = _link(path, data)
                 items.append(f'<p class=note>{_esc(caption)}: <a href="{_esc(href)}">{_esc(shown)}</a> ({why})</p>')
         if items:
-            out.append(f"<h4>{_esc(RunLabels(**run.labels).describe())} <code>{_esc(run.run_id)}</code></h4>"
-                       f'<div style="display:flex;flex-wrap:wrap">{"".join(items)}</div>')
+            out.append(
+                f"<h4>{_esc(RunLabels(**run.labels).describe())} <code>{_esc(run.run_id)}</code></h4>"
+                f'<div style="display:flex;flex-wrap:wrap">{"".join(items)}</div>'
+            )
     return "".join(out) or '<p class="note">No run recorded rollout videos (eval.video_episodes = 0).</p>'
 
 
@@ -288,15 +335,21 @@ def _lessons(items: list[Lesson]) -> str:
         return '<p class="note">No lesson studies in this database.</p>'
     parts = []
     for lesson in items:
-        rows = "".join(f"<tr><td class=\"row\">{_esc(r.context)}</td><td>{_esc(side_text(r.high))}</td>"
-                       f"<td>{_esc(side_text(r.low))}</td></tr>" for r in lesson.rows)
-        table = (f'<table><tr><th>cell</th><th>higher, per the lesson</th><th>lower</th></tr>{rows}</table>'
-                 if rows else "")
+        rows = "".join(
+            f'<tr><td class="row">{_esc(r.context)}</td><td>{_esc(side_text(r.high))}</td>'
+            f"<td>{_esc(side_text(r.low))}</td></tr>"
+            for r in lesson.rows
+        )
+        table = (
+            f"<table><tr><th>cell</th><th>higher, per the lesson</th><th>lower</th></tr>{rows}</table>" if rows else ""
+        )
         parts.append(f'<p class="lesson"><b>{_esc(lesson.sentence())}</b></p>{table}')
-    rule = (f'<p class="note">Verdicts are read off the numbers: low-dim runs, best checkpoint; '
-            f"reproduced = at least {100 * MARGIN:.0f} points higher on average over the cells where not both "
-            f"sides reach {100 * SATURATED:.0f}%, and never {100 * MARGIN:.0f} points lower "
-            "(<code>demolearn/study/lessons.py</code>).</p>")
+    rule = (
+        f'<p class="note">Verdicts are read off the numbers: low-dim runs, best checkpoint; '
+        f"reproduced = at least {100 * MARGIN:.0f} points higher on average over the cells where not both "
+        f"sides reach {100 * SATURATED:.0f}%, and never {100 * MARGIN:.0f} points lower "
+        "(<code>demolearn/study/lessons.py</code>).</p>"
+    )
     return "".join(parts) + rule
 
 
@@ -305,20 +358,25 @@ def _runs(runs: list[RunRow]) -> str:
     for r in runs:
         err = f'<span class="bad">{_esc(r.error)}</span>' if r.error else ""
         wall = "-" if r.wall_s is None else f"{r.wall_s:.0f} s"
-        rows.append(f"<tr><td>{_esc(r.run_id)}</td><td class=row>{_esc(RunLabels(**r.labels).describe())}</td>"
-                    f"<td>{_esc(r.status)}</td><td>{_esc(r.node or '-')}</td><td>{_esc(r.attempts)}</td><td>{wall}</td>"
-                    f"<td>{_pct(r.best_success_rate)}</td><td>{err}</td></tr>")
-    return ("<details><summary>all runs</summary><table class=runs><tr><th>run</th><th>labels</th><th>status</th>"
-            "<th>node</th><th>tries</th><th>wall</th><th>best %</th><th>error</th></tr>"
-            f'{"".join(rows)}</table></details>')
+        rows.append(
+            f"<tr><td>{_esc(r.run_id)}</td><td class=row>{_esc(RunLabels(**r.labels).describe())}</td>"
+            f"<td>{_esc(r.status)}</td><td>{_esc(r.node or '-')}</td><td>{_esc(r.attempts)}</td><td>{wall}</td>"
+            f"<td>{_pct(r.best_success_rate)}</td><td>{err}</td></tr>"
+        )
+    return (
+        "<details><summary>all runs</summary><table class=runs><tr><th>run</th><th>labels</th><th>status</th>"
+        "<th>node</th><th>tries</th><th>wall</th><th>best %</th><th>error</th></tr>"
+        f"{''.join(rows)}</table></details>"
+    )
 
 
 def render_html(data: ReportData, video_budget: int = EMBED_VIDEO_TOTAL) -> str:
     """The whole page; at most `video_budget` bytes of video embedded (0: every video linked by path)."""
     sources = _Sources()
     counts = {s: sum(r.status == s for r in data.runs) for s in ("done", "running", "pending", "failed")}
-    tables = "".join(f"<h3>Criterion: {_esc(NAMES[c])}</h3>{_study_table(data.tables[c], sources)}"
-                     for c in TABLE_CRITERIA)
+    tables = "".join(
+        f"<h3>Criterion: {_esc(NAMES[c])}</h3>{_study_table(data.tables[c], sources)}" for c in TABLE_CRITERIA
+    )
     selection = _selection(data, sources)  # before the sources list: it cites the selection table too
     sections = [
         ("Results", tables + sources.html()),
@@ -331,10 +389,12 @@ def render_html(data: ReportData, video_budget: int = EMBED_VIDEO_TOTAL) -> str:
     ]
     body = "".join(f"<section><h2>{_esc(title)}</h2>{content}</section>" for title, content in sections)
     status = ", ".join(f"{n} {s}" for s, n in counts.items())
-    return (f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>study {_esc(data.study)}</title>'
-            f"<style>{STYLE}</style></head><body><h1>Study <code>{_esc(data.study)}</code></h1>"
-            f'<p class="note">{len(data.runs)} runs: {status}. Database <code>{_esc(data.db_path)}</code>, '
-            f'report written {time.strftime("%Y-%m-%d %H:%M")}.</p>{body}</body></html>\n')
+    return (
+        f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>study {_esc(data.study)}</title>'
+        f"<style>{STYLE}</style></head><body><h1>Study <code>{_esc(data.study)}</code></h1>"
+        f'<p class="note">{len(data.runs)} runs: {status}. Database <code>{_esc(data.db_path)}</code>, '
+        f"report written {time.strftime('%Y-%m-%d %H:%M')}.</p>{body}</body></html>\n"
+    )
 
 
 def write_report(db_path: Path, out: Path, study: str | None = None, video_budget: int = EMBED_VIDEO_TOTAL) -> Path:

@@ -72,8 +72,7 @@ def plan_for_db(spec: StudySpec, db_path: Path) -> list[PlannedRun]:
     return expand(spec, cache_dir=root, runs_dir=root / "runs")
 
 
-def prepare_datasets(runs: list[PlannedRun], *, workers: int, show_progress: bool,
-                     echo: Callable[[str], None]) -> None:
+def prepare_datasets(runs: list[PlannedRun], *, workers: int, show_progress: bool, echo: Callable[[str], None]) -> None:
     """Generate missing recipe datasets once each, then check every subset's filter keys exist.
 
     Training refuses a subset's missing filter key too (`train.loop.split_keys`); checking here
@@ -96,9 +95,12 @@ def prepare_datasets(runs: list[PlannedRun], *, workers: int, show_progress: boo
         cfg = run.config.train
         for key in (cfg.filter_key, cfg.valid_filter_key):
             if run.labels.subset and key not in keys[run.dataset.path]:
-                raise DemolearnError(f"filter key '{key}' is missing (run {run.labels.describe()})",
-                                     "use a subset the file has (demolearn dataset info)",
-                                     path=run.dataset.path, key="datasets.subsets")
+                raise DemolearnError(
+                    f"filter key '{key}' is missing (run {run.labels.describe()})",
+                    "use a subset the file has (demolearn dataset info)",
+                    path=run.dataset.path,
+                    key="datasets.subsets",
+                )
 
 
 def _finished_in_folder(run: PlannedRun) -> bool:
@@ -144,8 +146,13 @@ def valid_last(run_dir: Path) -> bool:
 
 
 def _refused(run: PlannedRun, why: str) -> RunOutcome:
-    return RunOutcome(run.run_id, ok=False, node=f"{worker_node()} (driver)", wall_s=0.0,
-                      error=f"DemolearnError: {run.config.out_dir}: {why}")
+    return RunOutcome(
+        run.run_id,
+        ok=False,
+        node=f"{worker_node()} (driver)",
+        wall_s=0.0,
+        error=f"DemolearnError: {run.config.out_dir}: {why}",
+    )
 
 
 def prepare_run(store: ResultStore, run: PlannedRun) -> RunTask | RunOutcome | None:
@@ -161,20 +168,29 @@ def prepare_run(store: ResultStore, run: PlannedRun) -> RunTask | RunOutcome | N
     if folder_locked(run_dir):
         return None
     if _finished_in_folder(run):
-        return finished_outcome(run.run_id, run_dir, run.config.train.steps_per_epoch,
-                                node=f"{worker_node()} (read back)")
+        return finished_outcome(
+            run.run_id, run_dir, run.config.train.steps_per_epoch, node=f"{worker_node()} (read back)"
+        )
     if status in ("running", "failed") and valid_last(run_dir):
         return RunTask(run.run_id, run.config.to_json(), resume=True)
     if (run_dir / "summary.json").exists():
-        return _refused(run, "the folder holds a finished run of another config or with failure.txt, which is "
-                             "not replaced (move the folder away, then study run --retry-failed)")
+        return _refused(
+            run,
+            "the folder holds a finished run of another config or with failure.txt, which is "
+            "not replaced (move the folder away, then study run --retry-failed)",
+        )
     if not clear_run_folder(run_dir):
         return None
     return RunTask(run.run_id, run.config.to_json(), resume=False)
 
 
-def _select(store: ResultStore, runs: list[PlannedRun], report: StudyReport, retry_failed: bool,
-            only: Mapping[str, frozenset[str]] | None) -> tuple[list[PlannedRun], int]:
+def _select(
+    store: ResultStore,
+    runs: list[PlannedRun],
+    report: StudyReport,
+    retry_failed: bool,
+    only: Mapping[str, frozenset[str]] | None,
+) -> tuple[list[PlannedRun], int]:
     """The runs to train now, and how many are left for a later `--only`."""
     todo: list[PlannedRun] = []
     later = 0
@@ -191,9 +207,17 @@ def _select(store: ResultStore, runs: list[PlannedRun], report: StudyReport, ret
     return todo, later
 
 
-def run_study(spec: StudySpec, db_path: Path, *, max_parallel: int | None = 1, retry_failed: bool = False,
-              show_progress: bool = True, executor: Executor | Callable[[], Executor] | None = None,
-              out: TextIO | None = None, only: Mapping[str, frozenset[str]] | None = None) -> StudyReport:
+def run_study(
+    spec: StudySpec,
+    db_path: Path,
+    *,
+    max_parallel: int | None = 1,
+    retry_failed: bool = False,
+    show_progress: bool = True,
+    executor: Executor | Callable[[], Executor] | None = None,
+    out: TextIO | None = None,
+    only: Mapping[str, frozenset[str]] | None = None,
+) -> StudyReport:
     """Train every run of `spec` not yet done, recording each into the database at `db_path`.
 
     `max_parallel` caps the runs handed to the executor at once; None hands it every run at once,
@@ -241,8 +265,9 @@ def run_study(spec: StudySpec, db_path: Path, *, max_parallel: int | None = 1, r
 class _Driver:
     """One `run_study` call's bookkeeping: counts, progress bar, lines, and what it records."""
 
-    def __init__(self, store: ResultStore, spec: StudySpec, runs: list[PlannedRun], stream: TextIO,
-                 show_progress: bool) -> None:
+    def __init__(
+        self, store: ResultStore, spec: StudySpec, runs: list[PlannedRun], stream: TextIO, show_progress: bool
+    ) -> None:
         self.store, self.spec, self.stream, self.show_progress = store, spec, stream, show_progress
         self.report = StudyReport(total=len(runs))
         self.finished = 0
@@ -254,12 +279,19 @@ class _Driver:
 
     def start(self, n_todo: int, later: int) -> None:
         r = self.report
-        self.echo(f"study {self.spec.name}: {r.total} runs, {r.already_done} done, {r.skipped_failed} failed "
-                  f"(kept), {n_todo} to train" + (f", {later} left for later (--only)" if later else ""))
+        self.echo(
+            f"study {self.spec.name}: {r.total} runs, {r.already_done} done, {r.skipped_failed} failed "
+            f"(kept), {n_todo} to train" + (f", {later} left for later (--only)" if later else "")
+        )
         self.finished = r.already_done + r.skipped_failed
         self.shown = r.total - later
-        self.bar = progress(total=self.shown, initial=self.finished, desc=f"study {self.spec.name}",
-                            enabled=self.show_progress, unit="run")
+        self.bar = progress(
+            total=self.shown,
+            initial=self.finished,
+            desc=f"study {self.spec.name}",
+            enabled=self.show_progress,
+            unit="run",
+        )
 
     def record(self, run: PlannedRun, outcome: RunOutcome, note: str = "") -> None:
         self.store.record(outcome)
@@ -269,15 +301,22 @@ class _Driver:
 
     def read_back(self, found: list[PlannedRun]) -> None:
         for run in found:
-            outcome = finished_outcome(run.run_id, Path(run.config.out_dir), run.config.train.steps_per_epoch,
-                                       node=f"{worker_node()} (read back)")
+            outcome = finished_outcome(
+                run.run_id,
+                Path(run.config.out_dir),
+                run.config.train.steps_per_epoch,
+                node=f"{worker_node()} (read back)",
+            )
             self.report.read_back += 1
             self.record(run, outcome, " (finished in its folder: read back)")
 
     def left_as_is(self, run: PlannedRun) -> None:
         self.report.busy += 1
-        self.bar.write(f"{run.run_id} {run.labels.describe()}: another trainer ({lock_holder(Path(run.config.out_dir))}) "
-                       "holds its folder: left as it was", file=self.stream)
+        self.bar.write(
+            f"{run.run_id} {run.labels.describe()}: another trainer ({lock_holder(Path(run.config.out_dir))}) "
+            "holds its folder: left as it was",
+            file=self.stream,
+        )
 
     def train(self, todo: list[PlannedRun], ex: Executor, cap: int) -> None:
         inflight: dict[object, tuple[PlannedRun, RunTask, tuple[str, int, str | None]]] = {}
@@ -308,10 +347,11 @@ class _Driver:
 
     def echo_end(self) -> None:
         r = self.report
-        self.echo(f"study {self.spec.name}: {r.trained} trained ({r.resumed} resumed), "
-                  + (f"{r.read_back} read back from their folders, " if r.read_back else "")
-                  + f"{r.failed} failed now, "
-                  f"{r.already_done} were done, {r.skipped_failed} failed kept"
-                  + (" (rerun with --retry-failed)" if r.skipped_failed else "")
-                  + (f", {r.busy} left as they were (another trainer holds their folders: run again later)"
-                     if r.busy else ""))
+        self.echo(
+            f"study {self.spec.name}: {r.trained} trained ({r.resumed} resumed), "
+            + (f"{r.read_back} read back from their folders, " if r.read_back else "")
+            + f"{r.failed} failed now, "
+            f"{r.already_done} were done, {r.skipped_failed} failed kept"
+            + (" (rerun with --retry-failed)" if r.skipped_failed else "")
+            + (f", {r.busy} left as they were (another trainer holds their folders: run again later)" if r.busy else "")
+        )

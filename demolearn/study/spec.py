@@ -130,21 +130,23 @@ class StudySpec:
 
     def __post_init__(self) -> None:
         if not self.datasets:
-            raise DemolearnError(f"study '{self.name}' has no datasets", "add a [[datasets]] table",
-                                 key="datasets")
+            raise DemolearnError(f"study '{self.name}' has no datasets", "add a [[datasets]] table", key="datasets")
         for axis in ("algos", "obs_spaces", "variants", "seeds", "criteria"):
             if not getattr(self, axis):
-                raise DemolearnError(f"study '{self.name}' has an empty '{axis}'", "give at least one value",
-                                     key=axis)
+                raise DemolearnError(f"study '{self.name}' has an empty '{axis}'", "give at least one value", key=axis)
         names = [(v.name, s) for v in self.variants for s in (v.obs_spaces or self.obs_spaces)]
         if len(names) != len(set(names)):
-            raise DemolearnError(f"study '{self.name}' repeats a variant name for one observation space",
-                                 "give each variant its own name", key="variants")
+            raise DemolearnError(
+                f"study '{self.name}' repeats a variant name for one observation space",
+                "give each variant its own name",
+                key="variants",
+            )
         for rule in self.exclude:
             unknown = sorted(set(rule) - set(LABEL_KEYS))
             if unknown:
-                raise DemolearnError(f"exclude rule names '{unknown[0]}'", f"use labels {list(LABEL_KEYS)}",
-                                     key="exclude")
+                raise DemolearnError(
+                    f"exclude rule names '{unknown[0]}'", f"use labels {list(LABEL_KEYS)}", key="exclude"
+                )
 
     def to_json(self) -> dict[str, Any]:
         data: dict[str, Any] = to_dict(self)
@@ -178,8 +180,9 @@ def _table(value: Any, source: str | Path, key: str, example: str) -> dict[str, 
 
 def _tables(value: Any, source: str | Path, key: str, example: str) -> list[dict[str, Any]]:
     if not isinstance(value, list):
-        raise _bad(source, key, f"must be an array of tables, not {type(value).__name__} {value!r}",
-                   f"write e.g. {example}")
+        raise _bad(
+            source, key, f"must be an array of tables, not {type(value).__name__} {value!r}", f"write e.g. {example}"
+        )
     return [_table(v, source, f"{key}[{i}]", example) for i, v in enumerate(value)]
 
 
@@ -209,7 +212,9 @@ def _checked(data: dict[str, Any], source: str | Path, base_dir: Path | None) ->
     if "grid" in data:
         grid = _table(data["grid"], source, "grid", '[grid] "train.lr" = ["1e-3", "1e-4"]')
         if not all(isinstance(v, list) and v for v in grid.values()):
-            raise _bad(source, "grid", "grid values must be non-empty lists", 'write e.g. "train.lr" = ["1e-3", "1e-4"]')
+            raise _bad(
+                source, "grid", "grid values must be non-empty lists", 'write e.g. "train.lr" = ["1e-3", "1e-4"]'
+            )
         data["grid"] = {k: tuple(_as_str(x) for x in v) for k, v in grid.items()}
     if "overrides" in data:
         data["overrides"] = _str_table(data["overrides"], source, "overrides", '[overrides] "train.num_epochs" = 2')
@@ -218,8 +223,10 @@ def _checked(data: dict[str, Any], source: str | Path, base_dir: Path | None) ->
         for i, v in enumerate(variants):
             v["set"] = _str_table(v.get("set", {}), source, f"variants[{i}].set", 'set = { "train.lr" = "1e-4" }')
         data["variants"] = variants
-    data["exclude"] = [{k: _as_str(x) for k, x in rule.items()}
-                       for rule in _tables(data.get("exclude", []), source, "exclude", '[[exclude]] algo = "hbc"')]
+    data["exclude"] = [
+        {k: _as_str(x) for k, x in rule.items()}
+        for rule in _tables(data.get("exclude", []), source, "exclude", '[[exclude]] algo = "hbc"')
+    ]
     datasets = _tables(data.get("datasets", []), source, "datasets", '[[datasets]] task = "lift"')
     for i, d in enumerate(datasets):
         for key, lo, hi in (("num_demos", 1, 1_000_000), ("seed", 0, MAX_SEED)):
@@ -244,8 +251,9 @@ def load_spec(path: Path) -> StudySpec:
     """Read a study TOML file."""
     p = Path(path)
     if not p.is_file():
-        raise DemolearnError("study spec not found", "give a .toml file or a built-in name (demolearn study list)",
-                             path=p)
+        raise DemolearnError(
+            "study spec not found", "give a .toml file or a built-in name (demolearn study list)", path=p
+        )
     try:
         data = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:
@@ -278,12 +286,14 @@ class ScaleOptions:
 
 def scale_spec(spec: StudySpec, opts: ScaleOptions) -> StudySpec:
     """The spec cut down (or up) by command-line options."""
-    datasets = [d for d in spec.datasets
-                if (not opts.tasks or d.task in opts.tasks) and (not opts.datasets or d.type in opts.datasets)]
+    datasets = [
+        d
+        for d in spec.datasets
+        if (not opts.tasks or d.task in opts.tasks) and (not opts.datasets or d.type in opts.datasets)
+    ]
     if not datasets:
         have = sorted({f"{d.task or '?'}/{d.type.value}" for d in spec.datasets})
-        raise DemolearnError(f"--tasks / --datasets leave study '{spec.name}' with no dataset",
-                             f"pick among {have}")
+        raise DemolearnError(f"--tasks / --datasets leave study '{spec.name}' with no dataset", f"pick among {have}")
     if opts.num_demos is not None:
         if opts.num_demos < 1:
             raise DemolearnError(f"--num-demos {opts.num_demos}", "ask for at least 1 demo")

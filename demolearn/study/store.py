@@ -46,7 +46,9 @@ from demolearn.study.plan import PlannedRun
 from demolearn.study.spec import LABEL_KEYS, Criterion
 
 SCHEMA_VERSION = "2"
-MIGRATIONS = {"1": ("ALTER TABLE runs ADD COLUMN demolearn_version TEXT", "ALTER TABLE runs ADD COLUMN git_commit TEXT")}
+MIGRATIONS = {
+    "1": ("ALTER TABLE runs ADD COLUMN demolearn_version TEXT", "ALTER TABLE runs ADD COLUMN git_commit TEXT")
+}
 """Statements that bring a database of schema version K to K + 1 (added columns: old rows read as NULL)."""
 TABLES = frozenset({"meta", "studies", "runs", "study_runs", "epochs", "criteria", "artifacts"})
 SCHEMA = """
@@ -77,9 +79,11 @@ CREATE TABLE IF NOT EXISTS artifacts (
   bytes INTEGER, PRIMARY KEY (run_id, path));
 """
 
-SUMMARY_KEYS = {Criterion.BEST: ("best_epoch", "best_success_rate"),
-                Criterion.LOWEST_VALID_LOSS: ("lowest_valid_loss_epoch", "lowest_valid_loss_success_rate"),
-                Criterion.LAST: ("last_eval_epoch", "last_success_rate")}
+SUMMARY_KEYS = {
+    Criterion.BEST: ("best_epoch", "best_success_rate"),
+    Criterion.LOWEST_VALID_LOSS: ("lowest_valid_loss_epoch", "lowest_valid_loss_success_rate"),
+    Criterion.LAST: ("last_eval_epoch", "last_success_rate"),
+}
 """Where each criterion's epoch and success rate sit in `summary.json` (`train.selection`)."""
 
 
@@ -127,8 +131,9 @@ def check_db_path(path: Path, *, must_exist: bool = False) -> None:
     """Refuse, with one line, a database path that is a folder (or, with `must_exist`, missing)."""
     p = Path(path)
     if p.is_dir():
-        raise DemolearnError("is a folder, not a study database", "pass the .sqlite file `study run --db` wrote",
-                             path=p)
+        raise DemolearnError(
+            "is a folder, not a study database", "pass the .sqlite file `study run --db` wrote", path=p
+        )
     if must_exist and not p.is_file():
         raise DemolearnError("study database not found", "run `demolearn study run ... --db FILE` first", path=p)
 
@@ -145,14 +150,18 @@ def db_errors(path: Path) -> Iterator[None]:
         yield
     except sqlite3.OperationalError as exc:
         if "locked" in str(exc) or "busy" in str(exc):
-            raise DemolearnError(f"the study database stayed locked ({exc})",
-                                 "retry when the process holding it (a driver, an sqlite3 shell) lets go",
-                                 path=path) from None
-        raise DemolearnError(f"cannot use the study database ({exc})", "pass the .sqlite file `study run` wrote",
-                             path=path) from None
+            raise DemolearnError(
+                f"the study database stayed locked ({exc})",
+                "retry when the process holding it (a driver, an sqlite3 shell) lets go",
+                path=path,
+            ) from None
+        raise DemolearnError(
+            f"cannot use the study database ({exc})", "pass the .sqlite file `study run` wrote", path=path
+        ) from None
     except sqlite3.DatabaseError as exc:
-        raise DemolearnError(f"not a study database ({exc})", "pass the .sqlite file `study run` wrote",
-                             path=path) from None
+        raise DemolearnError(
+            f"not a study database ({exc})", "pass the .sqlite file `study run` wrote", path=path
+        ) from None
 
 
 class ResultStore:
@@ -201,10 +210,15 @@ class ResultStore:
                     db.execute(stmt)
                 version = str(int(version) + 1)
             if version != SCHEMA_VERSION:
-                raise DemolearnError(f"database schema version {version}, this demolearn writes {SCHEMA_VERSION}",
-                                     "use a newer demolearn, or a new --db file", path=self.path)
-            db.execute("INSERT INTO meta VALUES ('schema_version', ?) ON CONFLICT(key) DO UPDATE SET "
-                       "value=excluded.value", (SCHEMA_VERSION,))
+                raise DemolearnError(
+                    f"database schema version {version}, this demolearn writes {SCHEMA_VERSION}",
+                    "use a newer demolearn, or a new --db file",
+                    path=self.path,
+                )
+            db.execute(
+                "INSERT INTO meta VALUES ('schema_version', ?) ON CONFLICT(key) DO UPDATE SET value=excluded.value",
+                (SCHEMA_VERSION,),
+            )
 
     def rel(self, path: str | os.PathLike[str]) -> str:
         """`path` as stored: relative to the database's folder when inside it, else as given."""
@@ -255,19 +269,32 @@ class ResultStore:
         now = time.time()
         new = {tuple(r.labels.as_dict()[k] for k in LABEL_KEYS): r.run_id for r in runs}
         with self._tx() as db:
-            db.execute("INSERT INTO studies (name, spec_json, created_at, updated_at) VALUES (?, ?, ?, ?) "
-                       "ON CONFLICT(name) DO UPDATE SET spec_json=excluded.spec_json, updated_at=excluded.updated_at",
-                       (name, json.dumps(spec_json), now, now))
+            db.execute(
+                "INSERT INTO studies (name, spec_json, created_at, updated_at) VALUES (?, ?, ?, ?) "
+                "ON CONFLICT(name) DO UPDATE SET spec_json=excluded.spec_json, updated_at=excluded.updated_at",
+                (name, json.dumps(spec_json), now, now),
+            )
             study_id = db.execute("SELECT id FROM studies WHERE name=?", (name,)).fetchone()[0]
-            kept = [row for row in db.execute(f"SELECT run_id, {', '.join(LABEL_KEYS)} FROM study_runs "
-                                              "WHERE study_id=? ORDER BY position", (study_id,)).fetchall()
-                    if tuple(row[1:]) not in new and row[0] not in new.values()]
+            kept = [
+                row
+                for row in db.execute(
+                    f"SELECT run_id, {', '.join(LABEL_KEYS)} FROM study_runs WHERE study_id=? ORDER BY position",
+                    (study_id,),
+                ).fetchall()
+                if tuple(row[1:]) not in new and row[0] not in new.values()
+            ]
             db.execute("DELETE FROM study_runs WHERE study_id=?", (study_id,))
             for pos, run in enumerate(runs):
-                db.execute("INSERT INTO runs (run_id, config_json, dataset_fingerprint, run_dir, status) "
-                           "VALUES (?, ?, ?, ?, 'pending') ON CONFLICT(run_id) DO NOTHING",
-                           (run.run_id, json.dumps(self._config_paths(run.config.to_json(), self.rel)),
-                            run.dataset.fingerprint, self.rel(run.config.out_dir)))
+                db.execute(
+                    "INSERT INTO runs (run_id, config_json, dataset_fingerprint, run_dir, status) "
+                    "VALUES (?, ?, ?, ?, 'pending') ON CONFLICT(run_id) DO NOTHING",
+                    (
+                        run.run_id,
+                        json.dumps(self._config_paths(run.config.to_json(), self.rel)),
+                        run.dataset.fingerprint,
+                        self.rel(run.config.out_dir),
+                    ),
+                )
                 labels = run.labels.as_dict()
                 self._member(db, study_id, run.run_id, pos, tuple(labels[k] for k in LABEL_KEYS))
             for pos, (run_id, *labels) in enumerate(kept, start=len(runs)):
@@ -275,16 +302,23 @@ class ResultStore:
 
     @staticmethod
     def _member(db: sqlite3.Connection, study_id: int, run_id: str, pos: int, labels: tuple[Any, ...]) -> None:
-        db.execute(f"INSERT INTO study_runs (study_id, run_id, position, {', '.join(LABEL_KEYS)}) "
-                   f"VALUES (?, ?, ?, {', '.join('?' for _ in LABEL_KEYS)})", (study_id, run_id, pos, *labels))
+        db.execute(
+            f"INSERT INTO study_runs (study_id, run_id, position, {', '.join(LABEL_KEYS)}) "
+            f"VALUES (?, ?, ?, {', '.join('?' for _ in LABEL_KEYS)})",
+            (study_id, run_id, pos, *labels),
+        )
 
     def mark_running(self, run_id: str) -> tuple[str, int, str | None]:
         """Mark the run handed out; returns its (status, attempts, error) before, for `put_back`."""
         with self._tx() as db:
-            status, attempts, error = db.execute("SELECT status, attempts, error FROM runs WHERE run_id=?",
-                                                 (run_id,)).fetchone()
-            db.execute("UPDATE runs SET status='running', attempts=attempts+1, error=NULL, "
-                       "started_at=COALESCE(started_at, ?) WHERE run_id=?", (time.time(), run_id))
+            status, attempts, error = db.execute(
+                "SELECT status, attempts, error FROM runs WHERE run_id=?", (run_id,)
+            ).fetchone()
+            db.execute(
+                "UPDATE runs SET status='running', attempts=attempts+1, error=NULL, "
+                "started_at=COALESCE(started_at, ?) WHERE run_id=?",
+                (time.time(), run_id),
+            )
         return str(status), int(attempts), error
 
     def put_back(self, run_id: str, before: tuple[str, int, str | None]) -> None:
@@ -300,20 +334,43 @@ class ResultStore:
             for table in ("epochs", "criteria", "artifacts"):
                 db.execute(f"DELETE FROM {table} WHERE run_id=?", (rid,))
             for row in outcome.epochs:
-                db.execute("INSERT INTO epochs VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                           (rid, row["epoch"], row.get("train/loss"), row.get("valid/loss"),
-                            row.get("eval/success_rate"), row.get("train_s"), row.get("eval/wall_s"),
-                            row.get("time"), json.dumps(row)))
+                db.execute(
+                    "INSERT INTO epochs VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (
+                        rid,
+                        row["epoch"],
+                        row.get("train/loss"),
+                        row.get("valid/loss"),
+                        row.get("eval/success_rate"),
+                        row.get("train_s"),
+                        row.get("eval/wall_s"),
+                        row.get("time"),
+                        json.dumps(row),
+                    ),
+                )
             if outcome.ok:
                 for crit, (epoch_key, rate_key) in SUMMARY_KEYS.items():
-                    db.execute("INSERT INTO criteria VALUES (?, ?, ?, ?)",
-                               (rid, crit.value, summary.get(epoch_key), summary.get(rate_key)))
+                    db.execute(
+                        "INSERT INTO criteria VALUES (?, ?, ?, ?)",
+                        (rid, crit.value, summary.get(epoch_key), summary.get(rate_key)),
+                    )
             for art in outcome.artifacts:
                 db.execute("INSERT INTO artifacts VALUES (?, ?, ?, ?)", (rid, art.kind, self.rel(art.path), art.bytes))
-            db.execute("UPDATE runs SET status=?, node=?, finished_at=?, wall_s=?, train_s=?, error=?, "
-                       "demolearn_version=?, git_commit=? WHERE run_id=?",
-                       ("done" if outcome.ok else "failed", outcome.node, time.time(), outcome.wall_s,
-                        summary.get("train_s"), outcome.error, outcome.version, outcome.commit, rid))
+            db.execute(
+                "UPDATE runs SET status=?, node=?, finished_at=?, wall_s=?, train_s=?, error=?, "
+                "demolearn_version=?, git_commit=? WHERE run_id=?",
+                (
+                    "done" if outcome.ok else "failed",
+                    outcome.node,
+                    time.time(),
+                    outcome.wall_s,
+                    summary.get("train_s"),
+                    outcome.error,
+                    outcome.version,
+                    outcome.commit,
+                    rid,
+                ),
+            )
 
     # ------------------------------------------------------------------ reads
     def studies(self) -> list[str]:
@@ -322,8 +379,7 @@ class ResultStore:
     def study_spec(self, name: str) -> dict[str, Any]:
         row = self._db.execute("SELECT spec_json FROM studies WHERE name=?", (name,)).fetchone()
         if row is None:
-            raise DemolearnError(f"no study '{name}' in the database", f"use one of {self.studies()}",
-                                 path=self.path)
+            raise DemolearnError(f"no study '{name}' in the database", f"use one of {self.studies()}", path=self.path)
         try:
             data = json.loads(row[0])
         except (TypeError, ValueError):
@@ -335,8 +391,9 @@ class ResultStore:
         names = self.studies()
         if name is None:
             if len(names) != 1:
-                raise DemolearnError(f"the database holds {len(names)} studies", f"pick one with --study {names}",
-                                     path=self.path)
+                raise DemolearnError(
+                    f"the database holds {len(names)} studies", f"pick one with --study {names}", path=self.path
+                )
             return names[0]
         if name not in names:
             raise DemolearnError(f"no study '{name}' in the database", f"use one of {names}", path=self.path)
@@ -348,14 +405,27 @@ class ResultStore:
             f"SELECT r.*, {', '.join('sr.' + k for k in LABEL_KEYS)}, c.success_rate AS best "
             "FROM study_runs sr JOIN studies s ON s.id = sr.study_id JOIN runs r ON r.run_id = sr.run_id "
             "LEFT JOIN criteria c ON c.run_id = r.run_id AND c.criterion = 'best' "
-            "WHERE s.name=? ORDER BY sr.position", (study,)).fetchall()
+            "WHERE s.name=? ORDER BY sr.position",
+            (study,),
+        ).fetchall()
         has_code = "git_commit" in self._columns  # schema 1 (read-only: not migrated) has no such columns
-        return [RunRow(run_id=str(r["run_id"]), labels=_labels(r), status=str(r["status"]),
-                       node=_text(r["node"]), attempts=_int(r["attempts"]) or 0, wall_s=_real(r["wall_s"]),
-                       train_s=_real(r["train_s"]), error=_text(r["error"]), run_dir=self.abs(str(r["run_dir"])),
-                       best_success_rate=_real(r["best"]),
-                       version=_text(r["demolearn_version"]) if has_code else None,
-                       commit=_text(r["git_commit"]) if has_code else None) for r in rows]
+        return [
+            RunRow(
+                run_id=str(r["run_id"]),
+                labels=_labels(r),
+                status=str(r["status"]),
+                node=_text(r["node"]),
+                attempts=_int(r["attempts"]) or 0,
+                wall_s=_real(r["wall_s"]),
+                train_s=_real(r["train_s"]),
+                error=_text(r["error"]),
+                run_dir=self.abs(str(r["run_dir"])),
+                best_success_rate=_real(r["best"]),
+                version=_text(r["demolearn_version"]) if has_code else None,
+                commit=_text(r["git_commit"]) if has_code else None,
+            )
+            for r in rows
+        ]
 
     def config_of(self, run_id: str) -> dict[str, Any] | None:
         """The run's resolved config (`RunConfig.to_json()`) as registered, with absolute paths."""
@@ -378,7 +448,9 @@ class ResultStore:
             f"SELECT {', '.join('sr.' + k for k in LABEL_KEYS)}, c.success_rate FROM study_runs sr "
             "JOIN studies s ON s.id = sr.study_id JOIN runs r ON r.run_id = sr.run_id "
             "JOIN criteria c ON c.run_id = r.run_id AND c.criterion = ? "
-            "WHERE s.name = ? AND r.status = 'done' ORDER BY sr.position", (criterion.value, study)).fetchall()
+            "WHERE s.name = ? AND r.status = 'done' ORDER BY sr.position",
+            (criterion.value, study),
+        ).fetchall()
         return [(_labels(r), _real(r["success_rate"])) for r in rows]
 
     def epochs(self, run_id: str) -> list[dict[str, Any]]:
@@ -394,8 +466,10 @@ class ResultStore:
         return out
 
     def artifacts(self, run_id: str) -> list[tuple[str, str]]:
-        return [(str(r[0]), self.abs(str(r[1])))
-                for r in self._db.execute("SELECT kind, path FROM artifacts WHERE run_id=?", (run_id,))]
+        return [
+            (str(r[0]), self.abs(str(r[1])))
+            for r in self._db.execute("SELECT kind, path FROM artifacts WHERE run_id=?", (run_id,))
+        ]
 
     def criteria(self, study: str) -> dict[str, dict[Criterion, tuple[int | None, float | None]]]:
         """run id -> criterion -> (selected epoch, its success rate), for the study's done runs."""
@@ -403,12 +477,16 @@ class ResultStore:
             "SELECT c.run_id, c.criterion, c.epoch, c.success_rate FROM criteria c "
             "JOIN study_runs sr ON sr.run_id = c.run_id JOIN studies s ON s.id = sr.study_id "
             "JOIN runs r ON r.run_id = c.run_id WHERE s.name = ? AND r.status = 'done' ORDER BY sr.position",
-            (study,)).fetchall()
+            (study,),
+        ).fetchall()
         out: dict[str, dict[Criterion, tuple[int | None, float | None]]] = {}
         known = {c.value for c in Criterion}
         for r in rows:
             if r["criterion"] in known:
-                out.setdefault(r["run_id"], {})[Criterion(r["criterion"])] = (_int(r["epoch"]), _real(r["success_rate"]))
+                out.setdefault(r["run_id"], {})[Criterion(r["criterion"])] = (
+                    _int(r["epoch"]),
+                    _real(r["success_rate"]),
+                )
         return out
 
     def artifact_files(self, run_id: str) -> list[Artifact]:

@@ -24,8 +24,18 @@ from typing import Any
 from demolearn.study.spec import Criterion
 
 TASK_NAMES = {"lift": "Lift", "can": "Can", "square": "Square", "transport": "Transport", "tool_hang": "Tool Hang"}
-ALGO_NAMES = {"bc": "BC", "bc_rnn": "BC-RNN", "bc_transformer": "BC-Transformer", "bcq": "BCQ", "cql": "CQL",
-              "hbc": "HBC", "iris": "IRIS", "iql": "IQL", "td3_bc": "TD3-BC", "diffusion_policy": "Diffusion Policy"}
+ALGO_NAMES = {
+    "bc": "BC",
+    "bc_rnn": "BC-RNN",
+    "bc_transformer": "BC-Transformer",
+    "bcq": "BCQ",
+    "cql": "CQL",
+    "hbc": "HBC",
+    "iris": "IRIS",
+    "iql": "IQL",
+    "td3_bc": "TD3-BC",
+    "diffusion_policy": "Diffusion Policy",
+}
 CRITERION_NAMES = {Criterion.BEST: "best", Criterion.LOWEST_VALID_LOSS: "valid", Criterion.LAST: "last"}
 EXPECTED_SEEDS = 3
 """The paper's seed count: cells with another count show it."""
@@ -119,8 +129,10 @@ def row_label(key: RowKey, *, show_variant: bool, show_grid: bool) -> str:
     return " ".join(parts)
 
 
-def build_table(labels: list[dict[str, Any]], values: dict[Criterion, list[tuple[dict[str, Any], float | None]]],
-                ) -> StudyTable:
+def build_table(
+    labels: list[dict[str, Any]],
+    values: dict[Criterion, list[tuple[dict[str, Any], float | None]]],
+) -> StudyTable:
     """Aggregate per-seed success rates into cells.
 
     `labels` are all the study's runs (done or not), so every planned row and column shows up
@@ -139,25 +151,31 @@ def build_table(labels: list[dict[str, Any]], values: dict[Criterion, list[tuple
         for lab, rate in pairs:
             if rate is None:
                 continue
-            key = ((lab["algo"], lab["variant"], lab["grid"]),
-                   (lab["task"], lab["dataset"], lab["subset"], lab["obs_space"], crit))
+            key = (
+                (lab["algo"], lab["variant"], lab["grid"]),
+                (lab["task"], lab["dataset"], lab["subset"], lab["obs_space"], crit),
+            )
             collected.setdefault(key, []).append(float(rate))
     show_obs = len({c[3] for c in cols}) > 1
     show_variant = len({r[1] for r in rows}) > 1
     show_grid = len({r[2] for r in rows}) > 1
-    return StudyTable(rows=list(rows), cols=list(cols),
-                      cells={k: Cell(tuple(v)) for k, v in collected.items()},
-                      row_labels={r: row_label(r, show_variant=show_variant, show_grid=show_grid) for r in rows},
-                      col_labels={c: col_label(c, show_obs=show_obs, show_criterion=len(criteria) > 1)
-                                  for c in cols},
-                      criteria=criteria)
+    return StudyTable(
+        rows=list(rows),
+        cols=list(cols),
+        cells={k: Cell(tuple(v)) for k, v in collected.items()},
+        row_labels={r: row_label(r, show_variant=show_variant, show_grid=show_grid) for r in rows},
+        col_labels={c: col_label(c, show_obs=show_obs, show_criterion=len(criteria) > 1) for c in cols},
+        criteria=criteria,
+    )
 
 
 def footer(table: StudyTable) -> str:
     crit = ", ".join(c.value for c in table.criteria)
-    return (f"Success rate (%) of the checkpoint chosen by: {crit}. Cells: mean ± population std (ddof=0, "
-            f"the paper's convention) over seeds; (n) = number of seeds when not {EXPECTED_SEEDS}; "
-            "- (empty in CSV) = no finished run.")
+    return (
+        f"Success rate (%) of the checkpoint chosen by: {crit}. Cells: mean ± population std (ddof=0, "
+        f"the paper's convention) over seeds; (n) = number of seeds when not {EXPECTED_SEEDS}; "
+        "- (empty in CSV) = no finished run."
+    )
 
 
 Paper = Callable[[RowKey, ColKey], Stat | None]
@@ -182,14 +200,19 @@ def _latex(cell: Stat | None, ref: Stat | None) -> str:
     return f"{text} [{one(ref)}]" if ref else text
 
 
-def _grid(table: StudyTable, paper: Paper | None, cell_text: Callable[[Stat | None, Stat | None], str],
-          ) -> list[list[str]]:
+def _grid(
+    table: StudyTable,
+    paper: Paper | None,
+    cell_text: Callable[[Stat | None, Stat | None], str],
+) -> list[list[str]]:
     def ours(r: RowKey, c: ColKey) -> Stat | None:
         cell = table.cells.get((r, c))
         return cell.stat if cell else None
 
-    return [[table.row_labels[r]] + [cell_text(ours(r, c), paper(r, c) if paper else None) for c in table.cols]
-            for r in table.rows]
+    return [
+        [table.row_labels[r]] + [cell_text(ours(r, c), paper(r, c) if paper else None) for c in table.cols]
+        for r in table.rows
+    ]
 
 
 def _latex_escape(text: str) -> str:
@@ -211,10 +234,13 @@ def render(table: StudyTable, fmt: TableFormat | str = TableFormat.MD, paper: Pa
         writer.writerows(_grid(table, paper, _csv_cell))
         buf.write(f"# {footer(table)}\n")
         return buf.getvalue()
-    lines = ["\\begin{tabular}{l" + "c" * len(table.cols) + "}", "\\toprule",
-             " & ".join(f"\\textbf{{{_latex_escape(h)}}}" for h in header) + " \\\\", "\\midrule"]
+    lines = [
+        "\\begin{tabular}{l" + "c" * len(table.cols) + "}",
+        "\\toprule",
+        " & ".join(f"\\textbf{{{_latex_escape(h)}}}" for h in header) + " \\\\",
+        "\\midrule",
+    ]
     lines += [" & ".join([_latex_escape(row[0]), *row[1:]]) + " \\\\" for row in _grid(table, paper, _latex)]
     note = _latex_escape(footer(table)).replace("±", "$\\pm$")
-    lines += ["\\bottomrule", f"\\multicolumn{{{len(header)}}}{{l}}{{\\footnotesize {note}}} \\\\",
-              "\\end{tabular}"]
+    lines += ["\\bottomrule", f"\\multicolumn{{{len(header)}}}{{l}}{{\\footnotesize {note}}} \\\\", "\\end{tabular}"]
     return "\n".join(lines) + "\n"

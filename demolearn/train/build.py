@@ -24,19 +24,29 @@ def image_encoder_config(config: RunConfig) -> ImageEncoderConfig | None:
     if not config.obs.rgb:
         return None
     obs = config.obs
-    return ImageEncoderConfig(kind=ImageEncoderKind(obs.image_encoder), num_keypoints=obs.num_keypoints,
-                              feature_dim=obs.image_feature_dim, random_crop=obs.random_crop,
-                              bf16=config.train.precision is Precision.BF16)
+    return ImageEncoderConfig(
+        kind=ImageEncoderKind(obs.image_encoder),
+        num_keypoints=obs.num_keypoints,
+        feature_dim=obs.image_feature_dim,
+        random_crop=obs.random_crop,
+        bf16=config.train.precision is Precision.BF16,
+    )
 
 
-def build_algo(config: RunConfig, obs_specs: Sequence[ObsKeySpec], action_dim: int, obs_stats: Stats,
-               device: str | None = None) -> Algo:
+def build_algo(
+    config: RunConfig, obs_specs: Sequence[ObsKeySpec], action_dim: int, obs_stats: Stats, device: str | None = None
+) -> Algo:
     """The run's algorithm with freshly initialised networks (seed torch before calling)."""
     images = image_encoder_config(config)
-    return get_algo(config.algo)(config.algo_config, obs_specs, action_dim, obs_stats,
-                                 device or config.train.device,
-                                 image_encoder_factory=images.build if images is not None else None,
-                                 bf16=config.train.precision is Precision.BF16)
+    return get_algo(config.algo)(
+        config.algo_config,
+        obs_specs,
+        action_dim,
+        obs_stats,
+        device or config.train.device,
+        image_encoder_factory=images.build if images is not None else None,
+        bf16=config.train.precision is Precision.BF16,
+    )
 
 
 def algo_from_checkpoint(ckpt: Checkpoint, device: str = "cpu", *, with_optimizers: bool = False) -> Algo:
@@ -50,8 +60,11 @@ def algo_from_checkpoint(ckpt: Checkpoint, device: str = "cpu", *, with_optimize
     try:
         algo.load_state_dict(ckpt.algo_state, with_optimizers=with_optimizers)
     except (RuntimeError, KeyError, ValueError) as exc:  # torch: missing keys, size mismatches
-        raise DemolearnError(f"its weights do not fit the networks its config builds "
-                             f"({type(exc).__name__}: {' '.join(str(exc).split())[:300]})",
-                             "pass a checkpoint written by demolearn, unmodified", path=ckpt.path,
-                             key="algo_state") from exc
+        raise DemolearnError(
+            f"its weights do not fit the networks its config builds "
+            f"({type(exc).__name__}: {' '.join(str(exc).split())[:300]})",
+            "pass a checkpoint written by demolearn, unmodified",
+            path=ckpt.path,
+            key="algo_state",
+        ) from exc
     return algo

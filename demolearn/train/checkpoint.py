@@ -43,9 +43,18 @@ class Checkpoint:
         return int(self.metadata["epoch"])
 
 
-def save_checkpoint(path: Path, algo: Algo, *, config: dict[str, Any], env_args: dict[str, Any] | None,
-                    epoch: int, with_optimizers: bool = True, trainer_state: dict[str, Any] | None = None,
-                    extra: dict[str, Any] | None = None, dataset_sha256: str | None = None) -> Path:
+def save_checkpoint(
+    path: Path,
+    algo: Algo,
+    *,
+    config: dict[str, Any],
+    env_args: dict[str, Any] | None,
+    epoch: int,
+    with_optimizers: bool = True,
+    trainer_state: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+    dataset_sha256: str | None = None,
+) -> Path:
     """Write a checkpoint atomically; `dataset_sha256` names the bytes it was trained on."""
     state = algo.state_dict()
     if not with_optimizers:  # an algorithm's other state (e.g. a noise schedule) stays
@@ -61,8 +70,12 @@ def save_checkpoint(path: Path, algo: Algo, *, config: dict[str, Any], env_args:
         "dataset_sha256": dataset_sha256,
         **(extra or {}),
     }
-    payload: dict[str, Any] = {"format": FORMAT, "version": VERSION, "metadata": json.dumps(metadata),
-                               "algo_state": state}
+    payload: dict[str, Any] = {
+        "format": FORMAT,
+        "version": VERSION,
+        "metadata": json.dumps(metadata),
+        "algo_state": state,
+    }
     if trainer_state is not None:
         payload["trainer_state"] = trainer_state
     return atomic_save(path, lambda tmp: _torch_save(payload, tmp))
@@ -87,25 +100,41 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     try:
         payload = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise DemolearnError(f"cannot be read as a checkpoint ({type(exc).__name__}: {exc})",
-                             "pass a checkpoint written by demolearn", path=p) from exc
+        raise DemolearnError(
+            f"cannot be read as a checkpoint ({type(exc).__name__}: {exc})",
+            "pass a checkpoint written by demolearn",
+            path=p,
+        ) from exc
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise DemolearnError("is not a demolearn checkpoint", "pass a checkpoint written by demolearn", path=p)
     version = payload.get("version")
     if not isinstance(version, int) or isinstance(version, bool):
-        raise DemolearnError(f"checkpoint version is {version!r}, not an integer", "pass a checkpoint written by "
-                             "demolearn", path=p, key="version")
+        raise DemolearnError(
+            f"checkpoint version is {version!r}, not an integer",
+            "pass a checkpoint written by demolearn",
+            path=p,
+            key="version",
+        )
     if version > VERSION:
-        raise DemolearnError(f"checkpoint version {version} is newer than this demolearn ({VERSION})",
-                             "upgrade demolearn", path=p, key="version")
+        raise DemolearnError(
+            f"checkpoint version {version} is newer than this demolearn ({VERSION})",
+            "upgrade demolearn",
+            path=p,
+            key="version",
+        )
     metadata = _metadata(payload.get("metadata"), p)
     algo_state, trainer_state = payload.get("algo_state"), payload.get("trainer_state")
     if not isinstance(algo_state, dict) or not isinstance(algo_state.get("nets"), dict):
-        raise DemolearnError("has no algo_state with the networks' weights", "pass a checkpoint written by "
-                             "demolearn", path=p, key="algo_state")
+        raise DemolearnError(
+            "has no algo_state with the networks' weights",
+            "pass a checkpoint written by demolearn",
+            path=p,
+            key="algo_state",
+        )
     if trainer_state is not None and not isinstance(trainer_state, dict):
-        raise DemolearnError("trainer_state is not a mapping", "resume from a last.pt written by train", path=p,
-                             key="trainer_state")
+        raise DemolearnError(
+            "trainer_state is not a mapping", "resume from a last.pt written by train", path=p, key="trainer_state"
+        )
     return Checkpoint(p, metadata, algo_state, trainer_state)
 
 
@@ -126,8 +155,12 @@ def _metadata(raw: Any, path: Path) -> dict[str, Any]:
         raise DemolearnError("metadata is not a JSON object", fix, path=path, key="metadata")
     for key, kind in _METADATA.items():
         if not isinstance(meta.get(key), kind) or isinstance(meta.get(key), bool):
-            raise DemolearnError(f"metadata '{key}' is {meta.get(key)!r:.80}, expected {kind.__name__}", fix,
-                                 path=path, key=f"metadata/{key}")
+            raise DemolearnError(
+                f"metadata '{key}' is {meta.get(key)!r:.80}, expected {kind.__name__}",
+                fix,
+                path=path,
+                key=f"metadata/{key}",
+            )
     if meta.get("env_args") is not None and not isinstance(meta["env_args"], dict):
         raise DemolearnError("metadata 'env_args' is not a JSON object", fix, path=path, key="metadata/env_args")
     return meta

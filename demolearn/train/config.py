@@ -65,10 +65,13 @@ def check_precision(train: TrainConfig) -> None:
     matrix products run slower than fp32. `auto` already resolves to fp32 there.
     """
     if runnable_precision(train, train.device) is not train.precision:
-        raise DemolearnError(f"train.precision=bf16 but device '{train.device}' has no native bf16 "
-                             "(AMX / AVX512-BF16 CPU or a bf16 GPU): oneDNN has no bf16 LSTM there and "
-                             "bf16 products would run slower than fp32",
-                             "use train.precision=auto (fp32 here) or fp32", key="train.precision")
+        raise DemolearnError(
+            f"train.precision=bf16 but device '{train.device}' has no native bf16 "
+            "(AMX / AVX512-BF16 CPU or a bf16 GPU): oneDNN has no bf16 LSTM there and "
+            "bf16 products would run slower than fp32",
+            "use train.precision=auto (fp32 here) or fp32",
+            key="train.precision",
+        )
 
 
 def check_device(train: TrainConfig) -> None:
@@ -83,18 +86,22 @@ def check_device(train: TrainConfig) -> None:
     if device.type == "cuda":
         count = torch.cuda.device_count() if torch.cuda.is_available() else 0
         if count == 0:
-            raise DemolearnError(f"train.device={train.device} but this machine has no usable CUDA GPU", fix,
-                                 key="train.device")
+            raise DemolearnError(
+                f"train.device={train.device} but this machine has no usable CUDA GPU", fix, key="train.device"
+            )
         if device.index is not None and device.index >= count:
-            raise DemolearnError(f"train.device={train.device} but this machine has {count} CUDA GPU(s)", fix,
-                                 key="train.device")
+            raise DemolearnError(
+                f"train.device={train.device} but this machine has {count} CUDA GPU(s)", fix, key="train.device"
+            )
     elif device.type == "mps":
         if not torch.backends.mps.is_available():
-            raise DemolearnError(f"train.device={train.device} but this machine has no MPS device", fix,
-                                 key="train.device")
+            raise DemolearnError(
+                f"train.device={train.device} but this machine has no MPS device", fix, key="train.device"
+            )
     elif device.type != "cpu":
-        raise DemolearnError(f"train.device={train.device}: demolearn trains on cpu, cuda or mps", fix,
-                             key="train.device")
+        raise DemolearnError(
+            f"train.device={train.device}: demolearn trains on cpu, cuda or mps", fix, key="train.device"
+        )
 
 
 class Profile(str, Enum):
@@ -187,8 +194,9 @@ class EvalConfig:
         if self.workers > MAX_EVAL_WORKERS:
             raise ValueError(f"eval.workers={self.workers}: at most {MAX_EVAL_WORKERS} rollout processes")
         if not VIDEO_SIZES[0] <= self.video_size <= VIDEO_SIZES[1]:
-            raise ValueError(f"eval.video_size={self.video_size}: give a frame side from {VIDEO_SIZES[0]} to "
-                             f"{VIDEO_SIZES[1]} pixels")
+            raise ValueError(
+                f"eval.video_size={self.video_size}: give a frame side from {VIDEO_SIZES[0]} to {VIDEO_SIZES[1]} pixels"
+            )
         if self.video_skip < 1:
             raise ValueError("eval.video_skip must be >= 1 (1: a frame at every step)")
 
@@ -261,13 +269,17 @@ class RunConfig:
     @classmethod
     def from_json(cls, data: dict[str, Any], source: str = "config") -> RunConfig:
         if not isinstance(data, dict):
-            raise DemolearnError(f"the {source} is {type(data).__name__}, not a JSON object",
-                                 "pass a config.json written by demolearn")
+            raise DemolearnError(
+                f"the {source} is {type(data).__name__}, not a JSON object", "pass a config.json written by demolearn"
+            )
         data = dict(data)
         algo_data = data.pop("algo_config", None) or {}
         if not isinstance(algo_data, dict):
-            raise DemolearnError(f"algo_config is {type(algo_data).__name__}, not a JSON object",
-                                 "pass a config.json written by demolearn", key="algo_config")
+            raise DemolearnError(
+                f"algo_config is {type(algo_data).__name__}, not a JSON object",
+                "pass a config.json written by demolearn",
+                key="algo_config",
+            )
         cfg = from_dict(cls, data)
         from demolearn.algos.base import get_algo  # torch: not needed to parse a config
 
@@ -309,10 +321,14 @@ def profile_values(profile: Profile, obs_space: ObsSpace, horizon: int) -> dict[
         return {"train": train, "eval": {**ev, "episodes": 20, "horizon": horizon}}
     # quick: sized for a 2-core CPU machine (minutes, not days)
     if obs_space is ObsSpace.LOW_DIM:
-        return {"train": {"num_epochs": 30, "steps_per_epoch": 100},
-                "eval": {"every_epochs": 10, "episodes": 20, "horizon": horizon}}
-    return {"train": {"num_epochs": 20, "steps_per_epoch": 100, "batch_size": 16},
-            "eval": {"every_epochs": 10, "episodes": 10, "horizon": horizon}}
+        return {
+            "train": {"num_epochs": 30, "steps_per_epoch": 100},
+            "eval": {"every_epochs": 10, "episodes": 20, "horizon": horizon},
+        }
+    return {
+        "train": {"num_epochs": 20, "steps_per_epoch": 100, "batch_size": 16},
+        "eval": {"every_epochs": 10, "episodes": 10, "horizon": horizon},
+    }
 
 
 IMAGE_BATCH = 16
@@ -329,32 +345,60 @@ def _choice(enum: type[E], value: E | str, key: str) -> E:
         raise DemolearnError(f"{value!r} is not a {key}", f"use one of {[e.value for e in enum]}", key=key) from None
 
 
-def resolve_config(*, algo: str, dataset: str, seed: int = 0, out_dir: str = "",
-                   preset: DatasetType | str = DatasetType.PH, obs_space: ObsSpace | str = ObsSpace.LOW_DIM,
-                   profile: Profile | str = Profile.QUICK, horizon: int = 400,
-                   obs: ObsConfig | None = None, overrides: list[tuple[str, str]] | None = None) -> RunConfig:
+def resolve_config(
+    *,
+    algo: str,
+    dataset: str,
+    seed: int = 0,
+    out_dir: str = "",
+    preset: DatasetType | str = DatasetType.PH,
+    obs_space: ObsSpace | str = ObsSpace.LOW_DIM,
+    profile: Profile | str = Profile.QUICK,
+    horizon: int = 400,
+    obs: ObsConfig | None = None,
+    overrides: list[tuple[str, str]] | None = None,
+) -> RunConfig:
     """Build a RunConfig: algorithm defaults + paper preset + profile + overrides."""
     from demolearn.algos.base import get_algo
 
     algo_cls = get_algo(algo)
-    preset, obs_space, profile = (_choice(DatasetType, preset, "preset"), _choice(ObsSpace, obs_space, "obs_space"),
-                                  _choice(Profile, profile, "profile"))
+    preset, obs_space, profile = (
+        _choice(DatasetType, preset, "preset"),
+        _choice(ObsSpace, obs_space, "obs_space"),
+        _choice(Profile, profile, "profile"),
+    )
     preset_key = DatasetType.PH if preset is DatasetType.PAIRED else preset
-    algo_data = merge_dict(to_dict(algo_cls.config_cls()), algo_cls.presets.get((obs_space.value, preset_key.value), {}))
+    algo_data = merge_dict(
+        to_dict(algo_cls.config_cls()), algo_cls.presets.get((obs_space.value, preset_key.value), {})
+    )
     if profile is Profile.QUICK:
         algo_data = merge_dict(algo_data, algo_cls.quick_config)
     algo_cfg: Any = from_dict(algo_cls.config_cls, algo_data, "algo_config.")
     values = profile_values(profile, obs_space, horizon)
     algo_train = algo_cls.train_presets.get((obs_space.value, preset_key.value), {})
     if profile is Profile.QUICK:
-        algo_train = merge_dict(merge_dict(algo_train, algo_cls.quick_train),
-                                algo_cls.quick_train_presets.get((obs_space.value, preset_key.value), {}))
-    train = from_dict(TrainConfig, merge_dict(merge_dict(to_dict(TrainConfig()), values["train"]), algo_train),
-                      "train.")
+        algo_train = merge_dict(
+            merge_dict(algo_train, algo_cls.quick_train),
+            algo_cls.quick_train_presets.get((obs_space.value, preset_key.value), {}),
+        )
+    train = from_dict(
+        TrainConfig, merge_dict(merge_dict(to_dict(TrainConfig()), values["train"]), algo_train), "train."
+    )
     ev = from_dict(EvalConfig, merge_dict(to_dict(EvalConfig()), values["eval"]), "eval.")
     try:
-        cfg = RunConfig(algo=algo, dataset=dataset, seed=seed, out_dir=out_dir, preset=preset, obs_space=obs_space,
-                        profile=profile, train=train, eval=ev, obs=obs or ObsConfig(), algo_config=algo_cfg)
+        cfg = RunConfig(
+            algo=algo,
+            dataset=dataset,
+            seed=seed,
+            out_dir=out_dir,
+            preset=preset,
+            obs_space=obs_space,
+            profile=profile,
+            train=train,
+            eval=ev,
+            obs=obs or ObsConfig(),
+            algo_config=algo_cfg,
+        )
     except ValueError as exc:
         raise DemolearnError(str(exc), "change that value", key="seed") from exc
     return with_overrides(cfg, overrides or [])
@@ -366,7 +410,10 @@ def with_overrides(cfg: RunConfig, overrides: list[tuple[str, str]]) -> RunConfi
         cfg = apply_override(cfg, key, value)
     if cfg.train.lr is not None:
         if not hasattr(cfg.algo_config, "lr"):
-            raise DemolearnError(f"train.lr does not apply to '{cfg.algo}', which has several learning rates",
-                                 "set them with algo_config.<part>.lr", key="train.lr")
+            raise DemolearnError(
+                f"train.lr does not apply to '{cfg.algo}', which has several learning rates",
+                "set them with algo_config.<part>.lr",
+                key="train.lr",
+            )
         cfg = dataclasses.replace(cfg, algo_config=dataclasses.replace(cfg.algo_config, lr=cfg.train.lr))
     return cfg

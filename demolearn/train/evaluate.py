@@ -56,9 +56,16 @@ class EvalResult:
         return sum(done) / len(done) if done else None
 
     def to_json(self) -> dict[str, Any]:
-        return {"success_rate": self.success_rate, "episodes": self.episodes, "successes": self.successes,
-                "lengths": self.lengths, "crashes": self.crashes, "wall_s": self.wall_s,
-                "env_steps": self.env_steps, "videos": self.videos}
+        return {
+            "success_rate": self.success_rate,
+            "episodes": self.episodes,
+            "successes": self.successes,
+            "lengths": self.lengths,
+            "crashes": self.crashes,
+            "wall_s": self.wall_s,
+            "env_steps": self.env_steps,
+            "videos": self.videos,
+        }
 
 
 def _batch_obs(obs_list: list[dict[str, np.ndarray]], keys: list[str]) -> dict[str, torch.Tensor]:
@@ -69,9 +76,19 @@ def _batch_obs(obs_list: list[dict[str, np.ndarray]], keys: list[str]) -> dict[s
     return out
 
 
-def run_rollouts(algo: Algo, pool: EnvPool, *, episodes: int, horizon: int, seed: int = 0,
-                 video_path: Path | None = None, video_episodes: int = 0, video_skip: int = 1,
-                 desc: str = "eval", show_progress: bool = True) -> EvalResult:
+def run_rollouts(
+    algo: Algo,
+    pool: EnvPool,
+    *,
+    episodes: int,
+    horizon: int,
+    seed: int = 0,
+    video_path: Path | None = None,
+    video_episodes: int = 0,
+    video_skip: int = 1,
+    desc: str = "eval",
+    show_progress: bool = True,
+) -> EvalResult:
     """Run `episodes` episodes of at most `horizon` steps; an episode ends at first success.
 
     An episode whose simulation becomes unstable, at its reset or at a step, is a failed episode
@@ -83,23 +100,41 @@ def run_rollouts(algo: Algo, pool: EnvPool, *, episodes: int, horizon: int, seed
     The first `video_episodes` episodes are rendered into `video_path`: their first frame and
     one every `video_skip` steps; the others render nothing.
     """
-    run = _Rollouts(algo, pool, episodes=episodes, horizon=horizon, seed=seed, video_episodes=video_episodes,
-                    video_skip=video_skip, bar=progress(total=episodes, desc=desc, enabled=show_progress))
+    run = _Rollouts(
+        algo,
+        pool,
+        episodes=episodes,
+        horizon=horizon,
+        seed=seed,
+        video_episodes=video_episodes,
+        video_skip=video_skip,
+        bar=progress(total=episodes, desc=desc, enabled=show_progress),
+    )
     run.run()
     if 2 * run.crashes > episodes:
-        raise EvaluationCrashed(f"{run.crashes} of the {run.done} episodes run (of {episodes}) crashed the "
-                                "simulation (warnings above): a success rate would measure the simulator, not "
-                                "the policy", "check that the policy's actions suit the env (action scale, "
-                                "controller), or lower the learning rate if training diverged")
+        raise EvaluationCrashed(
+            f"{run.crashes} of the {run.done} episodes run (of {episodes}) crashed the "
+            "simulation (warnings above): a success rate would measure the simulator, not "
+            "the policy",
+            "check that the policy's actions suit the env (action scale, "
+            "controller), or lower the learning rate if training diverged",
+        )
     videos = []
     if video_path is not None and run.frames:
         try:
             videos.append(str(write_video(video_path, [f for ep in sorted(run.frames) for f in run.frames[ep]])))
         except OSError as exc:  # a video is a by-product: the episodes' results stand without it
             log.warning("video %s not written (%s); the evaluation's results are kept", video_path, exc)
-    return EvalResult(success_rate=sum(run.successes) / max(episodes, 1), episodes=episodes,
-                      successes=run.successes, lengths=run.lengths, crashes=run.crashes, wall_s=time.time() - run.t0,
-                      env_steps=run.env_steps, videos=videos)
+    return EvalResult(
+        success_rate=sum(run.successes) / max(episodes, 1),
+        episodes=episodes,
+        successes=run.successes,
+        lengths=run.lengths,
+        crashes=run.crashes,
+        wall_s=time.time() - run.t0,
+        env_steps=run.env_steps,
+        videos=videos,
+    )
 
 
 class _Rollouts:
@@ -109,8 +144,18 @@ class _Rollouts:
     next episode's reset, whose reply is collected `RESET_OVERLAP_STEPS` loop steps later (or as
     soon as no env can step), so the schedule never depends on timing."""
 
-    def __init__(self, algo: Algo, pool: EnvPool, *, episodes: int, horizon: int, seed: int, video_episodes: int,
-                 video_skip: int, bar: Any) -> None:
+    def __init__(
+        self,
+        algo: Algo,
+        pool: EnvPool,
+        *,
+        episodes: int,
+        horizon: int,
+        seed: int,
+        video_episodes: int,
+        video_skip: int,
+        bar: Any,
+    ) -> None:
         self.algo, self.pool, self.bar = algo, pool, bar
         self.episodes, self.horizon, self.seed = episodes, horizon, seed
         self.video_episodes, self.video_skip = video_episodes, video_skip
@@ -194,8 +239,13 @@ class _Rollouts:
         live = self.last_obs[stepping[0]]  # a slot that is done or resetting repeats it: act wants all n
         obs = _batch_obs([self.last_obs[s] if s in stepping else live for s in range(self.n)], self.keys)
         actions = self.algo.act(obs).cpu().numpy().astype(np.float64)
-        jobs = {s: ("step", (actions[s], self.episode(s) < self.video_episodes
-                             and (self.slot_t[s] + 1) % self.video_skip == 0)) for s in stepping}
+        jobs = {
+            s: (
+                "step",
+                (actions[s], self.episode(s) < self.video_episodes and (self.slot_t[s] + 1) % self.video_skip == 0),
+            )
+            for s in stepping
+        }
         results = self.pool.call(jobs, self.labels(jobs))
         self.loop_step += 1
         ended = []

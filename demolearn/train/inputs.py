@@ -25,13 +25,20 @@ def preflight(config: RunConfig) -> Split:
     """Validate the dataset, check the config's observation keys, and pick the filter keys."""
     sc = require_valid(config.dataset, full=False)
     if sc.raw:
-        raise DemolearnError("has no observations", "run `demolearn dataset extract-obs`",
-                             path=config.dataset, key=f"data/{sc.demos[0].name}/obs")
+        raise DemolearnError(
+            "has no observations",
+            "run `demolearn dataset extract-obs`",
+            path=config.dataset,
+            key=f"data/{sc.demos[0].name}/obs",
+        )
     for k in tuple(config.obs.low_dim) + tuple(config.obs.rgb):
         if k not in sc.obs:
-            raise DemolearnError(f"observation key missing (has {sorted(sc.obs)})",
-                                 "pick keys the dataset has with --set obs.low_dim=..., or re-extract",
-                                 path=config.dataset, key=f"data/{sc.demos[0].name}/obs/{k}")
+            raise DemolearnError(
+                f"observation key missing (has {sorted(sc.obs)})",
+                "pick keys the dataset has with --set obs.low_dim=..., or re-extract",
+                path=config.dataset,
+                key=f"data/{sc.demos[0].name}/obs/{k}",
+            )
     split = split_keys(config.train, sc.masks, config.dataset)
     refuse_overlap(split, sc.masks, [d.name for d in sc.demos], config.dataset)
     return split
@@ -46,10 +53,13 @@ def refuse_overlap(split: Split, masks: dict[str, list[str]], demos: list[str], 
     both = [n for n in masks[valid_key] if n in trained]
     if both:
         where = f"filter key '{train_key}'" if train_key is not None else "the training demos (all of them)"
-        raise DemolearnError(f"demo '{both[0]}' (and {len(both) - 1} more) is in both {where} and the validation "
-                             f"filter key '{valid_key}': its validation loss would be a training loss",
-                             "rebuild the split with `demolearn dataset split --force`, or set "
-                             "train.valid_filter_key=null", path=path, key=f"mask/{valid_key}")
+        raise DemolearnError(
+            f"demo '{both[0]}' (and {len(both) - 1} more) is in both {where} and the validation "
+            f"filter key '{valid_key}': its validation loss would be a training loss",
+            "rebuild the split with `demolearn dataset split --force`, or set train.valid_filter_key=null",
+            path=path,
+            key=f"mask/{valid_key}",
+        )
 
 
 def split_keys(train: TrainConfig, masks: Collection[str], path: str) -> Split:
@@ -68,19 +78,27 @@ def split_keys(train: TrainConfig, masks: Collection[str], path: str) -> Split:
             raise DemolearnError(f"no {name} filter key '{key}' (train.{field})", fix, path=path, key=f"mask/{key}")
     if train_key is not None and train_key not in masks:
         if valid_key is not None and valid_key in masks:
-            raise DemolearnError(f"has the validation filter key '{valid_key}' but no train key '{train_key}': "
-                                 "training on all demos would train on the validation demos", fix, path=path,
-                                 key=f"mask/{train_key}")
+            raise DemolearnError(
+                f"has the validation filter key '{valid_key}' but no train key '{train_key}': "
+                "training on all demos would train on the validation demos",
+                fix,
+                path=path,
+                key=f"mask/{train_key}",
+            )
         log.warning("%s has no filter key '%s': training on all demos, no validation loss", path, train_key)
         return None, None
     return train_key, valid_key if valid_key in masks else None
 
 
-def load_split(config: RunConfig, split: Split, keys: tuple[str, ...],
-               next_obs: bool) -> tuple[DemoArrays, DemoArrays | None]:
+def load_split(
+    config: RunConfig, split: Split, keys: tuple[str, ...], next_obs: bool
+) -> tuple[DemoArrays, DemoArrays | None]:
     """The training demos and the validation demos (the file was validated by `preflight`)."""
     train_key, valid_key = split
     train = load_demo_arrays(config.dataset, keys, filter_key=train_key, next_obs=next_obs, checked=True)
-    valid = (load_demo_arrays(config.dataset, keys, filter_key=valid_key, next_obs=next_obs, checked=True)
-             if valid_key else None)
+    valid = (
+        load_demo_arrays(config.dataset, keys, filter_key=valid_key, next_obs=next_obs, checked=True)
+        if valid_key
+        else None
+    )
     return train, valid

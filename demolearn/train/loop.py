@@ -44,8 +44,15 @@ from demolearn.train.state import History, TrainerState, strict_json
 
 log = logging.getLogger(__name__)
 
-CHANGEABLE_ON_RESUME = ("out_dir", "dataset", "train.num_epochs", "train.num_threads", "eval.workers",
-                        "train.patience", "train.min_epochs")
+CHANGEABLE_ON_RESUME = (
+    "out_dir",
+    "dataset",
+    "train.num_epochs",
+    "train.num_threads",
+    "eval.workers",
+    "train.patience",
+    "train.min_epochs",
+)
 """Config keys a resumed run may change: how long it runs and where, not what it computes (the
 dataset may move: its bytes are checked by sha256 instead)."""
 
@@ -122,8 +129,14 @@ def _train(config: RunConfig, split: Split, folder: RunFolder, resume: bool, sho
             logger.log(epoch, metrics)
             faults.kill_point(epoch, "logged")
             state = TrainerState.capture(epoch, state.history, run.sampler.state_dict())
-            save_checkpoint(folder.last, run.algo, env_args=run.env_args, epoch=epoch,
-                            trainer_state=state.to_checkpoint(), **run.meta)
+            save_checkpoint(
+                folder.last,
+                run.algo,
+                env_args=run.env_args,
+                epoch=epoch,
+                trainer_state=state.to_checkpoint(),
+                **run.meta,
+            )
             faults.kill_point(epoch, "saved")
             stop = _stop_reason(config, state.history, epoch)
     finally:
@@ -142,8 +155,14 @@ def _setup(config: RunConfig, split: Split, folder: RunFolder) -> _Run:
     train_data, valid_data = load_split(config, split, keys, get_algo(config.algo).needs_next_obs)
     stats = low_dim_stats(train_data) if config.obs.normalize else {}
     algo = build_algo(config, train_data.obs_specs(), train_data.action_dim, stats)
-    sampler = SequenceSampler(train_data, seq_length=algo.seq_length, batch_size=config.train.batch_size,
-                              seed=config.seed, goal_offset=algo.goal_offset, history=algo.seq_history)
+    sampler = SequenceSampler(
+        train_data,
+        seq_length=algo.seq_length,
+        batch_size=config.train.batch_size,
+        seed=config.seed,
+        goal_offset=algo.goal_offset,
+        history=algo.seq_history,
+    )
     # the layout of `object` the policy trains on travels in its checkpoints (`envs.object_layout`)
     env_args = with_layout(train_data.env_args) if train_data.env_args is not None else None
     wants = bool(config.eval.every_epochs and config.eval.episodes)
@@ -187,17 +206,23 @@ def _check_same_run(run: _Run, saved_meta: dict[str, Any]) -> None:
     path = run.folder.last
     saved_sha = saved_meta.get("dataset_sha256")
     if saved_sha is not None and saved_sha != run.meta["dataset_sha256"]:
-        raise DemolearnError(f"the dataset {run.config.dataset} changed since this run started (sha256 "
-                             f"{saved_sha[:12]} -> {run.meta['dataset_sha256'][:12]})",
-                             "train a new run on it (another --out), or restore the original file",
-                             path=path, key="dataset_sha256")
+        raise DemolearnError(
+            f"the dataset {run.config.dataset} changed since this run started (sha256 "
+            f"{saved_sha[:12]} -> {run.meta['dataset_sha256'][:12]})",
+            "train a new run on it (another --out), or restore the original file",
+            path=path,
+            key="dataset_sha256",
+        )
     old, new = _flat(to_dict(RunConfig.from_json(saved_meta["config"]))), _flat(run.config.to_json())
     for key in sorted(set(old) | set(new)):
         if key not in CHANGEABLE_ON_RESUME and old.get(key) != new.get(key):
-            raise DemolearnError(f"resuming with {key}={new.get(key)!r}, but the run was trained with "
-                                 f"{old.get(key)!r}", f"resume without changing it (a resumed run may change "
-                                 f"only {', '.join(CHANGEABLE_ON_RESUME[2:])}), or train a new run",
-                                 path=path, key=key)
+            raise DemolearnError(
+                f"resuming with {key}={new.get(key)!r}, but the run was trained with {old.get(key)!r}",
+                f"resume without changing it (a resumed run may change "
+                f"only {', '.join(CHANGEABLE_ON_RESUME[2:])}), or train a new run",
+                path=path,
+                key=key,
+            )
 
 
 def _train_epoch(run: _Run, history: History, epoch: int, show_progress: bool) -> dict[str, float]:
@@ -205,16 +230,19 @@ def _train_epoch(run: _Run, history: History, epoch: int, show_progress: bool) -
     cfg = run.config.train
     t0 = time.time()
     totals: dict[str, float] = {}
-    bar = progress(total=cfg.steps_per_epoch, desc=f"epoch {epoch}/{cfg.num_epochs}", enabled=show_progress,
-                   leave=False)
+    bar = progress(
+        total=cfg.steps_per_epoch, desc=f"epoch {epoch}/{cfg.num_epochs}", enabled=show_progress, leave=False
+    )
     for step in range(1, cfg.steps_per_epoch + 1):
         faults.kill_point(epoch, f"step{step}")
         batch = faults.poison(run.sampler.sample().to(run.algo.device), epoch, step)
         for k, v in run.algo.train_step(batch).items():
             if not math.isfinite(v):
-                raise TrainingDiverged(f"training diverged at epoch {epoch}, step {step}: {k} is {v}",
-                                       f"lower the learning rate or check the dataset; checkpoints/last.pt holds "
-                                       f"epoch {epoch - 1}", path=run.folder.path)
+                raise TrainingDiverged(
+                    f"training diverged at epoch {epoch}, step {step}: {k} is {v}",
+                    f"lower the learning rate or check the dataset; checkpoints/last.pt holds epoch {epoch - 1}",
+                    path=run.folder.path,
+                )
             totals[k] = totals.get(k, 0.0) + v
         bar.update(1)
     bar.close()
@@ -246,26 +274,46 @@ class _Evaluator:
             pool = self._env_pool()
             with torch.random.fork_rng(), rollout_threads(pool):  # the training generator stays put
                 torch.manual_seed(cfg.seed * 100003 + epoch)
-                result = run_rollouts(run.algo, pool, episodes=cfg.eval.episodes,
-                                      horizon=cfg.eval.horizon, seed=cfg.seed * 100003,
-                                      video_episodes=cfg.eval.video_episodes, video_skip=cfg.eval.video_skip,
-                                      video_path=folder.video(epoch),
-                                      desc=f"eval epoch {epoch}", show_progress=self.show_progress)
+                result = run_rollouts(
+                    run.algo,
+                    pool,
+                    episodes=cfg.eval.episodes,
+                    horizon=cfg.eval.horizon,
+                    seed=cfg.seed * 100003,
+                    video_episodes=cfg.eval.video_episodes,
+                    video_skip=cfg.eval.video_skip,
+                    video_path=folder.video(epoch),
+                    desc=f"eval epoch {epoch}",
+                    show_progress=self.show_progress,
+                )
             metrics = {"eval/success_rate": result.success_rate, "eval/wall_s": result.wall_s}
             if result.success_length is not None:
                 metrics["eval/success_length"] = result.success_length
             previous_best = history.best_epoch
             history.success[epoch] = result.success_rate
             history.eval[epoch] = result.to_json()
-            save_checkpoint(folder.epoch_checkpoint(epoch), run.algo, env_args=run.env_args, epoch=epoch,
-                            with_optimizers=False, extra={"success_rate": result.success_rate}, **run.meta)
+            save_checkpoint(
+                folder.epoch_checkpoint(epoch),
+                run.algo,
+                env_args=run.env_args,
+                epoch=epoch,
+                with_optimizers=False,
+                extra={"success_rate": result.success_rate},
+                **run.meta,
+            )
             faults.kill_point(epoch, "evaluated")
             if previous_best is None or result.success_rate > history.success[previous_best]:
                 atomic_copy(folder.epoch_checkpoint(epoch), folder.best)
                 faults.kill_point(epoch, "best")
         elif cfg.train.save_every_epochs and epoch % cfg.train.save_every_epochs == 0:
-            save_checkpoint(folder.epoch_checkpoint(epoch), run.algo, env_args=run.env_args, epoch=epoch,
-                            with_optimizers=False, **run.meta)
+            save_checkpoint(
+                folder.epoch_checkpoint(epoch),
+                run.algo,
+                env_args=run.env_args,
+                epoch=epoch,
+                with_optimizers=False,
+                **run.meta,
+            )
         return metrics
 
     def _env_pool(self) -> Any:
@@ -295,10 +343,18 @@ def _summarise(run: _Run, history: History, stop: str) -> RunResult:
     summary = summarize(history, rollouts=run.no_rollout is None)
     train_s = sum(history.train_s.values())
     steps = summary["last_epoch"] * cfg.train.steps_per_epoch
-    summary.update({"algo": cfg.algo, "dataset": cfg.dataset, "seed": cfg.seed,
-                    "num_epochs": cfg.train.num_epochs, "rollouts_disabled_reason": run.no_rollout,
-                    "stopped": {"reason": stop, "epoch": summary["last_epoch"], "step": steps},
-                    "train_s": train_s, "train_steps_per_s": steps / train_s if train_s else None})
+    summary.update(
+        {
+            "algo": cfg.algo,
+            "dataset": cfg.dataset,
+            "seed": cfg.seed,
+            "num_epochs": cfg.train.num_epochs,
+            "rollouts_disabled_reason": run.no_rollout,
+            "stopped": {"reason": stop, "epoch": summary["last_epoch"], "step": steps},
+            "train_s": train_s,
+            "train_steps_per_s": steps / train_s if train_s else None,
+        }
+    )
     atomic_write_text(folder.path / "summary.json", strict_json(summary, indent=2))
     return RunResult(folder.path, summary)
 
@@ -306,8 +362,14 @@ def _summarise(run: _Run, history: History, stop: str) -> RunResult:
 @torch.no_grad()
 def validation_loss(algo: Algo, data: DemoArrays, config: RunConfig) -> float:
     """Mean loss over a fixed set of validation batches (same batches every epoch)."""
-    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=config.train.batch_size,
-                              seed=12345, goal_offset=algo.goal_offset, history=algo.seq_history)
+    sampler = SequenceSampler(
+        data,
+        seq_length=algo.seq_length,
+        batch_size=config.train.batch_size,
+        seed=12345,
+        goal_offset=algo.goal_offset,
+        history=algo.seq_history,
+    )
     n = max(1, min(config.train.valid_batches, len(sampler) // config.train.batch_size or 1))
     losses = [algo.validation_losses(sampler.sample().to(algo.device))["loss"] for _ in range(n)]
     return float(np.mean(losses))

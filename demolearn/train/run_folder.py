@@ -47,11 +47,17 @@ def refuse_existing_run(path: Path, *, force: bool) -> None:
     if _holds_nothing(path):
         return
     if not force:
-        raise DemolearnError("run folder already holds a run", "continue it with --resume, pick another --out, "
-                             "or replace it with --force", path=path)
+        raise DemolearnError(
+            "run folder already holds a run",
+            "continue it with --resume, pick another --out, or replace it with --force",
+            path=path,
+        )
     if not any((path / m).is_file() for m in RUN_MARKERS):
-        raise DemolearnError(f"is not empty and holds no run ({' or '.join(RUN_MARKERS)}): --force replaces only "
-                             "a run folder", "pass a new or empty folder as --out", path=path)
+        raise DemolearnError(
+            f"is not empty and holds no run ({' or '.join(RUN_MARKERS)}): --force replaces only a run folder",
+            "pass a new or empty folder as --out",
+            path=path,
+        )
 
 
 class RunFolder:
@@ -81,8 +87,11 @@ class RunFolder:
             self._lock.seek(0)
             holder = self._lock.read().strip() or "?"
             self._lock.close()
-            raise DemolearnError(f"another trainer (pid {holder}) is using this run folder",
-                                 "wait for it to finish, or train into another --out", path=self.path) from None
+            raise DemolearnError(
+                f"another trainer (pid {holder}) is using this run folder",
+                "wait for it to finish, or train into another --out",
+                path=self.path,
+            ) from None
         self._lock.seek(0)
         self._lock.truncate()
         self._lock.write(str(os.getpid()))

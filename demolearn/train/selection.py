@@ -24,8 +24,12 @@ def summarize(history: History, *, rollouts: bool) -> dict[str, Any]:
     if success:
         best_epoch = max(success, key=lambda e: (success[e], -e))
         last_epoch = max(success)
-        out.update(best_success_rate=success[best_epoch], best_epoch=best_epoch,
-                   last_success_rate=success[last_epoch], last_eval_epoch=last_epoch)
+        out.update(
+            best_success_rate=success[best_epoch],
+            best_epoch=best_epoch,
+            last_success_rate=success[last_epoch],
+            last_eval_epoch=last_epoch,
+        )
         evaluated_with_loss = [e for e in success if e in valid and math.isfinite(valid[e])]
         if evaluated_with_loss:
             low = min(evaluated_with_loss, key=lambda e: (valid[e], e))
@@ -33,8 +37,14 @@ def summarize(history: History, *, rollouts: bool) -> dict[str, Any]:
         else:
             out.update(lowest_valid_loss_success_rate=None, lowest_valid_loss_epoch=None)
     else:
-        out.update(best_success_rate=None, best_epoch=None, last_success_rate=None, last_eval_epoch=None,
-                   lowest_valid_loss_success_rate=None, lowest_valid_loss_epoch=None)
+        out.update(
+            best_success_rate=None,
+            best_epoch=None,
+            last_success_rate=None,
+            last_eval_epoch=None,
+            lowest_valid_loss_success_rate=None,
+            lowest_valid_loss_epoch=None,
+        )
     out["rollouts"] = rollouts
     return out
 

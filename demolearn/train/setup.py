@@ -40,31 +40,42 @@ class ObsVariant(str, Enum):
     """-Wrist: no wrist camera (image only)."""
 
 
-def default_obs(task: str | None, obs_space: ObsSpace | str, variant: ObsVariant | str = ObsVariant.DEFAULT) -> ObsConfig:
+def default_obs(
+    task: str | None, obs_space: ObsSpace | str, variant: ObsVariant | str = ObsVariant.DEFAULT
+) -> ObsConfig:
     """The paper's observation keys for a task, observation space and study variant."""
     spec = get_task(task) if task else get_task("lift")
     try:
         variant, obs_space = ObsVariant(variant), ObsSpace(obs_space)
     except ValueError:
-        raise DemolearnError(f"observation variant {variant!r} / space {obs_space!r} is unknown",
-                             f"use a variant of {[v.value for v in ObsVariant]} and a space of "
-                             f"{[s.value for s in ObsSpace]}", key="--obs-variant") from None
+        raise DemolearnError(
+            f"observation variant {variant!r} / space {obs_space!r} is unknown",
+            f"use a variant of {[v.value for v in ObsVariant]} and a space of {[s.value for s in ObsSpace]}",
+            key="--obs-variant",
+        ) from None
     arms = range(spec.num_arms)
     extra: tuple[str, ...] = ()
     if variant is ObsVariant.EEF_VEL:
-        extra = tuple(k for a in arms for k in (f"robot{a}_eef_vel_lin", f"robot{a}_eef_vel_ang",
-                                                f"robot{a}_gripper_qvel"))
+        extra = tuple(
+            k for a in arms for k in (f"robot{a}_eef_vel_lin", f"robot{a}_eef_vel_ang", f"robot{a}_gripper_qvel")
+        )
     elif variant is ObsVariant.JOINT:
-        extra = tuple(k for a in arms for k in (f"robot{a}_joint_pos_cos", f"robot{a}_joint_pos_sin",
-                                                f"robot{a}_joint_vel"))
+        extra = tuple(
+            k for a in arms for k in (f"robot{a}_joint_pos_cos", f"robot{a}_joint_pos_sin", f"robot{a}_joint_vel")
+        )
     if obs_space is ObsSpace.LOW_DIM:
         if variant in (ObsVariant.NO_RAND, ObsVariant.NO_WRIST):
-            raise DemolearnError(f"observation variant '{variant.value}' applies to image runs only",
-                                 "use --obs image, or a low-dim variant (default, eef_vel, joint)")
+            raise DemolearnError(
+                f"observation variant '{variant.value}' applies to image runs only",
+                "use --obs image, or a low-dim variant (default, eef_vel, joint)",
+            )
         return ObsConfig(low_dim=spec.low_dim_keys + extra)
     cams = [c for c in spec.cameras if not (variant is ObsVariant.NO_WRIST and "eye_in_hand" in c)]
-    return ObsConfig(low_dim=spec.proprio_keys + extra, rgb=tuple(f"{c}_image" for c in cams),
-                     random_crop=variant is not ObsVariant.NO_RAND)
+    return ObsConfig(
+        low_dim=spec.proprio_keys + extra,
+        rgb=tuple(f"{c}_image" for c in cams),
+        random_crop=variant is not ObsVariant.NO_RAND,
+    )
 
 
 def check_run_dir(out: Path, *, force: bool = False) -> None:
@@ -76,8 +87,9 @@ def check_run_dir(out: Path, *, force: bool = False) -> None:
     while not ancestor.exists() and ancestor != ancestor.parent:
         ancestor = ancestor.parent
     if not ancestor.is_dir():
-        raise DemolearnError(f"cannot create the run folder: {ancestor} is not a directory", "pass a folder path",
-                             path=out)
+        raise DemolearnError(
+            f"cannot create the run folder: {ancestor} is not a directory", "pass a folder path", path=out
+        )
 
 
 def config_from_args(args: argparse.Namespace) -> tuple[RunConfig, bool]:
@@ -100,11 +112,24 @@ def config_from_args(args: argparse.Namespace) -> tuple[RunConfig, bool]:
     try:
         preset = DatasetType(args.preset or ("ph" if dtype in (None, "paired") else dtype))
     except ValueError:
-        raise DemolearnError(f"dataset_type {dtype!r} is not a known type", "pass --preset ph, mh or mg",
-                             path=dataset, key="data/dataset_type") from None
+        raise DemolearnError(
+            f"dataset_type {dtype!r} is not a known type",
+            "pass --preset ph, mh or mg",
+            path=dataset,
+            key="data/dataset_type",
+        ) from None
     obs_space = ObsSpace(args.obs)  # argparse's choices checked it
     horizon = get_task(task).horizon(preset) if task else 400
-    cfg = resolve_config(algo=args.algo, dataset=str(dataset), seed=args.seed, out_dir=str(out), preset=preset,
-                         obs_space=obs_space, profile=args.profile, horizon=horizon,
-                         obs=default_obs(task, obs_space, args.obs_variant), overrides=parse_overrides(args.set))
+    cfg = resolve_config(
+        algo=args.algo,
+        dataset=str(dataset),
+        seed=args.seed,
+        out_dir=str(out),
+        preset=preset,
+        obs_space=obs_space,
+        profile=args.profile,
+        horizon=horizon,
+        obs=default_obs(task, obs_space, args.obs_variant),
+        overrides=parse_overrides(args.set),
+    )
     return cfg, False  # `train` validates the dataset against it before writing anything

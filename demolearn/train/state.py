@@ -43,13 +43,19 @@ class History:
         return max(self.success, key=lambda e: (self.success[e], -e)) if self.success else None
 
     def to_json(self) -> dict[str, Any]:
-        return {"train_loss": _keyed(self.train_loss), "valid_loss": _keyed(self.valid_loss),
-                "success": _keyed(self.success), "eval": _keyed(self.eval), "train_s": _keyed(self.train_s)}
+        return {
+            "train_loss": _keyed(self.train_loss),
+            "valid_loss": _keyed(self.valid_loss),
+            "success": _keyed(self.success),
+            "eval": _keyed(self.eval),
+            "train_s": _keyed(self.train_s),
+        }
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> History:
-        return cls(**{name: _by_epoch(data.get(name)) for name in ("train_loss", "valid_loss", "success",
-                                                                    "eval", "train_s")})
+        return cls(
+            **{name: _by_epoch(data.get(name)) for name in ("train_loss", "valid_loss", "success", "eval", "train_s")}
+        )
 
 
 @dataclass
@@ -76,18 +82,32 @@ class TrainerState:
 
     def to_checkpoint(self) -> dict[str, Any]:
         """Tensors and strings only (what `torch.load(weights_only=True)` reads back)."""
-        out: dict[str, Any] = {"epoch": self.epoch, "history": json.dumps(self.history.to_json()),
-                               "sampler_rng": json.dumps(self.sampler["rng"]), "sampler_perm": self.sampler["perm"],
-                               "sampler_pos": int(self.sampler["pos"]), "torch_rng": self.torch_rng}
+        out: dict[str, Any] = {
+            "epoch": self.epoch,
+            "history": json.dumps(self.history.to_json()),
+            "sampler_rng": json.dumps(self.sampler["rng"]),
+            "sampler_perm": self.sampler["perm"],
+            "sampler_pos": int(self.sampler["pos"]),
+            "torch_rng": self.torch_rng,
+        }
         if self.cuda_rng is not None:
             out["cuda_rng"] = list(self.cuda_rng)
         return out
 
     @classmethod
     def from_checkpoint(cls, data: dict[str, Any], epoch: int) -> TrainerState:
-        sampler = {"rng": json.loads(data["sampler_rng"]), "perm": data["sampler_perm"], "pos": int(data["sampler_pos"])}
-        return cls(int(data.get("epoch", epoch)), History.from_json(json.loads(data["history"])), sampler,
-                   data["torch_rng"], data.get("cuda_rng"))
+        sampler = {
+            "rng": json.loads(data["sampler_rng"]),
+            "perm": data["sampler_perm"],
+            "pos": int(data["sampler_pos"]),
+        }
+        return cls(
+            int(data.get("epoch", epoch)),
+            History.from_json(json.loads(data["history"])),
+            sampler,
+            data["torch_rng"],
+            data.get("cuda_rng"),
+        )
 
 
 def finite_or_none(value: Any) -> Any:

@@ -37,8 +37,9 @@ def small(*overrides: tuple[str, str]) -> BCTransformer:
 @pytest.mark.parametrize("position", list(PositionEncoding))
 def test_output_at_step_t_depends_on_steps_up_to_t_only(position: PositionEncoding) -> None:
     torch.manual_seed(0)
-    net = CausalTransformer(5, TransformerConfig(context_length=6, embed_dim=16, num_layers=2, num_heads=4,
-                                                 position=position)).eval()
+    net = CausalTransformer(
+        5, TransformerConfig(context_length=6, embed_dim=16, num_layers=2, num_heads=4, position=position)
+    ).eval()
     x = torch.randn(2, 6, 5)
     y = x.clone()
     y[:, 4:] += 3.0
@@ -67,13 +68,17 @@ def test_rollout_windows_are_the_training_windows() -> None:
             torch.testing.assert_close(got[k], want[k][:, :t])
 
 
-@pytest.mark.parametrize(("overrides", "obs_len", "target"), [
-    ((), 3, [2]),  # last step: the window (t-2, t-1, t), target a_t
-    ((("algo_config.supervise_all_steps", "true"),), 3, [0, 1, 2]),
-    ((("algo_config.supervise_all_steps", "true"), ("algo_config.pred_future_acs", "true")), 5, [2, 3, 4]),
-])
-def test_each_mode_supervises_its_actions(overrides: tuple[tuple[str, str], ...], obs_len: int,
-                                          target: list[int]) -> None:
+@pytest.mark.parametrize(
+    ("overrides", "obs_len", "target"),
+    [
+        ((), 3, [2]),  # last step: the window (t-2, t-1, t), target a_t
+        ((("algo_config.supervise_all_steps", "true"),), 3, [0, 1, 2]),
+        ((("algo_config.supervise_all_steps", "true"), ("algo_config.pred_future_acs", "true")), 5, [2, 3, 4]),
+    ],
+)
+def test_each_mode_supervises_its_actions(
+    overrides: tuple[tuple[str, str], ...], obs_len: int, target: list[int]
+) -> None:
     algo = small(("algo_config.head.kind", HeadKind.DETERMINISTIC.value), *overrides)
     data = synthetic(image=False)
     assert algo.seq_history + algo.seq_length == obs_len
@@ -89,23 +94,29 @@ def test_each_mode_supervises_its_actions(overrides: tuple[tuple[str, str], ...]
 
 
 def test_learning_rate_decays_linearly_and_resumes() -> None:
-    algo = small(("algo_config.lr", "1e-3"), ("algo_config.lr_decay_steps", "4"), ("algo_config.lr_decay_factor", "0.5"))
+    algo = small(
+        ("algo_config.lr", "1e-3"), ("algo_config.lr_decay_steps", "4"), ("algo_config.lr_decay_factor", "0.5")
+    )
     assert [algo.learning_rate(s) for s in range(6)] == pytest.approx([1e-3, 8.75e-4, 7.5e-4, 6.25e-4, 5e-4, 5e-4])
     data = synthetic(image=False)
     sampler = SequenceSampler(data, seq_length=1, batch_size=4, seed=0, history=algo.seq_history)
     lrs = [algo.train_step(sampler.sample())["lr"] for _ in range(3)]
     assert lrs == pytest.approx([1e-3, 8.75e-4, 7.5e-4])
-    again = small(("algo_config.lr", "1e-3"), ("algo_config.lr_decay_steps", "4"),
-                  ("algo_config.lr_decay_factor", "0.5"))
+    again = small(
+        ("algo_config.lr", "1e-3"), ("algo_config.lr_decay_steps", "4"), ("algo_config.lr_decay_factor", "0.5")
+    )
     again.load_state_dict(algo.state_dict())
     assert again.train_step(sampler.sample())["lr"] == pytest.approx(6.25e-4)
 
 
-@pytest.mark.parametrize(("key", "value", "says"), [
-    ("algo_config.pred_future_acs", "true", "supervise_all_steps"),
-    ("algo_config.transformer.num_heads", "3", "num_heads"),
-    ("algo_config.transformer.attn_dropout", "1.5", "attn_dropout"),
-])
+@pytest.mark.parametrize(
+    ("key", "value", "says"),
+    [
+        ("algo_config.pred_future_acs", "true", "supervise_all_steps"),
+        ("algo_config.transformer.num_heads", "3", "num_heads"),
+        ("algo_config.transformer.attn_dropout", "1.5", "attn_dropout"),
+    ],
+)
 def test_bad_settings_name_the_field(key: str, value: str, says: str) -> None:
     with pytest.raises(DemolearnError, match=says):
         apply_override(config("bc_transformer", "low_dim"), key, value)

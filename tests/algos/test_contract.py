@@ -30,15 +30,29 @@ SMALL: dict[str, list[tuple[str, str]]] = {
     "bc": [("algo_config.actor_layers", "[32, 32]")],
     "bc_rnn": [("algo_config.rnn_hidden", "32")],
     "bc_transformer": [("algo_config.transformer.embed_dim", "32")],
-    "hbc": [("algo_config.actor.rnn_hidden", "32"), ("algo_config.planner.vae.encoder_layers", "[32]"),
-            ("algo_config.planner.vae.decoder_layers", "[32]"), ("algo_config.planner.vae.prior_layers", "[32]")],
-    "bcq": [("algo_config.critic_layers", "[32]"), ("algo_config.vae.encoder_layers", "[32]"),
-            ("algo_config.vae.decoder_layers", "[32]")],
+    "hbc": [
+        ("algo_config.actor.rnn_hidden", "32"),
+        ("algo_config.planner.vae.encoder_layers", "[32]"),
+        ("algo_config.planner.vae.decoder_layers", "[32]"),
+        ("algo_config.planner.vae.prior_layers", "[32]"),
+    ],
+    "bcq": [
+        ("algo_config.critic_layers", "[32]"),
+        ("algo_config.vae.encoder_layers", "[32]"),
+        ("algo_config.vae.decoder_layers", "[32]"),
+    ],
     "cql": [("algo_config.critic_layers", "[32]"), ("algo_config.actor_layers", "[32]")],
-    "iris": [("algo_config.actor.rnn_hidden", "32"), ("algo_config.planner.vae.encoder_layers", "[32]"),
-             ("algo_config.planner.vae.decoder_layers", "[32]"), ("algo_config.value.critic_layers", "[32]")],
-    "iql": [("algo_config.critic_layers", "[32]"), ("algo_config.value_layers", "[32]"),
-            ("algo_config.actor_layers", "[32]")],
+    "iris": [
+        ("algo_config.actor.rnn_hidden", "32"),
+        ("algo_config.planner.vae.encoder_layers", "[32]"),
+        ("algo_config.planner.vae.decoder_layers", "[32]"),
+        ("algo_config.value.critic_layers", "[32]"),
+    ],
+    "iql": [
+        ("algo_config.critic_layers", "[32]"),
+        ("algo_config.value_layers", "[32]"),
+        ("algo_config.actor_layers", "[32]"),
+    ],
     "td3_bc": [("algo_config.critic_layers", "[32]"), ("algo_config.actor_layers", "[32]")],
     "diffusion_policy": [("algo_config.unet.down_dims", "[16, 32]"), ("algo_config.unet.step_embed_dim", "16")],
 }
@@ -62,16 +76,28 @@ def synthetic(image: bool, n_eps: int = 6, length: int = 12, seed: int = 0) -> D
     nxt = {k: np.roll(v, -1, axis=0) for k, v in obs.items()}
     rewards = np.zeros(n, np.float32)
     rewards[length - 1 :: length] = 1.0
-    return DemoArrays(path=Path("synthetic"), demo_names=[f"demo_{i}" for i in range(n_eps)],
-                      starts=np.arange(0, n, length), lengths=np.full(n_eps, length), obs=obs,
-                      actions=np.tanh(rng.normal(size=(n, 7))).astype(np.float32), rewards=rewards,
-                      dones=rewards.copy(), env_args=None, next_obs=nxt)
+    return DemoArrays(
+        path=Path("synthetic"),
+        demo_names=[f"demo_{i}" for i in range(n_eps)],
+        starts=np.arange(0, n, length),
+        lengths=np.full(n_eps, length),
+        obs=obs,
+        actions=np.tanh(rng.normal(size=(n, 7))).astype(np.float32),
+        rewards=rewards,
+        dones=rewards.copy(),
+        env_args=None,
+        next_obs=nxt,
+    )
 
 
 def config(name: str, obs_space: str) -> Any:
     rgb = ("agentview_image",) if obs_space == "image" else ()
-    cfg = resolve_config(algo=name, dataset="synthetic.hdf5", obs_space=obs_space,
-                         obs=ObsConfig(low_dim=("robot0_eef_pos", "object"), rgb=rgb, image_encoder="shallow_conv"))
+    cfg = resolve_config(
+        algo=name,
+        dataset="synthetic.hdf5",
+        obs_space=obs_space,
+        obs=ObsConfig(low_dim=("robot0_eef_pos", "object"), rgb=rgb, image_encoder="shallow_conv"),
+    )
     for key, value in SMALL[name]:
         cfg = apply_override(cfg, key, value)
     return cfg
@@ -84,8 +110,11 @@ def rollout(algo: Algo, obs: dict[str, torch.Tensor], steps: int = 3) -> torch.T
 
 
 def test_every_registered_algorithm_is_covered() -> None:
-    assert set(SMALL) == set(algo_names()) == {"bc", "bc_rnn", "bc_transformer", "hbc", "bcq", "cql", "iris", "iql", "td3_bc",
-                                                "diffusion_policy"}
+    assert (
+        set(SMALL)
+        == set(algo_names())
+        == {"bc", "bc_rnn", "bc_transformer", "hbc", "bcq", "cql", "iris", "iql", "td3_bc", "diffusion_policy"}
+    )
 
 
 @pytest.mark.parametrize(("name", "obs_space"), CASES, ids=[f"{a}-{o}" for a, o in CASES])
@@ -94,13 +123,16 @@ def test_train_save_reload_act_identically(name: str, obs_space: str, tmp_path: 
     cfg = config(name, obs_space)
     torch.manual_seed(0)
     algo = build_algo(cfg, data.obs_specs(), data.action_dim, low_dim_stats(data))
-    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=8, seed=0, goal_offset=algo.goal_offset,
-                              history=algo.seq_history)
+    sampler = SequenceSampler(
+        data, seq_length=algo.seq_length, batch_size=8, seed=0, goal_offset=algo.goal_offset, history=algo.seq_history
+    )
     before = {k: v.detach().clone() for k, v in algo.nets.state_dict().items()}
     for _ in range(3):
         info = algo.train_step(sampler.sample())
         assert info and all(np.isfinite(v) for v in info.values()), info
-    changed = [k for k, v in algo.nets.state_dict().items() if v.dtype.is_floating_point and not torch.equal(v, before[k])]
+    changed = [
+        k for k, v in algo.nets.state_dict().items() if v.dtype.is_floating_point and not torch.equal(v, before[k])
+    ]
     assert changed, "three training steps changed no weight"
 
     path = save_checkpoint(tmp_path / "ckpt.pt", algo, config=cfg.to_json(), env_args=None, epoch=1)

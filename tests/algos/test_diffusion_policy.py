@@ -21,8 +21,13 @@ from demolearn.train.checkpoint import load_checkpoint, save_checkpoint
 from demolearn.train.config import ObsConfig, RunConfig, resolve_config
 
 TINY = [("algo_config.unet.down_dims", "[16, 32]"), ("algo_config.unet.step_embed_dim", "16")]
-FAST = [("algo_config.prediction_type", "sample"), ("algo_config.lr", "3e-3"), ("algo_config.lr_warmup_steps", "10"),
-        ("algo_config.lr_decay_steps", "150"), ("algo_config.ema_power", "0.9")]
+FAST = [
+    ("algo_config.prediction_type", "sample"),
+    ("algo_config.lr", "3e-3"),
+    ("algo_config.lr_warmup_steps", "10"),
+    ("algo_config.lr_decay_steps", "150"),
+    ("algo_config.ema_power", "0.9"),
+]
 """Settings under which a tiny model learns a constant chunk in 150 steps (regressing the clean
 actions; noise prediction needs far longer to be precise at the low-noise steps)."""
 
@@ -36,10 +41,17 @@ def arrays(actions: np.ndarray | None = None, n_eps: int = 4, length: int = 20, 
     rng = np.random.default_rng(seed)
     n = n_eps * length
     acts = np.tanh(rng.normal(size=(n, 7))).astype(np.float32) if actions is None else actions
-    return DemoArrays(path=Path("synthetic"), demo_names=[f"demo_{i}" for i in range(n_eps)],
-                      starts=np.arange(0, n, length), lengths=np.full(n_eps, length),
-                      obs={"object": rng.normal(size=(n, 4)).astype(np.float32)}, actions=acts,
-                      rewards=np.zeros(n, np.float32), dones=np.zeros(n, np.float32), env_args=None)
+    return DemoArrays(
+        path=Path("synthetic"),
+        demo_names=[f"demo_{i}" for i in range(n_eps)],
+        starts=np.arange(0, n, length),
+        lengths=np.full(n_eps, length),
+        obs={"object": rng.normal(size=(n, 4)).astype(np.float32)},
+        actions=acts,
+        rewards=np.zeros(n, np.float32),
+        dones=np.zeros(n, np.float32),
+        env_args=None,
+    )
 
 
 def config(overrides: list[tuple[str, str]] = ()) -> RunConfig:  # type: ignore[assignment]
@@ -129,8 +141,9 @@ def test_policy_checkpoints_carry_the_ema_and_the_noise_schedule(tmp_path: Path)
     algo = make(data)
     algo.train_step(SequenceSampler(data, seq_length=algo.seq_length, batch_size=4, seed=0, history=1).sample())
     cfg = config()
-    path = save_checkpoint(tmp_path / "best.pt", algo, config=cfg.to_json(), env_args=None, epoch=1,
-                           with_optimizers=False)  # what best.pt and the evaluated checkpoints hold
+    path = save_checkpoint(
+        tmp_path / "best.pt", algo, config=cfg.to_json(), env_args=None, epoch=1, with_optimizers=False
+    )  # what best.pt and the evaluated checkpoints hold
     state = load_checkpoint(path).algo_state
     assert "optimizers" not in state and int(state["nets"]["ema.steps"]) == 1
     torch.testing.assert_close(state["noise_schedule"]["alphas_cumprod"], algo.train_schedule.alphas_cumprod)
@@ -164,8 +177,9 @@ def constant_policy() -> tuple[DemoArrays, dict[str, Any]]:
 
 
 @pytest.mark.parametrize(("sampler", "steps"), [("ddim", 10), ("ddpm", 100), ("ddpm", 20)])
-def test_both_samplers_return_the_learned_chunk(sampler: str, steps: int,
-                                                constant_policy: tuple[DemoArrays, dict[str, Any]]) -> None:
+def test_both_samplers_return_the_learned_chunk(
+    sampler: str, steps: int, constant_policy: tuple[DemoArrays, dict[str, Any]]
+) -> None:
     """The same weights through diffusers' DDIM and DDPM reverse processes give back TARGET."""
     data, state = constant_policy
     algo = make(data, [*FAST, ("algo_config.sampler", sampler), ("algo_config.num_inference_steps", str(steps))])

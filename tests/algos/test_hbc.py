@@ -46,16 +46,31 @@ def pointmass(num_demos: int = 200, length: int = 40, *, observe_target: bool, s
     obs = {"pos": np.asarray(pos, np.float32)}
     if observe_target:
         obs["target"] = np.asarray(tgt, np.float32)
-    return DemoArrays(path=Path("pointmass"), demo_names=[f"demo_{i}" for i in range(num_demos)],
-                      starts=np.arange(0, n, length), lengths=np.full(num_demos, length), obs=obs,
-                      actions=np.asarray(act, np.float32), rewards=np.zeros(n, np.float32),
-                      dones=np.zeros(n, np.float32), env_args=None)
+    return DemoArrays(
+        path=Path("pointmass"),
+        demo_names=[f"demo_{i}" for i in range(num_demos)],
+        starts=np.arange(0, n, length),
+        lengths=np.full(num_demos, length),
+        obs=obs,
+        actions=np.asarray(act, np.float32),
+        rewards=np.zeros(n, np.float32),
+        dones=np.zeros(n, np.float32),
+        env_args=None,
+    )
 
 
 def small_config(**vae: object) -> HBCConfig:
     """The paper's HBC with networks shrunk to run in seconds on one core."""
-    vae_cfg = VAEConfig(**{"latent_dim": 4, "encoder_layers": (64, 64), "decoder_layers": (64, 64),
-                           "prior_layers": (64, 64), "prior_modes": 3, **vae})  # type: ignore[arg-type]
+    vae_cfg = VAEConfig(
+        **{
+            "latent_dim": 4,
+            "encoder_layers": (64, 64),
+            "decoder_layers": (64, 64),
+            "prior_layers": (64, 64),
+            "prior_modes": 3,
+            **vae,
+        }
+    )  # type: ignore[arg-type]
     return HBCConfig(planner=PlannerConfig(vae=vae_cfg), actor=dataclasses.replace(default_actor(), rnn_hidden=64))
 
 
@@ -64,16 +79,16 @@ def make_hbc(arrays: DemoArrays, cfg: HBCConfig) -> HBC:
 
 
 def train(algo: HBC, arrays: DemoArrays, steps: int, batch_size: int = 32) -> dict[str, float]:
-    sampler = SequenceSampler(arrays, seq_length=algo.seq_length, batch_size=batch_size, seed=0,
-                              goal_offset=algo.goal_offset)
+    sampler = SequenceSampler(
+        arrays, seq_length=algo.seq_length, batch_size=batch_size, seed=0, goal_offset=algo.goal_offset
+    )
     metrics: dict[str, float] = {}
     for _ in range(steps):
         metrics = algo.train_step(sampler.sample())
     return metrics
 
 
-def rollout(algo: HBC, start: np.ndarray, target: np.ndarray, *, observe_target: bool,
-            horizon: int = 60) -> np.ndarray:
+def rollout(algo: HBC, start: np.ndarray, target: np.ndarray, *, observe_target: bool, horizon: int = 60) -> np.ndarray:
     """Closed-loop point-mass episodes in parallel envs; which ones reached their target."""
     p = start.astype(np.float32)
     reached = np.zeros(len(p), bool)
@@ -115,8 +130,10 @@ def test_defaults_and_presets_match_the_paper_table() -> None:
 
 
 def test_image_observations_are_refused() -> None:
-    specs = [ObsKeySpec("robot0_eef_pos", (3,), Modality.LOW_DIM),
-             ObsKeySpec("agentview_image", (84, 84, 3), Modality.RGB)]
+    specs = [
+        ObsKeySpec("robot0_eef_pos", (3,), Modality.LOW_DIM),
+        ObsKeySpec("agentview_image", (84, 84, 3), Modality.RGB),
+    ]
     with pytest.raises(DemolearnError, match="low-dim"):
         HBC(small_config(), specs, 7, {}, image_encoder_factory=lambda spec: None)
 
@@ -127,8 +144,13 @@ def test_image_observations_are_refused() -> None:
 @pytest.mark.parametrize("prior", [PriorKind.STANDARD, PriorKind.GMM])
 def test_cvae_shapes_and_kl(prior: PriorKind) -> None:
     torch.manual_seed(0)
-    vae = ConditionalVAE(3, 2, VAEConfig(latent_dim=2, encoder_layers=(16,), decoder_layers=(16,),
-                                         prior_layers=(16,), prior=prior, prior_modes=1))
+    vae = ConditionalVAE(
+        3,
+        2,
+        VAEConfig(
+            latent_dim=2, encoder_layers=(16,), decoder_layers=(16,), prior_layers=(16,), prior=prior, prior_modes=1
+        ),
+    )
     x, c = torch.randn(5, 3), torch.randn(5, 2)
     losses = vae.loss(x, c)
     assert set(losses) == {"loss", "reconstruction", "kl"}
@@ -151,8 +173,9 @@ def test_cvae_shapes_and_kl(prior: PriorKind) -> None:
 
 
 def test_gmm_prior_samples_come_from_its_modes(monkeypatch: pytest.MonkeyPatch) -> None:
-    vae = ConditionalVAE(3, 2, VAEConfig(latent_dim=2, encoder_layers=(8,), decoder_layers=(8,),
-                                         prior_layers=(8,), prior_modes=3))
+    vae = ConditionalVAE(
+        3, 2, VAEConfig(latent_dim=2, encoder_layers=(8,), decoder_layers=(8,), prior_layers=(8,), prior_modes=3)
+    )
     means = torch.tensor([[[5.0, 5.0], [-5.0, 0.0], [0.0, -5.0]]]).expand(4, 3, 2)
     logvars = torch.full((4, 3, 2), -8.0)
     logw = torch.log(torch.tensor([[0.5, 0.5, 1e-9]])).expand(4, 3)

@@ -83,8 +83,9 @@ def test_iql_losses_follow_the_equations() -> None:
     """Q regresses onto r + gamma (1 - d) V(s'); V onto min_j Q'_j(s, a); the actor's weights use both."""
     data = walk_data(n_eps=20)
     torch.manual_seed(0)
-    algo: Any = make_algo("iql", {"actor_layers": SMALL, "critic_layers": SMALL, "value_layers": SMALL,
-                                  "beta": 0.5}, data)
+    algo: Any = make_algo(
+        "iql", {"actor_layers": SMALL, "critic_layers": SMALL, "value_layers": SMALL, "beta": 0.5}, data
+    )
     batch = SequenceSampler(data, seq_length=1, batch_size=16, seed=0).sample()
     tr = Transition.first_step(batch)
     with torch.no_grad():
@@ -211,8 +212,10 @@ def test_td3_bc_trains_at_batch_256_on_low_dim() -> None:
     assert resolve_config(algo="iql", dataset="x.hdf5").train.batch_size == 100  # robomimic's default
 
 
-@pytest.mark.parametrize(("overrides", "fix"), [({"expectile": 1.0}, "expectile"), ({"beta": 0.0}, "beta"),
-                                                ({"head": {"kind": "deterministic"}}, "likelihood")])
+@pytest.mark.parametrize(
+    ("overrides", "fix"),
+    [({"expectile": 1.0}, "expectile"), ({"beta": 0.0}, "beta"), ({"head": {"kind": "deterministic"}}, "likelihood")],
+)
 def test_iql_config_refuses_bad_values(overrides: dict[str, Any], fix: str) -> None:
     cls = get_algo("iql")
     with pytest.raises(DemolearnError, match=fix):

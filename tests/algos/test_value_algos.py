@@ -26,21 +26,56 @@ from demolearn.data.sampler import Batch, SequenceSampler
 SMALL = (32, 32)
 SMALL_VAE = {"latent_dim": 2, "encoder_layers": SMALL, "decoder_layers": SMALL, "prior_layers": SMALL}
 # small networks, fast learning rates and fast targets so that a few hundred steps suffice
-BCQ_FAST: dict[str, Any] = {"critic_layers": SMALL, "actor_layers": SMALL, "gmm_layers": SMALL, "critic_lr": 3e-3,
-                            "action_sampler_lr": 3e-3, "target_tau": 0.1, "vae": SMALL_VAE}
-CQL_FAST: dict[str, Any] = {"critic_layers": SMALL, "actor_layers": SMALL, "critic_lr": 3e-3, "actor_lr": 3e-3,
-                            "target_tau": 0.1, "num_random_actions": 4}
-HBC_FAST: dict[str, Any] = {"subgoal_update_interval": 3,
-                            "actor": {"seq_length": 3, "rnn_horizon": 3, "rnn_hidden": 32, "lr": 3e-3},
-                            "planner": {"lr": 3e-3, "vae": SMALL_VAE}}
-IRIS_FAST: dict[str, Any] = {**HBC_FAST, "num_subgoal_samples": 50,
-                             "value": {"critic_lr": 3e-3, "action_sampler_lr": 3e-3, "target_tau": 0.1,
-                                       "critic_layers": SMALL, "vae": SMALL_VAE}}
+BCQ_FAST: dict[str, Any] = {
+    "critic_layers": SMALL,
+    "actor_layers": SMALL,
+    "gmm_layers": SMALL,
+    "critic_lr": 3e-3,
+    "action_sampler_lr": 3e-3,
+    "target_tau": 0.1,
+    "vae": SMALL_VAE,
+}
+CQL_FAST: dict[str, Any] = {
+    "critic_layers": SMALL,
+    "actor_layers": SMALL,
+    "critic_lr": 3e-3,
+    "actor_lr": 3e-3,
+    "target_tau": 0.1,
+    "num_random_actions": 4,
+}
+HBC_FAST: dict[str, Any] = {
+    "subgoal_update_interval": 3,
+    "actor": {"seq_length": 3, "rnn_horizon": 3, "rnn_hidden": 32, "lr": 3e-3},
+    "planner": {"lr": 3e-3, "vae": SMALL_VAE},
+}
+IRIS_FAST: dict[str, Any] = {
+    **HBC_FAST,
+    "num_subgoal_samples": 50,
+    "value": {
+        "critic_lr": 3e-3,
+        "action_sampler_lr": 3e-3,
+        "target_tau": 0.1,
+        "critic_layers": SMALL,
+        "vae": SMALL_VAE,
+    },
+}
 BC_FAST: dict[str, Any] = {"actor_layers": SMALL, "lr": 3e-3}
-IQL_FAST: dict[str, Any] = {"critic_layers": SMALL, "value_layers": SMALL, "actor_layers": SMALL, "critic_lr": 3e-3,
-                            "value_lr": 3e-3, "actor_lr": 3e-3, "target_tau": 0.1}
-TD3_BC_FAST: dict[str, Any] = {"critic_layers": SMALL, "actor_layers": SMALL, "critic_lr": 3e-3, "actor_lr": 3e-3,
-                               "target_tau": 0.1}
+IQL_FAST: dict[str, Any] = {
+    "critic_layers": SMALL,
+    "value_layers": SMALL,
+    "actor_layers": SMALL,
+    "critic_lr": 3e-3,
+    "value_lr": 3e-3,
+    "actor_lr": 3e-3,
+    "target_tau": 0.1,
+}
+TD3_BC_FAST: dict[str, Any] = {
+    "critic_layers": SMALL,
+    "actor_layers": SMALL,
+    "critic_lr": 3e-3,
+    "actor_lr": 3e-3,
+    "target_tau": 0.1,
+}
 
 
 @pytest.fixture(autouse=True)
@@ -49,15 +84,28 @@ def _one_thread() -> None:
 
 
 # --------------------------------------------------------------------------- synthetic datasets
-def _arrays(name: str, lengths: int, obs: list[np.ndarray], nxt: list[np.ndarray], acts: list[np.ndarray],
-            rews: list[float], dns: list[float]) -> DemoArrays:
+def _arrays(
+    name: str,
+    lengths: int,
+    obs: list[np.ndarray],
+    nxt: list[np.ndarray],
+    acts: list[np.ndarray],
+    rews: list[float],
+    dns: list[float],
+) -> DemoArrays:
     n_eps = len(obs) // lengths
-    return DemoArrays(path=Path(name), demo_names=[f"demo_{i}" for i in range(n_eps)],
-                      starts=np.arange(0, len(obs), lengths), lengths=np.full(n_eps, lengths),
-                      obs={"state": np.asarray(obs, np.float32)},
-                      actions=np.clip(np.asarray(acts, np.float32), -1.0, 1.0),
-                      rewards=np.asarray(rews, np.float32), dones=np.asarray(dns, np.float32), env_args=None,
-                      next_obs={"state": np.asarray(nxt, np.float32)})
+    return DemoArrays(
+        path=Path(name),
+        demo_names=[f"demo_{i}" for i in range(n_eps)],
+        starts=np.arange(0, len(obs), lengths),
+        lengths=np.full(n_eps, lengths),
+        obs={"state": np.asarray(obs, np.float32)},
+        actions=np.clip(np.asarray(acts, np.float32), -1.0, 1.0),
+        rewards=np.asarray(rews, np.float32),
+        dones=np.asarray(dns, np.float32),
+        env_args=None,
+        next_obs={"state": np.asarray(nxt, np.float32)},
+    )
 
 
 def fork_data(n_eps: int = 400, seed: int = 0) -> DemoArrays:
@@ -129,12 +177,14 @@ def make_algo(name: str, overrides: dict[str, Any], data: DemoArrays) -> Algo:
     return cls(cfg, data.obs_specs(), data.action_dim, stats(data))
 
 
-def train(name: str, overrides: dict[str, Any], data: DemoArrays, steps: int, seed: int = 0,
-          batch_size: int = 64) -> Algo:
+def train(
+    name: str, overrides: dict[str, Any], data: DemoArrays, steps: int, seed: int = 0, batch_size: int = 64
+) -> Algo:
     torch.manual_seed(seed)
     algo = make_algo(name, overrides, data)
-    sampler = SequenceSampler(data, seq_length=algo.seq_length, batch_size=batch_size, seed=seed,
-                              goal_offset=algo.goal_offset)
+    sampler = SequenceSampler(
+        data, seq_length=algo.seq_length, batch_size=batch_size, seed=seed, goal_offset=algo.goal_offset
+    )
     for _ in range(steps):
         info = algo.train_step(sampler.sample())
         assert all(np.isfinite(v) for v in info.values()), info
@@ -187,8 +237,9 @@ def test_state_dict_round_trip_gives_identical_actions(name: str, overrides: dic
     assert torch.equal(two_steps(fresh), expected)
     assert not torch.equal(before, expected), "an untrained instance should act differently"
     # the optimizers came back too: one more identical step on both keeps them identical
-    batch = SequenceSampler(data, seq_length=trained.seq_length, batch_size=16, seed=5,
-                            goal_offset=trained.goal_offset).sample()
+    batch = SequenceSampler(
+        data, seq_length=trained.seq_length, batch_size=16, seed=5, goal_offset=trained.goal_offset
+    ).sample()
     for algo in (trained, fresh):
         torch.manual_seed(11)
         algo.train_step(batch)
@@ -212,7 +263,13 @@ def test_presets_carry_the_paper_values() -> None:
         return from_dict(cls.config_cls, merge_dict(to_dict(cls.config_cls()), cls.presets[key]))
 
     ph, mh, mg = (cfg(bcq, ("low_dim", d)) for d in ("ph", "mh", "mg"))
-    assert (ph.critic_lr, ph.target_tau, ph.vae.kl_weight, ph.vae.latent_dim, ph.use_actor) == (1e-4, 5e-4, 0.05, 14, False)
+    assert (ph.critic_lr, ph.target_tau, ph.vae.kl_weight, ph.vae.latent_dim, ph.use_actor) == (
+        1e-4,
+        5e-4,
+        0.05,
+        14,
+        False,
+    )
     assert (mh.critic_layers, mh.vae.kl_weight, mh.vae.prior.value) == ((1024, 1024), 0.5, "gmm")
     assert (mg.critic_lr, mg.action_sampler_lr, mg.target_tau, mg.use_actor) == (1e-3, 1e-3, 5e-3, True)
     assert (ph.num_action_samples, ph.num_action_samples_rollout, ph.perturbation_scale) == (10, 100, 0.05)

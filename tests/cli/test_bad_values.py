@@ -28,9 +28,17 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     (root / "taken.html").write_text("keep me")
     (root / "mine" / ".git").mkdir(parents=True)  # a folder that is not a run: `train --force` keeps it
     (root / "mine" / "notes.txt").write_text("keep me")
-    return {"ds": _tiny(root / "d.hdf5"), "ds2": _tiny(root / "e.hdf5"), "dir": root, "run": run,
-            "taken": root / "taken.hdf5", "taken_html": root / "taken.html", "new": root / "new.hdf5",
-            "mine": root / "mine", "notes": root / "mine" / "notes.txt"}
+    return {
+        "ds": _tiny(root / "d.hdf5"),
+        "ds2": _tiny(root / "e.hdf5"),
+        "dir": root,
+        "run": run,
+        "taken": root / "taken.hdf5",
+        "taken_html": root / "taken.html",
+        "new": root / "new.hdf5",
+        "mine": root / "mine",
+        "notes": root / "mine" / "notes.txt",
+    }
 
 
 TRAIN = ["train", "--dataset", "{ds}", "--out", "{dir}/r", "--quiet"]
@@ -57,7 +65,7 @@ CASES: dict[str, tuple[list[str], str]] = {
     "train --seed": ([*TRAIN, "--seed", "-1"], "--seed"),
     "train --algo": ([*TRAIN, "--algo", "bogus"], "unknown algorithm 'bogus'"),
     "train --set not key=value": ([*TRAIN, "--set", "train.num_epochs"], "not key=value"),
-    "train --set bad list JSON": ([*TRAIN, "--set", "obs.low_dim=[\"object\""], "not valid JSON"),
+    "train --set bad list JSON": ([*TRAIN, "--set", 'obs.low_dim=["object"'], "not valid JSON"),
     "train --set list of a number": ([*TRAIN, "--set", "obs.low_dim=[1"], "not valid JSON"),
     "train --set bad int": ([*TRAIN, "--set", "train.num_epochs=many"], "train.num_epochs"),
     "train --set out of range": ([*TRAIN, "--set", "train.num_epochs=0"], "num_epochs"),
@@ -66,8 +74,10 @@ CASES: dict[str, tuple[list[str], str]] = {
     "train --set missing filter key": ([*TRAIN, *KEYS, "--set", "train.filter_key=nope"], "mask/nope"),
     "train --set missing valid key": ([*TRAIN, *KEYS, "--set", "train.valid_filter_key=nope"], "mask/nope"),
     "train --out existing run": (["train", "--dataset", "{ds}", "--out", "{run}"], "already holds a run"),
-    "train --force on a folder that is not a run": (["train", "--dataset", "{ds}", "--out", "{mine}", "--force"],
-                                                    "--force replaces only a run folder"),
+    "train --force on a folder that is not a run": (
+        ["train", "--dataset", "{ds}", "--out", "{mine}", "--force"],
+        "--force replaces only a run folder",
+    ),
     "train --set int inf": ([*TRAIN, "--set", "train.num_epochs=inf"], "not a finite number"),
     "train --set int nan": ([*TRAIN, "--set", "train.num_epochs=nan"], "not a finite number"),
     "train --set int 1e400": ([*TRAIN, "--set", "train.num_epochs=1e400"], "not a finite number"),
@@ -98,28 +108,34 @@ CASES: dict[str, tuple[list[str], str]] = {
     "dataset split existing keys": (["dataset", "split", "{ds}"], "filter key 'train' exists"),
     "dataset split --filter-key": (["dataset", "split", "{ds}", "--filter-key", "nope"], "mask/nope"),
     "dataset subset --fraction": (["dataset", "subset", "{ds}", "--fraction", "2"], "--fraction 2"),
-    "dataset subset existing key": (["dataset", "subset", "{ds}", "--fraction", "0.5", "--name", "valid"],
-                                    "filter key 'valid' exists"),
-    "dataset subset two modes": (["dataset", "subset", "{ds}", "--fraction", "0.5", "--tier", "okay"],
-                                 "not allowed with"),
+    "dataset subset existing key": (
+        ["dataset", "subset", "{ds}", "--fraction", "0.5", "--name", "valid"],
+        "filter key 'valid' exists",
+    ),
+    "dataset subset two modes": (
+        ["dataset", "subset", "{ds}", "--fraction", "0.5", "--tier", "okay"],
+        "not allowed with",
+    ),
     # merge
     "dataset merge one input": (["dataset", "merge", "{new}", "{ds}"], "at least two"),
     "dataset merge existing out": (["dataset", "merge", "{taken}", "{ds}", "{ds2}"], "already exists"),
     "dataset merge out is input": (["dataset", "merge", "{ds}", "{ds}", "{ds2}"], "also an input"),
     # extract-obs
-    "dataset extract-obs --done-mode": (["dataset", "extract-obs", "{ds}", "{new}", "--done-mode", "5"],
-                                        "--done-mode"),
+    "dataset extract-obs --done-mode": (["dataset", "extract-obs", "{ds}", "{new}", "--done-mode", "5"], "--done-mode"),
     "dataset extract-obs --workers": (["dataset", "extract-obs", "{ds}", "{new}", "--workers", "0"], "--workers"),
     "dataset extract-obs --demos": (["dataset", "extract-obs", "{ds}", "{new}", "--demos", "0"], "--demos"),
-    "dataset extract-obs --image-size": (["dataset", "extract-obs", "{ds}", "{new}", "--image-size", "3x"],
-                                         "--image-size"),
-    "dataset extract-obs --layout": (["dataset", "extract-obs", "{ds}", "{new}", "--layout", "sideways"],
-                                     "sideways"),
+    "dataset extract-obs --image-size": (
+        ["dataset", "extract-obs", "{ds}", "{new}", "--image-size", "3x"],
+        "--image-size",
+    ),
+    "dataset extract-obs --layout": (["dataset", "extract-obs", "{ds}", "{new}", "--layout", "sideways"], "sideways"),
     "dataset extract-obs existing out": (["dataset", "extract-obs", "{ds}", "{taken}"], "already exists"),
     # convert-layout
     "dataset convert-layout --to": (["dataset", "convert-layout", "{ds}", "{new}", "--to", "sideways"], "sideways"),
-    "dataset convert-layout existing out": (["dataset", "convert-layout", "{ds}", "{taken}", "--to", "legacy"],
-                                            "already exists"),
+    "dataset convert-layout existing out": (
+        ["dataset", "convert-layout", "{ds}", "{taken}", "--to", "legacy"],
+        "already exists",
+    ),
     # playback
     "dataset playback --demos": (["dataset", "playback", "{ds}", "--demos", "0"], "--demos"),
     "dataset playback --video-size": (["dataset", "playback", "{ds}", "--video-size", "3"], "--video-size"),
@@ -128,8 +144,10 @@ CASES: dict[str, tuple[list[str], str]] = {
     "dataset export-lerobot existing out": (["dataset", "export-lerobot", "{ds}", "{run}"], "already exists"),
     "dataset export-lerobot out is a file": (["dataset", "export-lerobot", "{ds}", "{taken}"], "not a folder"),
     "dataset export-lerobot --fps": (["dataset", "export-lerobot", "{ds}", "{dir}/lr", "--fps", "0"], "--fps"),
-    "dataset export-lerobot two image modes": (["dataset", "export-lerobot", "{ds}", "{dir}/lr", "--video", "--images"],
-                                               "not allowed with"),
+    "dataset export-lerobot two image modes": (
+        ["dataset", "export-lerobot", "{ds}", "{dir}/lr", "--video", "--images"],
+        "not allowed with",
+    ),
     "dataset import-lerobot not a dataset": (["dataset", "import-lerobot", "{dir}", "{new}"], "not a LeRobot dataset"),
     # collect
     "collect --device": (["collect", "--task", "lift", "--out", "{new}", "--device", "joystick"], "--device"),
@@ -140,10 +158,11 @@ CASES: dict[str, tuple[list[str], str]] = {
     "study show --seeds": (["study", "show", "core", "--seeds", "0"], "--seeds"),
     "study show --datasets": (["study", "show", "core", "--datasets", "best"], "--datasets"),
     "study show --profile": (["study", "show", "core", "--profile", "long"], "--profile"),
-    "study run --executor": (["study", "run", "core", "--db", "{dir}/s.sqlite", "--executor", "slurm"],
-                             "--executor"),
-    "study run --max-parallel": (["study", "run", "core", "--db", "{dir}/s.sqlite", "--max-parallel", "0"],
-                                 "--max-parallel"),
+    "study run --executor": (["study", "run", "core", "--db", "{dir}/s.sqlite", "--executor", "slurm"], "--executor"),
+    "study run --max-parallel": (
+        ["study", "run", "core", "--db", "{dir}/s.sqlite", "--max-parallel", "0"],
+        "--max-parallel",
+    ),
     "study table --format": (["study", "table", "{dir}/s.sqlite", "--format", "xlsx"], "--format"),
     "study list extra": (["study", "list", "core"], "unrecognized arguments"),
     "study status missing db": (["study", "status", "{dir}/none.sqlite"], "none.sqlite"),
@@ -152,8 +171,10 @@ CASES: dict[str, tuple[list[str], str]] = {
 
 
 if not torch.cuda.is_available():  # a device the machine does not have: refused before the run folder is made
-    CASES["train --set train.device=cuda without a GPU"] = ([*TRAIN, *KEYS, "--set", "train.device=cuda"],
-                                                            "no usable CUDA GPU")
+    CASES["train --set train.device=cuda without a GPU"] = (
+        [*TRAIN, *KEYS, "--set", "train.device=cuda"],
+        "no usable CUDA GPU",
+    )
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
@@ -179,7 +200,12 @@ def test_bad_value_is_one_line_exit_2(case: str, files: dict[str, Path], capsys:
 
 def test_train_bad_obs_through_a_real_process(files: dict[str, Path]) -> None:
     """The issue's example: `demolearn train --obs bogus` once printed a ValueError traceback and exited 1."""
-    p = subprocess.run([sys.executable, "-m", "demolearn.cli", "train", "--dataset", str(files["ds"]), "--obs", "bogus"],
-                       capture_output=True, text=True, check=False, timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-m", "demolearn.cli", "train", "--dataset", str(files["ds"]), "--obs", "bogus"],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=300,
+    )
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "--obs" in p.stderr, p.stderr
     assert "Traceback" not in p.stderr

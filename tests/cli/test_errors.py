@@ -31,8 +31,16 @@ def test_unknown_task(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> Non
 
 
 def test_missing_observation_key(capsys: pytest.CaptureFixture[str], lift_dataset: Path, tmp_path: Path) -> None:
-    code, line = _run(capsys, "train", "--dataset", str(lift_dataset), "--out", str(tmp_path / "r"),
-                      "--set", "obs.low_dim=robot0_eef_pos,cube_color")
+    code, line = _run(
+        capsys,
+        "train",
+        "--dataset",
+        str(lift_dataset),
+        "--out",
+        str(tmp_path / "r"),
+        "--set",
+        "obs.low_dim=robot0_eef_pos,cube_color",
+    )
     assert code == 2 and "cube_color" in line and "lift_small.hdf5" in line and "fix:" in line
 
 
@@ -60,9 +68,9 @@ def _one_line(capsys: pytest.CaptureFixture[str], code: int, argv: list[str]) ->
     return lines[0]
 
 
-def test_an_internal_error_is_one_line_with_its_traceback_in_a_file(capsys: pytest.CaptureFixture[str],
-                                                                    monkeypatch: pytest.MonkeyPatch,
-                                                                    tmp_path: Path) -> None:
+def test_an_internal_error_is_one_line_with_its_traceback_in_a_file(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
     """A bug (here: the dataset summary raising a plain RuntimeError) is exit 1 and one line naming a
     file that holds the full traceback."""
     import tempfile
@@ -83,15 +91,26 @@ def test_an_internal_error_is_one_line_with_its_traceback_in_a_file(capsys: pyte
     assert "Traceback (most recent call last)" in text and "in broken" in text and "dataset info" in text
 
 
-@pytest.mark.parametrize(("error", "code", "expect"), [
-    (PermissionError(13, "Permission denied", "/data/locked.hdf5"), 2, "/data/locked.hdf5: permission denied"),
-    (OSError(28, "No space left on device", "/data/runs"), 1, "/data/runs: no space left on the device"),
-    (OSError("Can't write data (file write failed: errno = 28, error message = 'No space left on device')"), 1,
-     "no space left on the device"),
-])
-def test_a_file_system_error_is_one_line_naming_the_path(error: OSError, code: int, expect: str,
-                                                         capsys: pytest.CaptureFixture[str],
-                                                         monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("error", "code", "expect"),
+    [
+        (PermissionError(13, "Permission denied", "/data/locked.hdf5"), 2, "/data/locked.hdf5: permission denied"),
+        (OSError(28, "No space left on device", "/data/runs"), 1, "/data/runs: no space left on the device"),
+        (
+            OSError("Can't write data (file write failed: errno = 28, error message = 'No space left on device')"),
+            1,
+            "no space left on the device",
+        ),
+    ],
+)
+def test_a_file_system_error_is_one_line_naming_the_path(
+    error: OSError,
+    code: int,
+    expect: str,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    tmp_path: Path,
+) -> None:
     import demolearn.data.info
     from tests.data.test_bad_input import _tiny
 
@@ -103,8 +122,9 @@ def test_a_file_system_error_is_one_line_naming_the_path(error: OSError, code: i
     assert expect in line and "(fix: " in line, line
 
 
-def test_a_full_disk_while_training_is_one_line(capsys: pytest.CaptureFixture[str], tmp_path: Path,
-                                                monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_full_disk_while_training_is_one_line(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """torch.save reports a failed write as a RuntimeError ("unexpected pos"); on a full disk it is ENOSPC."""
     import shutil as sh
 
@@ -117,18 +137,41 @@ def test_a_full_disk_while_training_is_one_line(capsys: pytest.CaptureFixture[st
 
     monkeypatch.setattr(torch, "save", full)
     monkeypatch.setattr(sh, "disk_usage", lambda p: sh._ntuple_diskusage(10**9, 10**9, 0))  # type: ignore[attr-defined]
-    line = _one_line(capsys, 1, ["train", "--dataset", str(_tiny(tmp_path / "d.hdf5")), "--out",
-                                 str(tmp_path / "run"), "--algo", "bc", "--quiet", *SMALL])
+    line = _one_line(
+        capsys,
+        1,
+        [
+            "train",
+            "--dataset",
+            str(_tiny(tmp_path / "d.hdf5")),
+            "--out",
+            str(tmp_path / "run"),
+            "--algo",
+            "bc",
+            "--quiet",
+            *SMALL,
+        ],
+    )
     assert "no space left on the device" in line and "checkpoints" in line, line
 
 
-SMALL = ["--set", "obs.low_dim=object,robot0_eef_pos", "--set", "train.num_epochs=1", "--set",
-         "train.steps_per_epoch=2", "--set", "eval.every_epochs=0", "--set", "train.num_threads=1"]
+SMALL = [
+    "--set",
+    "obs.low_dim=object,robot0_eef_pos",
+    "--set",
+    "train.num_epochs=1",
+    "--set",
+    "train.steps_per_epoch=2",
+    "--set",
+    "eval.every_epochs=0",
+    "--set",
+    "train.num_threads=1",
+]
 
 
-def test_a_run_that_fails_before_its_first_epoch_leaves_no_folder(capsys: pytest.CaptureFixture[str],
-                                                                  monkeypatch: pytest.MonkeyPatch,
-                                                                  tmp_path: Path) -> None:
+def test_a_run_that_fails_before_its_first_epoch_leaves_no_folder(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
     """The next `train` into the same --out starts, instead of refusing a half-made run folder."""
     import demolearn.train.loop
     from tests.data.test_bad_input import _tiny
@@ -153,34 +196,52 @@ def _checkpoint(path: Path, **changes: object) -> Path:
 
     import torch
 
-    payload: dict[str, object] = {"format": "demolearn.checkpoint", "version": 1, "algo_state": {"nets": {}},
-                                  "metadata": json.dumps({"algo": "bc", "config": {}, "obs_specs": [], "obs_stats": {},
-                                                          "action_dim": 7, "epoch": 1, "env_args": None})}
+    payload: dict[str, object] = {
+        "format": "demolearn.checkpoint",
+        "version": 1,
+        "algo_state": {"nets": {}},
+        "metadata": json.dumps(
+            {
+                "algo": "bc",
+                "config": {},
+                "obs_specs": [],
+                "obs_stats": {},
+                "action_dim": 7,
+                "epoch": 1,
+                "env_args": None,
+            }
+        ),
+    }
     payload.update(changes)
     payload = {k: v for k, v in payload.items() if v is not None}
     torch.save(payload, path)
     return path
 
 
-@pytest.mark.parametrize(("changes", "expect"), [
-    ({"metadata": None}, "has no metadata string"),
-    ({"metadata": "{not json"}, "metadata is not valid JSON"),
-    ({"metadata": "[1, 2]"}, "metadata is not a JSON object"),
-    ({"metadata": '{"algo": "bc"}'}, "key 'metadata/config'"),
-    ({"version": "one"}, "checkpoint version is 'one', not an integer"),
-    ({"version": 99}, "newer than this demolearn"),
-    ({"algo_state": None}, "has no algo_state"),
-])
-def test_bad_checkpoint_metadata_is_one_line(changes: dict[str, object], expect: str,
-                                             capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("changes", "expect"),
+    [
+        ({"metadata": None}, "has no metadata string"),
+        ({"metadata": "{not json"}, "metadata is not valid JSON"),
+        ({"metadata": "[1, 2]"}, "metadata is not a JSON object"),
+        ({"metadata": '{"algo": "bc"}'}, "key 'metadata/config'"),
+        ({"version": "one"}, "checkpoint version is 'one', not an integer"),
+        ({"version": 99}, "newer than this demolearn"),
+        ({"algo_state": None}, "has no algo_state"),
+    ],
+)
+def test_bad_checkpoint_metadata_is_one_line(
+    changes: dict[str, object], expect: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
     ck = _checkpoint(tmp_path / "ck.pt", **changes)
     line = _one_line(capsys, 2, ["eval", str(ck), "--episodes", "1"])
     assert expect in line and str(ck) in line and "(fix: " in line, line
 
 
 @pytest.mark.parametrize("text", ["[1, 2]", '"a string"', '{"algo": "bc", "algo_config": [1]}'])
-def test_config_that_is_not_a_json_object_is_one_line(text: str, capsys: pytest.CaptureFixture[str],
-                                                      tmp_path: Path) -> None:
+def test_config_that_is_not_a_json_object_is_one_line(
+    text: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
     cfg = tmp_path / "config.json"
     cfg.write_text(text)
     line = _one_line(capsys, 2, ["train", "--config", str(cfg), "--out", str(tmp_path / "r")])

@@ -14,8 +14,12 @@ import pytest
 from demolearn.cli import main
 from demolearn.data.hdf5_io import DatasetWriter, compute_dones
 
-ENV_ARGS = {"env_name": "Lift", "type": 1, "env_version": "1.5.2",
-            "env_kwargs": {"robots": ["Panda"], "control_freq": 20, "use_camera_obs": False}}
+ENV_ARGS = {
+    "env_name": "Lift",
+    "type": 1,
+    "env_version": "1.5.2",
+    "env_kwargs": {"robots": ["Panda"], "control_freq": 20, "use_camera_obs": False},
+}
 
 
 def _tiny(path: Path, *, images: bool = False, n_demos: int = 3, steps: int = 5) -> Path:
@@ -27,10 +31,16 @@ def _tiny(path: Path, *, images: bool = False, n_demos: int = 3, steps: int = 5)
             if images:
                 obs["agentview_image"] = rng.integers(0, 255, (steps + 1, 16, 16, 3), dtype=np.uint8)
             success = np.arange(steps) == steps - 1
-            w.add(actions=rng.uniform(-1, 1, (steps, 7)), states=rng.normal(size=(steps, 32)),
-                  obs={k: v[:-1] for k, v in obs.items()}, next_obs={k: v[1:] for k, v in obs.items()},
-                  rewards=success.astype(float), dones=compute_dones(success), model_xml="<mujoco/>",
-                  attrs={"operator_id": f"op_{i % 2}"})
+            w.add(
+                actions=rng.uniform(-1, 1, (steps, 7)),
+                states=rng.normal(size=(steps, 32)),
+                obs={k: v[:-1] for k, v in obs.items()},
+                next_obs={k: v[1:] for k, v in obs.items()},
+                rewards=success.astype(float),
+                dones=compute_dones(success),
+                model_xml="<mujoco/>",
+                attrs={"operator_id": f"op_{i % 2}"},
+            )
         w.set_mask("train", ["demo_0", "demo_1"])
         w.set_mask("valid", ["demo_2"])
     return path
@@ -64,6 +74,7 @@ def _edit(fn: Callable[[h5py.File], None]) -> Callable[[Path], None]:
     def mutate(path: Path) -> None:
         with h5py.File(path, "a") as f:
             fn(f)
+
     return mutate
 
 
@@ -90,6 +101,7 @@ def _wide_actions(f: h5py.File) -> None:
 def _set_env(name: str) -> Callable[[h5py.File], None]:
     def fn(f: h5py.File) -> None:
         f["data"].attrs["env_args"] = json.dumps({**ENV_ARGS, "env_name": name})
+
     return fn
 
 
@@ -98,34 +110,58 @@ def _float_images(f: h5py.File) -> None:
 
 
 def _chw_images(f: h5py.File) -> None:
-    _replace(f, "data/demo_0/next_obs/agentview_image",
-             np.ascontiguousarray(f["data/demo_0/next_obs/agentview_image"][()].transpose(0, 3, 1, 2)))
+    _replace(
+        f,
+        "data/demo_0/next_obs/agentview_image",
+        np.ascontiguousarray(f["data/demo_0/next_obs/agentview_image"][()].transpose(0, 3, 1, 2)),
+    )
 
 
 CASES = {
     # name: (mutation, images?, expected substrings)
-    "missing_actions": (_edit(lambda f: f.__delitem__("data/demo_1/actions")), False,
-                        ("data/demo_1/actions", "is missing")),
-    "missing_demos": (_edit(lambda f: [f.__delitem__(f"data/demo_{i}") for i in range(3)]), False,
-                      ("has no demos",)),
+    "missing_actions": (
+        _edit(lambda f: f.__delitem__("data/demo_1/actions")),
+        False,
+        ("data/demo_1/actions", "is missing"),
+    ),
+    "missing_demos": (_edit(lambda f: [f.__delitem__(f"data/demo_{i}") for i in range(3)]), False, ("has no demos",)),
     "missing_data_group": (_edit(lambda f: f.move("data", "stuff")), False, ("key 'data'", "no 'data' group")),
     "obs_length_mismatch": (_edit(_short_obs), False, ("data/demo_1/obs/robot0_eef_pos", "4 steps", "5")),
-    "num_samples_mismatch": (_edit(lambda f: f["data/demo_2"].attrs.__setitem__("num_samples", 9)), False,
-                             ("data/demo_2/num_samples", "num_samples=9", "5 rows")),
+    "num_samples_mismatch": (
+        _edit(lambda f: f["data/demo_2"].attrs.__setitem__("num_samples", 9)),
+        False,
+        ("data/demo_2/num_samples", "num_samples=9", "5 rows"),
+    ),
     "nan_actions": (_edit(_nan_actions), False, ("data/demo_1/actions", "NaN or inf", "step 3")),
     "inf_obs": (_edit(_inf_obs), False, ("data/demo_2/obs/object", "NaN or inf")),
-    "unknown_env": (_edit(_set_env("StackNine")), False, ("data/env_args/env_name", "unknown robosuite env 'StackNine'")),
-    "mask_missing_demo": (_edit(lambda f: _replace(f, "mask/valid", np.array([b"demo_7"]))), False,
-                          ("mask/valid", "missing demo 'demo_7'")),
-    "mask_names_a_demo_twice": (_edit(lambda f: _replace(f, "mask/train", np.array([b"demo_0", b"demo_1", b"demo_0"]))),
-                                False, ("mask/train", "names demo 'demo_0' twice")),
+    "unknown_env": (
+        _edit(_set_env("StackNine")),
+        False,
+        ("data/env_args/env_name", "unknown robosuite env 'StackNine'"),
+    ),
+    "mask_missing_demo": (
+        _edit(lambda f: _replace(f, "mask/valid", np.array([b"demo_7"]))),
+        False,
+        ("mask/valid", "missing demo 'demo_7'"),
+    ),
+    "mask_names_a_demo_twice": (
+        _edit(lambda f: _replace(f, "mask/train", np.array([b"demo_0", b"demo_1", b"demo_0"]))),
+        False,
+        ("mask/train", "names demo 'demo_0' twice"),
+    ),
     "wrong_action_dim": (_edit(_wide_actions), False, ("data/demo_0/actions", "14-dim", "takes 7")),
     "float_images": (_edit(_float_images), True, ("data/demo_0/obs/agentview_image", "uint8 HWC", "float32")),
     "chw_images": (_edit(_chw_images), True, ("data/demo_0/next_obs/agentview_image", "uint8 HWC", "(5, 3, 16, 16)")),
-    "bad_env_json": (_edit(lambda f: f["data"].attrs.__setitem__("env_args", "{not json")), False,
-                     ("data/env_args", "not valid JSON")),
-    "total_mismatch": (_edit(lambda f: f["data"].attrs.__setitem__("total", 99)), False,
-                       ("data/total", "total=99", "15 samples")),
+    "bad_env_json": (
+        _edit(lambda f: f["data"].attrs.__setitem__("env_args", "{not json")),
+        False,
+        ("data/env_args", "not valid JSON"),
+    ),
+    "total_mismatch": (
+        _edit(lambda f: f["data"].attrs.__setitem__("total", 99)),
+        False,
+        ("data/total", "total=99", "15 samples"),
+    ),
 }
 
 
@@ -166,14 +202,13 @@ def test_not_hdf5_truncated_and_corrupt(capsys: pytest.CaptureFixture[str], tmp_
     with h5py.File(corrupt) as f:
         chunk = f["data/demo_1/obs/agentview_image"].id.get_chunk_info(2)
     raw = bytearray(corrupt.read_bytes())
-    raw[chunk.byte_offset: chunk.byte_offset + chunk.size] = bytes(chunk.size)
+    raw[chunk.byte_offset : chunk.byte_offset + chunk.size] = bytes(chunk.size)
     corrupt.write_bytes(bytes(raw))
     _check(capsys, corrupt, ["dataset", "validate", corrupt], "data/demo_1/obs/agentview_image", "corrupt")
     _check(capsys, corrupt, ["dataset", "info", corrupt], "data/demo_1/obs/agentview_image", "corrupt")
 
 
-def test_replay_commands_need_env_metadata_states_and_model(capsys: pytest.CaptureFixture[str],
-                                                            tmp_path: Path) -> None:
+def test_replay_commands_need_env_metadata_states_and_model(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     path = _tiny(tmp_path / "noenv.hdf5")
     _edit(lambda f: f["data"].attrs.__delitem__("env_args"))(path)
     out = tmp_path / "out.hdf5"
@@ -226,21 +261,40 @@ def test_train_rejects_bad_images(capsys: pytest.CaptureFixture[str], tmp_path: 
         load_demo_arrays(path, ["agentview_image"])
 
 
-@pytest.mark.parametrize(("masks", "sets", "expect"), [
-    ({"train": [b"demo_0", b"demo_1"], "valid": [b"demo_1", b"demo_2"]}, [], ("demo 'demo_1'", "mask/valid")),
-    ({"train": [b"demo_0", b"demo_1"], "valid": [b"demo_2"]}, ["train.filter_key=null"],
-     ("demo 'demo_2'", "all of them", "mask/valid")),
-])
-def test_train_refuses_validation_demos_it_trains_on(masks: dict[str, list[bytes]], sets: list[str], expect: tuple[str, ...],
-                                                     capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("masks", "sets", "expect"),
+    [
+        ({"train": [b"demo_0", b"demo_1"], "valid": [b"demo_1", b"demo_2"]}, [], ("demo 'demo_1'", "mask/valid")),
+        (
+            {"train": [b"demo_0", b"demo_1"], "valid": [b"demo_2"]},
+            ["train.filter_key=null"],
+            ("demo 'demo_2'", "all of them", "mask/valid"),
+        ),
+    ],
+)
+def test_train_refuses_validation_demos_it_trains_on(
+    masks: dict[str, list[bytes]],
+    sets: list[str],
+    expect: tuple[str, ...],
+    capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+) -> None:
     """A demo in both the train and the validation filter keys (or validation keys on a run that
     trains on every demo): one line, exit 2, before the run folder is made."""
     path = _tiny(tmp_path / "d.hdf5")
     with h5py.File(path, "a") as f:
         for key, names in masks.items():
             _replace(f, f"mask/{key}", np.array(names))
-    argv: list[object] = ["train", "--dataset", path, "--out", tmp_path / "run", "--quiet", "--set",
-                          "obs.low_dim=object,robot0_eef_pos"]
+    argv: list[object] = [
+        "train",
+        "--dataset",
+        path,
+        "--out",
+        tmp_path / "run",
+        "--quiet",
+        "--set",
+        "obs.low_dim=object,robot0_eef_pos",
+    ]
     for s in sets:
         argv += ["--set", s]
     _check(capsys, path, argv, "its validation loss would be a training loss", *expect)

@@ -15,15 +15,36 @@ from demolearn.cli import main
 from demolearn.envs.object_layout import LAYOUT_FIELD, ObjectLayout, convert_object
 
 OLD_OSC_POSE = {  # robosuite 1.4's controllers/config/osc_pose.json, as robomimic 0.3 files store it
-    "type": "OSC_POSE", "input_max": 1, "input_min": -1,
-    "output_max": [0.05, 0.05, 0.05, 0.5, 0.5, 0.5], "output_min": [-0.05, -0.05, -0.05, -0.5, -0.5, -0.5],
-    "kp": 150, "damping": 1, "impedance_mode": "fixed", "kp_limits": [0, 300], "damping_limits": [0, 10],
-    "position_limits": None, "orientation_limits": None, "uncouple_pos_ori": True, "control_delta": True,
-    "interpolation": None, "ramp_ratio": 0.2,
+    "type": "OSC_POSE",
+    "input_max": 1,
+    "input_min": -1,
+    "output_max": [0.05, 0.05, 0.05, 0.5, 0.5, 0.5],
+    "output_min": [-0.05, -0.05, -0.05, -0.5, -0.5, -0.5],
+    "kp": 150,
+    "damping": 1,
+    "impedance_mode": "fixed",
+    "kp_limits": [0, 300],
+    "damping_limits": [0, 10],
+    "position_limits": None,
+    "orientation_limits": None,
+    "uncouple_pos_ori": True,
+    "control_delta": True,
+    "interpolation": None,
+    "ramp_ratio": 0.2,
 }
-OLD_OBS_KEYS = ("object", "robot0_eef_pos", "robot0_eef_quat", "robot0_eef_vel_ang", "robot0_eef_vel_lin",
-                "robot0_gripper_qpos", "robot0_gripper_qvel", "robot0_joint_pos", "robot0_joint_pos_cos",
-                "robot0_joint_pos_sin", "robot0_joint_vel")
+OLD_OBS_KEYS = (
+    "object",
+    "robot0_eef_pos",
+    "robot0_eef_quat",
+    "robot0_eef_vel_ang",
+    "robot0_eef_vel_lin",
+    "robot0_gripper_qpos",
+    "robot0_gripper_qvel",
+    "robot0_joint_pos",
+    "robot0_joint_pos_cos",
+    "robot0_joint_pos_sin",
+    "robot0_joint_vel",
+)
 
 
 def _cli(capsys: pytest.CaptureFixture[str], *argv: object) -> tuple[int, str, str]:
@@ -46,17 +67,20 @@ def _demo(src: h5py.File, i: int, steps: int | None = None) -> tuple[np.ndarray,
     return d["states"][:steps], d["actions"][:steps], d.attrs["model_file"]
 
 
-def test_extract_reproduces_recorded_obs(capsys: pytest.CaptureFixture[str], lift_dataset: Path,
-                                         tmp_path: Path) -> None:
+def test_extract_reproduces_recorded_obs(
+    capsys: pytest.CaptureFixture[str], lift_dataset: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "re.hdf5"
     before = lift_dataset.read_bytes()
-    code, text, _ = _cli(capsys, "dataset", "extract-obs", lift_dataset, out, "--demos", "2", "--workers", "2",
-                         "--done-mode", "1")
+    code, text, _ = _cli(
+        capsys, "dataset", "extract-obs", lift_dataset, out, "--demos", "2", "--workers", "2", "--done-mode", "1"
+    )
     assert code == 0 and "2 demos" in text
     assert lift_dataset.read_bytes() == before
     with h5py.File(lift_dataset) as f, h5py.File(out) as g:
         assert set(g["data"]) == {"demo_0", "demo_1"} and g["data"].attrs["total"] == sum(
-            f[f"data/demo_{i}/actions"].shape[0] for i in range(2))
+            f[f"data/demo_{i}/actions"].shape[0] for i in range(2)
+        )
         for name in ("demo_0", "demo_1"):
             a, b = f["data"][name], g["data"][name]
             assert set(b["obs"]) == set(a["obs"]) and set(b["next_obs"]) == set(a["obs"])
@@ -77,16 +101,16 @@ def test_extract_reproduces_recorded_obs(capsys: pytest.CaptureFixture[str], lif
     assert code == 0
 
 
-def test_convert_raw_robosuite_demos_with_images(capsys: pytest.CaptureFixture[str], lift_dataset: Path,
-                                                 tmp_path: Path) -> None:
+def test_convert_raw_robosuite_demos_with_images(
+    capsys: pytest.CaptureFixture[str], lift_dataset: Path, tmp_path: Path
+) -> None:
     """robosuite's collect_human_demonstrations.py layout: env + env_info attrs, demo_1.., no obs."""
     raw = tmp_path / "demo.hdf5"
     with h5py.File(lift_dataset) as src, h5py.File(raw, "w") as f:
         grp = f.create_group("data")
         grp.attrs["date"], grp.attrs["time"], grp.attrs["repository_version"] = "7-1-2023", "12:00:00", "1.4.1"
         grp.attrs["env"] = "Lift"
-        grp.attrs["env_info"] = json.dumps({"env_name": "Lift", "robots": "Panda",
-                                            "controller_configs": OLD_OSC_POSE})
+        grp.attrs["env_info"] = json.dumps({"env_name": "Lift", "robots": "Panda", "controller_configs": OLD_OSC_POSE})
         states, actions, xml = _demo(src, 0, steps=6)
         ep = grp.create_group("demo_1")
         ep.attrs["model_file"] = _elsewhere(xml)
@@ -95,8 +119,17 @@ def test_convert_raw_robosuite_demos_with_images(capsys: pytest.CaptureFixture[s
     code, out, _ = _cli(capsys, "dataset", "info", raw)
     assert code == 0 and "observations: none" in out
     out_path = tmp_path / "image.hdf5"
-    code, text, err = _cli(capsys, "dataset", "extract-obs", raw, out_path,
-                           "--cameras", "agentview,robot0_eye_in_hand", "--image-size", "24x32")
+    code, text, err = _cli(
+        capsys,
+        "dataset",
+        "extract-obs",
+        raw,
+        out_path,
+        "--cameras",
+        "agentview,robot0_eye_in_hand",
+        "--image-size",
+        "24x32",
+    )
     assert code == 0, err
     with h5py.File(out_path) as g:
         d = g["data/demo_0"]
@@ -117,8 +150,9 @@ def test_convert_raw_robosuite_demos_with_images(capsys: pytest.CaptureFixture[s
     assert code == 0 and json.loads(text)["obs"]["agentview_image"] == {"shape": [24, 32, 3], "dtype": "uint8"}
 
 
-def test_convert_robomimic_converted_file(capsys: pytest.CaptureFixture[str], lift_dataset: Path,
-                                          tmp_path: Path) -> None:
+def test_convert_robomimic_converted_file(
+    capsys: pytest.CaptureFixture[str], lift_dataset: Path, tmp_path: Path
+) -> None:
     """robomimic's convert_robosuite.py output: env_args (env_kwargs = env_info), masks, no obs."""
     raw = tmp_path / "converted.hdf5"
     with h5py.File(lift_dataset) as src, h5py.File(raw, "w") as f:
@@ -151,11 +185,27 @@ def test_convert_robomimic_converted_file(capsys: pytest.CaptureFixture[str], li
 
 def _robomimic_v03_file(path: Path, src_path: Path, n_demos: int = 3) -> None:
     """Exactly what robomimic 0.3's dataset_states_to_obs.py writes (robosuite 1.4.1 env, 84x84 cameras)."""
-    env_meta = {"env_name": "Lift", "env_version": "1.4.1", "type": 1, "env_kwargs": {
-        "has_renderer": False, "has_offscreen_renderer": True, "ignore_done": True, "use_object_obs": True,
-        "use_camera_obs": True, "control_freq": 20, "controller_configs": OLD_OSC_POSE, "robots": ["Panda"],
-        "camera_depths": False, "camera_heights": 84, "camera_widths": 84, "reward_shaping": False,
-        "camera_names": ["agentview", "robot0_eye_in_hand"], "render_gpu_device_id": 0}}
+    env_meta = {
+        "env_name": "Lift",
+        "env_version": "1.4.1",
+        "type": 1,
+        "env_kwargs": {
+            "has_renderer": False,
+            "has_offscreen_renderer": True,
+            "ignore_done": True,
+            "use_object_obs": True,
+            "use_camera_obs": True,
+            "control_freq": 20,
+            "controller_configs": OLD_OSC_POSE,
+            "robots": ["Panda"],
+            "camera_depths": False,
+            "camera_heights": 84,
+            "camera_widths": 84,
+            "reward_shaping": False,
+            "camera_names": ["agentview", "robot0_eye_in_hand"],
+            "render_gpu_device_id": 0,
+        },
+    }
     rng = np.random.default_rng(0)
     with h5py.File(src_path) as src, h5py.File(path, "w") as f:
         data_grp = f.create_group("data")
@@ -186,8 +236,9 @@ def _robomimic_v03_file(path: Path, src_path: Path, n_demos: int = 3) -> None:
         f.create_dataset("mask/valid", data=np.array(names[-1:], dtype="S"))
 
 
-def test_robomimic_v03_file_works_unmodified(capsys: pytest.CaptureFixture[str], lift_dataset: Path,
-                                             tmp_path: Path) -> None:
+def test_robomimic_v03_file_works_unmodified(
+    capsys: pytest.CaptureFixture[str], lift_dataset: Path, tmp_path: Path
+) -> None:
     path = tmp_path / "image_v141.hdf5"
     _robomimic_v03_file(path, lift_dataset)
     before = path.read_bytes()
@@ -205,9 +256,25 @@ def test_robomimic_v03_file_works_unmodified(capsys: pytest.CaptureFixture[str],
     arrays = load_demo_arrays(path, keys, filter_key="train", next_obs=True, action_dim=7)
     assert len(arrays.demo_names) == 2 and arrays.obs["agentview_image"].dtype == np.uint8
 
-    code, out, err = _cli(capsys, "train", "--algo", "bc", "--dataset", path, "--out", tmp_path / "run", "--quiet",
-                          "--set", "train.num_epochs=1", "--set", "train.steps_per_epoch=2",
-                          "--set", "train.batch_size=8", "--set", "eval.every_epochs=0")
+    code, out, err = _cli(
+        capsys,
+        "train",
+        "--algo",
+        "bc",
+        "--dataset",
+        path,
+        "--out",
+        tmp_path / "run",
+        "--quiet",
+        "--set",
+        "train.num_epochs=1",
+        "--set",
+        "train.steps_per_epoch=2",
+        "--set",
+        "train.batch_size=8",
+        "--set",
+        "eval.every_epochs=0",
+    )
     assert code == 0, err
     # the robosuite 1.4 controller config and the other machine's asset paths still replay here
     code, out, err = _cli(capsys, "dataset", "playback", path, "--demos", "1", "--json")
@@ -216,8 +283,9 @@ def test_robomimic_v03_file_works_unmodified(capsys: pytest.CaptureFixture[str],
     assert path.read_bytes() == before
 
 
-def test_extract_keeps_the_sources_layout(capsys: pytest.CaptureFixture[str], lift_dataset: Path,
-                                          tmp_path: Path) -> None:
+def test_extract_keeps_the_sources_layout(
+    capsys: pytest.CaptureFixture[str], lift_dataset: Path, tmp_path: Path
+) -> None:
     """A robosuite 1.4 file re-extracted here keeps the legacy layout (and records it); --layout picks one."""
     src = tmp_path / "v141.hdf5"
     _robomimic_v03_file(src, lift_dataset, n_demos=1)

@@ -32,11 +32,16 @@ def _write(path: Path, lengths: list[int], seed: int = 0) -> list[dict[str, np.n
                 "img": rng.integers(0, 255, (n + 1, 8, 8, 3), dtype=np.uint8),
                 "success": np.arange(n) == n - 1,
             }
-            w.add(actions=d["actions"], states=d["states"],
-                  obs={"object": d["object"][:-1], "agentview_image": d["img"][:-1]},
-                  next_obs={"object": d["object"][1:], "agentview_image": d["img"][1:]},
-                  rewards=d["success"].astype(float), dones=compute_dones(d["success"]), model_xml="<mujoco/>",
-                  attrs={"operator_id": "proficient"})
+            w.add(
+                actions=d["actions"],
+                states=d["states"],
+                obs={"object": d["object"][:-1], "agentview_image": d["img"][:-1]},
+                next_obs={"object": d["object"][1:], "agentview_image": d["img"][1:]},
+                rewards=d["success"].astype(float),
+                dones=compute_dones(d["success"]),
+                model_xml="<mujoco/>",
+                attrs={"operator_id": "proficient"},
+            )
             demos.append(d)
         w.set_mask("train", ["demo_0", "demo_2"])
         w.set_mask("valid", ["demo_1"])
@@ -71,8 +76,15 @@ def test_round_trip_matches_robomimic_layout(tmp_path: Path) -> None:
 def test_interrupted_write_leaves_nothing(tmp_path: Path) -> None:
     path = tmp_path / "d.hdf5"
     with pytest.raises(RuntimeError), DatasetWriter(path, ENV_ARGS) as w:
-        w.add(actions=np.zeros((2, 7)), states=np.zeros((2, 3)), obs={"object": np.zeros((2, 1))},
-              next_obs={"object": np.zeros((2, 1))}, rewards=np.zeros(2), dones=np.zeros(2), model_xml="")
+        w.add(
+            actions=np.zeros((2, 7)),
+            states=np.zeros((2, 3)),
+            obs={"object": np.zeros((2, 1))},
+            next_obs={"object": np.zeros((2, 1))},
+            rewards=np.zeros(2),
+            dones=np.zeros(2),
+            model_xml="",
+        )
         raise RuntimeError("killed")
     assert list(tmp_path.iterdir()) == []
 

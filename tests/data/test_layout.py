@@ -14,8 +14,12 @@ from demolearn.cli import main
 from demolearn.data.hdf5_io import DatasetWriter, compute_dones
 from demolearn.envs.object_layout import LAYOUT_FIELD
 
-CAN_ARGS = {"env_name": "PickPlaceCan", "type": 1, "env_version": "1.5.2",
-            "env_kwargs": {"robots": ["Panda"], "control_freq": 20, "use_camera_obs": False}}
+CAN_ARGS = {
+    "env_name": "PickPlaceCan",
+    "type": 1,
+    "env_version": "1.5.2",
+    "env_kwargs": {"robots": ["Panda"], "control_freq": 20, "use_camera_obs": False},
+}
 
 
 def _run(capsys: pytest.CaptureFixture[str], *argv: object) -> tuple[int, str, str]:
@@ -45,9 +49,15 @@ def _can_file(path: Path, env_args: dict[str, object], object_dim: int = 14) -> 
         for _ in range(2):
             obj = rng.normal(size=(7, object_dim))
             success = np.arange(6) == 5
-            w.add(actions=rng.uniform(-1, 1, (6, 7)), states=rng.normal(size=(6, 20)),
-                  obs={"object": obj[:-1]}, next_obs={"object": obj[1:]}, rewards=success.astype(float),
-                  dones=compute_dones(success), model_xml="<mujoco/>")
+            w.add(
+                actions=rng.uniform(-1, 1, (6, 7)),
+                states=rng.normal(size=(6, 20)),
+                obs={"object": obj[:-1]},
+                next_obs={"object": obj[1:]},
+                rewards=success.astype(float),
+                dones=compute_dones(success),
+                model_xml="<mujoco/>",
+            )
     return path
 
 

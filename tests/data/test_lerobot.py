@@ -21,20 +21,53 @@ from tests.data.test_bad_input import _tiny
 # LeRobot's v3.0 field list, read from its sources (huggingface/lerobot, src/lerobot/datasets/utils.py
 # and lerobot_dataset.py): `create_empty_dataset_info`, DEFAULT_FEATURES, the path templates, and the
 # columns `LeRobotDatasetMetadata` / `_save_episode_metadata` / `_save_episode_video` write per episode.
-LEROBOT_INFO_KEYS = {"codebase_version", "robot_type", "total_episodes", "total_frames", "total_tasks",
-                     "chunks_size", "data_files_size_in_mb", "video_files_size_in_mb", "fps", "splits",
-                     "data_path", "video_path", "features"}
-LEROBOT_DEFAULT_FEATURES = {"timestamp": "float32", "frame_index": "int64", "episode_index": "int64",
-                            "index": "int64", "task_index": "int64"}
+LEROBOT_INFO_KEYS = {
+    "codebase_version",
+    "robot_type",
+    "total_episodes",
+    "total_frames",
+    "total_tasks",
+    "chunks_size",
+    "data_files_size_in_mb",
+    "video_files_size_in_mb",
+    "fps",
+    "splits",
+    "data_path",
+    "video_path",
+    "features",
+}
+LEROBOT_DEFAULT_FEATURES = {
+    "timestamp": "float32",
+    "frame_index": "int64",
+    "episode_index": "int64",
+    "index": "int64",
+    "task_index": "int64",
+}
 LEROBOT_DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 LEROBOT_VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
-LEROBOT_EPISODE_COLUMNS = {"episode_index", "tasks", "length", "data/chunk_index", "data/file_index",
-                           "dataset_from_index", "dataset_to_index", "meta/episodes/chunk_index",
-                           "meta/episodes/file_index"}
+LEROBOT_EPISODE_COLUMNS = {
+    "episode_index",
+    "tasks",
+    "length",
+    "data/chunk_index",
+    "data/file_index",
+    "dataset_from_index",
+    "dataset_to_index",
+    "meta/episodes/chunk_index",
+    "meta/episodes/file_index",
+}
 LEROBOT_VIDEO_COLUMNS = ("chunk_index", "file_index", "from_timestamp", "to_timestamp")
 LEROBOT_STATS = {"min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99"}
-LEROBOT_VIDEO_INFO = {"video.height", "video.width", "video.codec", "video.pix_fmt", "video.is_depth_map",
-                      "video.fps", "video.channels", "has_audio"}
+LEROBOT_VIDEO_INFO = {
+    "video.height",
+    "video.width",
+    "video.codec",
+    "video.pix_fmt",
+    "video.is_depth_map",
+    "video.fps",
+    "video.channels",
+    "has_audio",
+}
 
 
 def _cli(capsys: pytest.CaptureFixture[str], *argv: object) -> tuple[int, str, str]:
@@ -59,8 +92,24 @@ def _import(capsys: pytest.CaptureFixture[str], folder: Path, out: Path) -> tupl
 def camera_dataset(tmp_path_factory: pytest.TempPathFactory, lift_dataset: Path) -> Path:
     """2 Lift demos with rendered agentview and wrist images (24x32)."""
     out = tmp_path_factory.mktemp("cams") / "lift_cams.hdf5"
-    assert main(["dataset", "extract-obs", str(lift_dataset), str(out), "--demos", "2", "--quiet",
-                 "--cameras", "agentview,robot0_eye_in_hand", "--image-size", "24x32"]) == 0
+    assert (
+        main(
+            [
+                "dataset",
+                "extract-obs",
+                str(lift_dataset),
+                str(out),
+                "--demos",
+                "2",
+                "--quiet",
+                "--cameras",
+                "agentview,robot0_eye_in_hand",
+                "--image-size",
+                "24x32",
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -141,8 +190,9 @@ def test_schema_is_lerobots_v3(capsys: pytest.CaptureFixture[str], camera_datase
             assert all(p + c in ep for c in LEROBOT_VIDEO_COLUMNS)
             assert ep[p + "from_timestamp"] == pytest.approx(frames / 20)
             assert ep[p + "to_timestamp"] == pytest.approx((frames + ep["length"]) / 20)
-            assert (out / LEROBOT_VIDEO_PATH.format(video_key=f"observation.images.{cam}", chunk_index=0,
-                                                    file_index=0)).is_file()
+            assert (
+                out / LEROBOT_VIDEO_PATH.format(video_key=f"observation.images.{cam}", chunk_index=0, file_index=0)
+            ).is_file()
         frames += ep["length"]
         assert {k.rsplit("/", 1)[1] for k in ep if k.startswith("stats/action/")} == LEROBOT_STATS
     stats = json.loads((out / "meta/stats.json").read_text())
@@ -153,8 +203,9 @@ def test_schema_is_lerobots_v3(capsys: pytest.CaptureFixture[str], camera_datase
 
 
 @pytest.mark.parametrize("precision", ["float32", "float64"])
-def test_low_dim_round_trip(capsys: pytest.CaptureFixture[str], lift_dataset: Path, tmp_path: Path,
-                            precision: str) -> None:
+def test_low_dim_round_trip(
+    capsys: pytest.CaptureFixture[str], lift_dataset: Path, tmp_path: Path, precision: str
+) -> None:
     flags = ("--float64",) if precision == "float64" else ()
     folder = _export(capsys, lift_dataset, tmp_path / "lr", *flags)
     info = json.loads((folder / "meta/info.json").read_text())
@@ -173,36 +224,44 @@ def test_low_dim_round_trip(capsys: pytest.CaptureFixture[str], lift_dataset: Pa
 
 def test_camera_round_trips(capsys: pytest.CaptureFixture[str], camera_dataset: Path, tmp_path: Path) -> None:
     png = _export(capsys, camera_dataset, tmp_path / "png", "--images", "--float64")
-    assert json.loads((png / "meta/info.json").read_text())["features"]["observation.images.agentview"]["dtype"] \
-        == "image"
+    assert (
+        json.loads((png / "meta/info.json").read_text())["features"]["observation.images.agentview"]["dtype"] == "image"
+    )
     assert not (png / "videos").exists()
     _assert_same(camera_dataset, _import(capsys, png, tmp_path / "png.hdf5")[0], float_tol=False)
     video = _export(capsys, camera_dataset, tmp_path / "video", "--video", "--float64")
     _assert_same(camera_dataset, _import(capsys, video, tmp_path / "video.hdf5")[0], float_tol=False, image_err=4.0)
 
 
-def test_rollover_to_new_files_and_force(capsys: pytest.CaptureFixture[str], camera_dataset: Path,
-                                         tmp_path: Path) -> None:
+def test_rollover_to_new_files_and_force(
+    capsys: pytest.CaptureFixture[str], camera_dataset: Path, tmp_path: Path
+) -> None:
     """File limits of 0 MB: every episode in its own data file and mp4; the import follows the indices."""
     from demolearn.data.lerobot_export import ExportOptions, export_lerobot
     from demolearn.data.lerobot_format import ImageStorage
 
     out = tmp_path / "lr"
-    export_lerobot(camera_dataset, out, ExportOptions(images=ImageStorage.VIDEO, float64=True, data_file_mb=0,
-                                                      video_file_mb=0), show_progress=False)
+    export_lerobot(
+        camera_dataset,
+        out,
+        ExportOptions(images=ImageStorage.VIDEO, float64=True, data_file_mb=0, video_file_mb=0),
+        show_progress=False,
+    )
     assert len(list((out / "data/chunk-000").glob("*.parquet"))) == 2
     assert len(list((out / "videos/observation.images.agentview/chunk-000").glob("*.mp4"))) == 2
     eps = pq.read_table(out / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
     assert [e["data/file_index"] for e in eps] == [0, 1] and all(
-        e["videos/observation.images.agentview/from_timestamp"] == 0 for e in eps)
+        e["videos/observation.images.agentview/from_timestamp"] == 0 for e in eps
+    )
     _assert_same(camera_dataset, _import(capsys, out, tmp_path / "back.hdf5")[0], float_tol=False, image_err=4.0)
     marker = out / "data/chunk-000/file-001.parquet"
     _export(capsys, camera_dataset, out, "--force", "--images")
     assert not marker.exists() and not list(tmp_path.glob(".lr.*")), "replaced whole, no temp folders left"
 
 
-def test_plain_lerobot_dataset_imports_env_less_and_trains(capsys: pytest.CaptureFixture[str], camera_dataset: Path,
-                                                           tmp_path: Path) -> None:
+def test_plain_lerobot_dataset_imports_env_less_and_trains(
+    capsys: pytest.CaptureFixture[str], camera_dataset: Path, tmp_path: Path
+) -> None:
     """A LeRobot dataset without demolearn's side file: obs/state, obs/<camera>_image, no env_args,
     splits as filter keys; BC trains on it with rollouts off."""
     import pyarrow as pa
@@ -221,8 +280,9 @@ def test_plain_lerobot_dataset_imports_env_less_and_trains(capsys: pytest.Captur
     data = pq.read_table(data_path)
     pq.write_table(data.append_column("next.success", data["next.done"]), data_path)
     tasks = pq.read_table(folder / "meta/tasks.parquet")  # the task text as LeRobot writes it: an unnamed index
-    pq.write_table(pa.table({"task_index": tasks["task_index"], "__index_level_0__": tasks["task"]}),
-                   folder / "meta/tasks.parquet")
+    pq.write_table(
+        pa.table({"task_index": tasks["task_index"], "__index_level_0__": tasks["task"]}), folder / "meta/tasks.parquet"
+    )
     out, text = _import(capsys, folder, tmp_path / "plain.hdf5")
     assert "plain LeRobot dataset" in text and "features not imported: next.success" in text
     with h5py.File(out) as f, h5py.File(camera_dataset) as src:
@@ -241,11 +301,19 @@ def test_plain_lerobot_dataset_imports_env_less_and_trains(capsys: pytest.Captur
         np.testing.assert_array_equal(d["next_obs/state"][-1], d["obs/state"][-1])
         np.testing.assert_array_equal(d["dones"][()], s["dones"][()])
         assert d["obs/agentview_image"].shape == (n, 24, 32, 3)
-    cfg = resolve_config(algo="bc", dataset=str(out), out_dir=str(tmp_path / "run"),
-                         obs=ObsConfig(low_dim=("state",)),
-                         overrides=[("train.num_epochs", "3"), ("train.steps_per_epoch", "30"),
-                                    ("train.batch_size", "32"), ("train.num_threads", "1"),
-                                    ("eval.every_epochs", "0")])
+    cfg = resolve_config(
+        algo="bc",
+        dataset=str(out),
+        out_dir=str(tmp_path / "run"),
+        obs=ObsConfig(low_dim=("state",)),
+        overrides=[
+            ("train.num_epochs", "3"),
+            ("train.steps_per_epoch", "30"),
+            ("train.batch_size", "32"),
+            ("train.num_threads", "1"),
+            ("eval.every_epochs", "0"),
+        ],
+    )
     result = train(cfg, show_progress=False)
     losses = result.summary["train_loss_by_epoch"]
     assert result.summary["rollouts_disabled_reason"] is not None
@@ -295,8 +363,9 @@ def test_bad_input_is_one_line(capsys: pytest.CaptureFixture[str], lift_dataset:
     assert not (tmp_path / "odd").exists() and not list(tmp_path.glob(".odd.*"))
 
 
-def test_kill_mid_export_keeps_the_old_folder(capsys: pytest.CaptureFixture[str], lift_dataset: Path,
-                                              tmp_path: Path) -> None:
+def test_kill_mid_export_keeps_the_old_folder(
+    capsys: pytest.CaptureFixture[str], lift_dataset: Path, tmp_path: Path
+) -> None:
     """SIGKILL while export-lerobot --force writes its temp folder: OUT_DIR keeps the old export, and
     the next export clears the dead process's temp folder."""
     import os
@@ -308,9 +377,22 @@ def test_kill_mid_export_keeps_the_old_folder(capsys: pytest.CaptureFixture[str]
     out = _export(capsys, lift_dataset, tmp_path / "lr")
     before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     env = {**os.environ, "DEMOLEARN_NO_PROGRESS": "1"}
-    p = subprocess.Popen([sys.executable, "-m", "demolearn.cli", "dataset", "export-lerobot", str(lift_dataset),
-                          str(out), "--force", "--float64"], env=env, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.DEVNULL)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "demolearn.cli",
+            "dataset",
+            "export-lerobot",
+            str(lift_dataset),
+            str(out),
+            "--force",
+            "--float64",
+        ],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline, caught = time.time() + 300, False
     while time.time() < deadline and p.poll() is None:
         if list(tmp_path.glob(".lr.tmp-*/data")):
@@ -330,6 +412,7 @@ def test_kill_mid_export_keeps_the_old_folder(capsys: pytest.CaptureFixture[str]
 # A LeRobot folder is untrusted input (a download, a clone): every file the import reads must lie
 # inside it, the side file gets the checks of every HDF5 open, and a header cannot make the
 # import allocate more than the file's size allows. Each case is one line, exit 2, nothing written.
+
 
 @pytest.fixture(scope="module")
 def hostile_base(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
@@ -382,8 +465,11 @@ def _dots_in_feature(f: Path, out: Path) -> None:
     shutil.copytree(f / "videos" / "observation.images.agentview", out / "v")
     bad = "observation.images/../../../outside/v"
     _info(f, lambda i: i["features"].update({bad: i["features"].pop("observation.images.agentview")}))
-    _table(f, EPISODES_FILE, lambda t: t.rename_columns([c.replace("observation.images.agentview", bad)
-                                                         for c in t.column_names]))
+    _table(
+        f,
+        EPISODES_FILE,
+        lambda t: t.rename_columns([c.replace("observation.images.agentview", bad) for c in t.column_names]),
+    )
 
 
 def _symlink_out(f: Path, out: Path) -> None:
@@ -412,8 +498,18 @@ def _side_external_link(f: Path, out: Path) -> None:
 
 def _side_bad_layout(f: Path, out: Path) -> None:
     with h5py.File(f / SIDE_PATH, "a") as s:
-        s.attrs["obs_layout"] = json.dumps([{"key": "object", "feature": "observation.state", "start": 0,
-                                             "stop": 99, "shape": [3], "dtype": "float64"}])
+        s.attrs["obs_layout"] = json.dumps(
+            [
+                {
+                    "key": "object",
+                    "feature": "observation.state",
+                    "start": 0,
+                    "stop": 99,
+                    "shape": [3],
+                    "dtype": "float64",
+                }
+            ]
+        )
 
 
 def _side_truncated(f: Path, out: Path) -> None:
@@ -439,8 +535,12 @@ def _png_bomb(f: Path, out: Path) -> None:
     def chunk(kind: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
 
-    png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 20000, 20000, 8, 2, 0, 0, 0))
-           + chunk(b"IDAT", zlib.compress(b"\0" * 100)) + chunk(b"IEND", b""))
+    png = (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", struct.pack(">IIBBBBB", 20000, 20000, 8, 2, 0, 0, 0))
+        + chunk(b"IDAT", zlib.compress(b"\0" * 100))
+        + chunk(b"IEND", b"")
+    )
     _table(f, DATA_FILE, lambda t: _with_row(t, "observation.images.agentview", 0, {"bytes": png, "path": None}))
 
 
@@ -453,8 +553,11 @@ def _no_action(f: Path, out: Path) -> None:
 
 
 def _ragged_action(f: Path, out: Path) -> None:
-    _table(f, DATA_FILE, lambda t: _set_column(t, "action", [a if i != 1 else a[:3]
-                                                             for i, a in enumerate(t["action"].to_pylist())]))
+    _table(
+        f,
+        DATA_FILE,
+        lambda t: _set_column(t, "action", [a if i != 1 else a[:3] for i, a in enumerate(t["action"].to_pylist())]),
+    )
 
 
 def _text_action(f: Path, out: Path) -> None:
@@ -492,8 +595,9 @@ HOSTILE: dict[str, tuple[str, Any, str]] = {
 
 
 @pytest.mark.parametrize("case", sorted(HOSTILE))
-def test_hostile_folder_is_one_line_and_reads_nothing_outside(case: str, capsys: pytest.CaptureFixture[str],
-                                                              hostile_base: dict[str, Path], tmp_path: Path) -> None:
+def test_hostile_folder_is_one_line_and_reads_nothing_outside(
+    case: str, capsys: pytest.CaptureFixture[str], hostile_base: dict[str, Path], tmp_path: Path
+) -> None:
     base, make, expect = HOSTILE[case]
     folder, outside = tmp_path / "lr", tmp_path / "outside"
     shutil.copytree(hostile_base[base], folder)
@@ -505,8 +609,9 @@ def test_hostile_folder_is_one_line_and_reads_nothing_outside(case: str, capsys:
     assert not out.exists() and not list(tmp_path.glob(".out.hdf5.tmp-*"))
 
 
-def test_splits_far_past_the_episodes_end_at_once(capsys: pytest.CaptureFixture[str], hostile_base: dict[str, Path],
-                                                  tmp_path: Path) -> None:
+def test_splits_far_past_the_episodes_end_at_once(
+    capsys: pytest.CaptureFixture[str], hostile_base: dict[str, Path], tmp_path: Path
+) -> None:
     """A split "0:10**15" used to loop over 10**15 episode indices; it is bounded by the episodes there are."""
     folder = tmp_path / "lr"
     shutil.copytree(hostile_base["plain"], folder)
@@ -516,15 +621,20 @@ def test_splits_far_past_the_episodes_end_at_once(capsys: pytest.CaptureFixture[
         assert sorted(f["mask"]) == ["train"] and len(f["mask/train"]) == 3
 
 
-def test_force_keeps_the_old_file_when_the_import_fails_validation(capsys: pytest.CaptureFixture[str],
-                                                                   hostile_base: dict[str, Path],
-                                                                   tmp_path: Path) -> None:
+def test_force_keeps_the_old_file_when_the_import_fails_validation(
+    capsys: pytest.CaptureFixture[str], hostile_base: dict[str, Path], tmp_path: Path
+) -> None:
     """A NaN action passes the reading and fails the validator: OUT keeps its old bytes, no temp is left."""
     folder = tmp_path / "lr"
     shutil.copytree(hostile_base["plain"], folder)
     _table(folder, DATA_FILE, lambda t: _with_row(t, "action", 0, [float("nan")] * 7))
     out = tmp_path / "kept.hdf5"
     out.write_bytes(b"the old file")
-    _bad(capsys, ["dataset", "import-lerobot", folder, out, "--force", "--quiet"],
-         "is left as it was", "data/demo_0/actions", "NaN")
+    _bad(
+        capsys,
+        ["dataset", "import-lerobot", folder, out, "--force", "--quiet"],
+        "is left as it was",
+        "data/demo_0/actions",
+        "NaN",
+    )
     assert out.read_bytes() == b"the old file" and not list(tmp_path.glob(".kept.hdf5.tmp-*"))

@@ -13,10 +13,17 @@ def _arrays() -> DemoArrays:
     lengths = np.array([4, 2, 3])
     n = int(lengths.sum())
     t = np.arange(n, dtype=np.float32)
-    return DemoArrays(path=Path("mem"), demo_names=["demo_0", "demo_1", "demo_2"],
-                      starts=np.array([0, 4, 6]), lengths=lengths, obs={"x": t[:, None].copy()},
-                      actions=np.stack([t] * 7, axis=1), rewards=t.copy(), dones=np.zeros(n, np.float32),
-                      env_args=None)
+    return DemoArrays(
+        path=Path("mem"),
+        demo_names=["demo_0", "demo_1", "demo_2"],
+        starts=np.array([0, 4, 6]),
+        lengths=lengths,
+        obs={"x": t[:, None].copy()},
+        actions=np.stack([t] * 7, axis=1),
+        rewards=t.copy(),
+        dones=np.zeros(n, np.float32),
+        env_args=None,
+    )
 
 
 def test_windows_and_end_padding() -> None:

@@ -107,14 +107,16 @@ def test_subset_fraction_and_tier(capsys: pytest.CaptureFixture[str], three_oper
     assert code == 2 and "data/demo_99" in err
 
 
-def test_merge_renumbers_and_carries_filter_keys(capsys: pytest.CaptureFixture[str], lift_dataset: Path,
-                                                 three_operators: Path, tmp_path: Path) -> None:
+def test_merge_renumbers_and_carries_filter_keys(
+    capsys: pytest.CaptureFixture[str], lift_dataset: Path, three_operators: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "merged.hdf5"
     code, text, _ = _run(capsys, "dataset", "merge", out, lift_dataset, three_operators)
     assert code == 0 and "24 demos" in text
     a, m = _masks(lift_dataset), _masks(out)
-    assert m["train"] == sorted(a["train"] + [f"demo_{int(n.split('_')[1]) + 12}" for n in a["train"]],
-                                key=lambda n: int(n.split("_")[1]))
+    assert m["train"] == sorted(
+        a["train"] + [f"demo_{int(n.split('_')[1]) + 12}" for n in a["train"]], key=lambda n: int(n.split("_")[1])
+    )
     with h5py.File(out) as f, h5py.File(three_operators) as g, h5py.File(lift_dataset) as h:
         assert f["data"].attrs["total"] == 2 * h["data"].attrs["total"]
         assert json.loads(f["data"].attrs["env_args"]) == json.loads(h["data"].attrs["env_args"])

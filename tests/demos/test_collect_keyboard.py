@@ -24,8 +24,10 @@ from demolearn.data.hdf5_io import read_env_args
 from demolearn.data.validate import validate
 from demolearn.envs.robosuite_env import RobosuiteEnv, make_env_args
 
-pytestmark = pytest.mark.skipif(shutil.which("Xvfb") is None or shutil.which("xdotool") is None,
-                                reason="needs Xvfb and xdotool (Debian: apt-get install xvfb xdotool; make setup does it as root)")
+pytestmark = pytest.mark.skipif(
+    shutil.which("Xvfb") is None or shutil.which("xdotool") is None,
+    reason="needs Xvfb and xdotool (Debian: apt-get install xvfb xdotool; make setup does it as root)",
+)
 
 SCENE_SEED = 3
 PRESS_M = 0.012
@@ -48,8 +50,12 @@ def _plan(seed: int) -> list[str]:
 
 def _xvfb() -> tuple[subprocess.Popen[bytes], str]:
     read, write = os.pipe()
-    server = subprocess.Popen(["Xvfb", "-displayfd", str(write), "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
-                              pass_fds=(write,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    server = subprocess.Popen(
+        ["Xvfb", "-displayfd", str(write), "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
+        pass_fds=(write,),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     os.close(write)
     with os.fdopen(read) as f:
         number = f.readline().strip()
@@ -61,10 +67,29 @@ def test_keyboard_collection_under_xvfb(tmp_path: Path) -> None:
     server, display = _xvfb()
     out = tmp_path / "keyboard.hdf5"
     env = {**os.environ, "DISPLAY": display, "MUJOCO_GL": "glfw"}
-    collect = subprocess.Popen([sys.executable, "-m", "demolearn.cli", "collect", "--task", "lift", "--device",
-                                "keyboard", "--out", str(out), "--num-demos", "1", "--max-steps", "900",
-                                "--scene-seed", str(SCENE_SEED)],
-                               env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    collect = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "demolearn.cli",
+            "collect",
+            "--task",
+            "lift",
+            "--device",
+            "keyboard",
+            "--out",
+            str(out),
+            "--num-demos",
+            "1",
+            "--max-steps",
+            "900",
+            "--scene-seed",
+            str(SCENE_SEED),
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
     try:
         keys = _plan(SCENE_SEED)
         time.sleep(15)  # the env, the viewer window and the first reset

@@ -29,12 +29,18 @@ def can_env() -> Iterator[RobosuiteEnv]:
     env.close()
 
 
-def _run(env: RobosuiteEnv, cls: type[ScriptedDemonstrator], profile: str, n: int, seed: int,
-         variant: str = "success", max_steps: int = 500) -> list[Episode]:
+def _run(
+    env: RobosuiteEnv,
+    cls: type[ScriptedDemonstrator],
+    profile: str,
+    n: int,
+    seed: int,
+    variant: str = "success",
+    max_steps: int = 500,
+) -> list[Episode]:
     env.seed(seed)
     rng = np.random.default_rng(seed)
-    return [record_episode(env, cls, PROFILES[profile], rng, max_steps=max_steps, variant=variant)
-            for _ in range(n)]
+    return [record_episode(env, cls, PROFILES[profile], rng, max_steps=max_steps, variant=variant) for _ in range(n)]
 
 
 def test_registered() -> None:

@@ -38,7 +38,7 @@ def test_noise_and_plan_errors_fall_with_skill_across_the_checkpoints() -> None:
         speeds = [c.profile.speed for c in ckpts]
         assert speeds == sorted(speeds) and speeds[0] < speeds[-1], task
     assert len(MG_TASKS["lift"].skills) == 5 and len(MG_TASKS["can"].skills) == 13  # the paper's counts
-    assert Ramp(0.6, 0.06, geometric=True)(0.5) == pytest.approx(0.6 * 0.1 ** 0.5)
+    assert Ramp(0.6, 0.06, geometric=True)(0.5) == pytest.approx(0.6 * 0.1**0.5)
 
 
 def test_action_sampler_is_stationary_ar1_with_the_stated_std_and_correlation() -> None:
@@ -156,8 +156,7 @@ def test_generated_mg_success_mix_is_in_a_band_around_the_papers(task: str, requ
 
 
 @pytest.mark.slow
-def test_mg_generation_is_deterministic_given_the_seed(tmp_path_factory: pytest.TempPathFactory,
-                                                       lift_mg: Path) -> None:
+def test_mg_generation_is_deterministic_given_the_seed(tmp_path_factory: pytest.TempPathFactory, lift_mg: Path) -> None:
     assert [j.checkpoint for j in make_jobs("lift", "mg", 2)] == [0, 2]
     a, b = (_mg_file(tmp_path_factory, "lift", 2, seed=7) for _ in range(2))
     with h5py.File(a) as fa, h5py.File(b) as fb, h5py.File(lift_mg) as fc:

@@ -49,8 +49,15 @@ def multiplied(lift_source: Path) -> dict[int, MultiplyOptions]:
     runs = {}
     for workers in (1, 2):
         d = lift_source.parent / f"w{workers}"
-        opts = MultiplyOptions(source=lift_source, out=d / "lift_x.hdf5", num_demos=3, workers=workers, seed=7,
-                               keep_failed=d / "failed.hdf5" if workers == 2 else None, show_progress=False)
+        opts = MultiplyOptions(
+            source=lift_source,
+            out=d / "lift_x.hdf5",
+            num_demos=3,
+            workers=workers,
+            seed=7,
+            keep_failed=d / "failed.hdf5" if workers == 2 else None,
+            show_progress=False,
+        )
         multiply(opts)
         runs[workers] = opts
     return runs
@@ -121,7 +128,9 @@ def test_pose_transform_identity_and_a_known_rigid_motion(sources: Sources) -> N
     joins = interpolate(a, b, 4)
     np.testing.assert_allclose(joins[:, :3, 3], a[:3, 3] + np.arange(1, 5)[:, None] / 5 * (b[:3, 3] - a[:3, 3]))
     steps = np.concatenate([a[None], joins, b[None]])
-    angles = [np.arccos(np.clip((np.trace(q[:3, :3] @ p[:3, :3].T) - 1) / 2, -1, 1)) for p, q in itertools.pairwise(steps)]
+    angles = [
+        np.arccos(np.clip((np.trace(q[:3, :3] @ p[:3, :3].T) - 1) / 2, -1, 1)) for p, q in itertools.pairwise(steps)
+    ]
     np.testing.assert_allclose(angles, angles[0], atol=1e-9)  # evenly spaced on the geodesic
 
 
@@ -155,7 +164,8 @@ def test_output_is_the_same_for_one_and_two_workers(multiplied: dict[int, Multip
 
 
 def test_multiplied_lift_file_is_complete_and_every_demo_replays_to_success(
-        lift_source: Path, multiplied: dict[int, MultiplyOptions]) -> None:
+    lift_source: Path, multiplied: dict[int, MultiplyOptions]
+) -> None:
     from demolearn.data.validate import require_valid
     from demolearn.demos.multiply.check import replay_all
 

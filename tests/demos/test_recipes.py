@@ -21,12 +21,27 @@ from demolearn.errors import DemolearnError
 
 def test_mh_jobs_and_masks() -> None:
     jobs = make_jobs("can", "mh", 300)
-    assert Counter(j.operator_id for j in jobs) == {op: 50 for op in
-                                                      ("better_1", "better_2", "okay_1", "okay_2", "worse_1", "worse_2")}
+    assert Counter(j.operator_id for j in jobs) == {
+        op: 50 for op in ("better_1", "better_2", "okay_1", "okay_2", "worse_1", "worse_2")
+    }
     written = [(j, f"demo_{j.index}") for j in jobs]
     masks = make_masks(written, "mh", seed=0)
-    for key in ("train", "valid", "better", "okay", "worse", "worse_okay", "worse_better", "okay_better",
-                "20_percent", "50_percent", "better_train", "better_valid", "20_percent_train", "50_percent_valid"):
+    for key in (
+        "train",
+        "valid",
+        "better",
+        "okay",
+        "worse",
+        "worse_okay",
+        "worse_better",
+        "okay_better",
+        "20_percent",
+        "50_percent",
+        "better_train",
+        "better_valid",
+        "20_percent_train",
+        "50_percent_valid",
+    ):
         assert key in masks, key
     assert len(masks["better"]) == 100 and len(masks["worse_okay"]) == 200
     assert len(masks["valid"]) == 30 and not set(masks["train"]) & set(masks["valid"])
@@ -71,8 +86,12 @@ def test_generation_is_reproducible_across_worker_counts(tmp_path: Path) -> None
 def test_killed_generation_leaves_no_file(tmp_path: Path) -> None:
     out = tmp_path / "killed.hdf5"
     env = {**os.environ, "DEMOLEARN_NO_PROGRESS": "1"}
-    p = subprocess.Popen([sys.executable, "-m", "demolearn.cli", "generate", "--task", "lift", "--num-demos", "50",
-                          "--out", str(out)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "demolearn.cli", "generate", "--task", "lift", "--num-demos", "50", "--out", str(out)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 300
     while not list(tmp_path.glob(".killed.hdf5.tmp-*")) and time.time() < deadline:
         time.sleep(0.1)

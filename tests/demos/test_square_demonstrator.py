@@ -27,8 +27,11 @@ def _run(env: RobosuiteEnv, profile: str | OperatorProfile, seeds: range, max_st
     episodes = []
     for seed in seeds:
         env.seed(seed)
-        episodes.append(record_episode(env, SquareDemonstrator, demonstrator,
-                                       np.random.default_rng(1000 + seed), max_steps=max_steps))
+        episodes.append(
+            record_episode(
+                env, SquareDemonstrator, demonstrator, np.random.default_rng(1000 + seed), max_steps=max_steps
+            )
+        )
     return episodes
 
 

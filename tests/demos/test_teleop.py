@@ -48,9 +48,14 @@ class ScriptedOperator(Device):  # type: ignore[misc, valid-type]
         elif self.phase == 2:
             self.closed_for += 1
             self.phase += self.closed_for > 8
-        state = {"dpos": target - eef, "rotation": np.eye(3), "raw_drotation": np.zeros(3),
-                 "grasp": self.phase >= 2, "reset": self.attempt == 1 and self.t == self.reset_at,
-                 "base_mode": False}
+        state = {
+            "dpos": target - eef,
+            "rotation": np.eye(3),
+            "raw_drotation": np.zeros(3),
+            "grasp": self.phase >= 2,
+            "reset": self.attempt == 1 and self.t == self.reset_at,
+            "base_mode": False,
+        }
         self.inputs.append(state)
         return state
 
@@ -67,9 +72,20 @@ def test_collect_with_scripted_device(capsys: pytest.CaptureFixture[str], tmp_pa
     device = ScriptedOperator(env.env, reset_at=6)
     out = tmp_path / "teleop.hdf5"
     log: list[str] = []
-    result = collect_demos(env, device, out=out, env_args=env_args, task="lift", num_demos=2, max_steps=200,
-                           device_name="scripted", show_progress=False, log=log.append, operator_id="tester",
-                           max_attempts=4)
+    result = collect_demos(
+        env,
+        device,
+        out=out,
+        env_args=env_args,
+        task="lift",
+        num_demos=2,
+        max_steps=200,
+        device_name="scripted",
+        show_progress=False,
+        log=log.append,
+        operator_id="tester",
+        max_attempts=4,
+    )
     assert result["num_demos"] == 2 and result["attempts"] == 3
     assert "discarded" in log[0] and "kept as demo_0" in log[1]
     with h5py.File(out) as f:
@@ -84,8 +100,15 @@ def test_collect_with_scripted_device(capsys: pytest.CaptureFixture[str], tmp_pa
         # the recorded actions replay to the recorded states, and solve the task
         for name in ("demo_0", "demo_1"):
             d = f["data"][name]
-            replay = replay_demo(env, name, d["states"][()], d["actions"][()], d.attrs["model_file"],
-                                 use_actions=True, rewards=d["rewards"][()])
+            replay = replay_demo(
+                env,
+                name,
+                d["states"][()],
+                d["actions"][()],
+                d.attrs["model_file"],
+                use_actions=True,
+                rewards=d["rewards"][()],
+            )
             assert replay.success and replay.recorded_success and replay.drift is not None and replay.drift < 1e-9
     env.close()
     code = main(["dataset", "info", str(out)])
@@ -102,11 +125,13 @@ def _with_collect(build_parser: Callable[[], argparse.ArgumentParser]) -> Callab
         if "collect" not in sub.choices:
             add_collect_command(sub)
         return parser
+
     return build
 
 
-def test_collect_without_display_is_one_clear_line(capsys: pytest.CaptureFixture[str], tmp_path: Path,
-                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+def test_collect_without_display_is_one_clear_line(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from demolearn import cli
 
     monkeypatch.delenv("DISPLAY", raising=False)

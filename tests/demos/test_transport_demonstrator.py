@@ -27,8 +27,11 @@ def _run(env: RobosuiteEnv, profile: str, seeds: range, max_steps: int) -> list[
     episodes = []
     for seed in seeds:
         env.seed(seed)
-        episodes.append(record_episode(env, TransportDemonstrator, PROFILES[profile],
-                                       np.random.default_rng(1000 + seed), max_steps=max_steps))
+        episodes.append(
+            record_episode(
+                env, TransportDemonstrator, PROFILES[profile], np.random.default_rng(1000 + seed), max_steps=max_steps
+            )
+        )
     return episodes
 
 

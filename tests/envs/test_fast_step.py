@@ -27,11 +27,22 @@ STEPS = 300
 CLOSE_STEPS = 50
 
 ROBOMIMIC_OSC = {
-    "type": "OSC_POSE", "input_max": 1, "input_min": -1,
-    "output_max": [0.05, 0.05, 0.05, 0.5, 0.5, 0.5], "output_min": [-0.05, -0.05, -0.05, -0.5, -0.5, -0.5],
-    "kp": 150, "damping": 1, "impedance_mode": "fixed", "kp_limits": [0, 300], "damping_limits": [0, 10],
-    "position_limits": None, "orientation_limits": None, "uncouple_pos_ori": True, "control_delta": True,
-    "interpolation": None, "ramp_ratio": 0.2,
+    "type": "OSC_POSE",
+    "input_max": 1,
+    "input_min": -1,
+    "output_max": [0.05, 0.05, 0.05, 0.5, 0.5, 0.5],
+    "output_min": [-0.05, -0.05, -0.05, -0.5, -0.5, -0.5],
+    "kp": 150,
+    "damping": 1,
+    "impedance_mode": "fixed",
+    "kp_limits": [0, 300],
+    "damping_limits": [0, 10],
+    "position_limits": None,
+    "orientation_limits": None,
+    "uncouple_pos_ori": True,
+    "control_delta": True,
+    "interpolation": None,
+    "ramp_ratio": 0.2,
 }
 """The controller config stored in robomimic's v1.4 datasets' `env_args` (robosuite 1.2 - 1.4)."""
 
@@ -51,8 +62,9 @@ def _actions(task: str, args: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, s
     env = RobosuiteEnv(args)
     env.seed(5)
     rng = np.random.default_rng(5)
-    ep = record_episode(env, get_demonstrator(task), profile_for("better_1", task), rng,
-                        max_steps=STEPS, fixed_length=STEPS)
+    ep = record_episode(
+        env, get_demonstrator(task), profile_for("better_1", task), rng, max_steps=STEPS, fixed_length=STEPS
+    )
     env.close()
     return ep.states[0], ep.actions, ep.model_xml
 
@@ -75,16 +87,23 @@ def _compare(task: str, config: str) -> dict[str, float]:
         assert fast.is_success() == ref.is_success(), f"{task}/{config} step {t}: success differs"
         assert obs_f.keys() == obs_r.keys()
         worst_state = max(worst_state, float(np.abs(fast.get_state() - ref.get_state()).max()))
-        worst_obs = max(worst_obs, max(float(np.abs(np.asarray(obs_f[k], dtype=float)
-                                                    - np.asarray(obs_r[k], dtype=float)).max()) for k in obs_r))
+        worst_obs = max(
+            worst_obs,
+            max(
+                float(np.abs(np.asarray(obs_f[k], dtype=float) - np.asarray(obs_r[k], dtype=float)).max())
+                for k in obs_r
+            ),
+        )
         if t + 1 == CLOSE_STEPS:
             figures["state_50"], figures["obs_50"] = worst_state, worst_obs
     figures["state_300"], figures["obs_300"] = worst_state, worst_obs
     figures["successes"] = float(ref.is_success())
     ref.close()
     fast.close()
-    print(f"fast_step {task}/{config}: max |state diff| 50 steps {figures['state_50']:.1e}, "
-          f"300 steps {figures['state_300']:.1e}; obs {figures['obs_50']:.1e} / {figures['obs_300']:.1e}")
+    print(
+        f"fast_step {task}/{config}: max |state diff| 50 steps {figures['state_50']:.1e}, "
+        f"300 steps {figures['state_300']:.1e}; obs {figures['obs_50']:.1e} / {figures['obs_300']:.1e}"
+    )
     return figures
 
 

@@ -39,12 +39,16 @@ def _object_poses(env: RobosuiteEnv) -> dict[str, tuple[np.ndarray, np.ndarray]]
         return {name: _pose(d.body_xpos[body], d.body_xmat[body])}
     if env.env_name == "ToolHang":
         base, frame, tool = e.obj_geom_id["stand_base"], e.obj_site_id["frame_intersection_site"], e.obj_body_id["tool"]
-        return {"base": _pose(d.geom_xpos[base], d.geom_xmat[base]),
-                "frame": _pose(d.site_xpos[frame], d.site_xmat[frame]),
-                "tool": _pose(d.body_xpos[tool], d.body_xmat[tool])}
+        return {
+            "base": _pose(d.geom_xpos[base], d.geom_xmat[base]),
+            "frame": _pose(d.site_xpos[frame], d.site_xmat[frame]),
+            "tool": _pose(d.body_xpos[tool], d.body_xmat[tool]),
+        }
     tr = e.transport
-    return {name: (np.asarray(getattr(tr, f"{name}_pos")), T.quat2mat(np.asarray(getattr(tr, f"{name}_quat"))))
-            for name in ("payload", "trash", "lid_handle")}
+    return {
+        name: (np.asarray(getattr(tr, f"{name}_pos")), T.quat2mat(np.asarray(getattr(tr, f"{name}_quat"))))
+        for name in ("payload", "trash", "lid_handle")
+    }
 
 
 def _eef(env: RobosuiteEnv, arm: int) -> tuple[np.ndarray, np.ndarray]:
@@ -88,7 +92,7 @@ def _truth(env: RobosuiteEnv) -> dict[str, np.ndarray]:
 def _split(vector: np.ndarray, env_name: str, layout: ObjectLayout) -> dict[str, tuple[np.ndarray, float]]:
     out, start = {}, 0
     for f in object_fields(env_name, layout):
-        out[f.name] = (vector[start:start + f.size], f.sign)
+        out[f.name] = (vector[start : start + f.size], f.sign)
         start += f.size
     assert start == len(vector)
     return out
@@ -137,10 +141,16 @@ def test_each_layout_matches_the_simulator(task: str) -> None:
         # the eef the relative poses refer to is the sim's grip site
         np.testing.assert_allclose(obs_new["robot0_eef_pos"], _eef(new, 0)[0], atol=1e-9)
         # converting between layouts gives the other layout's array exactly
-        np.testing.assert_allclose(convert_object(obs_legacy["object"], new.env_name, ObjectLayout.LEGACY,
-                                                  ObjectLayout.ROBOSUITE_1_5), obs_new["object"], atol=1e-12)
-        np.testing.assert_allclose(convert_object(obs_new["object"], new.env_name, ObjectLayout.ROBOSUITE_1_5,
-                                                  ObjectLayout.LEGACY), obs_legacy["object"], atol=1e-12)
+        np.testing.assert_allclose(
+            convert_object(obs_legacy["object"], new.env_name, ObjectLayout.LEGACY, ObjectLayout.ROBOSUITE_1_5),
+            obs_new["object"],
+            atol=1e-12,
+        )
+        np.testing.assert_allclose(
+            convert_object(obs_new["object"], new.env_name, ObjectLayout.ROBOSUITE_1_5, ObjectLayout.LEGACY),
+            obs_legacy["object"],
+            atol=1e-12,
+        )
     finally:
         legacy.close()
         new.close()

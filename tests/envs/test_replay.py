@@ -73,12 +73,18 @@ def test_an_episodes_own_xml_restores_without_a_compile_as_a_fresh_env_does() ->
     fresh.close()
 
 
-@pytest.mark.parametrize(("kwargs", "key"), [({"camera_heights": 100000}, "camera_heights"),
-                                             ({"camera_widths": [84, -1]}, "camera_widths"),
-                                             ({"camera_heights": "84"}, "camera_heights"),
-                                             ({"has_renderer": True}, "has_renderer")])
-def test_env_metadata_out_of_bounds_is_refused_before_robosuite(kwargs: dict, key: str,
-                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(
+    ("kwargs", "key"),
+    [
+        ({"camera_heights": 100000}, "camera_heights"),
+        ({"camera_widths": [84, -1]}, "camera_widths"),
+        ({"camera_heights": "84"}, "camera_heights"),
+        ({"has_renderer": True}, "has_renderer"),
+    ],
+)
+def test_env_metadata_out_of_bounds_is_refused_before_robosuite(
+    kwargs: dict, key: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from demolearn.envs.robosuite_env import make_env_args
     from demolearn.errors import DemolearnError
 

@@ -51,8 +51,13 @@ def _complete(path: Path) -> int:
 def test_sigkill_during_collect_keeps_every_committed_demo(tmp_path: Path) -> None:
     out = tmp_path / "teleop.hdf5"
     root = Path(__file__).resolve().parents[2]
-    p = subprocess.Popen([sys.executable, "-c", COLLECT, str(out)], cwd=root, stdout=subprocess.PIPE, text=True,
-                         env={**os.environ, "PYTHONPATH": f"{root}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"})
+    p = subprocess.Popen(
+        [sys.executable, "-c", COLLECT, str(out)],
+        cwd=root,
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": f"{root}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"},
+    )
     assert p.stdout is not None
     kept_lines = 0
     deadline = time.time() + 300
@@ -85,8 +90,18 @@ def test_an_error_in_a_later_attempt_keeps_the_earlier_demos(tmp_path: Path) -> 
     out = tmp_path / "teleop.hdf5"
     log: list[str] = []
     with pytest.raises(OSError, match="unplugged"):
-        collect_demos(env, UnpluggedMidway(env.env), out=out, env_args=env_args, task="lift", num_demos=5,
-                      max_steps=200, device_name="scripted", show_progress=False, log=log.append)
+        collect_demos(
+            env,
+            UnpluggedMidway(env.env),
+            out=out,
+            env_args=env_args,
+            task="lift",
+            num_demos=5,
+            max_steps=200,
+            device_name="scripted",
+            show_progress=False,
+            log=log.append,
+        )
     env.close()
     assert _complete(out) == 2 and _demos(out) == ["demo_0", "demo_1"]
     assert any("2 demos kept so far" in line for line in log)

@@ -97,6 +97,7 @@ def _replace(f: h5py.File, key: str, value: object) -> None:
 
 def _poke(value: float, group: str | None = None) -> Mutation:
     """One entry of a float dataset set to `value` (NaN, inf, 1e300)."""
+
     def mutate(c: Ctx) -> str:
         demo = c.demo()
         if group == "obs":
@@ -110,11 +111,13 @@ def _poke(value: float, group: str | None = None) -> Mutation:
             flat[c.step(len(a)), int(c.draw(st.integers(0, flat.shape[1] - 1)))] = value
             _replace(f, key, flat.reshape(a.shape))
         return key
+
     return mutate
 
 
 def _resize(name: str, delta: int) -> Mutation:
     """A per-step dataset one step shorter (or longer) than actions."""
+
     def mutate(c: Ctx) -> str:
         demo = c.demo()
         key = f"data/{demo}/{name}" if "/" not in name else f"data/{demo}/{name.replace('*', c.obs()[1])}"
@@ -122,6 +125,7 @@ def _resize(name: str, delta: int) -> Mutation:
             a = f[key][()]
             _replace(f, key, a[:delta] if delta < 0 else np.concatenate([a, a[:delta]]))
         return key
+
     return mutate
 
 
@@ -138,6 +142,7 @@ def _set_dataset(name: str, make: Callable[[np.ndarray], np.ndarray]) -> Mutatio
         with c.h5() as f:
             _replace(f, key, make(f[key][()]))
         return key
+
     return mutate
 
 
@@ -147,6 +152,7 @@ def _delete(where: Callable[[Ctx], str]) -> Mutation:
         with c.h5() as f:
             del f[key]
         return key
+
     return mutate
 
 
@@ -156,6 +162,7 @@ def _set_attr(where: str, name: str, value: Callable[[Ctx], object], key: str = 
         with c.h5() as f:
             f[obj].attrs[name] = value(c)
         return key.format(obj=obj, name=name)
+
     return mutate
 
 
@@ -166,6 +173,7 @@ def _env_args(edit: Callable[[dict], object], key: str = "data/env_args") -> Mut
             new = edit(args)
             f["data"].attrs["env_args"] = new if isinstance(new, str) else json.dumps(new)
         return key
+
     return mutate
 
 
@@ -260,7 +268,7 @@ def _corrupt_chunk(c: Ctx) -> str:
         ds = f[key]
         info = ds.id.get_chunk_info(c.step(ds.id.get_num_chunks()))
     raw = bytearray(c.path.read_bytes())
-    raw[info.byte_offset: info.byte_offset + info.size] = bytes(info.size)
+    raw[info.byte_offset : info.byte_offset + info.size] = bytes(info.size)
     c.path.write_bytes(bytes(raw))
     return key
 
@@ -335,7 +343,8 @@ def _extra_attrs(c: Ctx) -> None:
     where = c.draw(st.sampled_from(("data", "data/demo_1", "data/demo_2/obs", "mask")))
     with c.h5() as f:
         f[where].attrs[str(c.draw(st.sampled_from(("comment", "annotator", "x"))))] = c.draw(
-            st.one_of(st.integers(-5, 5), st.text(max_size=8), st.floats(allow_nan=False, allow_infinity=False)))
+            st.one_of(st.integers(-5, 5), st.text(max_size=8), st.floats(allow_nan=False, allow_infinity=False))
+        )
 
 
 def _extra_dataset(c: Ctx) -> None:
@@ -379,6 +388,7 @@ def _set_dataset_at(key: str, value: Callable[[Ctx], np.ndarray]) -> Mutation:
         with c.h5() as f:
             _replace(f, key, value(c))
         return key
+
     return mutate
 
 
@@ -403,8 +413,10 @@ DEFECTS: tuple[Defect, ...] = (
     Defect("virtual_dataset", _virtual),
     # ------------------------------------------------------------------ declared sizes
     Defect("huge_declared_dataset", _huge_declared),
-    Defect("num_samples_lies", _set_attr("data/DEMO", "num_samples",
-                                         lambda c: int(c.draw(st.sampled_from((0, 47, 49, 10**12)))))),
+    Defect(
+        "num_samples_lies",
+        _set_attr("data/DEMO", "num_samples", lambda c: int(c.draw(st.sampled_from((0, 47, 49, 10**12))))),
+    ),
     Defect("num_samples_not_int", _set_attr("data/DEMO", "num_samples", lambda c: "forty-eight", key="{obj}")),
     Defect("total_lies", _set_attr("data", "total", lambda c: int(c.draw(st.integers(10**6, 10**15))))),
     Defect("total_not_int", _set_attr("data", "total", lambda c: 3.5)),
@@ -418,15 +430,24 @@ DEFECTS: tuple[Defect, ...] = (
     Defect("actions_inf", _poke(-np.inf, "actions")),
     Defect("actions_beyond_float32", _poke(3e39, "actions")),
     Defect("actions_strings", _set_dataset("actions", lambda a: np.full(a.shape, b"x"))),
-    Defect("actions_int", _int_actions, frozenset(Cmd),
-           "integer actions are numbers: every reader casts them to float"),
+    Defect(
+        "actions_int", _int_actions, frozenset(Cmd), "integer actions are numbers: every reader casts them to float"
+    ),
     Defect("states_short", _resize("states", -1)),
     Defect("states_nan", _poke(np.nan, "states")),
-    Defect("states_missing", _delete(lambda c: "data/demo_0/states"), frozenset(Cmd) - REPLAY_OK,
-           "states are optional for training and inspection (robomimic's real-robot files have none); "
-           "only a replay needs them"),
-    Defect("model_file_missing", lambda c: _del_attr(c, "model_file"), frozenset(Cmd) - REPLAY_OK,
-           "the MuJoCo model is read only to replay a demo"),
+    Defect(
+        "states_missing",
+        _delete(lambda c: "data/demo_0/states"),
+        frozenset(Cmd) - REPLAY_OK,
+        "states are optional for training and inspection (robomimic's real-robot files have none); "
+        "only a replay needs them",
+    ),
+    Defect(
+        "model_file_missing",
+        lambda c: _del_attr(c, "model_file"),
+        frozenset(Cmd) - REPLAY_OK,
+        "the MuJoCo model is read only to replay a demo",
+    ),
     # (both in demo_0, the demo `extract-obs --demos 1` replays: a demo it leaves out may lack them)
     # ------------------------------------------------------------------ rewards and dones
     Defect("rewards_nan", _poke(np.nan, "rewards"), REPLAY_OK),
@@ -446,38 +467,56 @@ DEFECTS: tuple[Defect, ...] = (
     Defect("obs_group_is_array", _obs_group_array, REPLAY_OK),
     Defect("image_float", _set_dataset("image", lambda a: a.astype(np.float32)), REPLAY_OK),
     Defect("image_chw", _set_dataset("image", lambda a: np.ascontiguousarray(a.transpose(0, 3, 1, 2))), REPLAY_OK),
-    Defect("image_corrupt_chunk", _corrupt_chunk, frozenset({Cmd.TRAIN, Cmd.EXTRACT}),
-           "train checks images by shape and dtype and decompresses only the keys it trains on (here low-dim "
-           "only); extract-obs replaces the images"),
+    Defect(
+        "image_corrupt_chunk",
+        _corrupt_chunk,
+        frozenset({Cmd.TRAIN, Cmd.EXTRACT}),
+        "train checks images by shape and dtype and decompresses only the keys it trains on (here low-dim "
+        "only); extract-obs replaces the images",
+    ),
     # ------------------------------------------------------------------ filter keys
-    Defect("mask_names_missing_demo",
-           _set_dataset_at("mask/valid", lambda c: np.array([b"demo_7"]))),
+    Defect("mask_names_missing_demo", _set_dataset_at("mask/valid", lambda c: np.array([b"demo_7"]))),
     Defect("mask_numeric", _set_dataset_at("mask/train", lambda c: np.arange(2))),
     Defect("mask_key_is_group", lambda c: (_group_at(c, "mask/valid"), "mask/valid")[1]),
     Defect("mask_is_array", _mask_is_array),
-    Defect("train_key_missing", _delete(lambda c: "mask/train"), frozenset(Cmd) - {Cmd.TRAIN},
-           "a file without a train key is valid; training on all of it would train on the validation demos"),
-    Defect("no_filter_keys", _delete(lambda c: "mask"), frozenset(Cmd),
-           "robomimic trains on every demo of a file without filter keys (and computes no validation loss)"),
+    Defect(
+        "train_key_missing",
+        _delete(lambda c: "mask/train"),
+        frozenset(Cmd) - {Cmd.TRAIN},
+        "a file without a train key is valid; training on all of it would train on the validation demos",
+    ),
+    Defect(
+        "no_filter_keys",
+        _delete(lambda c: "mask"),
+        frozenset(Cmd),
+        "robomimic trains on every demo of a file without filter keys (and computes no validation loss)",
+    ),
     # ------------------------------------------------------------------ env metadata
     Defect("env_args_not_json", _env_args(lambda a: "{'env_name': 'Lift'")),
     Defect("env_args_not_object", _env_args(lambda a: [a])),
-    Defect("env_kwargs_not_object", _env_args(lambda a: {**a, "env_kwargs": [1, 2]},
-                                               "data/env_args/env_kwargs")),
+    Defect("env_kwargs_not_object", _env_args(lambda a: {**a, "env_kwargs": [1, 2]}, "data/env_args/env_kwargs")),
     Defect("env_name_not_string", _env_args(lambda a: {**a, "env_name": ["Lift"]}, "data/env_args/env_name")),
-    Defect("robots_not_names", _env_args(lambda a: {**a, "env_kwargs": {**a["env_kwargs"], "robots": [7]}},
-                                         "data/env_args/env_kwargs/robots")),
+    Defect(
+        "robots_not_names",
+        _env_args(lambda a: {**a, "env_kwargs": {**a["env_kwargs"], "robots": [7]}}, "data/env_args/env_kwargs/robots"),
+    ),
     Defect("env_name_unknown", _env_args(lambda a: {**a, "env_name": "StackNine"}, "data/env_args/env_name")),
-    Defect("env_args_missing", lambda c: (_del_data_attr(c, "env_args"), None)[1],
-           frozenset({Cmd.INFO, Cmd.VALIDATE, Cmd.TRAIN}),
-           "real-robot files have no env metadata: they can be inspected and trained on (without rollouts), "
-           "but not replayed, nor merged with a file that has it"),
+    Defect(
+        "env_args_missing",
+        lambda c: (_del_data_attr(c, "env_args"), None)[1],
+        frozenset({Cmd.INFO, Cmd.VALIDATE, Cmd.TRAIN}),
+        "real-robot files have no env metadata: they can be inspected and trained on (without rollouts), "
+        "but not replayed, nor merged with a file that has it",
+    ),
     # ------------------------------------------------------------------ harmless extras
     Defect("extra_attrs", _extra_attrs, frozenset(Cmd), "unknown attributes are metadata nobody reads"),
-    Defect("extra_dataset_in_demo", _extra_dataset, frozenset(Cmd),
-           "per-demo extras are kept (merge and extract-obs copy them) and not read"),
+    Defect(
+        "extra_dataset_in_demo",
+        _extra_dataset,
+        frozenset(Cmd),
+        "per-demo extras are kept (merge and extract-obs copy them) and not read",
+    ),
 )
-
 
 
 def test_defect_table_is_large_and_distinct() -> None:
@@ -491,8 +530,17 @@ EXAMPLES = int(os.environ.get("DEMOLEARN_FUZZ_EXAMPLES", "2"))
 """Hypothesis examples per defect kind (derandomized: CI sees the same ones every time)."""
 _ACCEPTED_RUNS: set[tuple[str, Cmd]] = set()
 """(kind, command) pairs whose acceptance already ran: a training step or a replay per kind suffices."""
-REPLAYED = {"rewards_nan", "obs_nan", "obs_group_is_array", "image_corrupt_chunk", "no_filter_keys", "extra_attrs",
-            "extra_dataset_in_demo", "actions_int", "train_key_missing"}
+REPLAYED = {
+    "rewards_nan",
+    "obs_nan",
+    "obs_group_is_array",
+    "image_corrupt_chunk",
+    "no_filter_keys",
+    "extra_attrs",
+    "extra_dataset_in_demo",
+    "actions_int",
+    "train_key_missing",
+}
 """Kinds whose acceptance by extract-obs runs the real replay (an env per call: the slow part of the suite).
 
 For the other kinds extract-obs accepts, every one a defect in obs / rewards / dones that a replay
@@ -518,8 +566,13 @@ def base(tmp_path_factory: pytest.TempPathFactory) -> Path:
         for d in DEMOS:
             n = f[f"data/{d}/actions"].shape[0]
             for g in ("obs", "next_obs"):
-                f[f"data/{d}/{g}"].create_dataset("agentview_image", data=rng.integers(0, 255, (n, 8, 8, 3), np.uint8),
-                                                  chunks=(1, 8, 8, 3), compression="gzip", compression_opts=1)
+                f[f"data/{d}/{g}"].create_dataset(
+                    "agentview_image",
+                    data=rng.integers(0, 255, (n, 8, 8, 3), np.uint8),
+                    chunks=(1, 8, 8, 3),
+                    compression="gzip",
+                    compression_opts=1,
+                )
     arrays = load_demo_arrays(path, [*OBS_KEYS, "agentview_image"], filter_key="train", next_obs=True)
     assert arrays.num_samples > 0
     os.chmod(path, 0o444)
@@ -534,9 +587,28 @@ def _argv(cmd: Cmd, path: Path, base: Path, work: Path) -> tuple[list[str], Path
         return ["dataset", "validate", str(path), "--quiet"], None
     if cmd is Cmd.TRAIN:
         out = work / "run"
-        return ["train", "--algo", "bc", "--dataset", str(path), "--out", str(out), "--quiet",
-                "--set", "train.num_epochs=1", "--set", "train.steps_per_epoch=1", "--set", "train.batch_size=8",
-                "--set", "train.valid_batches=1", "--set", "train.num_threads=1", "--set", "eval.every_epochs=0"], out
+        return [
+            "train",
+            "--algo",
+            "bc",
+            "--dataset",
+            str(path),
+            "--out",
+            str(out),
+            "--quiet",
+            "--set",
+            "train.num_epochs=1",
+            "--set",
+            "train.steps_per_epoch=1",
+            "--set",
+            "train.batch_size=8",
+            "--set",
+            "train.valid_batches=1",
+            "--set",
+            "train.num_threads=1",
+            "--set",
+            "eval.every_epochs=0",
+        ], out
     if cmd is Cmd.EXTRACT:
         out = work / "extracted.hdf5"
         return ["dataset", "extract-obs", str(path), str(out), "--demos", "1", "--quiet"], out
@@ -556,15 +628,31 @@ def _in_process(argv: list[str]) -> tuple[int, str, str]:
 
 def _subprocess(argv: list[str]) -> tuple[int, str, str]:
     root = Path(__file__).resolve().parents[2]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]),
-           "DEMOLEARN_NO_PROGRESS": "1"}
-    p = subprocess.run([sys.executable, "-m", "demolearn.cli", *argv], capture_output=True, text=True, env=env, check=False,
-                       timeout=600)
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]),
+        "DEMOLEARN_NO_PROGRESS": "1",
+    }
+    p = subprocess.run(
+        [sys.executable, "-m", "demolearn.cli", *argv],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=False,
+        timeout=600,
+    )
     return p.returncode, p.stdout, p.stderr
 
 
-def _check(defect: Defect, cmd: Cmd, path: Path, key: str | None, base: Path, work: Path,
-           run: Callable[[list[str]], tuple[int, str, str]]) -> None:
+def _check(
+    defect: Defect,
+    cmd: Cmd,
+    path: Path,
+    key: str | None,
+    base: Path,
+    work: Path,
+    run: Callable[[list[str]], tuple[int, str, str]],
+) -> None:
     argv, out = _argv(cmd, path, base, work)
     before, base_before = _sha(path), _sha(base)
     code, stdout, stderr = run(argv)
@@ -606,8 +694,9 @@ def _mutated(base: Path, work: Path, defect: Defect, draw: Callable[..., object]
 def test_defect_on_every_command(defect: Defect, base: Path, tmp_path: Path) -> None:
     counter = iter(range(10**6))
 
-    @settings(max_examples=EXAMPLES, derandomize=True, database=None, deadline=None,
-              suppress_health_check=list(HealthCheck))
+    @settings(
+        max_examples=EXAMPLES, derandomize=True, database=None, deadline=None, suppress_health_check=list(HealthCheck)
+    )
     @given(data=st.data())
     def run(data: st.DataObject) -> None:
         work = tmp_path / f"ex{next(counter)}"
@@ -629,8 +718,14 @@ def test_defect_on_every_command(defect: Defect, base: Path, tmp_path: Path) -> 
     run()
 
 
-SUBPROCESS_SAMPLE = ("external_link", "truncated", "actions_nan", "env_args_not_json", "huge_declared_dataset",
-                     "obs_nan")
+SUBPROCESS_SAMPLE = (
+    "external_link",
+    "truncated",
+    "actions_nan",
+    "env_args_not_json",
+    "huge_declared_dataset",
+    "obs_nan",
+)
 """Kinds also run through real processes: `info`, `validate` and `merge` each; train and extract-obs on two."""
 
 

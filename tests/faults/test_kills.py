@@ -27,20 +27,40 @@ SMALL = {
     "bc": ["algo_config.actor_layers=[32,32]"],
     "bc_rnn": ["algo_config.rnn_hidden=32"],
     "bc_transformer": ["algo_config.transformer.embed_dim=32"],
-    "hbc": ["algo_config.actor.rnn_hidden=32", "algo_config.planner.vae.encoder_layers=[32]",
-            "algo_config.planner.vae.decoder_layers=[32]", "algo_config.planner.vae.prior_layers=[32]"],
-    "bcq": ["algo_config.critic_layers=[32]", "algo_config.vae.encoder_layers=[32]",
-            "algo_config.vae.decoder_layers=[32]"],
+    "hbc": [
+        "algo_config.actor.rnn_hidden=32",
+        "algo_config.planner.vae.encoder_layers=[32]",
+        "algo_config.planner.vae.decoder_layers=[32]",
+        "algo_config.planner.vae.prior_layers=[32]",
+    ],
+    "bcq": [
+        "algo_config.critic_layers=[32]",
+        "algo_config.vae.encoder_layers=[32]",
+        "algo_config.vae.decoder_layers=[32]",
+    ],
     "cql": ["algo_config.critic_layers=[32]", "algo_config.actor_layers=[32]", "train.batch_size=16"],
-    "iris": ["algo_config.actor.rnn_hidden=32", "algo_config.planner.vae.encoder_layers=[32]",
-             "algo_config.planner.vae.decoder_layers=[32]", "algo_config.value.critic_layers=[32]"],
+    "iris": [
+        "algo_config.actor.rnn_hidden=32",
+        "algo_config.planner.vae.encoder_layers=[32]",
+        "algo_config.planner.vae.decoder_layers=[32]",
+        "algo_config.value.critic_layers=[32]",
+    ],
     "iql": ["algo_config.critic_layers=[32]", "algo_config.value_layers=[32]", "algo_config.actor_layers=[32]"],
     "td3_bc": ["algo_config.critic_layers=[32]", "algo_config.actor_layers=[32]"],
     "diffusion_policy": ["algo_config.unet.down_dims=[16,32]", "algo_config.unet.step_embed_dim=16"],
 }
-COMMON = ["train.num_epochs=4", "train.steps_per_epoch=5", "train.batch_size=8", "train.deterministic=true",
-          "train.num_threads=1", "eval.every_epochs=1", "eval.episodes=1", "eval.horizon=4",
-          "eval.video_episodes=0", "train.valid_batches=2"]
+COMMON = [
+    "train.num_epochs=4",
+    "train.steps_per_epoch=5",
+    "train.batch_size=8",
+    "train.deterministic=true",
+    "train.num_threads=1",
+    "eval.every_epochs=1",
+    "eval.episodes=1",
+    "eval.horizon=4",
+    "eval.video_episodes=0",
+    "train.valid_batches=2",
+]
 CHAINS: dict[str, tuple[str, str, str]] = {
     # three kills per run, each in a different window of an epoch; the 4-step rollouts never
     # succeed, so only epoch 1 writes best.pt
@@ -67,16 +87,32 @@ def _cli(args: list[str], fault: str | None = None) -> subprocess.CompletedProce
     env["DEMOLEARN_NO_PROGRESS"] = "1"
     if fault:
         env["DEMOLEARN_FAULT_KILL_AT"] = fault
-    return subprocess.run([sys.executable, "-m", "demolearn.cli", "train", "--quiet", *args], env=env,
-                          capture_output=True, text=True, timeout=600, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "demolearn.cli", "train", "--quiet", *args],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
 
 
 def _args(case: str, dataset: Path, out: Path) -> list[str]:
     algo = case.split("-")[0]
     image = case.endswith("-image")
     sets = COMMON + SMALL[algo] + (["eval.every_epochs=0"] if image else [])
-    return ["--algo", algo, "--dataset", str(dataset), "--out", str(out), "--seed", "3",
-            *(["--obs", "image"] if image else []), *[x for s in sets for x in ("--set", s)]]
+    return [
+        "--algo",
+        algo,
+        "--dataset",
+        str(dataset),
+        "--out",
+        str(out),
+        "--seed",
+        "3",
+        *(["--obs", "image"] if image else []),
+        *[x for s in sets for x in ("--set", s)],
+    ]
 
 
 def _tensors(tree: Any, prefix: str = "") -> dict[str, Any]:
@@ -117,8 +153,7 @@ def _tb_scalars(run: Path) -> dict[str, list[tuple[int, float]]]:
 
     acc = EventAccumulator(str(run / "tb"))
     acc.Reload()
-    return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]
-            if tag not in TIMING}
+    return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"] if tag not in TIMING}
 
 
 def _summary(run: Path) -> dict[str, Any]:
@@ -131,8 +166,17 @@ def image_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from demolearn.demos.dataset_build import build_dataset
 
     out = tmp_path_factory.mktemp("img") / "lift_img.hdf5"
-    build_dataset(task="lift", recipe="ph", num_demos=4, out=out, seed=1, workers=1, show_progress=False,
-                  cameras=("agentview", "robot0_eye_in_hand"), image_size=40)
+    build_dataset(
+        task="lift",
+        recipe="ph",
+        num_demos=4,
+        out=out,
+        seed=1,
+        workers=1,
+        show_progress=False,
+        cameras=("agentview", "robot0_eye_in_hand"),
+        image_size=40,
+    )
     return out
 
 
@@ -144,8 +188,9 @@ def test_at_least_twenty_kill_points() -> None:
 
 
 @pytest.mark.parametrize("case", list(CHAINS))
-def test_killed_three_times_then_resumed_matches_uninterrupted(case: str, lift_dataset: Path,
-                                                               image_dataset: Path, tmp_path: Path) -> None:
+def test_killed_three_times_then_resumed_matches_uninterrupted(
+    case: str, lift_dataset: Path, image_dataset: Path, tmp_path: Path
+) -> None:
     dataset = image_dataset if case.endswith("-image") else lift_dataset
     full, killed = tmp_path / "full", tmp_path / "killed"
     r = _cli(_args(case, dataset, full))
@@ -167,7 +212,10 @@ def test_killed_three_times_then_resumed_matches_uninterrupted(case: str, lift_d
     assert [r["epoch"] for r in _log_rows(killed)] == [1, 2, 3, 4]
     assert _tb_scalars(full) == _tb_scalars(killed)
     assert _summary(full) == _summary(killed)
-    assert load_checkpoint(full / "checkpoints" / "best.pt").epoch == load_checkpoint(killed / "checkpoints" /
-                                                                                       "best.pt").epoch
+    assert (
+        load_checkpoint(full / "checkpoints" / "best.pt").epoch
+        == load_checkpoint(killed / "checkpoints" / "best.pt").epoch
+    )
     assert sorted(p.name for p in (full / "checkpoints").iterdir()) == sorted(
-        p.name for p in (killed / "checkpoints").iterdir())
+        p.name for p in (killed / "checkpoints").iterdir()
+    )

@@ -17,9 +17,25 @@ from tests.orphans import descendants, wait_for_descendants, wait_gone
 
 def test_sigkilled_generate_leaves_no_worker(tmp_path: Path) -> None:
     out = tmp_path / "lift.hdf5"
-    proc = subprocess.Popen([sys.executable, "-m", "demolearn.cli", "generate", "--task", "lift", "--num-demos", "200",
-                             "--workers", "2", "--out", str(out)], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, env={**os.environ, "DEMOLEARN_NO_PROGRESS": "1"})
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "demolearn.cli",
+            "generate",
+            "--task",
+            "lift",
+            "--num-demos",
+            "200",
+            "--workers",
+            "2",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env={**os.environ, "DEMOLEARN_NO_PROGRESS": "1"},
+    )
     try:
         kids = wait_for_descendants(proc.pid, 2, timeout_s=120)
         assert len(kids) >= 2 and proc.poll() is None, kids

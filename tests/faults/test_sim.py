@@ -41,8 +41,9 @@ def _huge_force(data: Any) -> None:
     data.xfrc_applied[:] = 1e12
 
 
-@pytest.mark.parametrize(("inject", "warning"), [(_nan_qvel, "BADQVEL"), (_nan_qpos, "BADQPOS"),
-                                                 (_huge_force, "BADQACC")])
+@pytest.mark.parametrize(
+    ("inject", "warning"), [(_nan_qvel, "BADQVEL"), (_nan_qpos, "BADQPOS"), (_huge_force, "BADQACC")]
+)
 def test_every_mujoco_instability_is_a_simulation_error(inject: Callable[[Any], None], warning: str) -> None:
     env = RobosuiteEnv(make_env_args("lift"))
     env.seed(0)
@@ -64,8 +65,9 @@ def _evaluate(dataset: Path, workers: int, episodes: int = 4) -> Any:
 
 
 @pytest.mark.parametrize("workers", [1, 2])
-def test_unstable_step_is_a_crashed_episode(workers: int, tiny_lift: Path, monkeypatch: pytest.MonkeyPatch,
-                                            caplog: pytest.LogCaptureFixture) -> None:
+def test_unstable_step_is_a_crashed_episode(
+    workers: int, tiny_lift: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
     monkeypatch.setenv(FAULT_ENV, "nan:3")  # each env's first episode gets NaN velocities at step 3
     with caplog.at_level(logging.WARNING):
         res, err = within(BOUND_S, _evaluate, tiny_lift, workers)
@@ -78,9 +80,9 @@ def test_unstable_step_is_a_crashed_episode(workers: int, tiny_lift: Path, monke
 
 
 @pytest.mark.parametrize(("workers", "episodes"), [(1, 4), (2, 5)])  # (2, 5): one slot has no episode left
-def test_failed_reset_is_a_failed_episode_and_evaluation_goes_on(workers: int, episodes: int, tiny_lift: Path,
-                                                                 monkeypatch: pytest.MonkeyPatch,
-                                                                 caplog: pytest.LogCaptureFixture) -> None:
+def test_failed_reset_is_a_failed_episode_and_evaluation_goes_on(
+    workers: int, episodes: int, tiny_lift: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
     monkeypatch.setenv(FAULT_ENV, "nan:reset")  # each env's first reset ends in a non-finite state
     with caplog.at_level(logging.WARNING):
         res, err = within(BOUND_S, _evaluate, tiny_lift, workers, episodes)
@@ -92,8 +94,9 @@ def test_failed_reset_is_a_failed_episode_and_evaluation_goes_on(workers: int, e
     assert len(failed) == workers and all("not finite at reset" in m for m in failed)
 
 
-def test_most_episodes_crashing_stops_the_evaluation(tiny_lift: Path, monkeypatch: pytest.MonkeyPatch,
-                                                     caplog: pytest.LogCaptureFixture) -> None:
+def test_most_episodes_crashing_stops_the_evaluation(
+    tiny_lift: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
     """2 of 3 episodes crash at their reset: the evaluation is an error (exit 1), not a 0% success rate."""
     from demolearn.train.evaluate import EvaluationCrashed
 
@@ -105,12 +108,22 @@ def test_most_episodes_crashing_stops_the_evaluation(tiny_lift: Path, monkeypatc
 
 
 def test_unstable_generation_attempt_is_retried_and_the_file_is_complete(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
     monkeypatch.setenv(FAULT_ENV, "nan:5")  # the first attempt of demo 0 goes unstable at step 5
     out = tmp_path / "lift.hdf5"
     with caplog.at_level(logging.WARNING):
-        (path, stats), err = within(BOUND_S, build_dataset, task="lift", recipe="ph", num_demos=3, out=out,
-                                    seed=1, workers=1, show_progress=False)
+        (path, stats), err = within(
+            BOUND_S,
+            build_dataset,
+            task="lift",
+            recipe="ph",
+            num_demos=3,
+            out=out,
+            seed=1,
+            workers=1,
+            show_progress=False,
+        )
     assert err is None, err  # it used to abort the run and delete the file
     assert stats["unstable_attempts"] == 1 and stats["kept"] == 3 and stats["attempts"] >= 4
     retried = [r.message for r in caplog.records if "unstable simulation, retried" in r.message]

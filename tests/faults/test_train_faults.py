@@ -17,9 +17,25 @@ from demolearn.cli import main
 from demolearn.train.checkpoint import load_checkpoint
 from demolearn.train.state import finite_or_none, strict_json
 
-QUICK = ["--algo", "bc", "--seed", "0", "--quiet", "--set", "train.num_epochs=2", "--set", "train.steps_per_epoch=4",
-         "--set", "train.batch_size=8", "--set", "eval.every_epochs=0", "--set", "train.num_threads=1",
-         "--set", "algo_config.actor_layers=[16]"]
+QUICK = [
+    "--algo",
+    "bc",
+    "--seed",
+    "0",
+    "--quiet",
+    "--set",
+    "train.num_epochs=2",
+    "--set",
+    "train.steps_per_epoch=4",
+    "--set",
+    "train.batch_size=8",
+    "--set",
+    "eval.every_epochs=0",
+    "--set",
+    "train.num_threads=1",
+    "--set",
+    "algo_config.actor_layers=[16]",
+]
 
 
 def _train(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, list[str]]:
@@ -28,9 +44,9 @@ def _train(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, list[st
     return code, err
 
 
-def test_nan_loss_stops_with_one_line_and_last_pt_stays_good(lift_dataset: Path, tmp_path: Path,
-                                                             capsys: pytest.CaptureFixture[str],
-                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+def test_nan_loss_stops_with_one_line_and_last_pt_stays_good(
+    lift_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     run = tmp_path / "run"
     monkeypatch.setenv("DEMOLEARN_FAULT_NAN_AT", "2:3")
     code, err = _train(capsys, "--dataset", str(lift_dataset), "--out", str(run), *QUICK)
@@ -49,8 +65,9 @@ def test_strict_json_writes_null_for_non_finite() -> None:
     assert finite_or_none(math.nan) is None
 
 
-def test_resume_refuses_a_changed_setting_and_allows_more_epochs(lift_dataset: Path, tmp_path: Path,
-                                                                capsys: pytest.CaptureFixture[str]) -> None:
+def test_resume_refuses_a_changed_setting_and_allows_more_epochs(
+    lift_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     run = tmp_path / "run"
     assert _train(capsys, "--dataset", str(lift_dataset), "--out", str(run), *QUICK)[0] == 0
     code, err = _train(capsys, "--resume", str(run), "--set", "train.batch_size=4")
@@ -63,8 +80,9 @@ def test_resume_refuses_a_changed_setting_and_allows_more_epochs(lift_dataset: P
     assert load_checkpoint(run / "checkpoints" / "last.pt").epoch == 3
 
 
-def test_resume_refuses_a_changed_dataset(lift_dataset: Path, tmp_path: Path,
-                                          capsys: pytest.CaptureFixture[str]) -> None:
+def test_resume_refuses_a_changed_dataset(
+    lift_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     data, run = tmp_path / "data.hdf5", tmp_path / "run"
     shutil.copyfile(lift_dataset, data)
     assert _train(capsys, "--dataset", str(data), "--out", str(run), *QUICK)[0] == 0
@@ -79,8 +97,9 @@ def test_resume_refuses_a_changed_dataset(lift_dataset: Path, tmp_path: Path,
     assert code == 0, err
 
 
-def test_a_new_run_refuses_a_folder_that_holds_one(lift_dataset: Path, tmp_path: Path,
-                                                   capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_new_run_refuses_a_folder_that_holds_one(
+    lift_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     run = tmp_path / "run"
     assert _train(capsys, "--dataset", str(lift_dataset), "--out", str(run), *QUICK)[0] == 0
     before = (run / "checkpoints" / "last.pt").read_bytes()
@@ -92,8 +111,9 @@ def test_a_new_run_refuses_a_folder_that_holds_one(lift_dataset: Path, tmp_path:
     assert not (run / "stray.txt").exists()
 
 
-def test_two_trainers_cannot_share_a_folder(lift_dataset: Path, tmp_path: Path,
-                                            capsys: pytest.CaptureFixture[str]) -> None:
+def test_two_trainers_cannot_share_a_folder(
+    lift_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     run = tmp_path / "run"
     assert _train(capsys, "--dataset", str(lift_dataset), "--out", str(run), *QUICK)[0] == 0
     with open(run / ".lock", "a+") as held:  # another trainer holds the folder
@@ -112,8 +132,9 @@ def test_two_trainers_cannot_share_a_folder(lift_dataset: Path, tmp_path: Path,
 def test_set_lr_applies_through_config(lift_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     first, second = tmp_path / "a", tmp_path / "b"
     assert _train(capsys, "--dataset", str(lift_dataset), "--out", str(first), *QUICK)[0] == 0
-    code, err = _train(capsys, "--config", str(first / "config.json"), "--out", str(second), "--quiet",
-                       "--set", "train.lr=0.0005")
+    code, err = _train(
+        capsys, "--config", str(first / "config.json"), "--out", str(second), "--quiet", "--set", "train.lr=0.0005"
+    )
     assert code == 0, err
     cfg = json.loads((second / "config.json").read_text())
     assert cfg["train"]["lr"] == cfg["algo_config"]["lr"] == 0.0005

@@ -16,14 +16,22 @@ from demolearn.train.evaluate import run_rollouts
 from tests.faults.injection import env_args_of, untrained_bc
 
 
-def test_unwritable_video_keeps_the_evaluation(lift_dataset: Path, tmp_path: Path,
-                                               caplog: pytest.LogCaptureFixture) -> None:
+def test_unwritable_video_keeps_the_evaluation(
+    lift_dataset: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     """The video's folder is a regular file: the episodes' results come back, with one warning."""
     blocker = tmp_path / "videos"
     blocker.write_text("not a folder")
     with EnvPool(env_args_of(lift_dataset), 1, render=("agentview", 32)) as pool, caplog.at_level(logging.WARNING):
-        res = run_rollouts(untrained_bc(lift_dataset), pool, episodes=2, horizon=6, video_path=blocker / "e.mp4",
-                           video_episodes=1, show_progress=False)
+        res = run_rollouts(
+            untrained_bc(lift_dataset),
+            pool,
+            episodes=2,
+            horizon=6,
+            video_path=blocker / "e.mp4",
+            video_episodes=1,
+            show_progress=False,
+        )
     assert res.episodes == 2 and res.lengths == [6, 6] and res.videos == []
     warned = [r.getMessage() for r in caplog.records if "not written" in r.getMessage()]
     assert len(warned) == 1 and "e.mp4" in warned[0]

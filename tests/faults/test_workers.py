@@ -41,20 +41,31 @@ def _generate(out: Path, *, timeout_s: float | None = None, env_args: dict[str, 
     from demolearn.demos.recipes import make_jobs
 
     kwargs = {"timeout_s": timeout_s} if timeout_s is not None else {}
-    writer, _, _ = generate(task="lift", jobs=make_jobs("lift", "ph", 4, 0), out=out,
-                            env_args=env_args or make_env_args("lift"), seed=0, max_steps=200, workers=2,
-                            attrs={}, show_progress=False, **kwargs)
+    writer, _, _ = generate(
+        task="lift",
+        jobs=make_jobs("lift", "ph", 4, 0),
+        out=out,
+        env_args=env_args or make_env_args("lift"),
+        seed=0,
+        max_steps=200,
+        workers=2,
+        attrs={},
+        show_progress=False,
+        **kwargs,
+    )
     writer.commit()
 
 
 # ------------------------------------------------------------------------------------- generation
 @pytest.mark.parametrize(("kind", "how"), DEATHS)
-def test_generation_worker_death_is_one_clear_error(kind: str, how: str, tmp_path: Path,
-                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+def test_generation_worker_death_is_one_clear_error(
+    kind: str, how: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setenv(FAULT_ENV, f"{kind}:10")
     out = tmp_path / "lift.hdf5"
-    _, err = within(BOUND_S, build_dataset, task="lift", recipe="ph", num_demos=4, out=out, workers=2,
-                    show_progress=False)
+    _, err = within(
+        BOUND_S, build_dataset, task="lift", recipe="ph", num_demos=4, out=out, workers=2, show_progress=False
+    )
     assert isinstance(err, WorkerError), err
     assert "\n" not in str(err)
     assert err.exit_code == 1  # the CLI's exit status: a failed run, not bad input
@@ -84,9 +95,27 @@ def test_generation_initializer_failure_is_an_error_not_endless_respawns(tmp_pat
 def test_cli_reports_a_killed_worker_in_one_line(tmp_path: Path) -> None:
     out = tmp_path / "lift.hdf5"
     env = {**os.environ, FAULT_ENV: "kill:10", "DEMOLEARN_NO_PROGRESS": "1"}
-    proc = subprocess.run([sys.executable, "-m", "demolearn.cli", "generate", "--task", "lift", "--num-demos", "4",
-                           "--workers", "2", "--out", str(out)], check=False, env=env, capture_output=True,
-                          text=True, timeout=BOUND_S)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "demolearn.cli",
+            "generate",
+            "--task",
+            "lift",
+            "--num-demos",
+            "4",
+            "--workers",
+            "2",
+            "--out",
+            str(out),
+        ],
+        check=False,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=BOUND_S,
+    )
     assert proc.returncode == 1, proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("demolearn: error: generation worker") and "SIGKILL" in last, proc.stderr
@@ -102,8 +131,9 @@ def _extract(src: Path, out: Path, timeout_s: float = 600.0) -> None:
 
 
 @pytest.mark.parametrize(("kind", "how"), DEATHS)
-def test_extraction_worker_death_is_one_clear_error(kind: str, how: str, tiny_lift: Path, tmp_path: Path,
-                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+def test_extraction_worker_death_is_one_clear_error(
+    kind: str, how: str, tiny_lift: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setenv(FAULT_ENV, f"{kind}:0")  # extraction steps once per demo: its last action
     out = tmp_path / "re.hdf5"
     _, err = within(BOUND_S, _extract, tiny_lift, out)
@@ -112,8 +142,9 @@ def test_extraction_worker_death_is_one_clear_error(kind: str, how: str, tiny_li
     assert _left_over(out) == []
 
 
-def test_hung_extraction_worker_is_stopped_after_its_timeout(tiny_lift: Path, tmp_path: Path,
-                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+def test_hung_extraction_worker_is_stopped_after_its_timeout(
+    tiny_lift: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setenv(FAULT_ENV, "hang:0")
     out = tmp_path / "re.hdf5"
     _, err = within(BOUND_S, _extract, tiny_lift, out, 4.0)
@@ -131,12 +162,15 @@ def _evaluate(dataset: Path, workers: int, timeout_s: float = 300.0, episodes: i
 
 
 @pytest.mark.parametrize(("kind", "how"), DEATHS)
-def test_rollout_worker_death_is_one_clear_error(kind: str, how: str, tiny_lift: Path,
-                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+def test_rollout_worker_death_is_one_clear_error(
+    kind: str, how: str, tiny_lift: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setenv(FAULT_ENV, f"{kind}:3")
     _, err = within(BOUND_S, _evaluate, tiny_lift, 2)
     assert isinstance(err, WorkerError), err  # not a raw EOFError
-    assert re.search(rf"rollout worker \d \(pid \d+\) {how}.* while running 'step' \(episode [01]\)", str(err)), str(err)
+    assert re.search(rf"rollout worker \d \(pid \d+\) {how}.* while running 'step' \(episode [01]\)", str(err)), str(
+        err
+    )
 
 
 def test_hung_rollout_worker_is_stopped_after_its_timeout(tiny_lift: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -28,8 +28,9 @@ def _sha(path: Path) -> str:
 
 def _start(*args: str) -> subprocess.Popen[bytes]:
     env = {**os.environ, "DEMOLEARN_NO_PROGRESS": "1"}
-    return subprocess.Popen([sys.executable, "-m", "demolearn.cli", *args], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    return subprocess.Popen(
+        [sys.executable, "-m", "demolearn.cli", *args], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
 
 
 def _kill_while_writing(p: subprocess.Popen[bytes], target: Path, timeout: float = 300) -> bool:
@@ -65,19 +66,38 @@ def test_kill_mid_write_leaves_old_or_complete_file(command: str, lift_dataset: 
     if command == "generate":
         p = _start("generate", "--task", "lift", "--num-demos", "30", "--out", str(target), "--force")
     elif command == "extract-obs":
-        p = _start("dataset", "extract-obs", str(lift_dataset), str(target), "--cameras", "agentview",
-                   "--image-size", "48", "--force", "--quiet")
+        p = _start(
+            "dataset",
+            "extract-obs",
+            str(lift_dataset),
+            str(target),
+            "--cameras",
+            "agentview",
+            "--image-size",
+            "48",
+            "--force",
+            "--quiet",
+        )
     else:
-        p = _start("dataset", "merge", str(target), str(lift_dataset), str(lift_dataset), str(lift_dataset),
-                   "--force", "--quiet")
+        p = _start(
+            "dataset",
+            "merge",
+            str(target),
+            str(lift_dataset),
+            str(lift_dataset),
+            str(lift_dataset),
+            "--force",
+            "--quiet",
+        )
     caught = _kill_while_writing(p, target)
     assert caught, f"{command} finished before it could be killed mid-write"
     assert _old_or_complete(target, old) == "old"
 
 
 @pytest.mark.parametrize("command", ["split", "subset"])
-def test_kill_around_an_in_place_edit_leaves_old_or_complete_file(command: str, lift_dataset: Path,
-                                                                  tmp_path: Path) -> None:
+def test_kill_around_an_in_place_edit_leaves_old_or_complete_file(
+    command: str, lift_dataset: Path, tmp_path: Path
+) -> None:
     outcomes = set()
     for delay in (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0):
         target = tmp_path / f"edit_{delay}.hdf5"

@@ -22,7 +22,6 @@ def test_scoring_many_actions_equals_tiling_the_features() -> None:
     torch.testing.assert_close(one, tiled[:, 3], rtol=1e-5, atol=1e-5)
 
 
-
 @pytest.mark.parametrize("layers", [(64, 64), ()])
 def test_bf16_critics_compute_their_output_layer_in_fp32(layers: tuple[int, ...]) -> None:
     """Under bf16 autocast the hidden layers run in bf16 and the scalar output layer in fp32, outside
@@ -35,6 +34,7 @@ def test_bf16_critics_compute_their_output_layer_in_fp32(layers: tuple[int, ...]
     def spy(name: str) -> Callable[..., None]:
         def hook(mod: nn.Module, args: tuple[torch.Tensor, ...], out: torch.Tensor) -> None:
             seen.append((name, args[0].dtype, out.dtype, torch.is_autocast_enabled("cpu")))
+
         return hook
 
     for net in (q, v):
@@ -42,8 +42,11 @@ def test_bf16_critics_compute_their_output_layer_in_fp32(layers: tuple[int, ...]
         for i, m in enumerate(linears):
             m.register_forward_hook(spy("out" if i == len(linears) - 1 else "hidden"))
     feats = torch.randn(8, 20)
-    for value, shape in ((q.score(feats, torch.rand(8, 7)), (8,)), (v(feats), (8,)),  # type: ignore[arg-type]
-                         (q.score(feats, torch.rand(8, 5, 7)), (8, 5))):
+    for value, shape in (
+        (q.score(feats, torch.rand(8, 7)), (8,)),
+        (v(feats), (8,)),  # type: ignore[arg-type]
+        (q.score(feats, torch.rand(8, 5, 7)), (8, 5)),
+    ):
         assert value.dtype == torch.float32 and value.shape == shape
     outs, hidden = [s for s in seen if s[0] == "out"], [s for s in seen if s[0] == "hidden"]
     assert outs and all(s[1] == s[2] == torch.float32 and not s[3] for s in outs), seen

@@ -21,8 +21,9 @@ def _one_thread() -> None:
 @pytest.mark.parametrize("down_dims", [(16,), (16, 32), (16, 32, 64)])
 def test_unet_maps_a_chunk_to_a_chunk_and_uses_step_and_condition(down_dims: tuple[int, ...]) -> None:
     torch.manual_seed(0)
-    net = ConditionalUNet1D(action_dim=7, cond_dim=10, down_dims=down_dims, step_embed_dim=16, kernel_size=5,
-                            n_groups=8)
+    net = ConditionalUNet1D(
+        action_dim=7, cond_dim=10, down_dims=down_dims, step_embed_dim=16, kernel_size=5, n_groups=8
+    )
     x, cond = torch.randn(4, 16, 7), torch.randn(4, 10)
     k = torch.tensor([0, 5, 50, 99])
     out = net(x, k, cond)
@@ -43,7 +44,7 @@ def test_ema_copies_first_then_averages_with_the_power_warmup() -> None:
     online = nn.Linear(3, 2)
     ema = EMA(online, power=0.75, max_decay=0.9999)
     assert ema.decay(1) == ema.decay(2) == 0.0
-    assert math.isclose(ema.decay(3), 1 - 2 ** -0.75)
+    assert math.isclose(ema.decay(3), 1 - 2**-0.75)
     assert ema.decay(10**9) == 0.9999
     with torch.no_grad():
         online.weight.fill_(1.0)

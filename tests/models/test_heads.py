@@ -39,7 +39,7 @@ def test_low_noise_eval_returns_a_mode_mean() -> None:
     head = ActionHead(4, 3, HeadConfig(num_modes=5))
     feats = torch.randn(8, 4)
     raw = head.out(feats)
-    means = torch.tanh(raw[:, : 15].reshape(8, 5, 3))
+    means = torch.tanh(raw[:, :15].reshape(8, 5, 3))
     acts = head.act(feats)
     dist_to_modes = (means - acts[:, None]).abs().amax(-1).amin(-1)
     assert float(dist_to_modes.max()) < 1e-3  # std 1e-4: every sample sits on one mode's mean

@@ -20,11 +20,24 @@ TINY_OVERRIDES = {
 """Schedule of the test studies: seconds per run, rollouts on (so criteria have values)."""
 
 
-def tiny_toml(dataset: Path, *, name: str = "tiny", algos: tuple[str, ...] = ("bc",), seeds: int = 2,
-              extra: dict[str, str] | None = None) -> str:
+def tiny_toml(
+    dataset: Path,
+    *,
+    name: str = "tiny",
+    algos: tuple[str, ...] = ("bc",),
+    seeds: int = 2,
+    extra: dict[str, str] | None = None,
+) -> str:
     """A study TOML over an existing dataset file with the tiny schedule."""
-    lines = [f'name = "{name}"', f"algos = {list(algos)!r}".replace("'", '"'), f"seeds = {seeds}",
-             "[[datasets]]", f'path = "{dataset}"', 'type = "ph"', "[overrides]"]
+    lines = [
+        f'name = "{name}"',
+        f"algos = {list(algos)!r}".replace("'", '"'),
+        f"seeds = {seeds}",
+        "[[datasets]]",
+        f'path = "{dataset}"',
+        'type = "ph"',
+        "[overrides]",
+    ]
     lines += [f'"{k}" = "{v}"' for k, v in {**TINY_OVERRIDES, **(extra or {})}.items()]
     return "\n".join(lines) + "\n"
 

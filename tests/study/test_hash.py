@@ -18,8 +18,9 @@ FINGERPRINT = "sha256:" + "0" * 64
 
 
 def _config() -> RunConfig:
-    return resolve_config(algo="bc_rnn", dataset="/data/a.hdf5", seed=1, out_dir="/runs/x", preset="mh",
-                          overrides=[("train.lr", "3e-4")])
+    return resolve_config(
+        algo="bc_rnn", dataset="/data/a.hdf5", seed=1, out_dir="/runs/x", preset="mh", overrides=[("train.lr", "3e-4")]
+    )
 
 
 def _leaves(data: Any, path: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
@@ -43,11 +44,18 @@ def _changed(value: Any) -> Any:
 
 
 def test_hash_is_the_same_in_another_process() -> None:
-    code = ("from demolearn.train.config import resolve_config; from demolearn.study.plan import run_hash; "
-            "print(run_hash(resolve_config(algo='bc_rnn', dataset='/elsewhere.hdf5', seed=1, out_dir='/o', "
-            f"preset='mh', overrides=[('train.lr', '3e-4')]), '{FINGERPRINT}'))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env={"PYTHONHASHSEED": "123", "PATH": "/usr/bin:/bin"}).stdout.strip()
+    code = (
+        "from demolearn.train.config import resolve_config; from demolearn.study.plan import run_hash; "
+        "print(run_hash(resolve_config(algo='bc_rnn', dataset='/elsewhere.hdf5', seed=1, out_dir='/o', "
+        f"preset='mh', overrides=[('train.lr', '3e-4')]), '{FINGERPRINT}'))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={"PYTHONHASHSEED": "123", "PATH": "/usr/bin:/bin"},
+    ).stdout.strip()
     assert out == run_hash(_config(), FINGERPRINT)
     assert len(out) == 16
 
@@ -94,8 +102,10 @@ def test_recipe_datasets_are_generated_once_and_cached(tmp_path: Path) -> None:
     assert again == ref and ensure_dataset(again, show_progress=False) == path
     assert path.stat().st_mtime_ns == stamp, "a cached dataset was generated again"
     # the recipe, not the file, names it: other size, seed or cameras -> another cached file
-    others = [dataset_ref(DatasetEntry(task="lift", num_demos=4, seed=4), ObsSpace.LOW_DIM, tmp_path),
-              dataset_ref(DatasetEntry(task="lift", num_demos=3, seed=5), ObsSpace.LOW_DIM, tmp_path),
-              dataset_ref(entry, ObsSpace.IMAGE, tmp_path)]
+    others = [
+        dataset_ref(DatasetEntry(task="lift", num_demos=4, seed=4), ObsSpace.LOW_DIM, tmp_path),
+        dataset_ref(DatasetEntry(task="lift", num_demos=3, seed=5), ObsSpace.LOW_DIM, tmp_path),
+        dataset_ref(entry, ObsSpace.IMAGE, tmp_path),
+    ]
     assert len({ref.path, *(o.path for o in others)}) == 4
     assert others[2].recipe is not None and others[2].recipe.cameras == ("agentview", "robot0_eye_in_hand")

@@ -34,15 +34,18 @@ def _row(high: float | None, low: float | None, paper: tuple[float, float] | Non
     return Row("Can (PH)", Side("A", cell(high), cell(ph)), Side("B", cell(low), cell(pl)))
 
 
-@pytest.mark.parametrize("rows, verdict, gap", [
-    ([_row(0.9, 0.6), _row(0.8, 0.8)], "reproduced", 0.15),             # +30 and 0: mean +15, none below -5
-    ([_row(0.9, 0.6), _row(0.5, 0.7)], "within noise", 0.05),           # one cell 20 points the wrong way
-    ([_row(0.4, 0.6), _row(0.7, 0.8)], "reversed", -0.15),
-    ([_row(0.62, 0.6)], "within noise", 0.02),                          # below one rollout in 20
-    ([_row(1.0, 0.95), _row(0.97, 1.0)], "saturated", None),            # every policy solves it
-    ([_row(1.0, 0.95), _row(0.9, 0.7)], "reproduced", 0.2),             # the saturated cell does not count
-    ([_row(None, 0.5), _row(0.9, None)], "not measured", None),
-])
+@pytest.mark.parametrize(
+    "rows, verdict, gap",
+    [
+        ([_row(0.9, 0.6), _row(0.8, 0.8)], "reproduced", 0.15),  # +30 and 0: mean +15, none below -5
+        ([_row(0.9, 0.6), _row(0.5, 0.7)], "within noise", 0.05),  # one cell 20 points the wrong way
+        ([_row(0.4, 0.6), _row(0.7, 0.8)], "reversed", -0.15),
+        ([_row(0.62, 0.6)], "within noise", 0.02),  # below one rollout in 20
+        ([_row(1.0, 0.95), _row(0.97, 1.0)], "saturated", None),  # every policy solves it
+        ([_row(1.0, 0.95), _row(0.9, 0.7)], "reproduced", 0.2),  # the saturated cell does not count
+        ([_row(None, 0.5), _row(0.9, None)], "not measured", None),
+    ],
+)
 def test_judge_follows_the_rule(rows: list[Row], verdict: str, gap: float | None) -> None:
     lesson = judge(Lesson("Lx", "A above B", rows))
     assert lesson.verdict == verdict
@@ -56,8 +59,9 @@ def test_paper_gap_is_over_the_cells_the_paper_reports() -> None:
     assert "(paper +20.0)" in lesson.sentence()
 
 
-def test_lessons_of_a_database_without_lesson_studies(lift_dataset: Path, tmp_path: Path,
-                                                      capsys: pytest.CaptureFixture[str]) -> None:
+def test_lessons_of_a_database_without_lesson_studies(
+    lift_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     spec = tmp_path / "tiny.toml"
     spec.write_text(tiny_toml(lift_dataset, seeds=1))
     db = tmp_path / "s.sqlite"
@@ -106,15 +110,19 @@ def test_mh_lessons_note_the_pace_of_successful_rollouts(lift_dataset: Path, tmp
     # what the loop logs when rollouts succeed (a tiny schedule cannot): 150 steps
     con = sqlite3.connect(db)
     for (run_id, epoch), steps in zip(sorted(best.items()), (150.0,)):
-        row = json.loads(con.execute("SELECT metrics_json FROM epochs WHERE run_id=? AND epoch=?",
-                                     (run_id, epoch)).fetchone()[0])
-        con.execute("UPDATE epochs SET metrics_json=? WHERE run_id=? AND epoch=?",
-                    (json.dumps({**row, "eval/success_length": steps}), run_id, epoch))
+        row = json.loads(
+            con.execute("SELECT metrics_json FROM epochs WHERE run_id=? AND epoch=?", (run_id, epoch)).fetchone()[0]
+        )
+        con.execute(
+            "UPDATE epochs SET metrics_json=? WHERE run_id=? AND epoch=?",
+            (json.dumps({**row, "eval/success_length": steps}), run_id, epoch),
+        )
     # and a curve that ends on its best evaluation, above the one before: 0% then 50%
     for epoch, rate in ((1, 0.0), (2, 0.5)):
         row = json.loads(con.execute("SELECT metrics_json FROM epochs WHERE epoch=?", (epoch,)).fetchone()[0])
-        con.execute("UPDATE epochs SET metrics_json=? WHERE epoch=?",
-                    (json.dumps({**row, "eval/success_rate": rate}), epoch))
+        con.execute(
+            "UPDATE epochs SET metrics_json=? WHERE epoch=?", (json.dumps({**row, "eval/success_rate": rate}), epoch)
+        )
     con.commit()
     con.close()
     with ResultStore(db, readonly=True) as store:
@@ -122,8 +130,10 @@ def test_mh_lessons_note_the_pace_of_successful_rollouts(lift_dataset: Path, tmp
         rising = rising_note(store, "mh-quality")
         items = {x.key: x for x in lessons(store)}
         assert rising_note(store, "mh-quality", algos=("bc_rnn",)) == "", "no BC-RNN run in this study"
-    assert note == ("Steps the best checkpoint's successful rollouts take, mean over runs: all 150 (1 run) "
-                    "(rollout horizon 5).")
-    assert rising == ("Runs still rising at their last evaluation (best = last, above the one before): 1 of 1 "
-                      "(bc lift ph 1 of 1).")
+    assert note == (
+        "Steps the best checkpoint's successful rollouts take, mean over runs: all 150 (1 run) (rollout horizon 5)."
+    )
+    assert rising == (
+        "Runs still rising at their last evaluation (best = last, above the one before): 1 of 1 (bc lift ph 1 of 1)."
+    )
     assert items["MH-b"].note == f"{note} {rising}" and items["MH-a"].note.endswith(note)

@@ -50,20 +50,42 @@ def _has_last(run_dir: Path) -> bool:
 
 @pytest.mark.parametrize(("executor", "workers"), [("inline", 2), ("process", 3)])
 def test_a_second_driver_refuses_and_a_sigkilled_driver_leaves_no_worker(
-        executor: str, workers: int, lift_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    executor: str, workers: int, lift_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """`workers`: the driver's descendants while a run evaluates (the run's process, for `process`,
     and its two rollout workers)."""
     spec = tmp_path / "long.toml"
-    spec.write_text(tiny_toml(lift_dataset, seeds=1, extra={"train.num_epochs": "200", "train.steps_per_epoch": "5",
-                                                          "eval.workers": "2"}))
+    spec.write_text(
+        tiny_toml(
+            lift_dataset, seeds=1, extra={"train.num_epochs": "200", "train.steps_per_epoch": "5", "eval.workers": "2"}
+        )
+    )
     db = tmp_path / "s.sqlite"
-    proc = subprocess.Popen([sys.executable, "-m", "demolearn.cli", "study", "run", str(spec), "--db", str(db),
-                             "--quiet", "--executor", executor], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            env={**os.environ, "DEMOLEARN_NO_PROGRESS": "1"})
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "demolearn.cli",
+            "study",
+            "run",
+            str(spec),
+            "--db",
+            str(db),
+            "--quiet",
+            "--executor",
+            executor,
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env={**os.environ, "DEMOLEARN_NO_PROGRESS": "1"},
+    )
     try:
         deadline = time.time() + 300
-        while proc.poll() is None and time.time() < deadline and not any(
-                s == "running" and _has_last(d) for s, d in _runs(db)):
+        while (
+            proc.poll() is None
+            and time.time() < deadline
+            and not any(s == "running" and _has_last(d) for s, d in _runs(db))
+        ):
             time.sleep(0.05)
         assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
         kids = wait_for_descendants(proc.pid, workers, timeout_s=120)
@@ -87,8 +109,9 @@ def test_a_killed_run_process_fails_that_run_alone_and_resumes_on_retry(lift_dat
     signal, the run beside it goes on to the end, and `--retry-failed` resumes the failed one from
     its `last.pt`."""
     spec_path = tmp_path / "tiny.toml"
-    spec_path.write_text(tiny_toml(lift_dataset, seeds=2, extra={"train.num_epochs": "8",
-                                                               "train.steps_per_epoch": "20"}))
+    spec_path.write_text(
+        tiny_toml(lift_dataset, seeds=2, extra={"train.num_epochs": "8", "train.steps_per_epoch": "20"})
+    )
     db = tmp_path / "s.sqlite"
     killed: dict[str, Path] = {}
 
@@ -105,8 +128,9 @@ def test_a_killed_run_process_fails_that_run_alone_and_resumes_on_retry(lift_dat
 
     killer = threading.Thread(target=kill_one, daemon=True)
     killer.start()
-    report = run_study(load_spec(spec_path), db, max_parallel=2, executor=ProcessExecutor(2), show_progress=False,
-                       out=io.StringIO())
+    report = run_study(
+        load_spec(spec_path), db, max_parallel=2, executor=ProcessExecutor(2), show_progress=False, out=io.StringIO()
+    )
     killer.join()
     assert "dir" in killed, "both runs finished before the kill point; make them longer"
     assert (report.trained, report.failed) == (1, 1)
@@ -117,8 +141,9 @@ def test_a_killed_run_process_fails_that_run_alone_and_resumes_on_retry(lift_dat
     assert "SIGKILL" in dead.error, dead.error
     assert [r.status for d, r in rows.items() if d != killed["dir"]] == ["done"]
 
-    again = run_study(load_spec(spec_path), db, retry_failed=True, executor=InlineExecutor(), show_progress=False,
-                      out=io.StringIO())
+    again = run_study(
+        load_spec(spec_path), db, retry_failed=True, executor=InlineExecutor(), show_progress=False, out=io.StringIO()
+    )
     assert (again.already_done, again.trained, again.resumed, again.failed) == (1, 1, 1, 0)
     with ResultStore(db, readonly=True) as store:
         redone = next(r for r in store.runs("tiny") if Path(r.run_dir) == killed["dir"])

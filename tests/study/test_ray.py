@@ -22,8 +22,9 @@ def test_run_resources_follow_the_config() -> None:
     assert run_resources({}) == (1.0, 0.0)
 
 
-def test_two_run_study_on_local_ray_records_done_runs_with_their_ray_node(tiny_spec: Path, tmp_path: Path,
-                                                                         capsys: pytest.CaptureFixture[str]) -> None:
+def test_two_run_study_on_local_ray_records_done_runs_with_their_ray_node(
+    tiny_spec: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from demolearn.cli import main
     from demolearn.study.ray_executor import RayExecutor
 
@@ -33,8 +34,9 @@ def test_two_run_study_on_local_ray_records_done_runs_with_their_ray_node(tiny_s
         node_id = ray.get_runtime_context().get_node_id()
         with pytest.raises(DemolearnError, match="no Ray node has them"):  # would queue forever in Ray
             ex.submit(RunTask("big", {"train": {"num_threads": 64}}, resume=False))
-        report = run_study(load_spec(tiny_spec), db, max_parallel=None, executor=ex, show_progress=False,
-                           out=io.StringIO())
+        report = run_study(
+            load_spec(tiny_spec), db, max_parallel=None, executor=ex, show_progress=False, out=io.StringIO()
+        )
     finally:
         ex.close()
     assert not ray.is_initialized(), "the executor that started Ray stops it"
@@ -55,5 +57,19 @@ def test_two_run_study_on_local_ray_records_done_runs_with_their_ray_node(tiny_s
 def test_address_needs_the_ray_executor(tiny_spec: Path, tmp_path: Path) -> None:
     from demolearn.cli import main
 
-    assert main(["study", "run", str(tiny_spec), "--db", str(tmp_path / "s.sqlite"), "--executor", "inline",
-                 "--address", "auto"]) == 2
+    assert (
+        main(
+            [
+                "study",
+                "run",
+                str(tiny_spec),
+                "--db",
+                str(tmp_path / "s.sqlite"),
+                "--executor",
+                "inline",
+                "--address",
+                "auto",
+            ]
+        )
+        == 2
+    )

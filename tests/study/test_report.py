@@ -20,8 +20,13 @@ from demolearn.study.table import build_table
 from tests.study.conftest import tiny_toml
 
 BROWSERS = ("chromium-headless-shell", "chromium", "chromium-browser", "google-chrome")
-REPORT_SCHEDULE = {"train.num_epochs": "3", "eval.episodes": "2", "eval.horizon": "10",
-                   "eval.video_episodes": "1", "eval.video_size": "48"}
+REPORT_SCHEDULE = {
+    "train.num_epochs": "3",
+    "eval.episodes": "2",
+    "eval.horizon": "10",
+    "eval.video_episodes": "1",
+    "eval.video_size": "48",
+}
 """Three evaluated epochs (a rank correlation needs 3) and a small rollout video at each."""
 
 
@@ -33,9 +38,21 @@ def _chrome(*args: str) -> subprocess.CompletedProcess[str]:
     browser = _browser()
     assert browser is not None
     # --no-sandbox: CI runs as root, where Chromium's sandbox refuses to start.
-    return subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
-                           "--virtual-time-budget=5000", *args], capture_output=True, text=True, timeout=120,
-                          check=True)
+    return subprocess.run(
+        [
+            browser,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--hide-scrollbars",
+            "--virtual-time-budget=5000",
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -67,8 +84,11 @@ def test_spearman_matches_the_definition_with_ties() -> None:
 def test_selection_losses_compare_criteria_on_the_same_seeds() -> None:
     row, col = ("bc", "default", ""), ("lift", "ph", "", "low_dim", Criterion.BEST)
     best, lvl, last = Criterion.BEST, Criterion.LOWEST_VALID_LOSS, Criterion.LAST
-    rates = {"a": {best: 0.8, lvl: 0.4, last: 0.6}, "b": {best: 0.6, lvl: 0.6, last: 0.5},
-             "c": {best: 1.0, lvl: None, last: 1.0}}  # no validation loss: left out of the comparison
+    rates = {
+        "a": {best: 0.8, lvl: 0.4, last: 0.6},
+        "b": {best: 0.6, lvl: 0.6, last: 0.5},
+        "c": {best: 1.0, lvl: None, last: 1.0},
+    }  # no validation loss: left out of the comparison
     (cell,) = selection_losses(rates, {k: (row, col) for k in rates})
     assert cell.n == 2 and cell.success[best] == pytest.approx(0.7)
     assert cell.loss[lvl] == pytest.approx(0.2) and cell.loss[last] == pytest.approx(0.15)
@@ -88,8 +108,9 @@ def test_report_is_self_contained_and_renders_in_a_headless_browser(report_study
 
     with ResultStore(report_study, readonly=True) as store:
         labels = [r.labels for r in store.runs("tiny")]
-        cells = {c: build_table(labels, {c: store.criterion_values("tiny", c)}) for c in (Criterion.BEST,
-                                                                                         Criterion.LAST)}
+        cells = {
+            c: build_table(labels, {c: store.criterion_values("tiny", c)}) for c in (Criterion.BEST, Criterion.LAST)
+        }
     expected = [next(iter(t.cells.values())).text() for t in cells.values()]
     paper = paper_value(algo="bc", task="lift", dataset="ph")
     assert paper is not None
@@ -99,13 +120,18 @@ def test_report_is_self_contained_and_renders_in_a_headless_browser(report_study
         pytest.skip("no headless browser: apt-get install chromium-headless-shell (make setup does, as root)")
     # Measure what the browser drew: a copy of the page with a probe that writes sizes into the DOM.
     probe = tmp_path / "probe.html"
-    probe.write_text(page.replace("</body>", """<script>
+    probe.write_text(
+        page.replace(
+            "</body>",
+            """<script>
       addEventListener('load', () => {
         const p = document.createElement('pre'); p.id = 'probe';
         p.textContent = [...document.querySelectorAll('img.curve')].map(
           i => `img ${i.naturalWidth}x${i.naturalHeight} ${Math.round(i.getBoundingClientRect().width)}`).join('\\n');
         document.body.appendChild(p);
-      });</script></body>"""))
+      });</script></body>""",
+        )
+    )
     dom = _chrome("--dump-dom", probe.as_uri()).stdout
     assert "<h1>Study <code>tiny</code></h1>" in dom
     for text in expected:  # the `study table` cells, best and last
@@ -113,8 +139,7 @@ def test_report_is_self_contained_and_renders_in_a_headless_browser(report_study
     assert f"paper {paper.stat.text()}" in dom and "table:core_low_dim_all" in dom
     assert "Do offline signals rank checkpoints?" in dom and "Policy selection" in dom
     assert "The paper's lessons on this database" in dom and "L1 (history helps on human data" in dom
-    (width, height, shown), = [tuple(map(int, re.findall(r"\d+", m))) for m in
-                               re.findall(r"img \d+x\d+ \d+", dom)]
+    ((width, height, shown),) = [tuple(map(int, re.findall(r"\d+", m))) for m in re.findall(r"img \d+x\d+ \d+", dom)]
     assert width >= 600 and height >= 200 and shown >= 600, "the learning-curve PNG did not decode or draw"
 
     shot = tmp_path / "report.png"
@@ -127,8 +152,9 @@ def test_report_is_self_contained_and_renders_in_a_headless_browser(report_study
     assert colours > 200 and not_white > 0.03, f"blank-looking screenshot: {colours} colours, {not_white:.1%} ink"
 
 
-def test_report_links_videos_instead_of_embedding_them_on_request(report_study: Path, tmp_path: Path,
-                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+def test_report_links_videos_instead_of_embedding_them_on_request(
+    report_study: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """`--embed-videos-mb 0`: a small page whose videos are file links; a negative size is refused."""
     from demolearn.cli import main
 

@@ -25,15 +25,17 @@ def _rows(db: Path) -> dict[int, tuple[str, int, float | None]]:
     """seed -> (status, attempts, finished_at), read through a plain SQLite connection."""
     con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
     try:
-        rows = con.execute("SELECT sr.seed, r.status, r.attempts, r.finished_at FROM runs r "
-                           "JOIN study_runs sr ON sr.run_id = r.run_id").fetchall()
+        rows = con.execute(
+            "SELECT sr.seed, r.status, r.attempts, r.finished_at FROM runs r JOIN study_runs sr ON sr.run_id = r.run_id"
+        ).fetchall()
     finally:
         con.close()
     return {seed: (status, attempts, finished) for seed, status, attempts, finished in rows}
 
 
-def test_failed_run_is_recorded_kept_and_retried(tiny_spec: Path, tmp_path: Path,
-                                                 capsys: pytest.CaptureFixture[str]) -> None:
+def test_failed_run_is_recorded_kept_and_retried(
+    tiny_spec: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     db = tmp_path / "study" / "s.sqlite"
     spec = load_spec(tiny_spec)
     runs = expand(spec, cache_dir=db.parent, runs_dir=db.parent / "runs")
@@ -74,8 +76,10 @@ KILL_SCHEDULE = {"train.num_epochs": "8", "train.steps_per_epoch": "20"}
 
 def _losses(db: Path) -> dict[str, list[tuple[int, float, float]]]:
     with ResultStore(db, readonly=True) as store:
-        return {r.run_id: [(e["epoch"], e["train/loss"], e["valid/loss"]) for e in store.epochs(r.run_id)]
-                for r in store.runs("tiny")}
+        return {
+            r.run_id: [(e["epoch"], e["train/loss"], e["valid/loss"]) for e in store.epochs(r.run_id)]
+            for r in store.runs("tiny")
+        }
 
 
 def _table(db: Path) -> str:
@@ -100,8 +104,11 @@ def _wait_for_kill_point(proc: subprocess.Popen[bytes], db: Path, timeout: float
             except sqlite3.OperationalError:  # the driver is creating the schema
                 rows = []
             done = [d for s, d in rows if s == "done"]
-            running = [d for s, d in rows  # run folders are stored relative to the database's folder
-                       if s == "running" and (db.parent / d / "checkpoints" / "last.pt").exists()]
+            running = [
+                d
+                for s, d in rows  # run folders are stored relative to the database's folder
+                if s == "running" and (db.parent / d / "checkpoints" / "last.pt").exists()
+            ]
             if done and running:
                 return
         time.sleep(0.02)
@@ -114,9 +121,24 @@ def test_sigkilled_driver_resumes_without_rerunning_done_runs(lift_dataset: Path
     killed_db, clean_db = tmp_path / "killed" / "s.sqlite", tmp_path / "clean" / "s.sqlite"
     env = {**os.environ, "DEMOLEARN_NO_PROGRESS": "1"}
     # inline: one run at a time, so the kill finds one run done, one running and one pending
-    proc = subprocess.Popen([sys.executable, "-m", "demolearn.cli", "study", "run", str(spec_path),
-                             "--db", str(killed_db), "--quiet", "--executor", "inline"], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "demolearn.cli",
+            "study",
+            "run",
+            str(spec_path),
+            "--db",
+            str(killed_db),
+            "--quiet",
+            "--executor",
+            "inline",
+        ],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     try:
         _wait_for_kill_point(proc, killed_db)
     finally:
@@ -154,13 +176,16 @@ def test_a_failed_run_keeps_its_traceback_in_its_folder(tmp_path: Path) -> None:
     assert "Traceback (most recent call last)" in text and outcome.error.split(":")[0] in text
 
 
-def test_only_trains_the_selection_and_keeps_the_study_whole(lift_dataset: Path, tmp_path: Path,
-                                                              capsys: pytest.CaptureFixture[str]) -> None:
+def test_only_trains_the_selection_and_keeps_the_study_whole(
+    lift_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     spec_path = tmp_path / "tiny.toml"
     spec_path.write_text(tiny_toml(lift_dataset, seeds=3))
     db = tmp_path / "study" / "s.sqlite"
-    assert main(["study", "run", str(spec_path), "--db", str(db), "--quiet", "--executor", "inline",
-                 "--only", "seed=0,2"]) == 0
+    assert (
+        main(["study", "run", str(spec_path), "--db", str(db), "--quiet", "--executor", "inline", "--only", "seed=0,2"])
+        == 0
+    )
     out = capsys.readouterr().out
     assert "3 runs, 0 done, 0 failed (kept), 2 to train, 1 left for later (--only)" in out
     assert {seed: row[0] for seed, row in _rows(db).items()} == {0: "done", 1: "pending", 2: "done"}
@@ -168,8 +193,25 @@ def test_only_trains_the_selection_and_keeps_the_study_whole(lift_dataset: Path,
     assert "study tiny: 2 done, 0 running, 1 pending, 0 failed" in capsys.readouterr().out
 
     # a selection that matches nothing left trains nothing; then the rest, with no --only
-    assert main(["study", "run", str(spec_path), "--db", str(db), "--quiet", "--executor", "inline",
-                 "--only", "algo=bc", "--only", "seed=0"]) == 0
+    assert (
+        main(
+            [
+                "study",
+                "run",
+                str(spec_path),
+                "--db",
+                str(db),
+                "--quiet",
+                "--executor",
+                "inline",
+                "--only",
+                "algo=bc",
+                "--only",
+                "seed=0",
+            ]
+        )
+        == 0
+    )
     assert "0 to train, 1 left for later" in capsys.readouterr().out
     assert main(["study", "run", str(spec_path), "--db", str(db), "--quiet", "--executor", "inline"]) == 0
     assert "3 runs, 2 done, 0 failed (kept), 1 to train" in capsys.readouterr().out
@@ -177,8 +219,9 @@ def test_only_trains_the_selection_and_keeps_the_study_whole(lift_dataset: Path,
 
 
 @pytest.mark.parametrize("bad, says", [("seed", "is not LABEL=V1,V2"), ("colour=red", "--only names 'colour'")])
-def test_only_bad_value_is_one_line_exit_2(tiny_spec: Path, tmp_path: Path, bad: str, says: str,
-                                           capsys: pytest.CaptureFixture[str]) -> None:
+def test_only_bad_value_is_one_line_exit_2(
+    tiny_spec: Path, tmp_path: Path, bad: str, says: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     db = tmp_path / "s.sqlite"
     assert main(["study", "run", str(tiny_spec), "--db", str(db), "--only", bad]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -186,13 +229,16 @@ def test_only_bad_value_is_one_line_exit_2(tiny_spec: Path, tmp_path: Path, bad:
     assert not db.exists()
 
 
-def test_dump_restore_keeps_results_and_resumes(lift_dataset: Path, tmp_path: Path,
-                                                capsys: pytest.CaptureFixture[str]) -> None:
+def test_dump_restore_keeps_results_and_resumes(
+    lift_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     spec_path = tmp_path / "tiny.toml"
     spec_path.write_text(tiny_toml(lift_dataset, seeds=2))
     db, sql, again = tmp_path / "a" / "s.sqlite", tmp_path / "s.sql", tmp_path / "b" / "s.sqlite"
-    assert main(["study", "run", str(spec_path), "--db", str(db), "--quiet", "--executor", "inline",
-                 "--only", "seed=0"]) == 0
+    assert (
+        main(["study", "run", str(spec_path), "--db", str(db), "--quiet", "--executor", "inline", "--only", "seed=0"])
+        == 0
+    )
     capsys.readouterr()
     assert main(["study", "table", str(db)]) == 0
     table = capsys.readouterr().out
@@ -215,8 +261,9 @@ def test_dump_restore_keeps_results_and_resumes(lift_dataset: Path, tmp_path: Pa
     assert "not a study dump" in capsys.readouterr().err and not (tmp_path / "c.sqlite").exists()
 
 
-def test_a_run_finished_in_its_folder_is_read_back_not_trained(lift_dataset: Path, tmp_path: Path,
-                                                                capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_run_finished_in_its_folder_is_read_back_not_trained(
+    lift_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """Two databases in one folder share run folders (run ids are config hashes): the second one
     records what the first trained, without training it again or touching its files; a finished
     folder whose config no longer matches is refused (failed, one line), never deleted."""

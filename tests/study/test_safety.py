@@ -37,23 +37,36 @@ def study_db(tiny_spec: Path, tmp_path: Path) -> Path:
     with ResultStore(db) as store:
         store.register_study(spec.name, spec.to_json(), runs)
         store.mark_running(runs[0].run_id)
-        store.record(RunOutcome(runs[0].run_id, ok=True, node="n:1", wall_s=1.0, summary=summary,
-                                epochs=[{"epoch": 1, "train/loss": 1.0, "valid/loss": 1.0, "eval/success_rate": 0.5}],
-                                artifacts=[Artifact("video", "videos/epoch_1.mp4", 10)], version="0.0.1",
-                                commit="0123abcd"))
+        store.record(
+            RunOutcome(
+                runs[0].run_id,
+                ok=True,
+                node="n:1",
+                wall_s=1.0,
+                summary=summary,
+                epochs=[{"epoch": 1, "train/loss": 1.0, "valid/loss": 1.0, "eval/success_rate": 0.5}],
+                artifacts=[Artifact("video", "videos/epoch_1.mp4", 10)],
+                version="0.0.1",
+                commit="0123abcd",
+            )
+        )
     return db
 
 
 # ----------------------------------------------------------------------------- dump and restore
-def test_restore_refuses_a_dump_that_attaches_or_vacuums_into_another_file(study_db: Path, tmp_path: Path,
-                                                                        capsys: pytest.CaptureFixture[str]) -> None:
+def test_restore_refuses_a_dump_that_attaches_or_vacuums_into_another_file(
+    study_db: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     sql = tmp_path / "s.sql"
     assert main(["study", "dump", str(study_db), str(sql)]) == 0
     good = sql.read_text()
     victim = tmp_path / "elsewhere.sqlite"
-    for evil in (f"ATTACH '{victim}' AS x; CREATE TABLE x.t(a);", f"VACUUM INTO '{victim}';",
-                 "CREATE TRIGGER t AFTER INSERT ON meta BEGIN DELETE FROM runs; END;",
-                 "PRAGMA writable_schema=ON;"):
+    for evil in (
+        f"ATTACH '{victim}' AS x; CREATE TABLE x.t(a);",
+        f"VACUUM INTO '{victim}';",
+        "CREATE TRIGGER t AFTER INSERT ON meta BEGIN DELETE FROM runs; END;",
+        "PRAGMA writable_schema=ON;",
+    ):
         hostile = tmp_path / "hostile.sql"
         hostile.write_text(good + evil + "\n")  # after the dump's COMMIT, where VACUUM INTO runs
         out = tmp_path / "restored.sqlite"
@@ -63,8 +76,9 @@ def test_restore_refuses_a_dump_that_attaches_or_vacuums_into_another_file(study
     assert main(["study", "restore", str(sql), str(tmp_path / "ok.sqlite")]) == 0  # its own dump restores
 
 
-def test_dump_never_replaces_a_file_without_force_nor_its_own_database(study_db: Path, tmp_path: Path,
-                                                                       capsys: pytest.CaptureFixture[str]) -> None:
+def test_dump_never_replaces_a_file_without_force_nor_its_own_database(
+    study_db: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     before = study_db.read_bytes()
     assert main(["study", "dump", str(study_db), str(study_db)]) == 2
     _one_line(capsys, "OUT is the database itself")
@@ -97,8 +111,9 @@ def test_stored_paths_are_relative_to_the_database_and_old_absolute_ones_still_r
 
 
 # ----------------------------------------------------------------------------- hostile values in the report
-def test_report_escapes_every_value_from_the_database(study_db: Path, tmp_path: Path,
-                                                      capsys: pytest.CaptureFixture[str]) -> None:
+def test_report_escapes_every_value_from_the_database(
+    study_db: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     evil = "<script>alert(1)</script>"
     con = sqlite3.connect(study_db)
     con.execute("UPDATE study_runs SET variant = ?, grid = ?", (evil + "$x$", evil))
@@ -118,8 +133,9 @@ def test_report_escapes_every_value_from_the_database(study_db: Path, tmp_path: 
 # ----------------------------------------------------------------------------- what is not a database
 @pytest.mark.parametrize("what", ["text", "folder", "empty-sqlite"])
 @pytest.mark.parametrize("command", ["status", "table", "report", "lessons", "dump"])
-def test_a_file_that_is_no_study_database_is_one_line(what: str, command: str, tmp_path: Path,
-                                                      capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_file_that_is_no_study_database_is_one_line(
+    what: str, command: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     db = tmp_path / "not.sqlite"
     if what == "text":
         db.write_text("hello, not a database\n" * 100)
@@ -127,14 +143,17 @@ def test_a_file_that_is_no_study_database_is_one_line(what: str, command: str, t
         db.mkdir()
     else:
         sqlite3.connect(db).close()  # a database with none of the store's tables
-    argv = {"report": ["report", str(db), "--out", str(tmp_path / "r.html")],
-            "dump": ["study", "dump", str(db), str(tmp_path / "d.sql")]}.get(command, ["study", command, str(db)])
+    argv = {
+        "report": ["report", str(db), "--out", str(tmp_path / "r.html")],
+        "dump": ["study", "dump", str(db), str(tmp_path / "d.sql")],
+    }.get(command, ["study", command, str(db)])
     assert main(argv) == 2
     _one_line(capsys, str(db))
 
 
-def test_study_run_on_a_file_that_is_no_database_is_one_line(tiny_spec: Path, tmp_path: Path,
-                                                             capsys: pytest.CaptureFixture[str]) -> None:
+def test_study_run_on_a_file_that_is_no_database_is_one_line(
+    tiny_spec: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     db = tmp_path / "not.sqlite"
     db.write_text("hello")
     assert main(["study", "run", str(tiny_spec), "--db", str(db), "--executor", "inline", "--quiet"]) == 2
@@ -177,8 +196,9 @@ def test_fewer_seeds_or_tasks_keep_the_other_runs_in_the_study(lift_dataset: Pat
         assert [r.run_id for r in rows] == [changed[0].run_id, three[1].run_id, three[2].run_id]
 
 
-def test_status_flags_runs_of_another_version_and_old_databases_migrate(study_db: Path, tmp_path: Path,
-                                                                       capsys: pytest.CaptureFixture[str]) -> None:
+def test_status_flags_runs_of_another_version_and_old_databases_migrate(
+    study_db: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["study", "status", str(study_db)]) == 0
     out = capsys.readouterr().out
     assert "[trained by demolearn 0.0.1 at 0123abcd" in out and "1 trained by another demolearn version" in out

@@ -18,8 +18,17 @@ def _expand(spec, tmp_path: Path):  # type: ignore[no-untyped-def]
     return expand(spec, cache_dir=tmp_path, runs_dir=tmp_path / "runs")
 
 
-@pytest.mark.parametrize(("name", "runs"), [("core", 579), ("mh-quality", 606), ("dataset-size", 144),
-                                            ("obs-ablation", 96), ("hyper-ablation", 120), ("selection", 24)])
+@pytest.mark.parametrize(
+    ("name", "runs"),
+    [
+        ("core", 579),
+        ("mh-quality", 606),
+        ("dataset-size", 144),
+        ("obs-ablation", 96),
+        ("hyper-ablation", 120),
+        ("selection", 24),
+    ],
+)
 def test_builtin_sizes_follow_the_paper(name: str, runs: int, tmp_path: Path) -> None:
     # core: 11 datasets x 10 algos low-dim + (11 x 8 image - 5 CQL cells the paper left out), x 3 seeds
     assert len(_expand(builtin_spec(name), tmp_path)) == runs
@@ -33,14 +42,32 @@ def test_core_with_the_paper_algorithms_is_the_paper_grid(tmp_path: Path) -> Non
 
 
 def test_scaling_flags_cut_core(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["study", "show", "core", "--tasks", "lift", "--datasets", "ph", "--seeds", "1",
-                 "--db", str(tmp_path / "s.sqlite")]) == 0
+    assert (
+        main(
+            [
+                "study",
+                "show",
+                "core",
+                "--tasks",
+                "lift",
+                "--datasets",
+                "ph",
+                "--seeds",
+                "1",
+                "--db",
+                str(tmp_path / "s.sqlite"),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     # 10 algorithms low-dim + image for all but HBC and IRIS
     assert out.startswith("study core: 18 runs")
     assert " hbc lift ph low_dim seed 0" in out and " hbc lift ph image" not in out
-    spec = scale_spec(builtin_spec("core"), ScaleOptions(tasks=("lift", "can"), algos=("bc_rnn",), seeds=2,
-                                                         obs_spaces=(ObsSpace.LOW_DIM,)))
+    spec = scale_spec(
+        builtin_spec("core"),
+        ScaleOptions(tasks=("lift", "can"), algos=("bc_rnn",), seeds=2, obs_spaces=(ObsSpace.LOW_DIM,)),
+    )
     runs = _expand(spec, tmp_path)
     # lift and can each have MG, PH, MH: 6 datasets x 1 algo x 2 seeds
     assert len(runs) == 12 and {r.labels.seed for r in runs} == {0, 1}
@@ -50,8 +77,9 @@ def test_selection_reuses_core_runs(tmp_path: Path) -> None:
     core = {r.run_id for r in _expand(builtin_spec("core"), tmp_path)}
     selection = {r.run_id for r in _expand(builtin_spec("selection"), tmp_path)}
     assert selection <= core
-    ablation_defaults = {r.run_id for r in _expand(builtin_spec("hyper-ablation"), tmp_path)
-                         if r.labels.variant == "default"}
+    ablation_defaults = {
+        r.run_id for r in _expand(builtin_spec("hyper-ablation"), tmp_path) if r.labels.variant == "default"
+    }
     assert ablation_defaults <= core
 
 
@@ -72,10 +100,16 @@ def test_ablation_variants(tmp_path: Path) -> None:
 
 
 def test_subsets_select_filter_keys(tmp_path: Path) -> None:
-    runs = _expand(scale_spec(builtin_spec("mh-quality"), ScaleOptions(tasks=("can",), algos=("bc",), seeds=1,
-                                                                       obs_spaces=(ObsSpace.LOW_DIM,))), tmp_path)
-    keys = {(r.labels.dataset, r.labels.subset): (r.config.train.filter_key, r.config.train.valid_filter_key)
-            for r in runs}
+    runs = _expand(
+        scale_spec(
+            builtin_spec("mh-quality"),
+            ScaleOptions(tasks=("can",), algos=("bc",), seeds=1, obs_spaces=(ObsSpace.LOW_DIM,)),
+        ),
+        tmp_path,
+    )
+    keys = {
+        (r.labels.dataset, r.labels.subset): (r.config.train.filter_key, r.config.train.valid_filter_key) for r in runs
+    }
     assert keys[("mh", "worse_okay")] == ("worse_okay_train", "worse_okay_valid")
     assert keys[("paired", "")] == ("train", "valid")
     assert len(runs) == 7
@@ -105,8 +139,9 @@ variant = "wide"
     runs = _expand(spec, tmp_path)
     # (bc: 2 variants + bc_rnn: 1) x 4 grid points x 2 seeds
     assert len(runs) == 24
-    assert {r.labels.grid for r in runs} == {f"train.lr={a},train.batch_size={b}" for a in ("1e-3", "1e-4")
-                                            for b in ("8", "16")}
+    assert {r.labels.grid for r in runs} == {
+        f"train.lr={a},train.batch_size={b}" for a in ("1e-3", "1e-4") for b in ("8", "16")
+    }
     wide = [r for r in runs if r.labels.variant == "wide"]
     assert all(r.config.algo_config.actor_layers == (64, 64) for r in wide)
     assert {r.config.train.batch_size for r in runs} == {8, 16}
@@ -114,14 +149,17 @@ variant = "wide"
     assert all(Path(r.config.out_dir) == tmp_path / "runs" / r.run_id for r in runs)
 
 
-@pytest.mark.parametrize(("body", "message"), [
-    ('algos = ["nope"]\n[[datasets]]\ntask = "lift"', "unknown algorithm"),
-    ('colour = "red"\n[[datasets]]\ntask = "lift"', "unknown config key 'colour'"),
-    ('[[datasets]]\ntask = "lift"\n[overrides]\n"train.nope" = "1"', "unknown config key 'nope'"),
-    ('[[datasets]]\ntask = "tool_hang"\ntype = "mh"', "has no MH dataset"),
-    ("algos = [", "not valid TOML"),
-    ('algos = []\n[[datasets]]\ntask = "lift"', "empty 'algos'"),
-])
+@pytest.mark.parametrize(
+    ("body", "message"),
+    [
+        ('algos = ["nope"]\n[[datasets]]\ntask = "lift"', "unknown algorithm"),
+        ('colour = "red"\n[[datasets]]\ntask = "lift"', "unknown config key 'colour'"),
+        ('[[datasets]]\ntask = "lift"\n[overrides]\n"train.nope" = "1"', "unknown config key 'nope'"),
+        ('[[datasets]]\ntask = "tool_hang"\ntype = "mh"', "has no MH dataset"),
+        ("algos = [", "not valid TOML"),
+        ('algos = []\n[[datasets]]\ntask = "lift"', "empty 'algos'"),
+    ],
+)
 def test_bad_specs_say_what_to_fix(body: str, message: str, tmp_path: Path) -> None:
     path = tmp_path / "bad.toml"
     path.write_text(body)
@@ -141,19 +179,23 @@ def test_every_builtin_is_listed(capsys: pytest.CaptureFixture[str]) -> None:
     assert all(name in out for name in BUILTINS)
 
 
-@pytest.mark.parametrize(("body", "key", "fix"), [
-    ('datasets = "x"\n', "key 'datasets'", "[[datasets]]"),
-    ('overrides = [1, 2]\n[[datasets]]\ntask = "lift"\n', "key 'overrides'", "[overrides]"),
-    ('variants = ["a"]\n[[datasets]]\ntask = "lift"\n', "key 'variants[0]'", "[[variants]]"),
-    ('exclude = [1]\n[[datasets]]\ntask = "lift"\n', "key 'exclude[0]'", "[[exclude]]"),
-    ('seeds = [inf]\n[[datasets]]\ntask = "lift"\n', "key 'seeds'", "integer from 0"),
-    ('seeds = [1.5]\n[[datasets]]\ntask = "lift"\n', "key 'seeds'", "integer from 0"),
-    ('seeds = 1000000000\n[[datasets]]\ntask = "lift"\n', "key 'seeds'", "integer from 1 to 1000"),
-    ('[[datasets]]\ntask = "lift"\nnum_demos = nan\n', "key 'datasets[0].num_demos'", "integer from 1"),
-    ('[[datasets]]\ntask = "lift"\n[[variants]]\nname = "a"\nset = [1]\n', "key 'variants[0].set'", "set = {"),
-])
-def test_mistyped_toml_is_one_line_naming_file_key_and_fix(body: str, key: str, fix: str, tmp_path: Path,
-                                                          capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.parametrize(
+    ("body", "key", "fix"),
+    [
+        ('datasets = "x"\n', "key 'datasets'", "[[datasets]]"),
+        ('overrides = [1, 2]\n[[datasets]]\ntask = "lift"\n', "key 'overrides'", "[overrides]"),
+        ('variants = ["a"]\n[[datasets]]\ntask = "lift"\n', "key 'variants[0]'", "[[variants]]"),
+        ('exclude = [1]\n[[datasets]]\ntask = "lift"\n', "key 'exclude[0]'", "[[exclude]]"),
+        ('seeds = [inf]\n[[datasets]]\ntask = "lift"\n', "key 'seeds'", "integer from 0"),
+        ('seeds = [1.5]\n[[datasets]]\ntask = "lift"\n', "key 'seeds'", "integer from 0"),
+        ('seeds = 1000000000\n[[datasets]]\ntask = "lift"\n', "key 'seeds'", "integer from 1 to 1000"),
+        ('[[datasets]]\ntask = "lift"\nnum_demos = nan\n', "key 'datasets[0].num_demos'", "integer from 1"),
+        ('[[datasets]]\ntask = "lift"\n[[variants]]\nname = "a"\nset = [1]\n', "key 'variants[0].set'", "set = {"),
+    ],
+)
+def test_mistyped_toml_is_one_line_naming_file_key_and_fix(
+    body: str, key: str, fix: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     path = tmp_path / "bad.toml"
     path.write_text(body)
     assert main(["study", "show", str(path), "--db", str(tmp_path / "s.sqlite")]) == 2

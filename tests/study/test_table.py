@@ -12,8 +12,16 @@ from demolearn.study.table import Cell, build_table, render
 
 
 def _labels(algo: str, task: str, seed: int, obs: str = "low_dim", dataset: str = "ph") -> dict[str, Any]:
-    return {"algo": algo, "task": task, "dataset": dataset, "subset": "", "obs_space": obs, "variant": "default",
-            "grid": "", "seed": seed}
+    return {
+        "algo": algo,
+        "task": task,
+        "dataset": dataset,
+        "subset": "",
+        "obs_space": obs,
+        "variant": "default",
+        "grid": "",
+        "seed": seed,
+    }
 
 
 def test_cell_is_mean_and_population_std_in_percent() -> None:
@@ -26,13 +34,26 @@ def test_cell_is_mean_and_population_std_in_percent() -> None:
 
 
 def test_table_layout_and_formats() -> None:
-    runs = [_labels(a, t, s, o) for a in ("bc", "bc_rnn") for t in ("lift", "can") for o in ("low_dim", "image")
-            for s in range(3)]
-    rates = {("bc", "lift", "low_dim"): [0.9, 0.94, 0.94], ("bc", "can", "low_dim"): [0.5, 0.5],
-             ("bc_rnn", "lift", "image"): [1.0, 1.0, 1.0]}
-    values = {Criterion.BEST: [(lab, rates[(lab["algo"], lab["task"], lab["obs_space"])][lab["seed"]])
-                               for lab in runs if (lab["algo"], lab["task"], lab["obs_space"]) in rates
-                               and lab["seed"] < len(rates[(lab["algo"], lab["task"], lab["obs_space"])])]}
+    runs = [
+        _labels(a, t, s, o)
+        for a in ("bc", "bc_rnn")
+        for t in ("lift", "can")
+        for o in ("low_dim", "image")
+        for s in range(3)
+    ]
+    rates = {
+        ("bc", "lift", "low_dim"): [0.9, 0.94, 0.94],
+        ("bc", "can", "low_dim"): [0.5, 0.5],
+        ("bc_rnn", "lift", "image"): [1.0, 1.0, 1.0],
+    }
+    values = {
+        Criterion.BEST: [
+            (lab, rates[(lab["algo"], lab["task"], lab["obs_space"])][lab["seed"]])
+            for lab in runs
+            if (lab["algo"], lab["task"], lab["obs_space"]) in rates
+            and lab["seed"] < len(rates[(lab["algo"], lab["task"], lab["obs_space"])])
+        ]
+    }
     table = build_table(runs, values)
     md = render(table, "md")
     lines = md.splitlines()
@@ -63,12 +84,14 @@ def test_paper_numbers_are_found_by_our_labels() -> None:
     assert paper_value(algo="iris", task="can", dataset="paired").mean == 75.3  # type: ignore[union-attr]
     assert paper_value(algo="bc_rnn", task="square", dataset="mh", subset="20_percent").mean == 32.0  # type: ignore[union-attr]
     assert paper_value(algo="bc", task="square", dataset="ph", criterion="lowest_valid_loss").mean == 20.0  # type: ignore[union-attr]
-    assert paper_value(algo="bc_rnn", task="square", dataset="ph", obs_space="image",
-                       variant="shallow_conv").mean == 50.0  # type: ignore[union-attr]
+    assert (
+        paper_value(algo="bc_rnn", task="square", dataset="ph", obs_space="image", variant="shallow_conv").mean == 50.0
+    )  # type: ignore[union-attr]
     with pytest.raises(ValueError):
         paper_value(algo="bc", task="lift", dataset="ph", criterion="median")
-    table = build_table([_labels("cql", "lift", 0, dataset="mh")], {Criterion.BEST: [(_labels("cql", "lift", 0,
-                                                                                            dataset="mh"), 0.5)]})
+    table = build_table(
+        [_labels("cql", "lift", 0, dataset="mh")], {Criterion.BEST: [(_labels("cql", "lift", 0, dataset="mh"), 0.5)]}
+    )
     assert "50.0 ± 0.0 (1) [paper 56.7 ± 40.3]" in render(table, "md", paper=paper_for_table)
 
 

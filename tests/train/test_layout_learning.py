@@ -57,9 +57,15 @@ def _legacy_1_4_file(task: str, num_demos: int, tmp_path: Path) -> Path:
 def test_legacy_file_trains_and_evaluates(task: str, tmp_path: Path) -> None:
     num_demos, epochs = DEMOS_AND_EPOCHS[task]
     dataset = _legacy_1_4_file(task, num_demos, tmp_path)
-    cfg = resolve_config(algo="bc_rnn", dataset=str(dataset), seed=0, out_dir=str(tmp_path / "run"), preset="ph",
-                         obs=default_obs(task, "low_dim"),
-                         overrides=[*SCHEDULE, ("train.num_epochs", str(epochs)), *EVAL])
+    cfg = resolve_config(
+        algo="bc_rnn",
+        dataset=str(dataset),
+        seed=0,
+        out_dir=str(tmp_path / "run"),
+        preset="ph",
+        obs=default_obs(task, "low_dim"),
+        overrides=[*SCHEDULE, ("train.num_epochs", str(epochs)), *EVAL],
+    )
     result = train(cfg, show_progress=False)
     last = result.run_dir / "checkpoints" / "last.pt"
     ckpt = load_checkpoint(last)
@@ -71,6 +77,12 @@ def test_legacy_file_trains_and_evaluates(task: str, tmp_path: Path) -> None:
         torch.manual_seed(7000)
         wrong = {**ckpt.env_args, LAYOUT_FIELD: ObjectLayout.ROBOSUITE_1_5.value}
         with EnvPool(for_rollouts(wrong, config.obs.rgb), 2) as pool:
-            bad = run_rollouts(algo_from_checkpoint(ckpt), pool, episodes=20, horizon=config.eval.horizon, seed=7000,
-                               show_progress=False)
+            bad = run_rollouts(
+                algo_from_checkpoint(ckpt),
+                pool,
+                episodes=20,
+                horizon=config.eval.horizon,
+                seed=7000,
+                show_progress=False,
+            )
         assert bad.success_rate <= ev.success_rate - 0.4, (ev.success_rate, bad.success_rate)

@@ -46,23 +46,43 @@ print("simulator modules loaded:", loaded, "imports tried:", sorted(set(tried)))
 sys.exit(code or (3 if loaded else 0))
 """
 
-ARGS = ["--algo", "bc", "--quiet", "--set", "train.num_epochs=1", "--set", "train.steps_per_epoch=5",
-        "--set", "train.batch_size=16", "--set", "train.num_threads=1", "--set", "train.valid_batches=1",
-        "--set", "algo_config.actor_layers=[64,64]"]
+ARGS = [
+    "--algo",
+    "bc",
+    "--quiet",
+    "--set",
+    "train.num_epochs=1",
+    "--set",
+    "train.steps_per_epoch=5",
+    "--set",
+    "train.batch_size=16",
+    "--set",
+    "train.num_threads=1",
+    "--set",
+    "train.valid_batches=1",
+    "--set",
+    "algo_config.actor_layers=[64,64]",
+]
 
 
 def _train_without_simulator(dataset: Path, out: Path, *extra: str) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "DEMOLEARN_NO_PROGRESS": "1"}
-    return subprocess.run([sys.executable, "-c", RUNNER, "train", "--dataset", str(dataset), "--out", str(out),
-                           *ARGS, *extra], env=env, capture_output=True, text=True, timeout=300, check=False)
+    return subprocess.run(
+        [sys.executable, "-c", RUNNER, "train", "--dataset", str(dataset), "--out", str(out), *ARGS, *extra],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
 
 
 @pytest.mark.parametrize("every_epochs", [0, 1], ids=["rollouts_off", "rollouts_on_unavailable"])
-def test_low_dim_bc_trains_without_robosuite_or_mujoco(lift_dataset: Path, tmp_path: Path,
-                                                        every_epochs: int) -> None:
+def test_low_dim_bc_trains_without_robosuite_or_mujoco(lift_dataset: Path, tmp_path: Path, every_epochs: int) -> None:
     run = tmp_path / "run"
-    out = _train_without_simulator(lift_dataset, run, "--set", f"eval.every_epochs={every_epochs}",
-                                   "--set", "eval.episodes=1")
+    out = _train_without_simulator(
+        lift_dataset, run, "--set", f"eval.every_epochs={every_epochs}", "--set", "eval.episodes=1"
+    )
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     assert "simulator modules loaded: []" in out.stdout, out.stdout
     if every_epochs:

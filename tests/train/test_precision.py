@@ -24,13 +24,24 @@ from demolearn.train.config import Precision, TrainConfig, fast_bf16, resolve_co
 from demolearn.train.loop import train
 from demolearn.train.setup import default_obs
 
-SMALL = [("train.num_epochs", "1"), ("train.steps_per_epoch", "3"), ("train.batch_size", "8"),
-         ("eval.every_epochs", "0"), ("algo_config.rnn_hidden", "32"), ("train.num_threads", "1")]
+SMALL = [
+    ("train.num_epochs", "1"),
+    ("train.steps_per_epoch", "3"),
+    ("train.batch_size", "8"),
+    ("eval.every_epochs", "0"),
+    ("algo_config.rnn_hidden", "32"),
+    ("train.num_threads", "1"),
+]
 
 
 def _cfg(dataset: Path, out: Path, precision: str) -> config_mod.RunConfig:
-    return resolve_config(algo="bc_rnn", dataset=str(dataset), out_dir=str(out), obs=default_obs("lift", "low_dim"),
-                          overrides=[*SMALL, ("train.precision", precision)])
+    return resolve_config(
+        algo="bc_rnn",
+        dataset=str(dataset),
+        out_dir=str(out),
+        obs=default_obs("lift", "low_dim"),
+        overrides=[*SMALL, ("train.precision", precision)],
+    )
 
 
 @pytest.fixture
@@ -52,10 +63,29 @@ def test_bf16_refused_before_anything_is_written(no_native_bf16: None, lift_data
 
 @pytest.mark.skipif(fast_bf16("cpu"), reason="this CPU has native bf16: the refusal cannot happen here")
 def test_cli_bf16_on_this_cpu_is_one_line_exit_2(lift_dataset: Path, tmp_path: Path) -> None:
-    proc = subprocess.run([sys.executable, "-m", "demolearn.cli", "train", "--dataset", str(lift_dataset),
-                           "--out", str(tmp_path / "r"), "--algo", "bc_rnn", "--quiet",
-                           "--set", "train.precision=bf16", "--set", "train.num_epochs=1"],
-                          check=False, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "demolearn.cli",
+            "train",
+            "--dataset",
+            str(lift_dataset),
+            "--out",
+            str(tmp_path / "r"),
+            "--algo",
+            "bc_rnn",
+            "--quiet",
+            "--set",
+            "train.precision=bf16",
+            "--set",
+            "train.num_epochs=1",
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "train.precision" in lines[0], proc.stderr
@@ -69,8 +99,12 @@ def test_bf16_checkpoint_loads_and_acts_in_fp32(no_native_bf16: None, lift_datas
     as_bf16.metadata["config"]["train"]["precision"] = "bf16"  # as if trained on an AMX CPU
     fp32, from_bf16 = algo_from_checkpoint(ckpt), algo_from_checkpoint(as_bf16)
     assert not from_bf16.bf16 and not from_bf16.nets["policy"].bf16
-    obs = {"robot0_eef_pos": torch.randn(2, 3), "robot0_eef_quat": torch.randn(2, 4),
-           "robot0_gripper_qpos": torch.randn(2, 2), "object": torch.randn(2, 10)}
+    obs = {
+        "robot0_eef_pos": torch.randn(2, 3),
+        "robot0_eef_quat": torch.randn(2, 4),
+        "robot0_gripper_qpos": torch.randn(2, 2),
+        "object": torch.randn(2, 10),
+    }
     fp32.reset(2)
     from_bf16.reset(2)
     torch.manual_seed(0)

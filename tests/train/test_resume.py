@@ -14,15 +14,37 @@ import torch
 
 from demolearn.train.checkpoint import load_checkpoint
 
-ARGS = ["--algo", "bc_rnn", "--seed", "5", "--quiet", "--set", "train.num_epochs=6", "--set", "train.steps_per_epoch=15",
-        "--set", "train.batch_size=16", "--set", "eval.every_epochs=0", "--set", "train.deterministic=true",
-        "--set", "train.num_threads=1", "--set", "algo_config.rnn_hidden=64"]
+ARGS = [
+    "--algo",
+    "bc_rnn",
+    "--seed",
+    "5",
+    "--quiet",
+    "--set",
+    "train.num_epochs=6",
+    "--set",
+    "train.steps_per_epoch=15",
+    "--set",
+    "train.batch_size=16",
+    "--set",
+    "eval.every_epochs=0",
+    "--set",
+    "train.deterministic=true",
+    "--set",
+    "train.num_threads=1",
+    "--set",
+    "algo_config.rnn_hidden=64",
+]
 
 
 def _train(*extra: str) -> subprocess.Popen[bytes]:
     env = {**os.environ, "DEMOLEARN_NO_PROGRESS": "1"}
-    return subprocess.Popen([sys.executable, "-m", "demolearn.cli", "train", *extra], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    return subprocess.Popen(
+        [sys.executable, "-m", "demolearn.cli", "train", *extra],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
 
 
 def _epochs_logged(run: Path) -> int:

@@ -40,8 +40,9 @@ def _commands(dataset: Path, step_delay_s: float) -> tuple[list[tuple[int, str, 
 
         pool.submit = recording_submit  # type: ignore[method-assign]
         torch.manual_seed(0)
-        result = run_rollouts(untrained_bc(dataset), pool, episodes=5, horizon=RESET_OVERLAP_STEPS + 5, seed=7,
-                              show_progress=False)
+        result = run_rollouts(
+            untrained_bc(dataset), pool, episodes=5, horizon=RESET_OVERLAP_STEPS + 5, seed=7, show_progress=False
+        )
     return sent, result
 
 

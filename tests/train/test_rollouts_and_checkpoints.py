@@ -21,26 +21,50 @@ from demolearn.train.evaluate import run_rollouts
 from demolearn.train.loop import train
 from demolearn.train.setup import default_obs
 
-SMALL = [("train.num_epochs", "2"), ("train.steps_per_epoch", "5"), ("train.batch_size", "8"),
-         ("eval.every_epochs", "2"), ("eval.episodes", "2"), ("eval.horizon", "15"), ("eval.video_episodes", "1"),
-         ("algo_config.rnn_hidden", "32")]
+SMALL = [
+    ("train.num_epochs", "2"),
+    ("train.steps_per_epoch", "5"),
+    ("train.batch_size", "8"),
+    ("eval.every_epochs", "2"),
+    ("eval.episodes", "2"),
+    ("eval.horizon", "15"),
+    ("eval.video_episodes", "1"),
+    ("algo_config.rnn_hidden", "32"),
+]
 
 
 def _cfg(dataset: Path, out: Path, algo: str = "bc_rnn", extra: list[tuple[str, str]] | None = None):
     over = SMALL if algo == "bc_rnn" else [o for o in SMALL if not o[0].startswith("algo_config")]
-    return resolve_config(algo=algo, dataset=str(dataset), out_dir=str(out), obs=default_obs("lift", "low_dim"),
-                          overrides=over + (extra or []))
+    return resolve_config(
+        algo=algo,
+        dataset=str(dataset),
+        out_dir=str(out),
+        obs=default_obs("lift", "low_dim"),
+        overrides=over + (extra or []),
+    )
 
 
 def test_run_folder_checkpoint_reload_and_identical_actions(lift_dataset: Path, tmp_path: Path) -> None:
     result = train(_cfg(lift_dataset, tmp_path / "run"), show_progress=False)
     run = result.run_dir
-    for name in ("config.json", "log.jsonl", "summary.json", "checkpoints/best.pt", "checkpoints/last.pt",
-                 "videos/epoch_2.mp4"):
+    for name in (
+        "config.json",
+        "log.jsonl",
+        "summary.json",
+        "checkpoints/best.pt",
+        "checkpoints/last.pt",
+        "videos/epoch_2.mp4",
+    ):
         assert (run / name).exists(), name
     summary = json.loads((run / "summary.json").read_text())
-    for key in ("best_success_rate", "best_epoch", "last_success_rate", "success_by_epoch", "valid_loss_by_epoch",
-                "lowest_valid_loss_success_rate"):
+    for key in (
+        "best_success_rate",
+        "best_epoch",
+        "last_success_rate",
+        "success_by_epoch",
+        "valid_loss_by_epoch",
+        "lowest_valid_loss_success_rate",
+    ):
         assert key in summary
     lines = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
     assert [x["epoch"] for x in lines] == [1, 2] and "valid/loss" in lines[0]
@@ -48,8 +72,12 @@ def test_run_folder_checkpoint_reload_and_identical_actions(lift_dataset: Path, 
     ckpt = load_checkpoint(run)  # a folder means its best checkpoint
     assert ckpt.path.name == "best.pt" and ckpt.env_args["env_name"] == "Lift"
     a, b = algo_from_checkpoint(ckpt), algo_from_checkpoint(load_checkpoint(run / "checkpoints" / "best.pt"))
-    obs = {"robot0_eef_pos": torch.randn(3, 3), "robot0_eef_quat": torch.randn(3, 4),
-           "robot0_gripper_qpos": torch.randn(3, 2), "object": torch.randn(3, 10)}
+    obs = {
+        "robot0_eef_pos": torch.randn(3, 3),
+        "robot0_eef_quat": torch.randn(3, 4),
+        "robot0_gripper_qpos": torch.randn(3, 2),
+        "object": torch.randn(3, 10),
+    }
     a.reset(3)
     b.reset(3)
     for _ in range(3):
@@ -59,8 +87,9 @@ def test_run_folder_checkpoint_reload_and_identical_actions(lift_dataset: Path, 
         torch.testing.assert_close(x, b.act(obs), rtol=0, atol=0)
 
 
-def test_eval_command_prints_each_episode_length(lift_dataset: Path, tmp_path: Path,
-                                                 capsys: pytest.CaptureFixture[str]) -> None:
+def test_eval_command_prints_each_episode_length(
+    lift_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from demolearn.cli import main
 
     run = train(_cfg(lift_dataset, tmp_path / "run"), show_progress=False).run_dir
@@ -75,8 +104,27 @@ def test_eval_command_prints_each_episode_length(lift_dataset: Path, tmp_path: P
 
     for skip, frames in (("4", 1 + 12 // 4), ("1", 1 + 12)):
         video = tmp_path / f"skip{skip}.mp4"
-        assert main(["eval", str(run), "--episodes", "2", "--horizon", "12", "--seed", "3", "--video", str(video),
-                     "--video-episodes", "1", "--video-skip", skip]) == 0
+        assert (
+            main(
+                [
+                    "eval",
+                    str(run),
+                    "--episodes",
+                    "2",
+                    "--horizon",
+                    "12",
+                    "--seed",
+                    "3",
+                    "--video",
+                    str(video),
+                    "--video-episodes",
+                    "1",
+                    "--video-skip",
+                    skip,
+                ]
+            )
+            == 0
+        )
         capsys.readouterr()
         assert sum(1 for _ in iio.imiter(video)) == frames, skip
 
@@ -128,17 +176,31 @@ def test_dataset_without_simulator_trains_with_last_checkpoint(lift_dataset: Pat
     ckpt = load_checkpoint(result.run_dir)
     assert ckpt.env_args is None and ckpt.epoch == 2
     algo = algo_from_checkpoint(ckpt)
-    act = algo.act({"robot0_eef_pos": torch.zeros(1, 3), "robot0_eef_quat": torch.zeros(1, 4),
-                    "robot0_gripper_qpos": torch.zeros(1, 2), "object": torch.zeros(1, 10)})
+    act = algo.act(
+        {
+            "robot0_eef_pos": torch.zeros(1, 3),
+            "robot0_eef_quat": torch.zeros(1, 4),
+            "robot0_gripper_qpos": torch.zeros(1, 2),
+            "object": torch.zeros(1, 10),
+        }
+    )
     assert act.shape == (1, 7) and np.isfinite(act.numpy()).all()
 
 
 def test_success_length_averages_successful_episodes_only() -> None:
     from demolearn.train.evaluate import EvalResult
 
-    res = EvalResult(success_rate=2 / 3, episodes=3, successes=[True, False, True], lengths=[120, 400, 180],
-                     crashes=0, wall_s=1.0, env_steps=700)
+    res = EvalResult(
+        success_rate=2 / 3,
+        episodes=3,
+        successes=[True, False, True],
+        lengths=[120, 400, 180],
+        crashes=0,
+        wall_s=1.0,
+        env_steps=700,
+    )
     assert res.success_length == 150.0
-    none = EvalResult(success_rate=0.0, episodes=1, successes=[False], lengths=[400], crashes=0, wall_s=1.0,
-                      env_steps=400)
+    none = EvalResult(
+        success_rate=0.0, episodes=1, successes=[False], lengths=[400], crashes=0, wall_s=1.0, env_steps=400
+    )
     assert none.success_length is None

@@ -20,18 +20,20 @@ def _history(success: dict[int, float]) -> History:
     return History(success=dict(success), train_loss={e: 1.0 for e in range(1, max(success) + 1)})
 
 
-@pytest.mark.parametrize(("success", "epoch", "patience", "min_epochs", "expected"), [
-    ({10: 0.2, 20: 0.5, 30: 0.4, 40: 0.5}, 40, 2, 0, "patience"),  # a tie is not an improvement
-    ({10: 0.2, 20: 0.5, 30: 0.4}, 30, 2, 0, None),                  # one evaluation since the best
-    ({10: 0.2, 20: 0.5, 30: 0.6}, 30, 1, 0, None),                  # improved at the last one
-    ({10: 0.2, 20: 1.0}, 20, 5, 0, "solved"),
-    ({10: 0.2, 20: 1.0}, 20, 5, 30, None),                          # never before min_epochs
-    ({10: 0.2, 20: 1.0, 30: 1.0}, 30, 5, 30, "solved"),
-    ({10: 0.5, 20: 0.4, 30: 0.3}, 35, 1, 0, None),                  # decided at evaluated epochs only
-    ({10: 0.5, 20: 0.4, 30: 0.3}, 30, 0, 0, None),                  # patience 0: never
-])
-def test_stop_rule(success: dict[int, float], epoch: int, patience: int, min_epochs: int,
-                   expected: str | None) -> None:
+@pytest.mark.parametrize(
+    ("success", "epoch", "patience", "min_epochs", "expected"),
+    [
+        ({10: 0.2, 20: 0.5, 30: 0.4, 40: 0.5}, 40, 2, 0, "patience"),  # a tie is not an improvement
+        ({10: 0.2, 20: 0.5, 30: 0.4}, 30, 2, 0, None),  # one evaluation since the best
+        ({10: 0.2, 20: 0.5, 30: 0.6}, 30, 1, 0, None),  # improved at the last one
+        ({10: 0.2, 20: 1.0}, 20, 5, 0, "solved"),
+        ({10: 0.2, 20: 1.0}, 20, 5, 30, None),  # never before min_epochs
+        ({10: 0.2, 20: 1.0, 30: 1.0}, 30, 5, 30, "solved"),
+        ({10: 0.5, 20: 0.4, 30: 0.3}, 35, 1, 0, None),  # decided at evaluated epochs only
+        ({10: 0.5, 20: 0.4, 30: 0.3}, 30, 0, 0, None),  # patience 0: never
+    ],
+)
+def test_stop_rule(success: dict[int, float], epoch: int, patience: int, min_epochs: int, expected: str | None) -> None:
     assert stop_reason(patience, min_epochs, _history(success), epoch) == expected
 
 
@@ -50,18 +52,45 @@ def _cli(args: list[str], kill: str | None = None) -> subprocess.CompletedProces
     env["DEMOLEARN_NO_PROGRESS"] = "1"
     if kill:
         env["DEMOLEARN_FAULT_KILL_AT"] = kill
-    return subprocess.run([sys.executable, "-m", "demolearn.cli", "train", "--quiet", *args], env=env,
-                          capture_output=True, text=True, timeout=600, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "demolearn.cli", "train", "--quiet", *args],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
 
 
-SETS = ["train.num_epochs=12", "train.steps_per_epoch=3", "train.batch_size=8", "eval.every_epochs=1",
-        "eval.episodes=1", "eval.horizon=5", "eval.video_episodes=0", "train.patience=2", "train.min_epochs=4",
-        "train.num_threads=1"]
+SETS = [
+    "train.num_epochs=12",
+    "train.steps_per_epoch=3",
+    "train.batch_size=8",
+    "eval.every_epochs=1",
+    "eval.episodes=1",
+    "eval.horizon=5",
+    "eval.video_episodes=0",
+    "train.patience=2",
+    "train.min_epochs=4",
+    "train.num_threads=1",
+]
 
 
 def _new(dataset: Path, out: Path, kill: str | None = None) -> subprocess.CompletedProcess[str]:
-    return _cli(["--algo", "bc", "--dataset", str(dataset), "--out", str(out), "--seed", "1",
-                 *[x for s in SETS for x in ("--set", s)]], kill)
+    return _cli(
+        [
+            "--algo",
+            "bc",
+            "--dataset",
+            str(dataset),
+            "--out",
+            str(out),
+            "--seed",
+            "1",
+            *[x for s in SETS for x in ("--set", s)],
+        ],
+        kill,
+    )
 
 
 def test_a_run_stops_when_done_and_where_it_would_after_a_kill(lift_dataset: Path, tmp_path: Path) -> None:

@@ -87,33 +87,47 @@ def sample_ends(sources: tuple[SourceDemo, ...], task: TaskInterface, rng: np.ra
     return ends
 
 
-def select_source(spec: SubtaskSpec, sources: tuple[SourceDemo, ...], starts: np.ndarray,
-                  obj_now: np.ndarray | None, rng: np.random.Generator) -> int:
+def select_source(
+    spec: SubtaskSpec,
+    sources: tuple[SourceDemo, ...],
+    starts: np.ndarray,
+    obj_now: np.ndarray | None,
+    rng: np.random.Generator,
+) -> int:
     """Index of the source demo whose segment this subtask replays."""
     if spec.selection is Selection.RANDOM or spec.object_ref is None or obj_now is None:
         return int(rng.integers(len(sources)))
     src = np.stack([s.info.object_poses[spec.object_ref][int(i)] for s, i in zip(sources, starts, strict=True)])
     pos, rot = pose_distance(src, obj_now)
-    nearest = np.argsort(pos + rot, kind="stable")[:min(spec.nn_k, len(sources))]
+    nearest = np.argsort(pos + rot, kind="stable")[: min(spec.nn_k, len(sources))]
     return int(nearest[rng.integers(len(nearest))])
 
 
-def segment_waypoints(spec: SubtaskSpec, source: SourceDemo, start: int, end: int, first: bool,
-                      origin: np.ndarray, obj_now: np.ndarray | None
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def segment_waypoints(
+    spec: SubtaskSpec,
+    source: SourceDemo,
+    start: int,
+    end: int,
+    first: bool,
+    origin: np.ndarray,
+    obj_now: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(poses (W, 4, 4), gripper actions (W, G), noise scale (W,)) of one subtask's execution."""
     info = source.info
     poses = info.target_pose[start:end]
     grip = info.gripper_action[start:end]
     if first:  # start from where the source robot was, not from its first target
-        poses = np.concatenate([info.eef_pose[start:start + 1], poses])
+        poses = np.concatenate([info.eef_pose[start : start + 1], poses])
         grip = np.concatenate([grip[:1], grip])
     if spec.object_ref is not None and obj_now is not None:
         poses = transform_segment(poses, info.object_poses[spec.object_ref][start], obj_now)
     n = spec.num_interpolation_steps
     joins = interpolate(origin, poses[0], n)
-    return (np.concatenate([joins, poses]), np.concatenate([np.repeat(grip[:1], n, axis=0), grip]),
-            np.concatenate([np.zeros(n), np.full(len(poses), spec.action_noise)]))
+    return (
+        np.concatenate([joins, poses]),
+        np.concatenate([np.repeat(grip[:1], n, axis=0), grip]),
+        np.concatenate([np.zeros(n), np.full(len(poses), spec.action_noise)]),
+    )
 
 
 @dataclass
@@ -139,8 +153,9 @@ class AttemptRunner:
         self.keys = tuple(k for k in spec.obs_keys if k in obs) if spec.obs_keys else stored_obs_keys(obs)
         """The observation keys written: the source's (those this env makes), else robomimic's stored ones."""
 
-    def _execute(self, waypoints: tuple[np.ndarray, np.ndarray, np.ndarray], trace: _Trace, src: int,
-                 rng: np.random.Generator) -> tuple[bool, set[str]]:
+    def _execute(
+        self, waypoints: tuple[np.ndarray, np.ndarray, np.ndarray], trace: _Trace, src: int, rng: np.random.Generator
+    ) -> tuple[bool, set[str]]:
         """Drive the arm through the waypoints; (task succeeded, signals seen on)."""
         env, arm, kin, keys = self.env, self.arm, self.kin, self.keys
         seen: set[str] = set()
@@ -187,8 +202,9 @@ class AttemptRunner:
             if k == 0 or spec.select_per_subtask:
                 src = select_source(sub, spec.sources, starts[:, k], obj, rng)
             origin = self.kin.site(self.arm.ref_site) if k == 0 else last
-            waypoints = segment_waypoints(sub, spec.sources[src], int(starts[src, k]), int(ends[src, k]), k == 0,
-                                          origin, obj)
+            waypoints = segment_waypoints(
+                sub, spec.sources[src], int(starts[src, k]), int(ends[src, k]), k == 0, origin, obj
+            )
             try:
                 done, seen = self._execute(waypoints, trace, src, rng)
             except SimulationError as exc:
@@ -196,8 +212,11 @@ class AttemptRunner:
             used.append(src)
             last = waypoints[0][-1]
             if not done and k == len(task.subtasks) - 1 and spec.settle_steps:
-                hold = (np.repeat(last[None], spec.settle_steps, axis=0),
-                        np.repeat(waypoints[1][-1:], spec.settle_steps, axis=0), np.zeros(spec.settle_steps))
+                hold = (
+                    np.repeat(last[None], spec.settle_steps, axis=0),
+                    np.repeat(waypoints[1][-1:], spec.settle_steps, axis=0),
+                    np.zeros(spec.settle_steps),
+                )
                 try:
                     done, _ = self._execute(hold, trace, src, rng)
                 except SimulationError as exc:
@@ -209,8 +228,9 @@ class AttemptRunner:
         failed = None if done else (failed if failed is not None else len(task.subtasks) - 1)
         return self._result(index, trace, xml, used, done, failed, "" if done else "subtask")
 
-    def _result(self, index: int, trace: _Trace, xml: str, used: list[int], success: bool,
-                failed: int | None, why: str) -> Attempt:
+    def _result(
+        self, index: int, trace: _Trace, xml: str, used: list[int], success: bool, failed: int | None, why: str
+    ) -> Attempt:
         out = Attempt(index, success, failed, why)
         if not (success or self.spec.keep_failed) or not trace.actions:
             return out

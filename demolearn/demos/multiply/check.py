@@ -53,8 +53,17 @@ def replay_all(path: str | Path, *, workers: int = 1, show_progress: bool = Fals
         _init(p, env_args)
         results = map(_replay, names)
     else:
-        results = ordered_map(_replay, names, workers=workers, start_method=start_method(env_args), initializer=_init,
-                              initargs=(p, env_args), timeout_s=600.0, name="replay", label=lambda n: f"replaying {n}")
+        results = ordered_map(
+            _replay,
+            names,
+            workers=workers,
+            start_method=start_method(env_args),
+            initializer=_init,
+            initargs=(p, env_args),
+            timeout_s=600.0,
+            name="replay",
+            label=lambda n: f"replaying {n}",
+        )
     failed, drift = [], 0.0
     bar = progress(total=len(names), desc="replay", enabled=show_progress)
     for name, success, d in results:

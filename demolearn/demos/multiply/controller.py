@@ -96,22 +96,37 @@ class ArmController:
         """The first robot's arm controller of a `RobosuiteEnv`, or one line saying why not."""
         robot = env.env.robots[0]
         if len(env.env.robots) != 1 or len(robot.arms) != 1:
-            raise DemolearnError("multiply drives one arm; this env has more", "use a one-arm task",
-                                 path=path, key="data/env_args/env_kwargs/robots")
+            raise DemolearnError(
+                "multiply drives one arm; this env has more",
+                "use a one-arm task",
+                path=path,
+                key="data/env_args/env_kwargs/robots",
+            )
         arm = robot.arms[0]
         c = robot.part_controllers[arm]
         why = _controller_problem(c)
         if why is not None:
-            raise DemolearnError(why, "multiply sources recorded with robosuite's OSC_POSE delta controller "
-                                 "(the BASIC composite)", path=path, key="data/env_args/env_kwargs/controller_configs")
+            raise DemolearnError(
+                why,
+                "multiply sources recorded with robosuite's OSC_POSE delta controller (the BASIC composite)",
+                path=path,
+                key="data/env_args/env_kwargs/controller_configs",
+            )
         split = robot.composite_controller._action_split_indexes
         grip = split.get(f"{arm}_gripper", (0, 0))
         in_min, in_max = np.asarray(c.input_min, float), np.asarray(c.input_max, float)
         out_min, out_max = np.asarray(c.output_min, float), np.asarray(c.output_max, float)
-        return cls(arm=slice(*split[arm]), gripper=slice(*grip), ref_site=str(c.ref_name),
-                   frame_site=f"{c.naming_prefix}{c.part_name}_center" if c.input_ref_frame == "base" else None,
-                   in_min=in_min, in_max=in_max, in_mid=(in_max + in_min) / 2.0, out_mid=(out_max + out_min) / 2.0,
-                   scale=np.abs(out_max - out_min) / np.abs(in_max - in_min))
+        return cls(
+            arm=slice(*split[arm]),
+            gripper=slice(*grip),
+            ref_site=str(c.ref_name),
+            frame_site=f"{c.naming_prefix}{c.part_name}_center" if c.input_ref_frame == "base" else None,
+            in_min=in_min,
+            in_max=in_max,
+            in_mid=(in_max + in_min) / 2.0,
+            out_mid=(out_max + out_min) / 2.0,
+            scale=np.abs(out_max - out_min) / np.abs(in_max - in_min),
+        )
 
     def frame(self, kin: Kinematics) -> np.ndarray:
         """The controller frame in the world (4, 4)."""

@@ -35,11 +35,19 @@ class Sources:
 def _no_usable(path: Path, left_out: dict[str, str]) -> DemolearnError:
     failed = [n for n, why in left_out.items() if why.startswith("the task does not succeed")]
     if len(failed) == len(left_out):
-        return DemolearnError(f"none of its {len(left_out)} demos succeeds in the simulator", "multiply a file "
-                              "with successful demos (or pick them with --filter-key)", path=path, key="data")
+        return DemolearnError(
+            f"none of its {len(left_out)} demos succeeds in the simulator",
+            "multiply a file with successful demos (or pick them with --filter-key)",
+            path=path,
+            key="data",
+        )
     name, why = next((n, w) for n, w in left_out.items() if n not in failed)
-    return DemolearnError(f"no source demo can be cut into subtasks ({name}: {why})",
-                          "give the cuts with --boundaries (docs/multiply.md)", path=path, key=f"data/{name}")
+    return DemolearnError(
+        f"no source demo can be cut into subtasks ({name}: {why})",
+        "give the cuts with --boundaries (docs/multiply.md)",
+        path=path,
+        key=f"data/{name}",
+    )
 
 
 def recorded_success(demo: Any) -> bool:
@@ -49,8 +57,9 @@ def recorded_success(demo: Any) -> bool:
     return bool(rewards is not None and rewards.shape[0] and float(rewards[()].max()) >= 1.0)
 
 
-def load_sources(path: Path, *, filter_key: str | None = None, boundaries: Path | None = None,
-                 show_progress: bool = False) -> Sources:
+def load_sources(
+    path: Path, *, filter_key: str | None = None, boundaries: Path | None = None, show_progress: bool = False
+) -> Sources:
     """Validate, read and annotate the source demos (each state restored in the simulator)."""
     from demolearn.data.extract import read_replay_source
     from demolearn.data.hdf5_io import list_demos, open_dataset
@@ -67,8 +76,11 @@ def load_sources(path: Path, *, filter_key: str | None = None, boundaries: Path 
         given = read_boundaries(boundaries, names, task) if boundaries is not None else {}
         first = f["data"][names[0]]
         obs_keys = tuple(first["obs"].keys()) if "obs" in first else ()
-        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f["data"].attrs.items()
-                 if k in ("task", "dataset_type")}
+        attrs = {
+            k: (v.decode() if isinstance(v, bytes) else v)
+            for k, v in f["data"].attrs.items()
+            if k in ("task", "dataset_type")
+        }
         env = RobosuiteEnv(playback_env_args(env_args), source=str(p))
         bar = progress(total=len(names), desc="annotate source", enabled=show_progress)
         try:

@@ -54,5 +54,7 @@ class WidenedPlacement:
 
     def ranges(self) -> dict[str, dict[str, Any]]:
         """Sampler name -> its ranges now (for the run's record)."""
-        return {s.name: {"x_range": s.x_range, "y_range": s.y_range, "rotation": s.rotation}
-                for s in _samplers(getattr(self.env, "placement_initializer", None))}
+        return {
+            s.name: {"x_range": s.x_range, "y_range": s.y_range, "rotation": s.rotation}
+            for s in _samplers(getattr(self.env, "placement_initializer", None))
+        }

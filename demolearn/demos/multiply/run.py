@@ -67,14 +67,18 @@ class MultiplyOptions:
     show_progress: bool = True
 
     def __post_init__(self) -> None:
-        for name, value, lo in (("--num-demos", self.num_demos, 1), ("--workers", self.workers, 1),
-                                ("--max-attempts", self.max_attempts or 1, 1),
-                                ("--settle-steps", self.settle_steps, 0)):
+        for name, value, lo in (
+            ("--num-demos", self.num_demos, 1),
+            ("--workers", self.workers, 1),
+            ("--max-attempts", self.max_attempts or 1, 1),
+            ("--settle-steps", self.settle_steps, 0),
+        ):
             if value < lo:
                 raise DemolearnError(f"{name} {value}", f"use at least {lo}", key=name)
         if not self.init_scale > 0:
-            raise DemolearnError(f"--init-scale {self.init_scale}", "use a positive scale (1: the task's ranges)",
-                                 key="--init-scale")
+            raise DemolearnError(
+                f"--init-scale {self.init_scale}", "use a positive scale (1: the task's ranges)", key="--init-scale"
+            )
         if not 0.0 <= self.valid_fraction < 1.0:
             raise DemolearnError(f"valid fraction {self.valid_fraction}", "use a value in [0, 1)", key="valid_fraction")
 
@@ -100,8 +104,9 @@ def worker_env_args(env_args: dict[str, Any]) -> dict[str, Any]:
     return args
 
 
-def _init_worker(env_args: dict[str, Any], spec: AttemptSpec, init_scale: float, torch_in_process: bool = False
-                 ) -> None:
+def _init_worker(
+    env_args: dict[str, Any], spec: AttemptSpec, init_scale: float, torch_in_process: bool = False
+) -> None:
     global _RUNNER
     from demolearn.demos.multiply.placement import WidenedPlacement
     from demolearn.envs.robosuite_env import RobosuiteEnv
@@ -117,8 +122,9 @@ def _attempt(index: int) -> Attempt:
     return _RUNNER.run(index)
 
 
-def run_attempts(env_args: dict[str, Any], spec: AttemptSpec, *, init_scale: float, workers: int, limit: int
-                 ) -> Iterator[Attempt]:
+def run_attempts(
+    env_args: dict[str, Any], spec: AttemptSpec, *, init_scale: float, workers: int, limit: int
+) -> Iterator[Attempt]:
     """Attempts 0, 1, ... in index order (stop iterating to stop the workers)."""
     from demolearn.demos.generate import start_method
     from demolearn.envs.workers import ordered_map
@@ -128,23 +134,43 @@ def run_attempts(env_args: dict[str, Any], spec: AttemptSpec, *, init_scale: flo
         _init_worker(args, spec, init_scale, torch_in_process=True)
         yield from (_attempt(i) for i in range(limit))
         return
-    yield from ordered_map(_attempt, range(limit), workers=workers, start_method=start_method(args),
-                           initializer=_init_worker, initargs=(args, spec, init_scale), timeout_s=ATTEMPT_TIMEOUT_S,
-                           name="multiply", label=lambda i: f"generation attempt {i}")
+    yield from ordered_map(
+        _attempt,
+        range(limit),
+        workers=workers,
+        start_method=start_method(args),
+        initializer=_init_worker,
+        initargs=(args, spec, init_scale),
+        timeout_s=ATTEMPT_TIMEOUT_S,
+        name="multiply",
+        label=lambda i: f"generation attempt {i}",
+    )
 
 
 def write_attempt(writer: DatasetWriter, a: Attempt, sources: tuple[SourceDemo, ...], env_name: str) -> str:
     """Add one attempt's trajectory with its `datagen_info` and source demos (MimicGen's fields)."""
     assert a.actions is not None and a.states is not None and a.success_flags is not None and a.info is not None
     assert a.src_demo_inds is not None and a.src_demo_labels is not None
-    attrs: dict[str, Any] = {"success": bool(a.success), "attempt": a.index, "operator_id": "multiply",
-                             "src_demos": json.dumps([sources[i].name for i in a.src_demo_inds])}
+    attrs: dict[str, Any] = {
+        "success": bool(a.success),
+        "attempt": a.index,
+        "operator_id": "multiply",
+        "src_demos": json.dumps([sources[i].name for i in a.src_demo_inds]),
+    }
     if a.failed_subtask is not None:
         attrs["failed_subtask"] = a.failed_subtask
     extra = {**a.info.arrays(), "src_demo_inds": a.src_demo_inds, "src_demo_labels": a.src_demo_labels}
-    name = writer.add(actions=a.actions, states=a.states, obs=a.obs, next_obs=a.next_obs,
-                      rewards=a.success_flags.astype(np.float64), dones=compute_dones(a.success_flags, 2),
-                      model_xml=a.model_xml, attrs=attrs, extra=extra)
+    name = writer.add(
+        actions=a.actions,
+        states=a.states,
+        obs=a.obs,
+        next_obs=a.next_obs,
+        rewards=a.success_flags.astype(np.float64),
+        dones=compute_dones(a.success_flags, 2),
+        model_xml=a.model_xml,
+        attrs=attrs,
+        extra=extra,
+    )
     info = writer.data[name]["datagen_info"].attrs
     info["env_interface_name"] = f"demolearn_{env_name}"
     info["env_interface_type"] = "robosuite"
@@ -186,14 +212,20 @@ class Tally:
         return self.successes / self.attempts if self.attempts else 0.0
 
 
-def generate_demos(opts: MultiplyOptions, env_args: dict[str, Any], spec: AttemptSpec, writer: DatasetWriter,
-                   failed_writer: DatasetWriter | None) -> Tally:
+def generate_demos(
+    opts: MultiplyOptions,
+    env_args: dict[str, Any],
+    spec: AttemptSpec,
+    writer: DatasetWriter,
+    failed_writer: DatasetWriter | None,
+) -> Tally:
     """Run attempts until `num_demos` succeed (or the attempt limit), writing them as they come."""
     tally, labels = Tally(failures=Counter()), subtask_labels(spec.task)
     bar = progress(total=opts.num_demos, desc=f"multiply {env_args['env_name']}", enabled=opts.show_progress)
     try:
-        for a in run_attempts(env_args, spec, init_scale=opts.init_scale, workers=opts.workers,
-                              limit=opts.attempt_limit):
+        for a in run_attempts(
+            env_args, spec, init_scale=opts.init_scale, workers=opts.workers, limit=opts.attempt_limit
+        ):
             tally.add(a, labels)
             if a.why.startswith(("unstable", "reset")):
                 log.warning("attempt %d: %s", a.index, a.why)
@@ -219,30 +251,48 @@ def _check_outputs(opts: MultiplyOptions) -> None:
         check_output(opts.keep_failed, force=opts.force, what="--keep-failed")
     paths = [opts.out.resolve(), opts.stats_path.resolve()] + ([opts.keep_failed.resolve()] if opts.keep_failed else [])
     if opts.source.resolve() in paths or len(set(paths)) < len(paths):
-        raise DemolearnError("the source, --out, its stats file and --keep-failed must be different files",
-                             "name a new --out", path=opts.out, key="--out")
+        raise DemolearnError(
+            "the source, --out, its stats file and --keep-failed must be different files",
+            "name a new --out",
+            path=opts.out,
+            key="--out",
+        )
 
 
 def _record(opts: MultiplyOptions, sources: Any, tally: Tally, wall_s: float) -> dict[str, Any]:
     """The run's stats (the JSON beside the output, and `data.attrs['multiply']` without `wall_s`)."""
     from demolearn.fileio import sha256_file
 
-    return {"source": str(opts.source), "source_sha256": sha256_file(opts.source),
-            "source_demos": [d.name for d in sources.demos], "left_out": sources.left_out,
-            "num_demos": opts.num_demos, "attempts": tally.attempts, "successes": tally.successes,
-            "success_rate": round(tally.rate, 4), "failures_per_subtask": dict(tally.failures or {}),
-            "unstable_attempts": tally.unstable, "reset_failures": tally.reset_failures,
-            "complete": tally.successes >= opts.num_demos, "seed": opts.seed, "workers": opts.workers,
-            "init_scale": opts.init_scale, "select_per_subtask": opts.select_per_subtask,
-            "settle_steps": opts.settle_steps,
-            "boundaries": str(opts.boundaries) if opts.boundaries else None,
-            "subtasks": subtask_labels(sources.task), "wall_s": round(wall_s, 1)}
+    return {
+        "source": str(opts.source),
+        "source_sha256": sha256_file(opts.source),
+        "source_demos": [d.name for d in sources.demos],
+        "left_out": sources.left_out,
+        "num_demos": opts.num_demos,
+        "attempts": tally.attempts,
+        "successes": tally.successes,
+        "success_rate": round(tally.rate, 4),
+        "failures_per_subtask": dict(tally.failures or {}),
+        "unstable_attempts": tally.unstable,
+        "reset_failures": tally.reset_failures,
+        "complete": tally.successes >= opts.num_demos,
+        "seed": opts.seed,
+        "workers": opts.workers,
+        "init_scale": opts.init_scale,
+        "select_per_subtask": opts.select_per_subtask,
+        "settle_steps": opts.settle_steps,
+        "boundaries": str(opts.boundaries) if opts.boundaries else None,
+        "subtasks": subtask_labels(sources.task),
+        "wall_s": round(wall_s, 1),
+    }
 
 
 def subtask_labels(task: Any) -> list[str]:
     """'1 grasp (square_nut)', '2 (square_peg)', ...: how the stats name each subtask."""
-    return [f"{k + 1} {s.term_signal + ' ' if s.term_signal else ''}({s.object_ref or 'world'})"
-            for k, s in enumerate(task.subtasks)]
+    return [
+        f"{k + 1} {s.term_signal + ' ' if s.term_signal else ''}({s.object_ref or 'world'})"
+        for k, s in enumerate(task.subtasks)
+    ]
 
 
 def _commit(writer: DatasetWriter, masks: dict[str, list[str]], record: dict[str, Any]) -> Path:
@@ -261,21 +311,34 @@ def multiply(opts: MultiplyOptions) -> dict[str, Any]:
 
     _check_outputs(opts)
     t0 = time.perf_counter()
-    sources = load_sources(opts.source, filter_key=opts.filter_key, boundaries=opts.boundaries,
-                           show_progress=opts.show_progress)
-    spec = AttemptSpec(task=sources.task, sources=sources.demos, seed=opts.seed, obs_keys=sources.obs_keys,
-                       select_per_subtask=opts.select_per_subtask, keep_failed=opts.keep_failed is not None,
-                       settle_steps=opts.settle_steps)
-    attrs = {"task": sources.attrs.get("task", ""), "dataset_type": sources.attrs.get("dataset_type", "ph"),
-             "seed": opts.seed, "generator": "demolearn multiply"}
+    sources = load_sources(
+        opts.source, filter_key=opts.filter_key, boundaries=opts.boundaries, show_progress=opts.show_progress
+    )
+    spec = AttemptSpec(
+        task=sources.task,
+        sources=sources.demos,
+        seed=opts.seed,
+        obs_keys=sources.obs_keys,
+        select_per_subtask=opts.select_per_subtask,
+        keep_failed=opts.keep_failed is not None,
+        settle_steps=opts.settle_steps,
+    )
+    attrs = {
+        "task": sources.attrs.get("task", ""),
+        "dataset_type": sources.attrs.get("dataset_type", "ph"),
+        "seed": opts.seed,
+        "generator": "demolearn multiply",
+    }
     writer = DatasetWriter(opts.out, sources.env_args, attrs=attrs)
     failed = DatasetWriter(opts.keep_failed, sources.env_args, attrs=attrs) if opts.keep_failed else None
     try:
         tally = generate_demos(opts, sources.env_args, spec, writer, failed)
         if tally.successes == 0:
-            raise DemolearnError(f"all {tally.attempts} attempts failed ({dict(tally.failures or {})} per subtask)",
-                                 "check the source's subtask cuts (docs/multiply.md) or raise --max-attempts",
-                                 path=opts.source)
+            raise DemolearnError(
+                f"all {tally.attempts} attempts failed ({dict(tally.failures or {})} per subtask)",
+                "check the source's subtask cuts (docs/multiply.md) or raise --max-attempts",
+                path=opts.source,
+            )
         record = _record(opts, sources, tally, time.perf_counter() - t0)
         _commit(writer, split_masks(writer.names, opts.valid_fraction, opts.seed), record)
         if failed is not None:

@@ -44,8 +44,11 @@ class DatagenInfo:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """HDF5 datasets under a demo: `datagen_info/<field>[/<name>]`."""
-        out = {"datagen_info/eef_pose": self.eef_pose, "datagen_info/target_pose": self.target_pose,
-               "datagen_info/gripper_action": self.gripper_action}
+        out = {
+            "datagen_info/eef_pose": self.eef_pose,
+            "datagen_info/target_pose": self.target_pose,
+            "datagen_info/gripper_action": self.gripper_action,
+        }
         out.update({f"datagen_info/object_poses/{k}": v for k, v in self.object_poses.items()})
         out.update({f"datagen_info/subtask_term_signals/{k}": v for k, v in self.subtask_term_signals.items()})
         return out
@@ -66,21 +69,27 @@ def stack_info(steps: list[StepInfo]) -> DatagenInfo:
     return DatagenInfo(
         eef_pose=np.stack([s.eef_pose for s in steps]),
         object_poses={k: np.stack([s.object_poses[k] for s in steps]) for k in steps[0].object_poses},
-        subtask_term_signals={k: np.asarray([int(s.signals[k]) for s in steps], dtype=np.int64)
-                              for k in steps[0].signals},
+        subtask_term_signals={
+            k: np.asarray([int(s.signals[k]) for s in steps], dtype=np.int64) for k in steps[0].signals
+        },
         target_pose=np.stack([s.target_pose for s in steps]),
-        gripper_action=np.stack([s.gripper_action for s in steps]))
+        gripper_action=np.stack([s.gripper_action for s in steps]),
+    )
 
 
-def read_step(env: Any, kin: Kinematics, arm: ArmController, task: TaskInterface, action: np.ndarray,
-              fresh: bool | None = None) -> StepInfo:
+def read_step(
+    env: Any, kin: Kinematics, arm: ArmController, task: TaskInterface, action: np.ndarray, fresh: bool | None = None
+) -> StepInfo:
     """The current state's entries; `action` is the one taken in it."""
     kin.update(env.sim)
     ref, frame = arm.reference(env, kin, fresh), arm.frame(kin)
-    return StepInfo(eef_pose=kin.site(arm.ref_site),
-                    object_poses={k: kin.body(b) for k, b in task.objects(env.env).items()},
-                    signals=task.signals(env.env), target_pose=arm.target(action, ref, frame),
-                    gripper_action=np.asarray(action, float)[arm.gripper].copy())
+    return StepInfo(
+        eef_pose=kin.site(arm.ref_site),
+        object_poses={k: kin.body(b) for k, b in task.objects(env.env).items()},
+        signals=task.signals(env.env),
+        target_pose=arm.target(action, ref, frame),
+        gripper_action=np.asarray(action, float)[arm.gripper].copy(),
+    )
 
 
 @dataclass(frozen=True)
@@ -99,8 +108,9 @@ class SourceDemo:
         return int(self.info.target_pose.shape[0])
 
 
-def annotate(env: Any, arm: ArmController, task: TaskInterface, states: np.ndarray, actions: np.ndarray,
-             model_xml: str) -> tuple[DatagenInfo, bool]:
+def annotate(
+    env: Any, arm: ArmController, task: TaskInterface, states: np.ndarray, actions: np.ndarray, model_xml: str
+) -> tuple[DatagenInfo, bool]:
     """(the demo's `DatagenInfo`, whether the task succeeds in it) by restoring its states."""
     from demolearn.envs.robosuite_setup import relocate_model_xml
 
@@ -147,8 +157,10 @@ def check_ends(ends: list[int], task: TaskInterface, length: int, offsets: bool)
         return "its first subtask is empty"
     for i in range(1, len(ends)):
         if not ends[i - 1] + hi[i - 1] < ends[i] + lo[i]:
-            return (f"subtask {i} ends at step {ends[i - 1]} (+ up to {hi[i - 1]}), too close to the end "
-                    f"of subtask {i + 1} at {ends[i]}")
+            return (
+                f"subtask {i} ends at step {ends[i - 1]} (+ up to {hi[i - 1]}), too close to the end "
+                f"of subtask {i + 1} at {ends[i]}"
+            )
     return None
 
 
@@ -166,18 +178,30 @@ def read_boundaries(path: Path, names: list[str], task: TaskInterface) -> dict[s
     for name in names:
         ends = raw.get(name)
         if ends is None:
-            raise DemolearnError(f"has no boundaries for source demo '{name}'",
-                                 "add it, or pick the demos with --filter-key", path=path, key=name)
-        if not (isinstance(ends, list) and len(ends) in (want - 1, want)
-                and all(isinstance(e, int) and not isinstance(e, bool) for e in ends)):
-            raise DemolearnError(f"is {ends!r}, expected {want - 1} step indices (the ends of all subtasks "
-                                 "but the last)", "give a list of integers", path=path, key=name)
+            raise DemolearnError(
+                f"has no boundaries for source demo '{name}'",
+                "add it, or pick the demos with --filter-key",
+                path=path,
+                key=name,
+            )
+        if not (
+            isinstance(ends, list)
+            and len(ends) in (want - 1, want)
+            and all(isinstance(e, int) and not isinstance(e, bool) for e in ends)
+        ):
+            raise DemolearnError(
+                f"is {ends!r}, expected {want - 1} step indices (the ends of all subtasks but the last)",
+                "give a list of integers",
+                path=path,
+                key=name,
+            )
         out[name] = list(ends)
     return out
 
 
-def usable_demo(name: str, info: DatagenInfo, success: bool, task: TaskInterface,
-                given: list[int] | None) -> SourceDemo | str:
+def usable_demo(
+    name: str, info: DatagenInfo, success: bool, task: TaskInterface, given: list[int] | None
+) -> SourceDemo | str:
     """The demo ready for generation, or why it is left out."""
     length = int(info.target_pose.shape[0])
     if not success:

@@ -110,8 +110,11 @@ def _tool_hang_objects(env: Any) -> dict[str, str]:
 
 
 def _tool_hang_signals(env: Any) -> dict[str, bool]:
-    return {"grasp_frame": _grasping(env, env.frame), "frame_assembled": bool(env._check_frame_assembled()),
-            "grasp_tool": _grasping(env, env.tool)}
+    return {
+        "grasp_frame": _grasping(env, env.frame),
+        "frame_assembled": bool(env._check_frame_assembled()),
+        "grasp_tool": _grasping(env, env.tool),
+    }
 
 
 def _grasp(obj: str, signal: str = "grasp", offsets: tuple[int, int] = (10, 20)) -> SubtaskSpec:
@@ -119,16 +122,27 @@ def _grasp(obj: str, signal: str = "grasp", offsets: tuple[int, int] = (10, 20))
     return SubtaskSpec(obj, signal, term_offset_range=offsets, selection=Selection.NEAREST_OBJECT)
 
 
-TASKS: dict[str, TaskInterface] = {t.env_name: t for t in (
-    TaskInterface("Lift", (_grasp("cube", offsets=(1, 3)), SubtaskSpec("cube")), _lift_objects, _lift_signals),
-    TaskInterface("PickPlaceCan", (_grasp("can"), SubtaskSpec(None)), _can_objects, _can_signals),
-    TaskInterface("NutAssemblySquare", (_grasp("square_nut"), SubtaskSpec("square_peg")), _square_objects,
-                  _square_signals),
-    TaskInterface("ToolHang", (_grasp("frame", "grasp_frame"),
-                               SubtaskSpec("stand", "frame_assembled", term_offset_range=(10, 20)),
-                               SubtaskSpec("tool", "grasp_tool", term_offset_range=(10, 20)),
-                               SubtaskSpec("frame")), _tool_hang_objects, _tool_hang_signals),
-)}
+TASKS: dict[str, TaskInterface] = {
+    t.env_name: t
+    for t in (
+        TaskInterface("Lift", (_grasp("cube", offsets=(1, 3)), SubtaskSpec("cube")), _lift_objects, _lift_signals),
+        TaskInterface("PickPlaceCan", (_grasp("can"), SubtaskSpec(None)), _can_objects, _can_signals),
+        TaskInterface(
+            "NutAssemblySquare", (_grasp("square_nut"), SubtaskSpec("square_peg")), _square_objects, _square_signals
+        ),
+        TaskInterface(
+            "ToolHang",
+            (
+                _grasp("frame", "grasp_frame"),
+                SubtaskSpec("stand", "frame_assembled", term_offset_range=(10, 20)),
+                SubtaskSpec("tool", "grasp_tool", term_offset_range=(10, 20)),
+                SubtaskSpec("frame"),
+            ),
+            _tool_hang_objects,
+            _tool_hang_signals,
+        ),
+    )
+}
 """Per robosuite env name. Lift's grasp offset is shorter (1-3 steps): a scripted Lift demo
 succeeds about 5 steps after its grasp."""
 
@@ -137,7 +151,10 @@ def task_interface(env_name: str, *, path: object = None) -> TaskInterface:
     """The interface of a source's env, or one line saying which envs `multiply` covers."""
     if env_name in TASKS:
         return TASKS[env_name]
-    why = (" (two arms: see docs/multiply.md for what Transport would take)" if env_name == "TwoArmTransport"
-           else "")
-    raise DemolearnError(f"multiply has no subtask spec for env '{env_name}'{why}",
-                         f"use a source of {', '.join(TASKS)}", path=path, key="data/env_args/env_name")
+    why = " (two arms: see docs/multiply.md for what Transport would take)" if env_name == "TwoArmTransport" else ""
+    raise DemolearnError(
+        f"multiply has no subtask spec for env '{env_name}'{why}",
+        f"use a source of {', '.join(TASKS)}",
+        path=path,
+        key="data/env_args/env_name",
+    )

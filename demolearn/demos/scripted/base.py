@@ -34,11 +34,13 @@ class ScriptedDemonstrator(ABC):
     variants: ClassVar[tuple[str, ...]] = ("success",)
     """Behaviours the demonstrator can be asked for (Can adds `toss` for Can-Paired)."""
 
-    def __init__(self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator,
-                 variant: str = "success") -> None:
+    def __init__(
+        self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator, variant: str = "success"
+    ) -> None:
         if variant not in self.variants:
-            raise DemolearnError(f"demonstrator for '{self.task}' has no variant '{variant}'",
-                                 f"use one of {self.variants}")
+            raise DemolearnError(
+                f"demonstrator for '{self.task}' has no variant '{variant}'", f"use one of {self.variants}"
+            )
         self.env = env
         self.profile = profile
         self.rng = rng
@@ -89,8 +91,15 @@ class ScriptedDemonstrator(ABC):
     def body_mat(self, name: str) -> np.ndarray:
         return np.array(self.env.sim.data.body_xmat[self.env.sim.model.body_name2id(name)]).reshape(3, 3)
 
-    def arm_action(self, obs: Obs, target_pos: np.ndarray, target_mat: np.ndarray | None,
-                   gripper: float, arm: int = 0, speed: float = 1.0) -> np.ndarray:
+    def arm_action(
+        self,
+        obs: Obs,
+        target_pos: np.ndarray,
+        target_mat: np.ndarray | None,
+        gripper: float,
+        arm: int = 0,
+        speed: float = 1.0,
+    ) -> np.ndarray:
         """7-dim action driving one arm's eef toward a world pose (proportional, capped).
 
         `speed` scales the largest translation step (times the profile's speed); rotation is the
@@ -139,8 +148,9 @@ def get_demonstrator(task: str) -> type[ScriptedDemonstrator]:
             if exc.name != f"demolearn.demos.scripted.{task}":
                 raise
     if task not in DEMONSTRATORS:
-        raise DemolearnError(f"no scripted demonstrator for task '{task}'",
-                             "use one of lift, can, square, transport, tool_hang")
+        raise DemolearnError(
+            f"no scripted demonstrator for task '{task}'", "use one of lift, can, square, transport, tool_hang"
+        )
     return DEMONSTRATORS[task]
 
 

@@ -54,8 +54,9 @@ class CanDemonstrator(PickDemonstrator):
     first_carry_phase: ClassVar[str] = "transport"
     hesitation_points: ClassVar[tuple[str, ...]] = ("approach", "descend", "transport", "lower")
 
-    def __init__(self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator,
-                 variant: str = "success") -> None:
+    def __init__(
+        self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator, variant: str = "success"
+    ) -> None:
         super().__init__(env, profile, rng, variant)
         task_env: Any = self.env.env  # robosuite PickPlaceCan
         s = self._spread()

@@ -84,8 +84,9 @@ class PickDemonstrator(ScriptedDemonstrator):
     carry_window: int = 5
     """An early release (profile `release_prob`) happens within this many steps of the grasp check."""
 
-    def __init__(self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator,
-                 variant: str = "success") -> None:
+    def __init__(
+        self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator, variant: str = "success"
+    ) -> None:
         super().__init__(env, profile, rng, variant)
         self.t = 0
         self._set_phase("approach")
@@ -126,15 +127,19 @@ class PickDemonstrator(ScriptedDemonstrator):
         angle = rng.uniform(0, 2 * math.pi)
         reach = 0.0 if retry else rng.uniform(0, 0.06) * s
         self.approach_offset = np.array([math.cos(angle), math.sin(angle), 0.0]) * reach
-        self.approach_offset[2] = self.retry_height if retry else \
-            self.approach_height + rng.uniform(-0.01, 0.03) + rng.uniform(-0.02, 0.05) * s
+        self.approach_offset[2] = (
+            self.retry_height
+            if retry
+            else self.approach_height + rng.uniform(-0.01, 0.03) + rng.uniform(-0.02, 0.05) * s
+        )
         self.grasp_shift = rng.uniform(-0.008, 0.008) * s  # along the fingers' width (harmless)
         self.grasp_dz = rng.uniform(-0.004, 0.006) * s
         self.miss = bool(rng.random() < self.profile.miss_grasp_prob) and self.attempts < 2
         self.miss_kind = int(rng.integers(2))  # 0: beside the object, 1: above it
         # at most one hesitation per attempt, at a waypoint drawn now
-        self.hesitate_at = str(rng.choice(list(self.hesitation_points))) \
-            if rng.random() < self.profile.hesitation_prob else ""
+        self.hesitate_at = (
+            str(rng.choice(list(self.hesitation_points))) if rng.random() < self.profile.hesitation_prob else ""
+        )
         # MG plan errors; drawn only when the profile has them, so other profiles' streams are unchanged
         self.aim_error = np.zeros(3)
         if self.profile.grasp_offset > 0:
@@ -200,8 +205,15 @@ class PickDemonstrator(ScriptedDemonstrator):
     def _tol(self, base: float) -> float:
         return base * self.profile.precision
 
-    def goto(self, obs: Obs, target: np.ndarray, grip: float, speed: float = 1.0,
-             mat: np.ndarray | None = None, fine: bool = False) -> tuple[np.ndarray, float]:
+    def goto(
+        self,
+        obs: Obs,
+        target: np.ndarray,
+        grip: float,
+        speed: float = 1.0,
+        mat: np.ndarray | None = None,
+        fine: bool = False,
+    ) -> tuple[np.ndarray, float]:
         """Action toward `target` (grasp orientation unless `mat`), and the remaining distance.
 
         `fine` (final alignment) lowers the gain for an operator with reaction lag, who would

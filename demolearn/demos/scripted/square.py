@@ -51,15 +51,15 @@ MAX_REPLANS, MAX_GRASPS, MAX_TILTED = 4, 6, 40
 class Phase(str, Enum):
     """Stages of the demonstration."""
 
-    APPROACH = "approach"    # hover above the grasp point, wrist turned to the grasp yaw
-    DESCEND = "descend"      # lower the open fingers around the handle
-    CLOSE = "close"          # close, then check that the fingers hold something
-    REOPEN = "reopen"        # missed or dropped: open, rise, re-plan the grasp
-    LIFT = "lift"            # raise the nut off the table
+    APPROACH = "approach"  # hover above the grasp point, wrist turned to the grasp yaw
+    DESCEND = "descend"  # lower the open fingers around the handle
+    CLOSE = "close"  # close, then check that the fingers hold something
+    REOPEN = "reopen"  # missed or dropped: open, rise, re-plan the grasp
+    LIFT = "lift"  # raise the nut off the table
     TRANSPORT = "transport"  # nut over peg1 at carry height, handle toward the robot
-    INSERT = "insert"        # lower the nut around the peg
-    RELEASE = "release"      # open and rise
-    BACKOFF = "backoff"      # hesitation or re-plan: back off, then resume a phase
+    INSERT = "insert"  # lower the nut around the peg
+    RELEASE = "release"  # open and rise
+    BACKOFF = "backoff"  # hesitation or re-plan: back off, then resume a phase
 
 
 @dataclass(frozen=True)
@@ -98,16 +98,22 @@ class SquareDemonstrator(ScriptedDemonstrator):
 
     task = "square"
 
-    def __init__(self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator,
-                 variant: str = "success") -> None:
+    def __init__(
+        self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator, variant: str = "success"
+    ) -> None:
         super().__init__(env, profile, rng, variant)
         spread = profile.strategy_spread
         u = lambda lo, hi: float(self.rng.uniform(lo, hi)) * spread
         via = np.zeros(2)
         if self.rng.random() < 0.5 * spread:
             via = self.rng.uniform(-0.08, 0.08, size=2)
-        self._plan = _Strategy(grasp_x=GRASP_X + u(-0.005, 0.008), hover=0.05 + u(0.0, 0.06),
-                               clearance=0.012 + u(0.0, 0.05), heading_offset=u(-0.6, 0.6), via=via)
+        self._plan = _Strategy(
+            grasp_x=GRASP_X + u(-0.005, 0.008),
+            hover=0.05 + u(0.0, 0.06),
+            clearance=0.012 + u(0.0, 0.05),
+            heading_offset=u(-0.6, 0.6),
+            via=via,
+        )
         self._table_z, self._peg = float(env.env.table_offset[2]), self.body_pos("peg1")
         self._peg_top = float(self._peg[2]) + PEG_HALF_HEIGHT
         self._base = self.body_pos(env.env.robots[0].robot_model.root_body)
@@ -165,8 +171,9 @@ class SquareDemonstrator(ScriptedDemonstrator):
         dist = float(np.linalg.norm(self.eef_pos(obs) - self._nut()[0]))
         return abs(dist - self._hold_dist) < 0.02 and self._opening(obs) > 0.008
 
-    def _goto(self, obs: Obs, target: np.ndarray, yaw: float, grip: float, *, speed: float = 1.0,
-              integrate: bool = False) -> np.ndarray:
+    def _goto(
+        self, obs: Obs, target: np.ndarray, yaw: float, grip: float, *, speed: float = 1.0, integrate: bool = False
+    ) -> np.ndarray:
         """Drive the eef toward `target` (world) with the wrist at unwrapped `yaw`."""
         err = target - self.eef_pos(obs)
         dist = float(np.linalg.norm(err))

@@ -118,8 +118,9 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
         self._enter(Phase.BACKOFF)
 
     # ------------------------------------------------------------------ motion and grasping
-    def _drive(self, obs: Obs, pos: np.ndarray, mat: np.ndarray | None, grip: float,
-               speed: float = 1.0, integral: bool = False) -> np.ndarray:
+    def _drive(
+        self, obs: Obs, pos: np.ndarray, mat: np.ndarray | None, grip: float, speed: float = 1.0, integral: bool = False
+    ) -> np.ndarray:
         """Eef toward a world pose; `integral` removes the steady-state error near the goal."""
         eef = self.eef_pos(obs)
         if integral:
@@ -129,9 +130,17 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
             mat = plan.overshoot(mat, self.eef_mat(obs), plan.ROT_GAIN * self._gain)
         return self.arm_action(obs, pos, mat, grip, speed=speed)
 
-    def _carry(self, obs: Obs, point: np.ndarray, obj_mat: np.ndarray, target: np.ndarray,
-               target_mat: np.ndarray, speed: float = 1.0, frozen: bool = False,
-               damp: bool = True) -> np.ndarray:
+    def _carry(
+        self,
+        obs: Obs,
+        point: np.ndarray,
+        obj_mat: np.ndarray,
+        target: np.ndarray,
+        target_mat: np.ndarray,
+        speed: float = 1.0,
+        frozen: bool = False,
+        damp: bool = True,
+    ) -> np.ndarray:
         """Drive a held object's `point` to `target` with the object at `target_mat`.
 
         `frozen` keeps the grasp transform measured last: in contact the object yields in the
@@ -198,8 +207,7 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
             if self._holds(obs, grip):
                 if grip == FRAME_GRIP:  # remembered for a re-grasp in the tube
                     rot = self.eef_mat(obs).T
-                    self._frame_rel = (rot @ self.body_mat("frame_root"),
-                                       rot @ (self._geom(grip) - self.eef_pos(obs)))
+                    self._frame_rel = (rot @ self.body_mat("frame_root"), rot @ (self._geom(grip) - self.eef_pos(obs)))
                 self._enter(nxt)
             else:
                 self._resume = retry
@@ -252,12 +260,10 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
                 self._enter(Phase.F_RECLOSE)
         return self._drive(obs, target, mat, OPEN, speed=0.5, integral=self._reached)
 
-    def _tip_to(self, obs: Obs, target: np.ndarray, speed: float = 1.0,
-                damp: bool = True) -> np.ndarray:
+    def _tip_to(self, obs: Obs, target: np.ndarray, speed: float = 1.0, damp: bool = True) -> np.ndarray:
         self._kept(obs, FRAME_GRIP, self._frame_retry())
         tip, frame = self.site_pos("frame_tip_site"), self.body_mat("frame_root")
-        return self._carry(obs, tip, frame, target, plan.frame_mat(self._plan.frame_yaw), speed,
-                           damp=damp)
+        return self._carry(obs, tip, frame, target, plan.frame_mat(self._plan.frame_yaw), speed, damp=damp)
 
     def _f_turn(self, obs: Obs) -> np.ndarray:
         target = self._tube() * [1, 1, 0] + Z * 1.03
@@ -314,8 +320,9 @@ class ToolHangDemonstrator(ScriptedDemonstrator):
             self._enter(Phase.T_STAGE)
         return self._drive(obs, plan.HOME_POS, mat, CLOSE)
 
-    def _ring_to(self, obs: Obs, wp: Waypoint, speed: float = 1.0, frozen: bool = False
-                 ) -> tuple[np.ndarray, np.ndarray, float]:
+    def _ring_to(
+        self, obs: Obs, wp: Waypoint, speed: float = 1.0, frozen: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, float]:
         """Drive the ring centre to a waypoint; also its position error (vector) and angle error."""
         hang, bar = self._bar()
         target, mat = plan.ring_point(wp, hang, bar), plan.tool_mat(wp, bar)

@@ -53,31 +53,42 @@ class Phase(str, Enum):
     """Stages of the demonstration."""
 
     F_APPROACH = "frame_approach"  # hover above the frame's grip
-    F_DESCEND = "frame_descend"    # lower the open fingers around it
-    F_CLOSE = "frame_close"        # close, then check the fingers hold something
-    F_LIFT = "frame_lift"          # raise the frame off the table
-    F_TURN = "frame_turn"          # turn it upright with its tip over the tube
-    F_ALIGN = "frame_align"        # tip just above the tube mouth, centred
-    F_INSERT = "frame_insert"      # lower it to the bottom of the tube
-    F_REGRASP = "frame_regrasp"    # it stands in the tube, out of the fingers: reach for it again
-    F_RECLOSE = "frame_reclose"    # close on it there, then go on lowering
-    F_RELEASE = "frame_release"    # open, back off
-    T_APPROACH = "tool_approach"   # hover above the wrench's grip
+    F_DESCEND = "frame_descend"  # lower the open fingers around it
+    F_CLOSE = "frame_close"  # close, then check the fingers hold something
+    F_LIFT = "frame_lift"  # raise the frame off the table
+    F_TURN = "frame_turn"  # turn it upright with its tip over the tube
+    F_ALIGN = "frame_align"  # tip just above the tube mouth, centred
+    F_INSERT = "frame_insert"  # lower it to the bottom of the tube
+    F_REGRASP = "frame_regrasp"  # it stands in the tube, out of the fingers: reach for it again
+    F_RECLOSE = "frame_reclose"  # close on it there, then go on lowering
+    F_RELEASE = "frame_release"  # open, back off
+    T_APPROACH = "tool_approach"  # hover above the wrench's grip
     T_DESCEND = "tool_descend"
     T_CLOSE = "tool_close"
-    T_LIFT = "tool_lift"           # raise the wrench off the table
-    T_CARRY = "tool_carry"         # to the carry pose (wrist branch for the hook)
-    T_STAGE = "tool_stage"         # ring tilted, beside the hook
-    T_PRE = "tool_pre"             # ring on the hook post's axis, above it
-    T_HOOK = "tool_hook"           # over the post, down it, then upright around the bar
-    T_RELEASE = "tool_release"     # open, back off
-    REOPEN = "reopen"              # empty or lost grasp: open, rise, re-approach
-    BACKOFF = "backoff"            # hesitation or re-plan: back off, then resume a phase
+    T_LIFT = "tool_lift"  # raise the wrench off the table
+    T_CARRY = "tool_carry"  # to the carry pose (wrist branch for the hook)
+    T_STAGE = "tool_stage"  # ring tilted, beside the hook
+    T_PRE = "tool_pre"  # ring on the hook post's axis, above it
+    T_HOOK = "tool_hook"  # over the post, down it, then upright around the bar
+    T_RELEASE = "tool_release"  # open, back off
+    REOPEN = "reopen"  # empty or lost grasp: open, rise, re-approach
+    BACKOFF = "backoff"  # hesitation or re-plan: back off, then resume a phase
     DONE = "done"
 
 
-HOLDING = frozenset({Phase.F_LIFT, Phase.F_TURN, Phase.F_ALIGN, Phase.F_INSERT, Phase.T_LIFT,
-                     Phase.T_CARRY, Phase.T_STAGE, Phase.T_PRE, Phase.T_HOOK})
+HOLDING = frozenset(
+    {
+        Phase.F_LIFT,
+        Phase.F_TURN,
+        Phase.F_ALIGN,
+        Phase.F_INSERT,
+        Phase.T_LIFT,
+        Phase.T_CARRY,
+        Phase.T_STAGE,
+        Phase.T_PRE,
+        Phase.T_HOOK,
+    }
+)
 """Phases in which the fingers hold the frame or the wrench."""
 SELF_TIMED = frozenset({Phase.F_INSERT, Phase.T_HOOK, Phase.DONE})
 """Phases with their own stall handling (the generic `PHASE_LIMIT` re-plan skips them)."""
@@ -132,10 +143,16 @@ def draw_strategy(profile: OperatorProfile, rng: np.random.Generator) -> Strateg
     def u(lo: float, hi: float) -> float:
         return float(rng.uniform(lo, hi)) * spread
 
-    return Strategy(frame_shift=u(-0.012, 0.012), tool_shift=u(-0.015, 0.015),
-                    hover=0.08 + u(-0.02, 0.04), lift_z=1.18 + u(-0.02, 0.05),
-                    frame_yaw=u(-0.07, 0.07), tilt=np.pi / 4 + u(-0.06, 0.06),
-                    stage_side=0.08 + u(-0.02, 0.04), hung_yaw=HUNG_YAW + u(-0.1, 0.15))
+    return Strategy(
+        frame_shift=u(-0.012, 0.012),
+        tool_shift=u(-0.015, 0.015),
+        hover=0.08 + u(-0.02, 0.04),
+        lift_z=1.18 + u(-0.02, 0.05),
+        frame_yaw=u(-0.07, 0.07),
+        tilt=np.pi / 4 + u(-0.06, 0.06),
+        stage_side=0.08 + u(-0.02, 0.04),
+        hung_yaw=HUNG_YAW + u(-0.1, 0.15),
+    )
 
 
 def ring_plan(s: Strategy) -> dict[str, Waypoint]:

@@ -50,8 +50,14 @@ class TransportDemonstrator(ScriptedDemonstrator):
     pace: ClassVar[float] = 1.0
     """Cruise speed (fraction of the controller's 0.05 m/step) of a speed-1.0 operator."""
 
-    def __init__(self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator,
-                 variant: str = "success", partner: OperatorProfile | None = None) -> None:
+    def __init__(
+        self,
+        env: RobosuiteEnv,
+        profile: OperatorProfile,
+        rng: np.random.Generator,
+        variant: str = "success",
+        partner: OperatorProfile | None = None,
+    ) -> None:
         super().__init__(env, profile, rng, variant)
         self.partner_profile = partner or type(self).partner or profile
         self.profiles = (profile, self.partner_profile)
@@ -59,12 +65,15 @@ class TransportDemonstrator(ScriptedDemonstrator):
         neutral = (-self.base_mat(0)[:, 1], -self.base_mat(1)[:, 1])
         self.scene = Scene(
             head_half=float(sim.model.geom_size[sim.model.geom_name2id("payload_head")][1]),
-            neutral=neutral, home=(self._home(0), self._home(1)))
+            neutral=neutral,
+            home=(self._home(0), self._home(1)),
+        )
         cruise = [self._cruise(arm) for arm in range(2)]
         self.strategy = self._choose_strategy()
         self.cues = Cues(rng)
-        self.skills = ArmSkills(self, self.profiles, rng, self.scene, cruise,
-                                self.strategy.approach_h, self.strategy.via)
+        self.skills = ArmSkills(
+            self, self.profiles, rng, self.scene, cruise, self.strategy.approach_h, self.strategy.via
+        )
         self.steps = TransportSteps(env, self.skills, self.cues, self.strategy, self.scene)
         self._planned = False
 
@@ -87,16 +96,16 @@ class TransportDemonstrator(ScriptedDemonstrator):
         if self.rng.random() < 0.5 * spread:
             order = str(self.rng.choice(["lid_first", "trash_first"]))
         approach_h = (0.08 + u(-0.02, 0.05, 0), 0.08 + u(-0.02, 0.05, 1))
-        via = (self.rng.random() < 0.5 * self.profiles[0].strategy_spread,
-               self.rng.random() < 0.5 * self.profiles[1].strategy_spread)
+        via = (
+            self.rng.random() < 0.5 * self.profiles[0].strategy_spread,
+            self.rng.random() < 0.5 * self.profiles[1].strategy_spread,
+        )
         lid_offset = u(-0.025, 0.025, 0)
         lid_place = np.array([-0.2 + u(-0.06, 0.06, 0), -0.45 + u(-0.04, 0.04, 0)])
         grip_jitter = (u(-0.008, 0.008, 0), u(-0.008, 0.008, 1))
-        handover = np.array([0.02 + u(-0.08, 0.08), -0.10 + u(-0.02, 0.02),
-                             1.05 + u(-0.05, 0.05)])
+        handover = np.array([0.02 + u(-0.08, 0.08), -0.10 + u(-0.02, 0.02), 1.05 + u(-0.05, 0.05)])
         trash_alt_face = self.rng.random() < 0.3 * self.profiles[1].strategy_spread
-        return Strategy(order, approach_h, via, lid_offset, lid_place, grip_jitter, handover,
-                        trash_alt_face)
+        return Strategy(order, approach_h, via, lid_offset, lid_place, grip_jitter, handover, trash_alt_face)
 
     # ------------------------------------------------------------------ the two arms' plans
     def _plan_arm0(self) -> list[Step]:

@@ -158,8 +158,7 @@ def receive_mat(neutral: np.ndarray) -> np.ndarray:
     return oriented(neutral, np.array([0.0, -np.sin(RECEIVE_PITCH), -np.cos(RECEIVE_PITCH)]))
 
 
-def over_bin(obs: Obs, eef: np.ndarray, bin_xy: np.ndarray, head_half: float,
-             z: float | None) -> np.ndarray:
+def over_bin(obs: Obs, eef: np.ndarray, bin_xy: np.ndarray, head_half: float, z: float | None) -> np.ndarray:
     """Eef position that puts the held hammer's centre over `bin_xy`.
 
     The eef is at height `z`, or with `z` None where the handle is at `DROP_Z`.

@@ -130,8 +130,9 @@ class ArmScript:
     """Integral gain within 3 cm of a target: removes the controller's steady-state offset."""
     integral_max: float = 0.02
 
-    def __init__(self, demo: ScriptedDemonstrator, arm: int, cruise: float,
-                 on_stall: StallHandler, lag: int = 0) -> None:
+    def __init__(
+        self, demo: ScriptedDemonstrator, arm: int, cruise: float, on_stall: StallHandler, lag: int = 0
+    ) -> None:
         self.demo = demo
         self.damping = 1.0 / (1 + lag)
         """An operator who sees the robot `lag` steps late must correct more gently."""
@@ -241,8 +242,7 @@ class ArmScript:
                 self._integral *= self.integral_max / norm
         gain = (self.gain if step.gain is None else step.gain) * self.damping
         target = eef + gain * err + self._integral
-        return self.demo.arm_action(obs, target, pose[1], step.gripper, self.arm,
-                                    speed=self.cruise * step.speed)
+        return self.demo.arm_action(obs, target, pose[1], step.gripper, self.arm, speed=self.cruise * step.speed)
 
     def _watch(self, obs: Obs, step: Step, pose: Pose) -> None:
         """Stall detection: no progress for a while, or the step ran out of time."""

@@ -29,10 +29,16 @@ MAX_STALLS = 5
 class ArmSkills:
     """Step builders of both arms; owns their `ArmScript`s and the retry and give-up state."""
 
-    def __init__(self, demo: ScriptedDemonstrator,
-                 profiles: tuple[OperatorProfile, OperatorProfile], rng: np.random.Generator,
-                 scene: Scene, cruise: list[float], approach_h: tuple[float, float],
-                 via: tuple[bool, bool]) -> None:
+    def __init__(
+        self,
+        demo: ScriptedDemonstrator,
+        profiles: tuple[OperatorProfile, OperatorProfile],
+        rng: np.random.Generator,
+        scene: Scene,
+        cruise: list[float],
+        approach_h: tuple[float, float],
+        via: tuple[bool, bool],
+    ) -> None:
         self.eef_pos, self.eef_mat = demo.eef_pos, demo.eef_mat
         self.profiles = profiles
         self.rng = rng
@@ -46,32 +52,54 @@ class ArmSkills:
         self.failed = False
         """Set once the demonstration cannot succeed (retries or stalls used up, object lost)."""
         # the recorder's operator filter delays both arms by the (arm 0) profile's lag
-        self.scripts = [ArmScript(demo, arm, cruise[arm], self._recover, profiles[0].lag_steps)
-                        for arm in range(2)]
+        self.scripts = [ArmScript(demo, arm, cruise[arm], self._recover, profiles[0].lag_steps) for arm in range(2)]
 
     # ------------------------------------------------------------------ generic skills
-    def fixed(self, arm: int, gripper: float, name: str, steps: int,
-              on_done: Callable[[Obs], None] | None = None, lift: float = 0.0) -> Step:
+    def fixed(
+        self,
+        arm: int,
+        gripper: float,
+        name: str,
+        steps: int,
+        on_done: Callable[[Obs], None] | None = None,
+        lift: float = 0.0,
+    ) -> Step:
         """Stay at (or `lift` above) the pose held when the step starts, for `steps` steps."""
         anchor: dict[str, Pose] = {}
 
         def enter(obs: Obs) -> None:
             anchor["p"] = (self.eef_pos(obs, arm) + [0.0, 0.0, lift], self.eef_mat(obs, arm))
 
-        return Step(name, lambda o: anchor["p"], gripper, tol=None if lift == 0 else 0.015,
-                    min_steps=steps, max_steps=steps + 60, on_enter=enter, on_done=on_done,
-                    timeout_ok=True, speed=0.6)
+        return Step(
+            name,
+            lambda o: anchor["p"],
+            gripper,
+            tol=None if lift == 0 else 0.015,
+            min_steps=steps,
+            max_steps=steps + 60,
+            on_enter=enter,
+            on_done=on_done,
+            timeout_ok=True,
+            speed=0.6,
+        )
 
-    def wait(self, arm: int, name: str, cond: Callable[[], bool], gripper: float,
-             pose: PoseFn | None = None) -> Step:
+    def wait(self, arm: int, name: str, cond: Callable[[], bool], gripper: float, pose: PoseFn | None = None) -> Step:
         """Hold (or move to `pose`) until `cond()` holds."""
         anchor: dict[str, Pose] = {}
 
         def enter(obs: Obs) -> None:
             anchor["p"] = (self.eef_pos(obs, arm), self.eef_mat(obs, arm))
 
-        return Step(name, pose or (lambda o: anchor["p"]), gripper, tol=None,
-                    until=lambda o: cond(), max_steps=2000, on_enter=enter, timeout_ok=True)
+        return Step(
+            name,
+            pose or (lambda o: anchor["p"]),
+            gripper,
+            tol=None,
+            until=lambda o: cond(),
+            max_steps=2000,
+            on_enter=enter,
+            timeout_ok=True,
+        )
 
     def close(self, arm: int, name: str, on_done: Callable[[Obs], None]) -> Step:
         """Close the gripper in place until the fingers stop (on the object or on each other)."""
@@ -84,8 +112,18 @@ class ArmSkills:
         def still(obs: Obs) -> bool:
             return float(np.max(np.abs(obs[f"robot{arm}_gripper_qvel"]))) < 0.02
 
-        return Step(name, lambda o: anchor["p"], 1.0, tol=None, min_steps=6 + lag, until=still,
-                    max_steps=30 + lag, on_enter=enter, on_done=on_done, timeout_ok=True)
+        return Step(
+            name,
+            lambda o: anchor["p"],
+            1.0,
+            tol=None,
+            min_steps=6 + lag,
+            until=still,
+            max_steps=30 + lag,
+            on_enter=enter,
+            on_done=on_done,
+            timeout_ok=True,
+        )
 
     def transit(self, arm: int, name: str, gripper: float, mat: np.ndarray) -> Step:
         """Pass in front of the arm when crossing from one side of its table to the other.
@@ -97,9 +135,9 @@ class ArmSkills:
         via = np.r_[self.scene.home[arm][:2], CARRY_Z]
         return Step(name, lambda o: (via, mat), gripper, tol=0.06, max_steps=80, timeout_ok=True)
 
-    def holding(self, arm: int, name: str, steps: list[Step],
-                again: Callable[[], list[Step]]) -> list[Step]:
+    def holding(self, arm: int, name: str, steps: list[Step], again: Callable[[], list[Step]]) -> list[Step]:
         """Mark `steps` as carrying object `name`: if it slips out, drop them and start `again`."""
+
         def lost(obs: Obs) -> None:
             if on_floor(obs):
                 self.failed = True
@@ -124,9 +162,17 @@ class ArmSkills:
         return []
 
     # ------------------------------------------------------------------ pick, regrasp, recover
-    def pick(self, arm: int, name: str, grasp: PoseFn, lift_to: float | None,
-             lifted: Callable[[Obs], bool], on_held: Callable[[Obs], None] | None = None,
-             speed: float = 1.0, min_z: float = 0.0) -> list[Step]:
+    def pick(
+        self,
+        arm: int,
+        name: str,
+        grasp: PoseFn,
+        lift_to: float | None,
+        lifted: Callable[[Obs], bool],
+        on_held: Callable[[Obs], None] | None = None,
+        speed: float = 1.0,
+        min_z: float = 0.0,
+    ) -> list[Step]:
         """Approach above, descend, close, lift; re-grasp on a miss (closed-loop on `grasp`).
 
         Without `lift_to` the object stays where it is grasped (taking the handed-over hammer).
@@ -144,10 +190,12 @@ class ArmSkills:
 
         def above(dz: float, floor: float = 0.0) -> PoseFn:
             """`dz` back along the approach direction (straight up for a top-down grasp)."""
+
             def pose(o: Obs) -> Pose:
                 p, m = grasp(o)
                 q = p - dz * (m[:, 2] if m is not None else DOWN)
                 return np.r_[q[:2], max(q[2], floor)], m
+
             return pose
 
         if self.via[arm] and attempt == 0:
@@ -157,10 +205,18 @@ class ArmSkills:
                 p, m = above(h, min_z)(o)
                 return p + side, m
 
-            steps.append(Step(f"{name}_via", via, -1, tol=0.04, speed=speed, max_steps=120,
-                              timeout_ok=True))
-        steps.append(Step(f"{name}_approach", above(h, min_z), -1, tol=tol, rot_tol=0.15 * prof.precision,
-                          speed=speed, max_steps=250))
+            steps.append(Step(f"{name}_via", via, -1, tol=0.04, speed=speed, max_steps=120, timeout_ok=True))
+        steps.append(
+            Step(
+                f"{name}_approach",
+                above(h, min_z),
+                -1,
+                tol=tol,
+                rot_tol=0.15 * prof.precision,
+                speed=speed,
+                max_steps=250,
+            )
+        )
         steps += self._hesitation(arm, name, above(h, min_z), tol)
         miss = attempt == 0 and self.rng.random() < prof.miss_grasp_prob
         dz = float(self.rng.uniform(0.03, 0.045)) if miss else 0.0
@@ -170,9 +226,20 @@ class ArmSkills:
             if np.linalg.norm(descend(obs)[0] - self.eef_pos(obs, arm)) > 0.02 * prof.precision:
                 self._regrasp(*retry)
 
-        steps.append(Step(f"{name}_descend", descend, -1, tol=0.006 * prof.precision,
-                          rot_tol=0.1 * prof.precision, speed=0.6, max_steps=int(50 * slow),
-                          timeout_ok=True, gain=1.0, on_done=check_aligned))
+        steps.append(
+            Step(
+                f"{name}_descend",
+                descend,
+                -1,
+                tol=0.006 * prof.precision,
+                rot_tol=0.1 * prof.precision,
+                speed=0.6,
+                max_steps=int(50 * slow),
+                timeout_ok=True,
+                gain=1.0,
+                on_done=check_aligned,
+            )
+        )
 
         def check_closed(obs: Obs) -> None:
             if not held(obs, arm):
@@ -196,9 +263,18 @@ class ArmSkills:
             anchor["p"] = self.eef_pos(obs, arm)
             anchor["m"] = self.eef_mat(obs, arm)
 
-        steps.append(Step(f"{name}_lift", lambda o: (np.r_[anchor["p"][:2], lift_to], anchor["m"]),
-                          1.0, tol=0.02, speed=0.6 * speed, on_enter=enter, on_done=check_lifted,
-                          abort=lambda o: not held(o, arm)))
+        steps.append(
+            Step(
+                f"{name}_lift",
+                lambda o: (np.r_[anchor["p"][:2], lift_to], anchor["m"]),
+                1.0,
+                tol=0.02,
+                speed=0.6 * speed,
+                on_enter=enter,
+                on_done=check_lifted,
+                abort=lambda o: not held(o, arm),
+            )
+        )
         own.extend(steps)
         return list(steps)
 
@@ -207,13 +283,31 @@ class ArmSkills:
         if not self.rng.random() < self.profiles[arm].hesitation_prob:
             return []
         back = np.array([self.rng.uniform(-0.03, 0.03), self.rng.uniform(-0.03, 0.03), self.rng.uniform(0.04, 0.09)])
-        return [Step(f"{name}_hesitate", lambda o: (approach(o)[0] + back, None), -1, tol=0.02, speed=0.5,
-                     max_steps=60, timeout_ok=True),
-                Step(f"{name}_reapproach", approach, -1, tol=tol, rot_tol=0.15, speed=0.6)]
+        return [
+            Step(
+                f"{name}_hesitate",
+                lambda o: (approach(o)[0] + back, None),
+                -1,
+                tol=0.02,
+                speed=0.5,
+                max_steps=60,
+                timeout_ok=True,
+            ),
+            Step(f"{name}_reapproach", approach, -1, tol=tol, rot_tol=0.15, speed=0.6),
+        ]
 
-    def _regrasp(self, arm: int, name: str, grasp: PoseFn, lift_to: float | None,
-                 lifted: Callable[[Obs], bool], on_held: Callable[[Obs], None] | None,
-                 speed: float, min_z: float, failed: list[Step]) -> None:
+    def _regrasp(
+        self,
+        arm: int,
+        name: str,
+        grasp: PoseFn,
+        lift_to: float | None,
+        lifted: Callable[[Obs], bool],
+        on_held: Callable[[Obs], None] | None,
+        speed: float,
+        min_z: float,
+        failed: list[Step],
+    ) -> None:
         """Open, back off and pick again (the rest of the `failed` attempt is dropped)."""
         self.attempts[name] = self.attempts.get(name, 0) + 1
         if self.attempts[name] > MAX_RETRIES:
@@ -240,10 +334,26 @@ class ArmSkills:
         up = np.r_[pos[:2], max(pos[2] + 0.04, CARRY_Z)]
         home = np.r_[self.scene.home[arm][:2], max(CARRY_Z, pos[2])]
         mat = closing_for(self.scene.neutral[arm], self.scene.neutral[arm])
-        script.interrupt([
-            Step(f"recover_up_{step.name}", lambda o: (up, None), step.gripper, tol=0.03,
-                 max_steps=20, timeout_ok=True),
-            Step(f"recover_home_{step.name}", lambda o: (home, mat), step.gripper, tol=0.04,
-                 rot_tol=0.3, max_steps=80, timeout_ok=True),
-            self.fixed(arm, step.gripper, f"recover_settle_{step.name}", 8),
-        ], retry_current=True)
+        script.interrupt(
+            [
+                Step(
+                    f"recover_up_{step.name}",
+                    lambda o: (up, None),
+                    step.gripper,
+                    tol=0.03,
+                    max_steps=20,
+                    timeout_ok=True,
+                ),
+                Step(
+                    f"recover_home_{step.name}",
+                    lambda o: (home, mat),
+                    step.gripper,
+                    tol=0.04,
+                    rot_tol=0.3,
+                    max_steps=80,
+                    timeout_ok=True,
+                ),
+                self.fixed(arm, step.gripper, f"recover_settle_{step.name}", 8),
+            ],
+            retry_current=True,
+        )

@@ -68,14 +68,22 @@ class Strategy:
     """Arm 1 grasps the trash cube across the faces further from its neutral closing axis."""
 
 
-def spread_uniform(rng: np.random.Generator, profiles: tuple[OperatorProfile, OperatorProfile],
-                   low: float, high: float, arm: int | None = None) -> float:
+def spread_uniform(
+    rng: np.random.Generator,
+    profiles: tuple[OperatorProfile, OperatorProfile],
+    low: float,
+    high: float,
+    arm: int | None = None,
+) -> float:
     """A uniform draw scaled by the strategy spread of `arm` (None: of both operators' mean).
 
     0 for a fixed strategy (a spread of 0).
     """
-    spread = (profiles[arm].strategy_spread if arm is not None
-              else 0.5 * (profiles[0].strategy_spread + profiles[1].strategy_spread))
+    spread = (
+        profiles[arm].strategy_spread
+        if arm is not None
+        else 0.5 * (profiles[0].strategy_spread + profiles[1].strategy_spread)
+    )
     return float(rng.uniform(low, high)) * spread
 
 
@@ -105,8 +113,7 @@ class Cues:
 class TransportSteps:
     """The sub-tasks' step lists, built from `skills` for the episode's `strategy`."""
 
-    def __init__(self, env: RobosuiteEnv, skills: ArmSkills, cues: Cues, strategy: Strategy,
-                 scene: Scene) -> None:
+    def __init__(self, env: RobosuiteEnv, skills: ArmSkills, cues: Cues, strategy: Strategy, scene: Scene) -> None:
         self.env = env
         self.skills = skills
         self.cues = cues
@@ -127,22 +134,30 @@ class TransportSteps:
         def lid_lifted(o: Obs) -> None:
             self.cues.signal("lid_lifted")
 
-        steps = skills.pick(a, "lid", lambda o: lid_grasp(o, offset, neutral), CARRY_Z, lid_up,
-                            on_held=lid_lifted)
+        steps = skills.pick(a, "lid", lambda o: lid_grasp(o, offset, neutral), CARRY_Z, lid_up, on_held=lid_lifted)
         lid_mat = closing_for(neutral, np.array([1.0, 0.0, 0.0]))
-        carry = [skills.transit(a, "lid_transit", 1.0, lid_mat),
-                 Step("lid_carry", lambda o: (np.r_[place, CARRY_Z], lid_mat), 1, tol=0.02,
-                      rot_tol=0.2),
-                 Step("lid_lower", lambda o: (np.r_[place, TABLE_Z + 0.05], lid_mat), 1,
-                      tol=0.012, speed=0.7, max_steps=80, timeout_ok=True)]
+        carry = [
+            skills.transit(a, "lid_transit", 1.0, lid_mat),
+            Step("lid_carry", lambda o: (np.r_[place, CARRY_Z], lid_mat), 1, tol=0.02, rot_tol=0.2),
+            Step(
+                "lid_lower",
+                lambda o: (np.r_[place, TABLE_Z + 0.05], lid_mat),
+                1,
+                tol=0.012,
+                speed=0.7,
+                max_steps=80,
+                timeout_ok=True,
+            ),
+        ]
         steps += skills.holding(a, "lid", carry, self.lid_steps)
 
         def lid_off(o: Obs) -> None:
             self.cues.signal("lid_removed")
 
         steps.append(skills.fixed(a, -1.0, "lid_release", 6, on_done=lid_off))
-        steps.append(Step("lid_retreat", lambda o: (np.r_[place, 1.0], lid_mat), -1, tol=0.03,
-                          max_steps=60, timeout_ok=True))
+        steps.append(
+            Step("lid_retreat", lambda o: (np.r_[place, 1.0], lid_mat), -1, tol=0.03, max_steps=60, timeout_ok=True)
+        )
         steps.append(skills.transit(a, "lid_transit_back", -1.0, lid_mat))
         return steps
 
@@ -167,12 +182,21 @@ class TransportSteps:
         def presented(o: Obs) -> None:
             self.cues.signal("presented")
 
-        hold = [Step("hammer_present", present, 1, tol=0.012, rot_tol=0.08),
-                Step("hammer_settle", present, 1, tol=0.015, min_steps=4, max_steps=25,
-                     until=lambda o: abs(float(hammer_axis(o)[2])) < 0.08,
-                     timeout_ok=True, on_done=presented),
-                skills.wait(a, "hammer_wait_receiver", self.cues.noticed("received"), 1,
-                            pose=present)]
+        hold = [
+            Step("hammer_present", present, 1, tol=0.012, rot_tol=0.08),
+            Step(
+                "hammer_settle",
+                present,
+                1,
+                tol=0.015,
+                min_steps=4,
+                max_steps=25,
+                until=lambda o: abs(float(hammer_axis(o)[2])) < 0.08,
+                timeout_ok=True,
+                on_done=presented,
+            ),
+            skills.wait(a, "hammer_wait_receiver", self.cues.noticed("received"), 1, pose=present),
+        ]
         steps += skills.holding(a, "hammer", hold, self.hammer_steps)
 
         def released(o: Obs) -> None:
@@ -181,8 +205,16 @@ class TransportSteps:
         steps.append(skills.fixed(a, -1.0, "hammer_release", 8))
         # straight up first: the hammer's face and claw stick out wider than the open fingers
         steps.append(skills.fixed(a, -1.0, "hammer_retract_up", 0, lift=0.07, on_done=released))
-        steps.append(Step("hammer_retract", lambda o: (hand + [0.0, -0.18, 0.09], None), -1, tol=0.03,
-                          max_steps=80, timeout_ok=True))
+        steps.append(
+            Step(
+                "hammer_retract",
+                lambda o: (hand + [0.0, -0.18, 0.09], None),
+                -1,
+                tol=0.03,
+                max_steps=80,
+                timeout_ok=True,
+            )
+        )
         return steps
 
     # ------------------------------------------------------------------ arm 1: trash, receive, place
@@ -197,17 +229,27 @@ class TransportSteps:
         def lifted(o: Obs) -> None:
             self.cues.signal("trash_lifted")
 
-        steps = skills.pick(a, "trash", lambda o: trash_grasp(o, neutral, alt_face), CARRY_Z,
-                            trash_up, on_held=lifted, min_z=1.0)
+        steps = skills.pick(
+            a, "trash", lambda o: trash_grasp(o, neutral, alt_face), CARRY_Z, trash_up, on_held=lifted, min_z=1.0
+        )
         # over the bin's half nearer the partner: further from the base, the arm is freer
         shift = spread_uniform(skills.rng, skills.profiles, -0.05, 0.05, a)
         drop = np.r_[np.asarray(self.env.env.transport.trash_bin_pos)[:2] + [shift, -0.04], CARRY_Z]
         # turn the wrist back to neutral on the way: a free wrist drifts toward joint 7's limit
         neutral_mat = closing_for(neutral, neutral)
-        carry = [skills.transit(a, "trash_transit", 1.0, neutral_mat),
-                 Step("trash_carry", lambda o: (drop, neutral_mat), 1, tol=0.02),
-                 Step("trash_lower", lambda o: (drop - [0, 0, 0.12], neutral_mat), 1, tol=0.015,
-                      speed=0.5, max_steps=60, timeout_ok=True)]
+        carry = [
+            skills.transit(a, "trash_transit", 1.0, neutral_mat),
+            Step("trash_carry", lambda o: (drop, neutral_mat), 1, tol=0.02),
+            Step(
+                "trash_lower",
+                lambda o: (drop - [0, 0, 0.12], neutral_mat),
+                1,
+                tol=0.015,
+                speed=0.5,
+                max_steps=60,
+                timeout_ok=True,
+            ),
+        ]
         steps += skills.holding(a, "trash", carry, self.trash_steps)
         steps.append(skills.fixed(a, -1.0, "trash_release", 6))
 
@@ -221,9 +263,19 @@ class TransportSteps:
             else:  # the cube bounced out: pick it up again from where it lies
                 skills.scripts[a].interrupt(self.trash_steps())
 
-        steps.append(Step("trash_check", lambda o: (drop, neutral_mat), -1, tol=None, min_steps=6,
-                          until=lambda o: bool(o["trash_in_trash_bin"]), max_steps=25,
-                          timeout_ok=True, on_done=check))
+        steps.append(
+            Step(
+                "trash_check",
+                lambda o: (drop, neutral_mat),
+                -1,
+                tol=None,
+                min_steps=6,
+                until=lambda o: bool(o["trash_in_trash_bin"]),
+                max_steps=25,
+                timeout_ok=True,
+                on_done=check,
+            )
+        )
         return steps
 
     def receive_steps(self) -> list[Step]:
@@ -233,10 +285,12 @@ class TransportSteps:
         jitter = self.strategy.grip_jitter[a]
         recv_mat = receive_mat(neutral)
         wait_pos = self.strategy.handover + [0.0, 0.35, 0.12]
-        steps = [Step("to_handover", lambda o: (wait_pos, recv_mat), -1, tol=0.03, rot_tol=0.2,
-                      max_steps=200, timeout_ok=True),
-                 skills.wait(a, "wait_present", self.cues.noticed("presented"), -1,
-                            pose=lambda o: (wait_pos, recv_mat))]
+        steps = [
+            Step(
+                "to_handover", lambda o: (wait_pos, recv_mat), -1, tol=0.03, rot_tol=0.2, max_steps=200, timeout_ok=True
+            ),
+            skills.wait(a, "wait_present", self.cues.noticed("presented"), -1, pose=lambda o: (wait_pos, recv_mat)),
+        ]
 
         def recv_grasp(o: Obs) -> Pose:
             return handle_grasp(o, grasp_offset(o, a, jitter), neutral, RECEIVE_PITCH)
@@ -252,8 +306,9 @@ class TransportSteps:
         def pull(o: Obs) -> None:  # slide the hammer out along its axis, away from the giver
             withdraw["p"] = (self.eef_pos(o, a) + [0.0, 0.1, 0.02], self.eef_mat(o, a))
 
-        withdrawing = Step("hammer_withdraw", lambda o: withdraw["p"], 1, tol=0.02, on_enter=pull,
-                           max_steps=60, timeout_ok=True)
+        withdrawing = Step(
+            "hammer_withdraw", lambda o: withdraw["p"], 1, tol=0.02, on_enter=pull, max_steps=60, timeout_ok=True
+        )
         keep: dict[str, np.ndarray] = {}
 
         def enter(o: Obs) -> None:
@@ -264,10 +319,11 @@ class TransportSteps:
         def above_bin(z: float | None) -> PoseFn:
             return lambda o: (over_bin(o, self.eef_pos(o, a), bin_xy, head_half, z), keep["m"])
 
-        carry = [withdrawing,
-                 Step("hammer_carry", above_bin(CARRY_Z), 1, tol=0.015, on_enter=enter),
-                 Step("hammer_lower", above_bin(None), 1, tol=0.015, speed=0.6, max_steps=40,
-                      timeout_ok=True)]
+        carry = [
+            withdrawing,
+            Step("hammer_carry", above_bin(CARRY_Z), 1, tol=0.015, on_enter=enter),
+            Step("hammer_lower", above_bin(None), 1, tol=0.015, speed=0.6, max_steps=40, timeout_ok=True),
+        ]
         steps += skills.holding(a, "hammer", carry, skills.give_up)
         steps.append(skills.fixed(a, -1.0, "hammer_drop", 10))
         steps.append(skills.fixed(a, -1.0, "final_retreat", 0, lift=0.1))
