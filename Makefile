@@ -6,7 +6,7 @@ STAMP := $(VENV)/.demolearn-installed
 
 BROWSERS := chromium-headless-shell chromium chromium-browser google-chrome
 
-.PHONY: setup browser xserver demo test lint typecheck bench clean
+.PHONY: setup browser xserver demo test lint format typecheck clean
 
 setup: $(STAMP) browser xserver
 
@@ -51,8 +51,15 @@ demo: setup
 test: setup
 	$(PY) -m pytest -q --durations=25
 
+LINTED := demolearn tests benchmarks diagnostics
+
 lint: setup
-	$(VENV)/bin/ruff check demolearn tests benchmarks diagnostics
+	$(VENV)/bin/ruff format --check $(LINTED)
+	$(VENV)/bin/ruff check $(LINTED)
+
+format: setup
+	$(VENV)/bin/ruff format $(LINTED)
+	$(VENV)/bin/ruff check --fix $(LINTED)
 
 typecheck: setup
 	$(VENV)/bin/mypy demolearn

@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from demolearn.demos.dataset_build import build_dataset
+from demolearn.demos.cli import build_dataset
 
 
 def main() -> None:

@@ -10,7 +10,7 @@
 #
 #   0. No CUDA (torch.cuda.is_available() is False): prints one line and exits 2, nothing run:
 #        gpu_check: no CUDA device (torch.cuda.is_available() is False); nothing run
-#   1. Writes a small synthetic Lift-shaped image dataset (benchmarks/synthetic_dataset.py: 20 demos
+#   1. Writes a small synthetic Lift-shaped image dataset (benchmarks/fixtures/synthetic_dataset.py: 20 demos
 #      x 50 steps, agentview + wrist camera 84 x 84; IMAGE_DATASET=FILE uses a real one instead).
 #   2. Image BC-RNN (the paper's image preset: ResNet-18 + spatial softmax, LSTM 1000, GMM 5,
 #      batch 16) training steps/s on CUDA, sampling and the host-to-GPU copy included
@@ -76,7 +76,7 @@ if [ -n "${IMAGE_DATASET:-}" ]; then
   say "dataset: $DS (given)"
 else
   DS=$WORK/synthetic_image.hdf5
-  if timeout "$(cap 120)" "$PYTHON" "$ROOT/benchmarks/synthetic_dataset.py" "$DS" --demos 20 --length 50 \
+  if timeout "$(cap 120)" "$PYTHON" "$ROOT/benchmarks/fixtures/synthetic_dataset.py" "$DS" --demos 20 --length 50 \
       >"$WORK/dataset.log" 2>&1; then
     say "dataset: $(tail -n 1 "$WORK/dataset.log")"
   else

@@ -25,7 +25,7 @@ batch 100). The script
    it is no floor on the time), and the network itself (`nn.LSTM`, or the MLP) forward + backward
    at the same shape, in fp32 and under bf16 autocast (for BC also with demolearn's
    `models.linear.Linear`, whose fp32 products run on oneDNN);
-5. with `--measured NAME_fp32=X,NAME_bf16=Y` (what `compare_robomimic.py --roofline` passes),
+5. with `--measured NAME_fp32=X,NAME_bf16=Y` (what `peer/compare_robomimic.py --roofline` passes),
    prints each measured steps/s beside its precision's bound, raising the bound to any figure
    above it (with a warning), so the bound printed is never below a measurement;
 6. prints, per precision, the peak GFLOP/s, the model's GFLOP per step and the bound
@@ -183,7 +183,10 @@ def net_seconds(net: nn.Module, x: torch.Tensor, repeats: int, bf16: bool) -> fl
         return None
 
 
-def main() -> None:
+Shapes = list[tuple[str, int, int, int, int]]
+
+
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", choices=["bc_rnn", "bc"], default="bc_rnn")
     ap.add_argument("--threads", type=int, default=2)
@@ -223,24 +226,11 @@ def main() -> None:
         help="robomimic's steps/s of the same model at the precision compared, measured in this session "
         "(compare_robomimic.py)",
     )
-    args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    torch.manual_seed(0)
+    return ap
 
-    cpu, flags = cpu_facts()
-    print(
-        f"cpu: {cpu}; "
-        + ", ".join(f"{f}={'yes' if v else 'no'}" for f, v in flags.items())
-        + f"; torch {torch.__version__}"
-    )
-    print(
-        f"model={args.model} threads={args.threads} B={args.batch} input_dim={args.input_dim}"
-        + (f" T={args.seq} H={args.hidden} layers={args.layers}" if args.model == "bc_rnn" else "")
-    )
-    shapes, net, x = model_products(args)
-    flops = sum(2.0 * m * k * n * count for _, m, k, n, count in shapes)
-    gflop = flops / 1e9
 
+def _peaks(args: argparse.Namespace, flags: dict[str, bool]) -> dict[str, float]:
+    """The peak GEMM rate of each precision (GFLOP/s), printed."""
     sizes = [int(v) for v in args.peak_sizes.split(",")]
     peaks = {}
     for name, dtype in PRECISIONS.items():
@@ -250,9 +240,13 @@ def main() -> None:
             f"peak GEMM {name}: {peaks[name]:.1f} GFLOP/s (the fastest square product of sides {args.peak_sizes}: "
             f"{what}){note}"
         )
+    return peaks
 
-    print(f"model FLOPs per gradient step (the products, forward + backward): {gflop:.3f} GFLOP")
 
+def _products_and_network(
+    args: argparse.Namespace, shapes: Shapes, net: nn.Module, x: torch.Tensor, flops: float, peaks: dict[str, float]
+) -> dict[str, float]:
+    """Each product at its own shape and the network itself, timed and printed; the fastest rate of each precision."""
     print("for information, not a bound: each product at its own shape (fp32), and the network itself")
     per_shape, fastest = 0.0, {name: 0.0 for name in PRECISIONS}
     for name, m, k, n, count in shapes:
@@ -288,15 +282,11 @@ def main() -> None:
                 f"  the network with demolearn's Linear (oneDNN), fp32: {sec * 1e3:.1f} ms ({1 / sec:.2f} steps/s, "
                 f"{rate:.0f} GFLOP/s, {rate / peaks['fp32']:.0%} of the fp32 peak)"
             )
-    for name in PRECISIONS:  # the peak is the fastest rate seen: a bound below a measurement is no bound
-        if fastest[name] > peaks[name]:
-            print(
-                f"warning: a product or the network ran at {fastest[name]:.1f} GFLOP/s, faster than the square "
-                f"{name} products' {peaks[name]:.1f} (busy machine? more --peak-seconds); "
-                "the bound below uses the faster rate"
-            )
-            peaks[name] = fastest[name]
+    return fastest
 
+
+def _measured(args: argparse.Namespace, peaks: dict[str, float], gflop: float) -> dict[str, tuple[str, float]]:
+    """`--measured`'s figures by name: (precision, steps/s); a figure above its bound raises `peaks` to it."""
     measured: dict[str, tuple[str, float]] = {}
     for item in (v.strip() for v in args.measured.split(",") if v.strip()):
         label, _, value = item.partition("=")
@@ -308,7 +298,13 @@ def main() -> None:
                 f"(peak measured too low: a busy machine?); the bound below is raised to it"
             )
             peaks[name] = sps * gflop
+    return measured
 
+
+def _bounds(
+    args: argparse.Namespace, peaks: dict[str, float], gflop: float, measured: dict[str, tuple[str, float]]
+) -> None:
+    """The upper bound of each precision beside the measured figures, and the `roofline:` line."""
     bounds = {name: peak / gflop for name, peak in peaks.items()}
     for label, (name, sps) in measured.items():
         print(
@@ -340,6 +336,39 @@ def main() -> None:
             f" bf16_max_ratio={bounds['bf16'] / args.robomimic_steps_per_s:.2f}"
         )
     print(line)
+
+
+def main() -> None:
+    args = _parser().parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+
+    cpu, flags = cpu_facts()
+    print(
+        f"cpu: {cpu}; "
+        + ", ".join(f"{f}={'yes' if v else 'no'}" for f, v in flags.items())
+        + f"; torch {torch.__version__}"
+    )
+    print(
+        f"model={args.model} threads={args.threads} B={args.batch} input_dim={args.input_dim}"
+        + (f" T={args.seq} H={args.hidden} layers={args.layers}" if args.model == "bc_rnn" else "")
+    )
+    shapes, net, x = model_products(args)
+    flops = sum(2.0 * m * k * n * count for _, m, k, n, count in shapes)
+    gflop = flops / 1e9
+    peaks = _peaks(args, flags)
+    print(f"model FLOPs per gradient step (the products, forward + backward): {gflop:.3f} GFLOP")
+    fastest = _products_and_network(args, shapes, net, x, flops, peaks)
+    for name in PRECISIONS:  # the peak is the fastest rate seen: a bound below a measurement is no bound
+        if fastest[name] > peaks[name]:
+            print(
+                f"warning: a product or the network ran at {fastest[name]:.1f} GFLOP/s, faster than the square "
+                f"{name} products' {peaks[name]:.1f} (busy machine? more --peak-seconds); "
+                "the bound below uses the faster rate"
+            )
+            peaks[name] = fastest[name]
+    measured = _measured(args, peaks, gflop)
+    _bounds(args, peaks, gflop, measured)
 
 
 if __name__ == "__main__":

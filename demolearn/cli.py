@@ -16,8 +16,10 @@ from demolearn.errors import DemolearnError
 
 
 def _add_generate(sub: argparse._SubParsersAction) -> None:
+    from demolearn.envs.tasks import TASKS
+
     p = sub.add_parser("generate", help="make a dataset with scripted demonstrators")
-    p.add_argument("--task", required=True, help="lift, can, square, transport, tool_hang")
+    p.add_argument("--task", required=True, help=", ".join(TASKS))
     p.add_argument("--recipe", default="ph", help="ph, mh, mg or paired (default ph)")
     p.add_argument("--num-demos", type=positive_int, default=None, help="default: the recipe's paper size")
     p.add_argument("--out", required=True, type=Path, help="output .hdf5 (a new file, unless --force)")
@@ -30,7 +32,7 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
-    from demolearn.demos.dataset_build import build_dataset
+    from demolearn.demos.cli import build_dataset
 
     path, stats = build_dataset(
         task=args.task,
@@ -48,16 +50,13 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
+    from demolearn.algos.presets import ObsSpace, Profile
+    from demolearn.algos.titles import ALGO_TITLES
     from demolearn.envs.tasks import DatasetType
-    from demolearn.train.config import ObsSpace, Profile
-    from demolearn.train.setup import ObsVariant
+    from demolearn.train.observations import ObsVariant
 
     p = sub.add_parser("train", help="train a policy")
-    p.add_argument(
-        "--algo",
-        default="bc_rnn",
-        help="bc, bc_rnn, bc_transformer, hbc, bcq, cql, iris, iql, td3_bc, diffusion_policy",
-    )
+    p.add_argument("--algo", default="bc_rnn", help=", ".join(ALGO_TITLES))
     p.add_argument("--dataset", type=Path, help="robomimic-layout .hdf5")
     p.add_argument("--seed", type=natural_int, default=0)
     p.add_argument(
@@ -196,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_eval(sub)
     _add_demo(sub)
-    from demolearn.data.tools import add_dataset_commands
+    from demolearn.data.cli import add_dataset_commands
     from demolearn.demos.collect import add_collect_command
     from demolearn.demos.multiply.cli import add_multiply_command
 

@@ -56,16 +56,15 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
         is_none = value is None or (isinstance(value, str) and value.lower() in ("none", "null"))
         if is_none and type(None) in args:
             return None
-        errors: list[Exception] = []
-        for arg in args:
-            if arg is type(None):
-                continue
+        members = [arg for arg in args if arg is not type(None)]
+        for arg in members:
             try:
                 return _coerce(arg, value, where)
-            except (ValueError, TypeError, DemolearnError) as exc:
-                errors.append(exc)
-        if len(errors) == 1 and isinstance(errors[0], DemolearnError):
-            raise errors[0]  # `X | None`: X's own reason
+            except DemolearnError:
+                if len(members) == 1:
+                    raise  # `X | None`: X's own reason
+            except (ValueError, TypeError):
+                pass
         raise DemolearnError(f"cannot read {value!r} as {tp}", "give a value of the field's type", key=where)
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if isinstance(value, tp):

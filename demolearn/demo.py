@@ -23,15 +23,15 @@ DEMO_OVERRIDES = [
 ]
 """The demo's schedule on top of the quick profile: 2000 steps, bf16 where the CPU has it.
 
-Measured on Lift PH (200 demos, paper PH hyperparameters, 3 seeds each): fp32 and bf16 both
-reach 1.00 by epoch 20 (`diagnostics/precision_check.py`, `benchmarks/RESULTS.md`); bf16 trains
-2x faster on an AMX CPU. `--set train.precision=fp32` gives the fp32 path."""
+On Lift PH (200 demos, paper PH hyperparameters) fp32 and bf16 learn alike and bf16 trains
+faster on an AMX CPU (`python -m diagnostics.precision_check`; see benchmarks/RESULTS.md, "BC-RNN
+success, fp32 against bf16"). `--set train.precision=fp32` gives the fp32 path."""
 
 
 def run_demo(args: argparse.Namespace) -> int:
     # torch is imported only after generation: a parent without torch forks its generation
     # workers (they start with robosuite loaded) instead of spawning fresh interpreters
-    from demolearn.demos.dataset_build import build_dataset
+    from demolearn.demos.cli import build_dataset
 
     t0 = time.time()
     work = Path(args.workdir)
@@ -44,11 +44,9 @@ def run_demo(args: argparse.Namespace) -> int:
     else:
         print(f"[1/3] using existing dataset {dataset}")
     t_gen = time.time() - t0
-    from demolearn.envs.tasks import get_task
-    from demolearn.train.config import ObsSpace, resolve_config
+    from demolearn.train.config import resolve_config
     from demolearn.train.evaluate_checkpoint import evaluate_checkpoint
     from demolearn.train.loop import train
-    from demolearn.train.setup import default_obs
 
     print("[2/3] training BC-RNN (paper PH low-dim hyperparameters)")
     overrides = DEMO_OVERRIDES + parse_overrides(args.set)
@@ -60,8 +58,7 @@ def run_demo(args: argparse.Namespace) -> int:
         preset="ph",
         obs_space="low_dim",
         profile="quick",
-        horizon=get_task("lift").horizon("ph"),
-        obs=default_obs("lift", ObsSpace.LOW_DIM),
+        task="lift",
         overrides=overrides,
     )
     result = train(cfg, force=True)  # the demo's run folder is its own: a rerun replaces it

@@ -1,6 +1,6 @@
 """Success and training throughput of each algorithm on one dataset (quick profile, one seed).
 
-    python diagnostics/algo_table.py --dataset lift_ph.hdf5 --preset ph [--algos bc,bc_rnn,...]
+    python -m diagnostics.algo_table --dataset lift_ph.hdf5 --preset ph [--algos bc,bc_rnn,...]
         [--out-dir runs/algo_table] [--set key=value ...]
 
 Each algorithm is one `demolearn.train.train(config)` run, exactly what `demolearn train --algo A
@@ -18,10 +18,9 @@ from pathlib import Path
 
 from demolearn.algos.base import algo_names
 from demolearn.configs import parse_overrides
-from demolearn.envs.tasks import get_task
-from demolearn.train.config import ObsSpace, resolve_config
+from demolearn.train.config import resolve_config
 from demolearn.train.loop import train
-from demolearn.train.setup import dataset_facts, default_obs
+from demolearn.train.observations import dataset_facts
 
 ALL = ("bc", "bc_rnn", "hbc", "bcq", "cql", "iris")
 
@@ -37,7 +36,7 @@ def row(summary: dict, algo: str, wall_s: float) -> str:
     )
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dataset", required=True)
     ap.add_argument("--preset", default="ph", choices=["ph", "mh", "mg"])
@@ -45,11 +44,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out-dir", default="runs/algo_table")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     task_name, _ = dataset_facts(Path(args.dataset))
     if task_name is None:
         raise SystemExit(f"{args.dataset}: no known task in data.attrs['env_args']; this table needs a simulated task")
-    task = get_task(task_name)
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -64,8 +62,7 @@ def main() -> None:
             preset=args.preset,
             obs_space="low_dim",
             profile="quick",
-            horizon=task.horizon(args.preset),
-            obs=default_obs(task.name, ObsSpace.LOW_DIM),
+            task=task_name,
             overrides=parse_overrides(args.set),
         )
         t0 = time.time()

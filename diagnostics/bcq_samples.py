@@ -1,6 +1,6 @@
 """What BCQ's critic adds at test time: roll a BCQ checkpoint out choosing the highest-Q of N sampled actions.
 
-    python diagnostics/bcq_samples.py CHECKPOINT [--n 1,100] [--episodes 20] [--seed 5000] [--workers 1]
+    python -m diagnostics.bcq_samples CHECKPOINT [--n 1,100] [--episodes 20] [--seed 5000] [--workers 1]
 
 BCQ acts by sampling N actions from its generative action model (cVAE or GMM), perturbing them
 with the actor if it has one, and executing the one its first critic scores highest (N = 100 in
@@ -22,7 +22,7 @@ from demolearn.train.checkpoint import load_checkpoint
 from demolearn.train.evaluate_checkpoint import evaluate_checkpoint
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoint", type=Path)
     ap.add_argument("--n", default="1,100", help="comma list of action-sample counts")
@@ -30,7 +30,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=5000)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--horizon", type=int, default=None, help="default: the run's eval horizon")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     ckpt = load_checkpoint(args.checkpoint)
     cfg = ckpt.metadata["config"]
     if cfg["algo"] != "bcq":

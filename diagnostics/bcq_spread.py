@@ -1,6 +1,6 @@
 """What BCQ's action model gives its critic to choose from, checkpoint by checkpoint, on a run's demos.
 
-    python diagnostics/bcq_spread.py RUN_DIR [RUN_DIR ...] [--dataset FILE] [--filter-key train] [--states 2000]
+    python -m diagnostics.bcq_spread RUN_DIR [RUN_DIR ...] [--dataset FILE] [--filter-key train] [--states 2000]
 
 BCQ's policy is "sample N actions from the cVAE p_w(a | s), perturb them with the actor, take the
 highest-Q one". The critic can only improve on the sampler if the N draws differ. On up to
@@ -23,18 +23,15 @@ The last line per checkpoint: `spread: run=R epoch=E draw_std=... resid_std=... 
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import h5py
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cql_diagnose import epoch_log, load_run_demos, main_over_runs
-
 from demolearn.train.build import algo_from_checkpoint
 from demolearn.train.checkpoint import load_checkpoint
+from diagnostics.run_demos import epoch_log, load_run_demos, main_over_runs
 
 N_DRAWS = 100
 
@@ -108,8 +105,8 @@ def spread(run: Path, dataset: str | None, filter_key: str, *, states: int) -> N
         )
 
 
-def main() -> None:
-    main_over_runs(__doc__.splitlines()[0], spread, "train", {"states": 2000})
+def main(argv: list[str] | None = None) -> None:
+    main_over_runs(__doc__.splitlines()[0], spread, "train", {"states": 2000}, argv=argv)
 
 
 if __name__ == "__main__":

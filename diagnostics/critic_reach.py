@@ -1,6 +1,6 @@
 """How far back from the reward an offline critic (BCQ, CQL, IQL, TD3-BC) has learned values.
 
-    python diagnostics/critic_reach.py RUN_DIR [RUN_DIR ...] [--dataset FILE] [--filter-key train]
+    python -m diagnostics.critic_reach RUN_DIR [RUN_DIR ...] [--dataset FILE] [--filter-key train]
 
 A one-step TD critic learns a state's value only once the reward has been backed up to it, one
 transition per round of "fit Q to r + gamma Q_target, let the target catch up". With Polyak
@@ -19,17 +19,14 @@ above.
 from __future__ import annotations
 
 import itertools
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cql_diagnose import bad_input, load_run_demos, main_over_runs
-
 from demolearn.train.build import algo_from_checkpoint
 from demolearn.train.checkpoint import load_checkpoint
+from diagnostics.run_demos import bad_input, load_run_demos, main_over_runs
 
 BINS = (0, 1, 5, 10, 20, 40, 80, 160, 10**9)
 
@@ -96,8 +93,8 @@ def reach(run: Path, dataset: str | None, filter_key: str) -> None:
         print(f"reach: run={run.name} epoch={epoch} steps={steps} tau={tau} reach={arrived} n_tau={steps * tau:.0f}")
 
 
-def main() -> None:
-    main_over_runs(__doc__.splitlines()[0], reach, "train")
+def main(argv: list[str] | None = None) -> None:
+    main_over_runs(__doc__.splitlines()[0], reach, "train", argv=argv)
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ for spec in core mh-quality dataset-size obs-ablation hyper-ablation selection; 
   done
 done
 "$DL" study show core --algos "$ALGOS" --db "$TMP/plan.sqlite" > "$OUT/plans/core.all-algos.txt" 2>&1 || true
-for toml in "$SRC"/benchmarks/studies/*.toml "$SRC"/studies/*.toml; do
+for toml in "$SRC"/studies/*.toml; do
   [ -f "$toml" ] || continue
   "$DL" study show "$toml" --db "$TMP/plan.sqlite" > "$OUT/plans/$(basename "$toml" .toml).toml.txt" 2>&1 || true
 done
@@ -75,9 +75,11 @@ done
 
 "$DL" study restore "$SRC/benchmarks/studies/results/lessons.sql" "$TMP/lessons.sqlite" > /dev/null 2>&1 \
   || "$DL" study restore "$SRC/studies/results/lessons.sql" "$TMP/lessons.sqlite" > /dev/null 2>&1
-"$DL" study status "$TMP/lessons.sqlite" > "$OUT/study/status.txt" 2>&1 || true
-"$DL" study table "$TMP/lessons.sqlite" --with-paper > "$OUT/study/table.txt" 2>&1 || true
-"$DL" study table "$TMP/lessons.sqlite" --criterion best,last --format csv > "$OUT/study/table.csv" 2>&1 || true
+for s in core dataset-size mh-quality; do
+  "$DL" study status "$TMP/lessons.sqlite" --study "$s" > "$OUT/study/status.$s.txt" 2>&1 || true
+  "$DL" study table "$TMP/lessons.sqlite" --study "$s" --with-paper > "$OUT/study/table.$s.txt" 2>&1 || true
+  "$DL" study table "$TMP/lessons.sqlite" --study "$s" --criterion best,last --format csv > "$OUT/study/table.$s.csv" 2>&1 || true
+done
 "$DL" study lessons "$TMP/lessons.sqlite" > "$OUT/study/lessons.txt" 2>&1 || true
 sed -i "s#$TMP#TMP#g" "$OUT"/study/*
 echo "fingerprint: $(find "$OUT" -type f | wc -l) files in $OUT"

@@ -1,7 +1,7 @@
 """Success rate of MG checkpoint policies by skill: the measurement behind `demos.mg.MG_TASKS`.
 
-    python diagnostics/mg_calibration.py --task can --skills 0.5,0.7,0.9 [--rollouts 8] [--seed 0]
-    python diagnostics/mg_calibration.py --task lift --table        # the task's own checkpoints
+    python -m diagnostics.mg_calibration --task can --skills 0.5,0.7,0.9 [--rollouts 8] [--seed 0]
+    python -m diagnostics.mg_calibration --task lift --table        # the task's own checkpoints
 
 Each rollout is a 150-step MG rollout exactly as `demolearn generate --recipe mg` makes it (same
 model, same seeding scheme, one process). Prints one line per skill:
@@ -22,14 +22,14 @@ from demolearn.demos.scripted.base import get_demonstrator
 from demolearn.envs.robosuite_env import RobosuiteEnv
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="can")
     ap.add_argument("--skills", default="", help="comma-separated skills (default: --table)")
     ap.add_argument("--table", action="store_true", help="measure the task's calibrated checkpoints")
     ap.add_argument("--rollouts", type=int, default=8)
     ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     mg = MG_TASKS[args.task]
     skills = list(mg.skills) if args.table or not args.skills else [float(x) for x in args.skills.split(",")]
     env = RobosuiteEnv.for_task(args.task)

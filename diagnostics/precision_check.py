@@ -1,25 +1,26 @@
 """Equal success at lower precision: BC-RNN quick runs in fp32 and bf16, same seeds, side by side.
 
-    python diagnostics/precision_check.py --dataset lift=LIFT_PH.hdf5 --dataset can=CAN_PH.hdf5 \
+    python -m diagnostics.precision_check --dataset lift=LIFT_PH.hdf5 --dataset can=CAN_PH.hdf5 \
         --out ~/runs/precision [--seeds 0,1,2] [--precisions fp32,bf16] [--parallel 2] [--algo bc_rnn] \
-        [--episodes 20]
+        [--episodes 20] [--set KEY=VALUE ...]
 
 A fast path that changes numerics (bf16 autocast) may be the default only if it reaches the
 success of the fp32 path. Each (task, precision, seed) is one `demolearn train --profile quick`
 run (one torch thread each, `--parallel` at a time); finished runs (a `summary.json`) are kept,
 so an interrupted check resumes. Prints best / last success, mean ± std over seeds, per task and
-precision, and the training steps/s of each.
+precision, and the training steps/s of each. `--set` is passed on to every run's `demolearn train`.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from demolearn.train.run_folder import read_run
 
 
 def _runs(datasets: dict[str, str], precisions: list[str], seeds: list[int], out: Path) -> list[dict[str, object]]:
@@ -31,7 +32,7 @@ def _runs(datasets: dict[str, str], precisions: list[str], seeds: list[int], out
     ]
 
 
-def _command(run: dict[str, object], algo: str, episodes: int) -> list[str]:
+def _command(run: dict[str, object], algo: str, episodes: int, overrides: list[str]) -> list[str]:
     return [
         sys.executable,
         "-m",
@@ -54,7 +55,7 @@ def _command(run: dict[str, object], algo: str, episodes: int) -> list[str]:
         f"train.precision={run['precision']}",
         "--set",
         f"eval.episodes={episodes}",
-    ]
+    ] + [a for kv in overrides for a in ("--set", kv)]
 
 
 def _mean_std(values: list[float]) -> str:
@@ -64,7 +65,7 @@ def _mean_std(values: list[float]) -> str:
     return f"{100 * statistics.mean(values):.1f} ± {100 * std:.1f} ({len(values)})"
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dataset", action="append", required=True, metavar="TASK=FILE")
     ap.add_argument("--out", type=Path, required=True)
@@ -73,10 +74,11 @@ def main() -> None:
     ap.add_argument("--parallel", type=int, default=2)
     ap.add_argument("--algo", default="bc_rnn")
     ap.add_argument("--episodes", type=int, default=20, help="rollouts per evaluation (the quick profile's 20)")
-    args = ap.parse_args()
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="passed on to every run")
+    args = ap.parse_args(argv)
     datasets = dict(item.split("=", 1) for item in args.dataset)
     runs = _runs(datasets, args.precisions.split(","), [int(s) for s in args.seeds.split(",")], args.out)
-    todo = [r for r in runs if not (Path(str(r["dir"])) / "summary.json").exists()]
+    todo = [r for r in runs if not read_run(str(r["dir"])).finished]
     print(f"{len(runs)} runs, {len(runs) - len(todo)} already done", flush=True)
     active: list[tuple[dict[str, object], subprocess.Popen[bytes], float]] = []
     while todo or active:
@@ -84,7 +86,9 @@ def main() -> None:
             run = todo.pop(0)
             Path(str(run["dir"])).parent.mkdir(parents=True, exist_ok=True)
             log = open(f"{run['dir']}.log", "wb")  # noqa: SIM115 - closed with the process
-            proc = subprocess.Popen(_command(run, args.algo, args.episodes), stdout=log, stderr=subprocess.STDOUT)
+            proc = subprocess.Popen(
+                _command(run, args.algo, args.episodes, args.set), stdout=log, stderr=subprocess.STDOUT
+            )
             active.append((run, proc, time.time()))
         time.sleep(5)
         for item in list(active):
@@ -101,9 +105,11 @@ def main() -> None:
     for task in datasets:
         for precision in args.precisions.split(","):
             summaries = [
-                json.loads((Path(str(r["dir"])) / "summary.json").read_text())
+                s
                 for r in runs
-                if r["task"] == task and r["precision"] == precision and (Path(str(r["dir"])) / "summary.json").exists()
+                if r["task"] == task
+                and r["precision"] == precision
+                and (s := read_run(str(r["dir"])).summary()) is not None
             ]
             best = [s["best_success_rate"] for s in summaries if s.get("best_success_rate") is not None]
             last = [s["last_success_rate"] for s in summaries if s.get("last_success_rate") is not None]

@@ -1,6 +1,6 @@
 """Print what a checkpoint's policy commands along a rollout: actions, gripper opening, object height.
 
-    python diagnostics/rollout_trace.py CHECKPOINT [--episodes 1] [--every 8] [--steps 200] [--seed 100]
+    python -m diagnostics.rollout_trace CHECKPOINT [--episodes 1] [--every 8] [--steps 200] [--seed 100]
 
 One line every `--every` steps (and at success): step, the 7-D action, the gripper finger qpos and
 the object's height (the first three entries of `object` are its position). Shows where a policy
@@ -19,14 +19,14 @@ from demolearn.train.build import algo_from_checkpoint
 from demolearn.train.checkpoint import load_checkpoint
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoint")
     ap.add_argument("--episodes", type=int, default=1)
     ap.add_argument("--every", type=int, default=8)
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--seed", type=int, default=100)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     torch.set_num_threads(1)
     ckpt = load_checkpoint(args.checkpoint)
     algo = algo_from_checkpoint(ckpt)

@@ -19,6 +19,11 @@ def _run(tool: str, *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([str(exe), *args], cwd=ROOT, capture_output=True, text=True, timeout=900, check=False)
 
 
+def test_ruff_format_leaves_the_tree_as_it_is() -> None:
+    out = _run("ruff", "format", "--check", "demolearn", "tests", "benchmarks", "diagnostics")
+    assert out.returncode == 0, "run `make format`:\n" + out.stdout[-4000:] + out.stderr[-2000:]
+
+
 def test_ruff_finds_nothing() -> None:
     out = _run("ruff", "check", "demolearn", "tests", "benchmarks", "diagnostics")
     assert out.returncode == 0, out.stdout + out.stderr

@@ -22,6 +22,7 @@ import importlib.util
 import os
 import resource
 import time
+from typing import Any
 
 
 def rss_mb() -> float:
@@ -34,25 +35,13 @@ def peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("dataset")
-    ap.add_argument("--steps", type=int, default=20)
-    ap.add_argument("--warmup", type=int, default=3)
-    ap.add_argument("--batch-size", type=int, default=16)
-    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    args = ap.parse_args()
-
+def paper_image_config(args: argparse.Namespace) -> tuple[Any, list[str]]:  # Any: robomimic's Config, imported late
+    """robomimic's own image BC-RNN config for the file (the paper helpers, then batch, cache and keys), and
+    the file's `*_image` keys."""
     import h5py
     import robomimic
-    import robomimic.utils.file_utils as FileUtils
-    import robomimic.utils.obs_utils as ObsUtils
-    import robomimic.utils.train_utils as TrainUtils
-    import torch
-    from robomimic.algo import algo_factory
     from robomimic.config import config_factory
 
-    torch.set_num_threads(2)
     gpc_path = os.path.join(os.path.dirname(robomimic.__file__), "scripts", "generate_paper_configs.py")
     spec = importlib.util.spec_from_file_location("robomimic_generate_paper_configs", gpc_path)
     gpc = importlib.util.module_from_spec(spec)
@@ -75,6 +64,40 @@ def main() -> None:
         config.train.num_data_workers = 0
         config.observation.modalities.obs.low_dim = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"]
         config.observation.modalities.obs.rgb = rgb
+    return config, rgb
+
+
+def image_bytes_of(dataset: str, rgb: list[str], filtered: bool) -> int:
+    """Bytes of the images robomimic holds: every `rgb` key of the train demos (all demos if not `filtered`)."""
+    import h5py
+
+    image_bytes = 0
+    with h5py.File(dataset, "r") as f:
+        names = [n.decode() for n in f["mask/train"][:]] if filtered else list(f["data"])
+        for n in names:
+            for k in rgb:
+                image_bytes += f[f"data/{n}/obs/{k}"].size
+    return image_bytes
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("dataset")
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--batch-size", type=int, default=16)
+    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    args = ap.parse_args()
+
+    import robomimic
+    import robomimic.utils.file_utils as FileUtils
+    import robomimic.utils.obs_utils as ObsUtils
+    import robomimic.utils.train_utils as TrainUtils
+    import torch
+    from robomimic.algo import algo_factory
+
+    torch.set_num_threads(2)
+    config, rgb = paper_image_config(args)
     ObsUtils.initialize_obs_utils_with_config(config)
     shape_meta = FileUtils.get_shape_metadata_from_dataset(
         dataset_path=config.train.data, all_obs_keys=config.all_obs_keys, verbose=False
@@ -82,12 +105,7 @@ def main() -> None:
     base = rss_mb()
     trainset, _ = TrainUtils.load_data_for_training(config, obs_keys=shape_meta["all_obs_keys"])
     loaded = rss_mb()
-    image_bytes = 0
-    with h5py.File(args.dataset, "r") as f:
-        names = [n.decode() for n in f["mask/train"][:]] if config.train.hdf5_filter_key else list(f["data"])
-        for n in names:
-            for k in rgb:
-                image_bytes += f[f"data/{n}/obs/{k}"].size
+    image_bytes = image_bytes_of(args.dataset, rgb, bool(config.train.hdf5_filter_key))
     model = algo_factory(
         algo_name=config.algo_name,
         config=config,

@@ -16,14 +16,14 @@ from typing import Any, ClassVar, TypeVar
 import torch
 from torch import nn
 
+from demolearn.algos.presets import PresetTable
+from demolearn.algos.titles import ALGO_TITLES
 from demolearn.data.arrays import ObsKeySpec
 from demolearn.data.sampler import Batch
 from demolearn.errors import DemolearnError
 from demolearn.models.encoders import ImageEncoderFactory, ObsEncoder
 
 Stats = Mapping[str, tuple[Sequence[float], Sequence[float]]]
-Presets = dict[tuple[str, str], dict[str, Any]]
-"""(observation space `low_dim` | `image`, dataset type `ph` | `mh` | `mg`) -> config overrides."""
 
 
 class Algo(ABC):
@@ -31,18 +31,10 @@ class Algo(ABC):
 
     name: ClassVar[str]
     config_cls: ClassVar[type]
-    presets: ClassVar[Presets] = {}
-    train_presets: ClassVar[Presets] = {}
-    """Paper values for `train.*` per (obs space, dataset type), e.g. CQL's batch size 1024."""
-    quick_train: ClassVar[dict[str, Any]] = {}
-    """`train.*` values the quick profile uses for this algorithm (after its presets), e.g. fewer
-    epochs where one step costs far more than BC's."""
-    quick_train_presets: ClassVar[Presets] = {}
-    """`train.*` values the quick profile uses per (obs space, dataset type), after `quick_train`:
-    e.g. CQL's smaller low-dim batch, which would not suit its image preset's batch of 8."""
-    quick_config: ClassVar[dict[str, Any]] = {}
-    """`algo_config` values the quick profile uses (after the presets, before `--set`), e.g. a
-    smaller network or fewer sampling steps than the paper's where those do not fit a CPU."""
+    presets: ClassVar[PresetTable] = {}
+    """`algo_config` and `train` values per (obs space, dataset type, profile) (`algos.presets`):
+    the paper's (e.g. CQL's batch size 1024), and the quick profile's where the paper's do not fit
+    a CPU (e.g. a smaller network, fewer sampling steps)."""
     needs_next_obs: ClassVar[bool] = False
     """Batches carry `next_obs` (value-based algorithms)."""
 
@@ -144,20 +136,8 @@ class Algo(ABC):
 
 A = TypeVar("A", bound=type[Algo])
 ALGOS: dict[str, type[Algo]] = {}
-ALGO_TITLES: dict[str, str] = {
-    "bc": "BC",
-    "bc_rnn": "BC-RNN",
-    "bc_transformer": "BC-Transformer",
-    "hbc": "HBC",
-    "bcq": "BCQ",
-    "cql": "CQL",
-    "iris": "IRIS",
-    "iql": "IQL",
-    "td3_bc": "TD3-BC",
-    "diffusion_policy": "Diffusion Policy",
-}
-"""Every algorithm's command-line name and display name, in the order help texts and tables list them."""
 ALGO_MODULES = tuple(ALGO_TITLES)
+"""The algorithm modules, `demolearn.algos.<name>`, one per `algos.titles.ALGO_TITLES` entry."""
 
 
 def register_algo(cls: A) -> A:
@@ -188,8 +168,8 @@ def get_algo(name: str) -> type[Algo]:
 def adam(params: Iterable[nn.Parameter], lr: float, weight_decay: float = 0.0) -> torch.optim.Adam:
     """Adam with the fused update (one kernel over all tensors instead of ~10 passes per tensor).
 
-    Same update rule as `torch.optim.Adam`'s default; measured on the 2-core CPU, the per-tensor
-    loop cost BC-RNN 12% of its step time.
+    Same update rule as `torch.optim.Adam`'s default; the per-tensor loop was a large share of a
+    BC-RNN step (see benchmarks/RESULTS.md, "Training throughput against robomimic 0.3.0").
     """
     return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, fused=True)
 

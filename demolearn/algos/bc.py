@@ -13,8 +13,10 @@ from typing import cast
 import torch
 from torch import nn
 
-from demolearn.algos.base import Algo, Presets, adam, register_algo, squeeze_time
+from demolearn.algos.base import Algo, adam, register_algo, squeeze_time
+from demolearn.algos.presets import ObsSpace, PresetRow, preset_table
 from demolearn.data.sampler import Batch
+from demolearn.envs.tasks import DatasetType
 from demolearn.models.heads import ActionHead, HeadConfig, HeadKind
 from demolearn.models.mlp import mlp, mlp_out_dim
 
@@ -34,15 +36,13 @@ class BCConfig:
 
 
 NO_GMM = {"head": {"kind": HeadKind.DETERMINISTIC.value}}
+"""The deterministic action head instead of the GMM (the paper's MG presets of BC and BC-RNN)."""
 
-BC_PRESETS: Presets = {
-    ("low_dim", "ph"): {},
-    ("low_dim", "mh"): {},
-    ("low_dim", "mg"): {"lr": 1e-3, **NO_GMM},
-    ("image", "ph"): {},
-    ("image", "mh"): {},
-    ("image", "mg"): NO_GMM,
-}
+BC_PRESETS = preset_table(
+    PresetRow(),  # the defaults are the paper's for every observation space and dataset type
+    PresetRow(ObsSpace.LOW_DIM, DatasetType.MG, algo={"lr": 1e-3, **NO_GMM}),
+    PresetRow(ObsSpace.IMAGE, DatasetType.MG, algo=NO_GMM),
+)
 
 
 class MLPPolicy(nn.Module):

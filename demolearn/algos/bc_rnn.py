@@ -16,9 +16,12 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from demolearn.algos.base import Algo, Presets, adam, register_algo
+from demolearn.algos.base import Algo, adam, register_algo
+from demolearn.algos.bc import NO_GMM
+from demolearn.algos.presets import ObsSpace, PresetRow, preset_table
 from demolearn.data.sampler import Batch
-from demolearn.models.heads import ActionHead, HeadConfig, HeadKind
+from demolearn.envs.tasks import DatasetType
+from demolearn.models.heads import ActionHead, HeadConfig
 from demolearn.models.mlp import mlp, mlp_out_dim
 
 
@@ -48,16 +51,11 @@ class BCRNNConfig:
             raise ValueError("seq_length and rnn_horizon must be >= 1")
 
 
-NO_GMM = {"head": {"kind": HeadKind.DETERMINISTIC.value}}
-
-BC_RNN_PRESETS: Presets = {
-    ("low_dim", "ph"): {},
-    ("low_dim", "mh"): {},
-    ("low_dim", "mg"): NO_GMM,
-    ("image", "ph"): {"rnn_hidden": 1000},
-    ("image", "mh"): {"rnn_hidden": 1000},
-    ("image", "mg"): {"rnn_hidden": 1000, **NO_GMM},
-}
+BC_RNN_PRESETS = preset_table(
+    PresetRow(),  # the defaults are the paper's low-dim values
+    PresetRow(ObsSpace.IMAGE, algo={"rnn_hidden": 1000}),
+    PresetRow(dataset=DatasetType.MG, algo=NO_GMM),
+)
 
 
 class RolloutMemory:
@@ -130,8 +128,9 @@ class RNNPolicy(nn.Module):
         """One time step of `features` for rollouts (obs (N, 1, ...)), in fp32: (N, 1, F) and the new state.
 
         The LSTM cell's equations written out, equal to `nn.LSTM` within float rounding. On one
-        step of a few envs, `nn.LSTM`'s oneDNN call costs 1.3-2.1 ms on this CPU and the written-out
-        cell 0.4-0.5 ms; a rollout calls it once per env step.
+        step of a few envs, `nn.LSTM`'s oneDNN call costs several times the written-out cell, and a
+        rollout calls it once per env step (see benchmarks/RESULTS.md, "Evaluation throughput:
+        resets and workers").
         """
         x = self.encoder(obs)[:, 0]
         if extra is not None:

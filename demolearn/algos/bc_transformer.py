@@ -29,7 +29,8 @@ from typing import Any, cast
 import torch
 from torch import nn
 
-from demolearn.algos.base import Algo, Presets, register_algo
+from demolearn.algos.base import Algo, register_algo
+from demolearn.algos.presets import PresetRow, Profile, preset_table
 from demolearn.data.sampler import Batch
 from demolearn.models.heads import ActionHead, HeadConfig
 from demolearn.models.transformer import CausalTransformer, TransformerConfig
@@ -69,13 +70,6 @@ class BCTransformerConfig:
             )
 
 
-BC_TRANSFORMER_PRESETS: Presets = {
-    # robomimic ships one template for every dataset type (no MG variant as BC / BC-RNN have)
-    (space, kind): {}
-    for space in ("low_dim", "image")
-    for kind in ("ph", "mh", "mg")
-}
-
 QUICK: dict[str, Any] = {
     # CPU-sized: about 1/200 of the reference's multiply-adds per step, same structure and context;
     # a larger learning rate and a shorter decay for runs of a few thousand steps
@@ -83,6 +77,11 @@ QUICK: dict[str, Any] = {
     "lr_decay_steps": 3000,
     "transformer": {"embed_dim": 64, "num_layers": 2, "num_heads": 4},
 }
+
+BC_TRANSFORMER_PRESETS = preset_table(
+    PresetRow(),  # robomimic ships one template for every dataset type (no MG variant as BC / BC-RNN have)
+    PresetRow(profile=Profile.QUICK, algo=QUICK),
+)
 
 
 class TransformerPolicy(nn.Module):
@@ -143,7 +142,6 @@ class BCTransformer(Algo):
     name = "bc_transformer"
     config_cls = BCTransformerConfig
     presets = BC_TRANSFORMER_PRESETS
-    quick_config = QUICK
     config: BCTransformerConfig
 
     @property

@@ -26,9 +26,11 @@ from typing import cast
 import torch
 from torch import nn
 
-from demolearn.algos.base import Algo, Presets, adam, optimizer_step, register_algo
+from demolearn.algos.base import Algo, adam, optimizer_step, register_algo
 from demolearn.algos.bc import MLPPolicy
+from demolearn.algos.presets import ObsSpace, PresetRow, preset_table
 from demolearn.data.sampler import Batch
+from demolearn.envs.tasks import DatasetType
 from demolearn.models.critics import (
     CriticEnsemble,
     QNetwork,
@@ -127,29 +129,40 @@ class BCQConfig:
 WIDE = (1024, 1024)
 WIDE_VAE = {"encoder_layers": WIDE, "decoder_layers": WIDE, "prior_layers": WIDE}
 
-BCQ_PRESETS: Presets = {
-    ("low_dim", "ph"): {},
-    ("low_dim", "mh"): {
-        "critic_layers": WIDE,
-        "actor_layers": WIDE,
-        "vae": {**WIDE_VAE, "kl_weight": 0.5, "prior": PriorKind.GMM.value},
-    },
-    ("low_dim", "mg"): {
-        "critic_lr": 1e-3,
-        "action_sampler_lr": 1e-3,
-        "use_actor": True,
-        "target_tau": 5e-3,
-        "vae": {"kl_weight": 0.5},
-    },
-    ("image", "ph"): {"critic_lr": 1e-3, "vae": WIDE_VAE},
-    ("image", "mh"): {"critic_layers": WIDE, "actor_layers": WIDE, "vae": {**WIDE_VAE, "prior": PriorKind.GMM.value}},
-    ("image", "mg"): {
-        "critic_lr": 1e-3,
-        "action_sampler_lr": 1e-3,
-        "target_tau": 5e-3,
-        "vae": {**WIDE_VAE, "kl_weight": 0.5},
-    },
-}
+BCQ_PRESETS = preset_table(
+    PresetRow(ObsSpace.LOW_DIM, DatasetType.PH),
+    PresetRow(
+        ObsSpace.LOW_DIM,
+        DatasetType.MH,
+        algo={
+            "critic_layers": WIDE,
+            "actor_layers": WIDE,
+            "vae": {**WIDE_VAE, "kl_weight": 0.5, "prior": PriorKind.GMM.value},
+        },
+    ),
+    PresetRow(
+        ObsSpace.LOW_DIM,
+        DatasetType.MG,
+        algo={
+            "critic_lr": 1e-3,
+            "action_sampler_lr": 1e-3,
+            "use_actor": True,
+            "target_tau": 5e-3,
+            "vae": {"kl_weight": 0.5},
+        },
+    ),
+    PresetRow(ObsSpace.IMAGE, DatasetType.PH, algo={"critic_lr": 1e-3, "vae": WIDE_VAE}),
+    PresetRow(
+        ObsSpace.IMAGE,
+        DatasetType.MH,
+        algo={"critic_layers": WIDE, "actor_layers": WIDE, "vae": {**WIDE_VAE, "prior": PriorKind.GMM.value}},
+    ),
+    PresetRow(
+        ObsSpace.IMAGE,
+        DatasetType.MG,
+        algo={"critic_lr": 1e-3, "action_sampler_lr": 1e-3, "target_tau": 5e-3, "vae": {**WIDE_VAE, "kl_weight": 0.5}},
+    ),
+)
 
 
 # --------------------------------------------------------------------------- parts

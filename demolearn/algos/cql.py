@@ -13,8 +13,8 @@ min_i Q_i(s, a~pi) - alpha log pi(a | s) with the entropy temperature alpha tune
 entropy of -|A|; for the first `bc_start_steps` steps it maximizes log pi(a_data | s) instead.
 At test time the actor returns tanh(mean).
 
-The paper's batch size (1024 low-dim, 8 image) is a train-level setting: `CQL.train_presets`
-holds it, keyed like the algorithm presets, for the trainer to merge into `train`.
+The paper's batch size (1024 low-dim, 8 image) is a train-level setting: the `train` part of
+`CQL.presets` holds it, for the trainer to merge into `train`.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import ClassVar, cast
+from typing import cast
 
 import torch
 import torch.nn.functional as F
@@ -30,13 +30,13 @@ from torch import nn
 
 from demolearn.algos.base import (
     Algo,
-    Presets,
     StepCounter,
     adam,
     optimizer_step,
     register_algo,
     squeeze_time,
 )
+from demolearn.algos.presets import ObsSpace, PresetRow, Profile, preset_table
 from demolearn.data.sampler import Batch
 from demolearn.models.critics import CriticEnsemble, QNetwork, td_target
 from demolearn.models.mlp import mlp, mlp_out_dim
@@ -98,20 +98,18 @@ class CQLConfig:
 
 IMAGE_LR = {"critic_lr": 1e-4, "actor_lr": 1e-4}
 
-CQL_PRESETS: Presets = {
-    ("low_dim", "ph"): {},
-    ("low_dim", "mh"): {},
-    ("low_dim", "mg"): {},
-    ("image", "ph"): IMAGE_LR,
-    ("image", "mh"): IMAGE_LR,
-    ("image", "mg"): IMAGE_LR,
-}
-
-CQL_TRAIN_PRESETS: Presets = {
-    **{("low_dim", d): {"batch_size": 1024} for d in ("ph", "mh", "mg")},
-    **{("image", d): {"batch_size": 8} for d in ("ph", "mh", "mg")},
-}
-"""The paper's train-level settings for CQL (merged into `train` by the trainer)."""
+CQL_PRESETS = preset_table(
+    PresetRow(ObsSpace.LOW_DIM, train={"batch_size": 1024}),
+    PresetRow(ObsSpace.IMAGE, algo=IMAGE_LR, train={"batch_size": 8}),
+    PresetRow(ObsSpace.LOW_DIM, profile=Profile.QUICK, train={"batch_size": 256}),
+    PresetRow(ObsSpace.IMAGE, profile=Profile.QUICK, train={"num_epochs": 10}),
+)
+"""The paper's values, then the quick profile's. One CQL step at batch 1024 scores 31 actions per
+state with two critics, ~50 BC steps of compute, and 1000 such steps do not learn Lift PH (3000
+do); the quick profile's low-dim runs take the other algorithms' 30 x 100 steps at batch 256
+instead, which cost what 1000 steps at 1024 cost and do learn it (see benchmarks/RESULTS.md, "The
+lesson studies on recipe-2 data (issue 13)", CQL's quick schedule; docs/algorithms/cql.md). Image runs keep
+batch 8 and take 10 x 100 steps."""
 
 
 class TanhGaussianActor(nn.Module):
@@ -184,16 +182,6 @@ class CQL(Algo):
     name = "cql"
     config_cls = CQLConfig
     presets = CQL_PRESETS
-    train_presets: ClassVar[Presets] = CQL_TRAIN_PRESETS
-    quick_train_presets: ClassVar[Presets] = {
-        **{("low_dim", d): {"batch_size": 256} for d in ("ph", "mh", "mg")},
-        **{("image", d): {"num_epochs": 10} for d in ("ph", "mh", "mg")},
-    }
-    """One CQL step at batch 1024 scores 31 actions per state with two critics: ~50 BC steps of
-    compute, and 1000 such steps do not learn Lift PH (0.00; 3000 do). The quick profile's low-dim
-    runs take the other algorithms' 30 x 100 steps at batch 256 instead, which cost here what
-    1000 steps at 1024 cost and learn Lift PH (0.00 / 0.80 / 1.00 at 1000 / 2000 / 3000 steps,
-    fp32; docs/algorithms/cql.md). Image runs keep batch 8 and take 10 x 100 steps."""
     needs_next_obs = True
     config: CQLConfig
 

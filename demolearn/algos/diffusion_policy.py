@@ -26,13 +26,14 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, ClassVar, Protocol, cast
+from typing import Any, Protocol, cast
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from demolearn.algos.base import Algo, Presets, register_algo
+from demolearn.algos.base import Algo, register_algo
+from demolearn.algos.presets import PresetRow, Profile, preset_table
 from demolearn.data.sampler import Batch
 from demolearn.errors import DemolearnError
 from demolearn.models.ema import EMA
@@ -160,9 +161,6 @@ class DiffusionPolicyConfig:
             raise ValueError(f"lr_decay_steps={self.lr_decay_steps}: use more than lr_warmup_steps, or None")
 
 
-DIFFUSION_PRESETS: Presets = {(o, d): {} for o in ("low_dim", "image") for d in ("ph", "mh", "mg")}
-"""robomimic's diffusion defaults do not vary with the observation space or dataset type."""
-
 QUICK_CONFIG: dict[str, Any] = {
     "unet": {"down_dims": [64, 128, 256], "step_embed_dim": 64},
     "sampler": Sampler.DDIM.value,
@@ -171,6 +169,9 @@ QUICK_CONFIG: dict[str, Any] = {
 }
 """The quick profile on a 2-core CPU: a U-Net of ~1/16 the parameters, DDIM with 10 steps, and
 the cosine decay over the quick low-dim run's 30 x 100 steps."""
+
+DIFFUSION_PRESETS = preset_table(PresetRow(), PresetRow(profile=Profile.QUICK, algo=QUICK_CONFIG))
+"""robomimic's diffusion defaults do not vary with the observation space or dataset type."""
 
 
 def lr_factor(step: int, warmup: int, decay_steps: int | None) -> float:
@@ -284,7 +285,6 @@ class DiffusionPolicy(Algo):
     name = "diffusion_policy"
     config_cls = DiffusionPolicyConfig
     presets = DIFFUSION_PRESETS
-    quick_config: ClassVar[dict[str, Any]] = QUICK_CONFIG
     config: DiffusionPolicyConfig
 
     @property

@@ -25,10 +25,12 @@ from typing import cast
 import torch
 from torch import nn
 
-from demolearn.algos.base import Algo, Presets, adam, register_algo
+from demolearn.algos.base import Algo, adam, register_algo
 from demolearn.algos.bc_rnn import BCRNNConfig, RNNPolicy, RolloutMemory
+from demolearn.algos.presets import ObsSpace, PresetRow, preset_table
 from demolearn.data.arrays import Modality
 from demolearn.data.sampler import Batch
+from demolearn.envs.tasks import DatasetType
 from demolearn.errors import DemolearnError
 from demolearn.models.encoders import ObsEncoder
 from demolearn.models.heads import HeadConfig, HeadKind
@@ -77,11 +79,10 @@ class HBCConfig:
         return self.actor.seq_length
 
 
-HBC_PRESETS: Presets = {
-    ("low_dim", "ph"): {},
-    ("low_dim", "mh"): {},
-    ("low_dim", "mg"): {"actor": {"rnn_hidden": 100, "actor_layers": [1024, 1024]}},
-}
+HBC_PRESETS = preset_table(
+    PresetRow(ObsSpace.LOW_DIM),
+    PresetRow(ObsSpace.LOW_DIM, DatasetType.MG, algo={"actor": {"rnn_hidden": 100, "actor_layers": [1024, 1024]}}),
+)
 """Paper table "HBC Hyperparameters - Low Dim"; no image presets (the paper trains HBC on low-dim only)."""
 
 

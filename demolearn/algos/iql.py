@@ -33,8 +33,9 @@ from typing import cast
 import torch
 from torch import nn
 
-from demolearn.algos.base import Algo, Presets, adam, register_algo
+from demolearn.algos.base import Algo, adam, register_algo
 from demolearn.algos.bc import MLPPolicy
+from demolearn.algos.presets import PresetRow, preset_table
 from demolearn.data.sampler import Batch
 from demolearn.models.critics import CriticEnsemble, Transition, ValueNetwork, td_target
 from demolearn.models.heads import HeadConfig, HeadKind
@@ -101,7 +102,7 @@ class IQLConfig:
             raise ValueError(f"init_std={self.init_std}: use a value above head.min_std={self.head.min_std}")
 
 
-IQL_PRESETS: Presets = {(space, d): {} for space in ("low_dim", "image") for d in ("ph", "mh", "mg")}
+IQL_PRESETS = preset_table(PresetRow())
 """robomimic ships one IQL config for every dataset and observation space."""
 
 

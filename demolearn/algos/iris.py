@@ -23,7 +23,7 @@ from typing import ClassVar, cast
 
 import torch
 
-from demolearn.algos.base import Presets, register_algo
+from demolearn.algos.base import register_algo
 from demolearn.algos.bcq import (
     ActionSamplerKind,
     BCQConfig,
@@ -31,7 +31,9 @@ from demolearn.algos.bcq import (
     bcq_vae_config,
 )
 from demolearn.algos.hbc import HBC, HBCConfig
+from demolearn.algos.presets import ObsSpace, PresetRow, preset_table
 from demolearn.data.sampler import Batch
+from demolearn.envs.tasks import DatasetType
 from demolearn.models.critics import Transition
 
 
@@ -63,11 +65,11 @@ class IRISConfig(HBCConfig):
             raise ValueError("value.action_sampler=gmm squashes samples to [-1, 1], which subgoals are not: use vae")
 
 
-IRIS_PRESETS: Presets = {
-    ("low_dim", "ph"): {},
-    ("low_dim", "mh"): {"value": {"critic_lr": 1e-4, "vae": {"kl_weight": 0.05}}},
-    ("low_dim", "mg"): {"value": {"target_tau": 5e-3, "use_actor": True}},
-}
+IRIS_PRESETS = preset_table(
+    PresetRow(ObsSpace.LOW_DIM),
+    PresetRow(ObsSpace.LOW_DIM, DatasetType.MH, algo={"value": {"critic_lr": 1e-4, "vae": {"kl_weight": 0.05}}}),
+    PresetRow(ObsSpace.LOW_DIM, DatasetType.MG, algo={"value": {"target_tau": 5e-3, "use_actor": True}}),
+)
 """Paper table "IRIS Hyperparameters - Low Dim" (+ appendix text: MG uses tau 5e-3 and a value actor);
 no image presets (the paper trains IRIS on low-dim only)."""
 

@@ -25,13 +25,14 @@ from __future__ import annotations
 import copy
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import ClassVar, cast
+from typing import cast
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from demolearn.algos.base import Algo, Presets, StepCounter, adam, optimizer_step, register_algo
+from demolearn.algos.base import Algo, StepCounter, adam, optimizer_step, register_algo
+from demolearn.algos.presets import ObsSpace, PresetRow, preset_table
 from demolearn.data.sampler import Batch
 from demolearn.models.critics import (
     CriticEnsemble,
@@ -90,11 +91,11 @@ class TD3BCConfig:
             raise ValueError("target_noise and noise_clip: use values >= 0")
 
 
-TD3_BC_PRESETS: Presets = {(space, d): {} for space in ("low_dim", "image") for d in ("ph", "mh", "mg")}
-"""robomimic ships one TD3-BC config (the paper's) for every dataset."""
-
-TD3_BC_TRAIN_PRESETS: Presets = {("low_dim", d): {"batch_size": 256} for d in ("ph", "mh", "mg")}
-"""robomimic's (and the paper's) batch size 256; image runs keep the house's image batch."""
+TD3_BC_PRESETS = preset_table(
+    PresetRow(),  # robomimic ships one TD3-BC config (the paper's) for every dataset
+    PresetRow(ObsSpace.LOW_DIM, train={"batch_size": 256}),
+)
+"""robomimic's (and the paper's) batch size 256 on low-dim; image runs keep the house's image batch."""
 
 
 class TanhActor(nn.Module):
@@ -136,7 +137,6 @@ class TD3BC(Algo):
     name = "td3_bc"
     config_cls = TD3BCConfig
     presets = TD3_BC_PRESETS
-    train_presets: ClassVar[Presets] = TD3_BC_TRAIN_PRESETS
     needs_next_obs = True
     config: TD3BCConfig
 

@@ -15,7 +15,13 @@ from typing import Any
 import h5py
 import numpy as np
 
-from demolearn.data.hdf5_io import compute_dones, list_demos, open_dataset, read_env_args
+from demolearn.data.hdf5_io import (
+    compute_dones,
+    is_image_key,
+    list_demos,
+    open_dataset,
+    read_env_args,
+)
 from demolearn.data.validate import require_valid
 from demolearn.errors import DemolearnError
 
@@ -44,7 +50,8 @@ class ObsKeySpec:
 
 
 def modality_of(key: str, shape: tuple[int, ...]) -> Modality:
-    return Modality.RGB if key.endswith("_image") or len(shape) == 3 else Modality.LOW_DIM
+    """The modality of a key whose steps have `shape` (`hdf5_io.is_image_key`)."""
+    return Modality.RGB if is_image_key(key, (0, *shape)) else Modality.LOW_DIM
 
 
 @dataclass
@@ -177,7 +184,7 @@ def _fill(
     out: dict[str, np.ndarray] = {}
     for key, datasets in parts.items():
         first = datasets[0]
-        image = first.dtype == np.uint8 and first.ndim == 4
+        image = is_image_key(key, first.shape)  # the validator made these uint8 (T, H, W, 3)
         step_shape = tuple(first.shape[1:]) if image else (int(np.prod(first.shape[1:], dtype=np.int64)),)
         buf = np.empty((total, *step_shape), dtype=np.uint8 if image else np.float32)
         for ds, start, n in zip(datasets, starts, lengths):

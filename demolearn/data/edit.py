@@ -19,6 +19,7 @@ import numpy as np
 
 from demolearn.data.hdf5_io import (
     DatasetWriter,
+    as_text,
     compute_dones,
     demo_sort_key,
     list_demos,
@@ -32,16 +33,12 @@ from demolearn.fileio import check_output
 from demolearn.progress import progress
 
 
-def _text(value: Any) -> str:
-    return value.decode() if isinstance(value, bytes) else str(value)
-
-
 def operator_groups(f: h5py.File, names: Sequence[str]) -> dict[str, list[str]]:
     """Demo names by operator (or operator pair); one group when demos carry no operator attrs."""
     groups: dict[str, list[str]] = defaultdict(list)
     for name in names:
         attrs = f["data"][name].attrs
-        key = "+".join(_text(attrs[a]) for a in ("operator_id", "partner_id") if a in attrs) or "all"
+        key = "+".join(as_text(attrs[a]) for a in ("operator_id", "partner_id") if a in attrs) or "all"
         groups[key].append(name)
     return {k: sorted(v, key=demo_sort_key) for k, v in groups.items()}
 
@@ -151,7 +148,7 @@ def subset(
                 raise DemolearnError("--exclude leaves no demos", "exclude fewer demos", path=path, key="data")
             key = name
         elif tier is not None:
-            tiers = {n: _text(f["data"][n].attrs["tier"]) for n in names if "tier" in f["data"][n].attrs}
+            tiers = {n: as_text(f["data"][n].attrs["tier"]) for n in names if "tier" in f["data"][n].attrs}
             if not tiers:
                 raise DemolearnError(
                     "demos carry no 'tier' attribute",
@@ -256,28 +253,22 @@ def merge(
     masks: dict[str, list[str]] = defaultdict(list)
     key_files: dict[str, int] = defaultdict(int)
     total_demos = sum(len(sc.demos) for sc in scans)
-    writer = DatasetWriter(out, first.env_args or {}, attrs=data_attrs)
-    if first.env_args is None:
-        del writer.data.attrs["env_args"]
-    bar = progress(total=total_demos, desc="merge", enabled=show_progress)
-    try:
-        for p, sc in zip(paths, scans):
-            renamed: dict[str, str] = {}
-            with open_dataset(p) as f:
-                for rec in sc.demos:
-                    renamed[rec.name] = _copy_demo(writer, f["data"][rec.name], p)
-                    bar.update(1)
-                for key in list_filter_keys(f):
-                    key_files[key] += 1
-                    masks[key] += [renamed[n] for n in sc.masks[key]]
-        for key, names in masks.items():
-            writer.set_mask(key, names)
-        writer.commit()
-    except BaseException:
-        bar.close()
-        writer.abort()
-        raise
-    bar.close()
+    with DatasetWriter(out, first.env_args or {}, attrs=data_attrs) as writer:  # aborts on any exception
+        if first.env_args is None:
+            del writer.data.attrs["env_args"]
+        with progress(total=total_demos, desc="merge", enabled=show_progress) as bar:
+            for p, sc in zip(paths, scans):
+                renamed: dict[str, str] = {}
+                with open_dataset(p) as f:
+                    for rec in sc.demos:
+                        renamed[rec.name] = _copy_demo(writer, f["data"][rec.name], p)
+                        bar.update(1)
+                    for key in list_filter_keys(f):
+                        key_files[key] += 1
+                        masks[key] += [renamed[n] for n in sc.masks[key]]
+            for key, names in masks.items():
+                writer.set_mask(key, names)
+            writer.commit()
     partial = sorted(k for k, c in key_files.items() if c < len(paths))
     return {
         "path": out,
@@ -306,7 +297,7 @@ def _copy_demo(writer: DatasetWriter, demo: h5py.Group, src: Path) -> str:
         next_obs=obs.get("next_obs", {}),
         rewards=rewards,
         dones=arrays.get("dones", compute_dones(np.asarray(rewards) > 0, 2)),
-        model_xml=_text(demo.attrs.get("model_file", "")),
+        model_xml=as_text(demo.attrs.get("model_file", "")),
         attrs=attrs,
         extra=extra,
     )

@@ -27,6 +27,7 @@ import numpy as np
 from demolearn.data.hdf5_io import (
     DONE_MODES,
     DatasetWriter,
+    as_text,
     compute_dones,
     list_demos,
     open_dataset,
@@ -41,7 +42,7 @@ from demolearn.data.validate import (
 )
 from demolearn.envs.env_args import action_dim
 from demolearn.envs.object_layout import LAYOUT_FIELD, ObjectLayout, layout_of
-from demolearn.envs.robosuite_env import preload_torch_before_gl, relocate_model_xml
+from demolearn.envs.robosuite_setup import preload_torch_before_gl, relocate_model_xml
 from demolearn.envs.workers import ordered_map
 from demolearn.errors import DemolearnError
 from demolearn.fileio import check_output
@@ -220,10 +221,6 @@ def _results(
 
 
 # ---------------------------------------------------------------------------------------- parent
-def _text(value: Any) -> str:
-    return value.decode() if isinstance(value, bytes) else str(value)
-
-
 def read_replay_source(f: Any, path: Path, names: list[str]) -> dict[str, Any]:
     """Env metadata (checked) for replaying demos of an open file, or a clear error."""
     env_args = env_metadata(f)
@@ -315,21 +312,21 @@ def extract_obs(
         if "mask" in f:
             chosen = set(names)
             for key in f["mask"]:
-                masks[key] = [n for n in (_text(v) for v in f["mask"][key][()]) if n in chosen]
+                masks[key] = [n for n in (as_text(v) for v in f["mask"][key][()]) if n in chosen]
     data_attrs["extracted_from"] = str(src)
     data_attrs["done_mode"] = options.done_mode
     renamed: dict[str, str] = {}
-    writer = DatasetWriter(out, env_args, attrs=data_attrs)
-    bar = progress(total=len(names), desc="extract-obs", enabled=show_progress)
-
-    try:
+    with (
+        DatasetWriter(out, env_args, attrs=data_attrs) as writer,  # aborts on any exception
+        progress(total=len(names), desc="extract-obs", enabled=show_progress) as bar,
+    ):
         with open_dataset(src) as f:
             jobs = [
                 (
                     n,
                     f["data"][n]["states"][()],
                     f["data"][n]["actions"][()],
-                    _text(f["data"][n].attrs["model_file"]),
+                    as_text(f["data"][n].attrs["model_file"]),
                     options.low_dim_extra,
                 )
                 for n in names
@@ -353,7 +350,7 @@ def extract_obs(
                     next_obs=next_obs,
                     rewards=success.astype(np.float64),
                     dones=compute_dones(success, options.done_mode),
-                    model_xml=_text(demo.attrs["model_file"]),
+                    model_xml=as_text(demo.attrs["model_file"]),
                     attrs=attrs,
                     extra=extra,
                 )
@@ -362,11 +359,6 @@ def extract_obs(
             if members:  # a key whose demos were all left out (--demos, --filter-key) is dropped
                 writer.set_mask(key, [renamed[n] for n in members])
         writer.commit()
-    except BaseException:
-        bar.close()
-        writer.abort()
-        raise
-    bar.close()
     first = next(iter(renamed.values()))
     with open_dataset(out) as f:
         keys = {k: list(f["data"][first]["obs"][k].shape[1:]) for k in f["data"][first]["obs"]}

@@ -31,6 +31,18 @@ DONE_MODES = (0, 1, 2)
 """robomimic's done modes: 0 = task success, 1 = end of trajectory, 2 = either (the paper's)."""
 
 
+def as_text(value: Any) -> str:
+    """An attribute or array element as text: bytes (h5py's fixed-length strings) decoded."""
+    return value.decode() if isinstance(value, bytes) else str(value)
+
+
+def is_image_key(key: str, shape: tuple[int, ...]) -> bool:
+    """Whether an observation key of a stored array of `shape` (T, ...) holds images: its name
+    ends in `_image` (robomimic's convention) or it holds (T, H, W, C) arrays. The validator holds
+    every such key to uint8 HWC (`data.validate`); the writer stores them compressed by frame."""
+    return key.endswith("_image") or len(shape) == 4
+
+
 def demo_sort_key(name: str) -> tuple[int, str]:
     m = re.search(r"(\d+)$", name)
     return (int(m.group(1)) if m else 1 << 30, name)
@@ -113,7 +125,7 @@ class DatasetWriter:
             g = grp.create_group(group_name)
             for key, value in arrays.items():
                 value = np.asarray(value)
-                if value.dtype == np.uint8 and value.ndim == 4:
+                if is_image_key(key, value.shape):
                     g.create_dataset(
                         key, data=value, chunks=(1, *value.shape[1:]), compression="gzip", compression_opts=1
                     )
@@ -342,7 +354,7 @@ def list_demos(f: h5py.File, filter_key: str | None = None) -> list[str]:
             path=f.filename,
             key=f"mask/{filter_key}",
         )
-    names = [n.decode() if isinstance(n, bytes) else str(n) for n in np.atleast_1d(masks[filter_key][()])]
+    names = [as_text(n) for n in np.atleast_1d(masks[filter_key][()])]
     if not names:
         raise DemolearnError(
             f"filter key '{filter_key}' selects no demos",

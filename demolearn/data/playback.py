@@ -18,7 +18,7 @@ import numpy as np
 from demolearn.data.extract import read_replay_source
 from demolearn.data.hdf5_io import list_demos, open_dataset
 from demolearn.data.validate import Part, require_valid
-from demolearn.envs.robosuite_env import preload_torch_before_gl, relocate_model_xml
+from demolearn.envs.robosuite_setup import preload_torch_before_gl, relocate_model_xml
 from demolearn.errors import DemolearnError
 from demolearn.fileio import write_video
 from demolearn.progress import progress

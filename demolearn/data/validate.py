@@ -25,13 +25,15 @@ import h5py
 import numpy as np
 
 from demolearn.data.hdf5_io import (
+    as_text,  # also read from here by data/info.py
     demo_sort_key,
+    is_image_key,  # also read from here by data/lerobot_export.py
     json_object_attr,
     list_filter_keys,
     open_dataset,
     read_env_args,
 )
-from demolearn.envs.env_args import action_dim
+from demolearn.envs.env_args import action_dim, robosuite_knows
 from demolearn.errors import DemolearnError
 from demolearn.progress import progress
 
@@ -41,15 +43,6 @@ _REGENERATE = (
     "regenerate this demo, or leave it out: `demolearn dataset subset FILE --exclude DEMO --name clean` "
     "and train with --set train.filter_key=clean"
 )
-
-
-def is_image_key(key: str, shape: tuple[int, ...]) -> bool:
-    """Image keys end in `_image` (robomimic's convention) or hold (T, H, W, C) arrays."""
-    return key.endswith("_image") or len(shape) == 4
-
-
-def as_text(value: Any) -> str:
-    return value.decode() if isinstance(value, bytes) else str(value)
 
 
 def env_metadata(f: h5py.File) -> dict[str, Any] | None:
@@ -83,12 +76,7 @@ def check_env_name(env_args: dict[str, Any], path: object) -> None:
         raise DemolearnError(
             "env metadata has no 'env_name'", "rewrite data.attrs['env_args']", path=path, key="data/env_args/env_name"
         )
-    import importlib
-
-    importlib.import_module("demolearn.envs")  # first: it quiets robosuite's import chatter
-    import robosuite
-
-    if name not in robosuite.ALL_ENVIRONMENTS:
+    if not robosuite_knows(name):
         raise DemolearnError(
             f"unknown robosuite env '{name}'",
             f"use one of {', '.join(sorted(ENV_NAME_TO_TASK))} in data.attrs['env_args']",

@@ -1,4 +1,4 @@
-"""`demolearn collect`: teleoperated demonstrations (robosuite's keyboard / SpaceMouse drivers).
+"""`demolearn collect`: the command (arguments and handler) for teleoperated demonstrations.
 
 The recording itself is `demos.teleop.collect_demos`; this is the command's arguments and handler.
 """

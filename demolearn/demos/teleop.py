@@ -1,4 +1,4 @@
-"""`demolearn collect`: record demonstrations by teleoperation, in the dataset layout `generate` writes.
+"""Teleoperation: record demonstrations from an input device, in the dataset layout `generate` writes.
 
 The device is any object with robosuite's `Device` interface (`start_control()`,
 `get_controller_state()`, `input2action()`): robosuite's `Keyboard` or `SpaceMouse` for a person,

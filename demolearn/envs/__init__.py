@@ -1,4 +1,7 @@
-"""Simulator boundary. Importing it sets offscreen rendering defaults and quiets robosuite."""
+"""Simulator boundary. Importing it sets offscreen rendering defaults and quiets robosuite.
+
+Importing any module of `envs/` (or `demolearn` itself) runs this first, so this is the one
+place `MUJOCO_GL` is defaulted."""
 
 from __future__ import annotations
 

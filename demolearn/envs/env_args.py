@@ -1,7 +1,8 @@
 """Reading and adapting robomimic `env_args` (the env metadata a dataset and a checkpoint carry).
 
-Plain dict work with no simulator import, so the training side can ask these questions before
-(or without) robosuite being loaded.
+Plain dict work with no simulator import at module level, so the training side can ask these
+questions before (or without) robosuite being loaded; only `rollouts_unavailable` and
+`robosuite_knows` import robosuite, when called.
 """
 
 from __future__ import annotations
@@ -27,12 +28,19 @@ def rollouts_unavailable(env_args: dict[str, Any] | None) -> str | None:
     if env_args is None:
         return "the dataset has no env metadata"
     try:
-        import robosuite
+        import robosuite  # noqa: F401
     except ImportError:
         return "robosuite is not installed"
-    if env_args.get("env_name") not in robosuite.ALL_ENVIRONMENTS:
+    if not robosuite_knows(env_args.get("env_name")):
         return f"env '{env_args.get('env_name')}' is not a robosuite env"
     return None
+
+
+def robosuite_knows(env_name: object) -> bool:
+    """Whether the installed robosuite has an env of this name (imports robosuite)."""
+    import robosuite
+
+    return env_name in robosuite.ALL_ENVIRONMENTS
 
 
 def for_rollouts(env_args: dict[str, Any], image_keys: Sequence[str]) -> dict[str, Any]:

@@ -52,10 +52,6 @@ class _LocalEnv:
                     self.env.seed(seed)
                 obs = self.env.reset()
                 return StepResult(obs, False, frame=self._frame(want_frame))
-            if cmd == "reset_to":
-                state, xml, want_frame = arg
-                obs = self.env.reset_to(state, xml)
-                return StepResult(obs, self.env.is_success(), frame=self._frame(want_frame))
             if cmd == "step":
                 action, want_frame = arg
                 obs, _, success, _ = self.env.step(action)

@@ -1,25 +1,29 @@
 """The simulator boundary: a robosuite env described by robomimic's `env_args` JSON.
 
-`RobosuiteEnv` is the only place that touches robosuite. It returns observations under
-robomimic's names (`object` for robosuite's `object-state`, images as uint8 HWC, upright),
-restores exact simulator states (the xml protocol: reset, `reset_from_xml_string`, set the
-flattened state), and reports task success. `object` is built in the layout its `env_args` names
-(`envs.object_layout`: robosuite 1.5's own `object-state`, or the legacy order of robosuite <= 1.4).
+`envs/` is the robosuite boundary, and `RobosuiteEnv` its face: the other modules of `envs/` build
+(`robosuite_setup`), compile (`sim_model`) and step (`fast_step`, `osc_kernel`) the robosuite env it
+holds. Outside `envs/`, only the demonstrators of `demos/` read robosuite: the scripted ones
+(`demos/scripted/`: the env and its sim through `RobosuiteEnv.env` / `.sim`, and robosuite's
+`transform_utils`), the demo multiplier (`demos/multiply/`: its robot's controller, robosuite's
+placement samplers) and teleoperation (`demos/teleop.py`: robosuite's input devices).
+
+`RobosuiteEnv` returns observations under robomimic's names (`object` for robosuite's
+`object-state`, images as uint8 HWC, upright), restores exact simulator states (the xml
+protocol: reset, `reset_from_xml_string`, set the flattened state), and reports task success.
+`object` is built in the layout its `env_args` names (`envs.object_layout`: robosuite 1.5's own
+`object-state`, or the legacy order of robosuite <= 1.4).
 """
 
 from __future__ import annotations
 
 import copy
-import ctypes
-import json
 import os
-import signal
-import time
 import warnings
 from typing import Any
 
 import numpy as np
 
+from demolearn.envs.faults import SimFault
 from demolearn.envs.object_layout import (
     FIELDS,
     ObjectLayout,
@@ -29,20 +33,14 @@ from demolearn.envs.object_layout import (
 )
 from demolearn.envs.robosuite_setup import (
     _check_env_args,
-    _model_arrays,
     _no_robot_only_compile,
     _upgrade_controller_config,
     make_env_args,
     preload_torch_before_gl,
-    relocate_model_xml,
 )
+from demolearn.envs.sim_model import SimModel
 from demolearn.envs.tasks import TaskSpec, get_task
 from demolearn.errors import DemolearnError
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-if os.environ["MUJOCO_GL"] == "egl":
-    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
-
 
 Obs = dict[str, np.ndarray]
 
@@ -66,30 +64,9 @@ class SimulationError(RuntimeError):
 UNSTABLE_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC", "mjWARN_BADCTRL")
 """MuJoCo warnings that mean the simulation blew up (MuJoCo resets the state on the first three)."""
 
-FAULT_ENV = "DEMOLEARN_FAULT_SIM"
-"""Test-only fault injection, read when an env is built: `KIND:AT` makes the env, once, at step AT
-of an episode (steps since the last reset) or at the end of its first reset (`AT` = `reset`),
-die by SIGKILL (`kill`), segfault (`segv`), hang (`hang`), or get NaN velocities (`nan`: an
-instability, found by the step's or the reset's checks)."""
-
-FAULT_KINDS = ("kill", "segv", "hang", "nan")
-
 ROBOSUITE_STEP_ENV = "DEMOLEARN_ROBOSUITE_STEP"
 """Set to 1 to step every env through robosuite's own `env.step` (the reference the compiled
 loop of `envs.fast_step` is tested against)."""
-
-
-def _fault_from_environ() -> tuple[str, int | None] | None:
-    """(kind, step, or None for a reset) of `FAULT_ENV`, if set."""
-    spec = os.environ.get(FAULT_ENV)
-    if not spec:
-        return None
-    kind, _, at = spec.partition(":")
-    if kind not in FAULT_KINDS or not (at.isdigit() or at == "reset"):
-        raise DemolearnError(
-            f"{FAULT_ENV}={spec!r}", f"use KIND:STEP or KIND:reset, KIND one of {', '.join(FAULT_KINDS)}"
-        )
-    return kind, int(at) if at.isdigit() else None
 
 
 class RobosuiteEnv:
@@ -144,15 +121,8 @@ class RobosuiteEnv:
         self.reflections = bool(render.get("reflections", True)) if isinstance(render, dict) else True
         with _no_robot_only_compile():
             self.env = robosuite.make(self.env_name, **kwargs)
-        self._saved_xml = self._compiled_text()
-        """`model_xml`: the xml text this env's sim was last compiled from (`_capture_xml`)."""
-        self.env._xml_processors.append(self._capture_xml)
-        self._compiled: Any = None
-        """The model as compiled from `_saved_xml`, before robosuite's resets edited it (its
-        placement of visual-only bodies, site colours): what `_reset_same_model` restores. None
-        until this env compiles (robosuite's constructor reset the one it made)."""
-        self._shipped_initialize_sim = self.env._initialize_sim
-        self.env._initialize_sim = self._initialize_sim
+        self._model = SimModel(self.env)
+        """What the sim was compiled from, and the compiles a reset or restore can skip."""
         self._apply_render_settings()
         self.action_dim: int = int(self.env.action_spec[0].shape[0])
         self.object_layout: ObjectLayout = layout_of(env_args, path=source)
@@ -171,24 +141,13 @@ class RobosuiteEnv:
         self._obs: Obs | None = None
         self._t = 0
         """Steps since the last reset."""
-        self._fault = _fault_from_environ()
+        self._fault = SimFault.from_environ()
+        """The test-only fault of `FAULT_ENV` (`envs.faults`), until it strikes."""
         import mujoco
 
         self._unstable = [int(getattr(mujoco.mjtWarning, w)) for w in UNSTABLE_WARNINGS]
-        self._init_model_tracking()
         self._stepper = self._fast_stepper(fast_step and os.environ.get(ROBOSUITE_STEP_ENV) != "1", source)
         """`envs.fast_step.FastStepper` for this env, or None: robosuite's own `env.step`."""
-
-    def _init_model_tracking(self) -> None:
-        """What `reset` needs to know to skip a recompile (its docstring)."""
-        self._task_model = True
-        """The sim holds this env's own task model (robosuite's, or its own xml reloaded)."""
-        self._own_xml: str | None = None
-        """The xml `model_xml` last gave of the task model."""
-        self._scene_fixed: bool | None = None
-        """Whether robosuite's model load builds the same scene every time (None: not known
-        yet; the first two hard resets tell)."""
-        self._hard_xml: str | None = None
 
     def _fast_stepper(self, wanted: bool, source: str) -> Any:
         if not wanted:
@@ -288,10 +247,10 @@ class RobosuiteEnv:
         robots their initial noise).
 
         The model is recompiled (robosuite's hard reset, 0.1-0.25 s, more than a short
-        episode's steps) only where something in it can change: on tasks whose model load
-        randomizes the scene itself (Lift's cube size, Transport's), found by comparing the xml
-        of the first two hard resets; where the sim holds a model loaded from a file's xml
-        that is not this env's own scene (`reset_to`); or when `hard=True`. Otherwise
+        episode's steps) only where something in it can change (`envs.sim_model`): on tasks
+        whose model load randomizes the scene itself (Lift's cube size, Transport's), found by
+        comparing the xml of the first two hard resets; where the sim holds a model loaded from
+        a file's xml that is not this env's own scene (`reset_to`); or when `hard=True`. Otherwise
         robosuite's soft reset resets the compiled model, and its placement samplers resample
         the scene as after a hard reset (`tests/envs/test_resets.py`: the same distribution
         of initial poses over 500 resets each)."""
@@ -299,7 +258,7 @@ class RobosuiteEnv:
         from robosuite.utils.errors import SimulationError as RobosuiteSimulationError
 
         if hard is None:
-            hard = not (self._task_model and self._scene_fixed)
+            hard = self._model.hard_reset_needed()
         self.env.hard_reset = hard
         try:
             with _no_robot_only_compile():
@@ -308,19 +267,9 @@ class RobosuiteEnv:
             raise SimulationError(f"reset failed ({type(exc).__name__}: {exc})") from exc
         finally:
             self.env.hard_reset = True
-        if hard:
-            self._own_xml = None
-            if self._scene_fixed is None:
-                xml = self._saved_xml
-                if self._hard_xml is None:
-                    self._hard_xml = xml
-                else:
-                    self._scene_fixed = xml == self._hard_xml
-                    self._hard_xml = None
-        self._task_model = True
+        self._model.after_reset(hard)
         self._t = 0
-        if self._fault is not None and self._fault[1] is None:
-            self._inject_fault(self._fault[0])
+        self._fault_at(None)
         self._check_stable(None, "reset")
         self._apply_render_settings()
         self._obs = self.get_observation()  # consistent sensors; frames rendered with the settings
@@ -330,12 +279,9 @@ class RobosuiteEnv:
         """Restore a recorded state exactly (robosuite's xml protocol when `model_xml` is given).
 
         An xml that is the text the sim was compiled from is not compiled again: the sim is
-        reset as a fresh compile of it would be (`_reset_same_model`)."""
+        reset as a fresh compile of it would be (`envs.sim_model`)."""
         if model_xml is not None:
-            if model_xml == self._saved_xml and self._compiled is not None:
-                self._reset_same_model()
-            else:
-                self._load_model_xml(relocate_model_xml(model_xml))
+            self._model.restore(model_xml)
             self.env.sim.reset()
         self._apply_render_settings()
         self.env.sim.set_state_from_flattened(np.asarray(state, dtype=np.float64))
@@ -343,50 +289,6 @@ class RobosuiteEnv:
         self._t = 0
         self._obs = self.get_observation()
         return self._obs
-
-    def _load_model_xml(self, xml: str) -> None:
-        """Rebuild the sim from `xml`: robosuite's `reset_from_xml_string`, minus two costs.
-
-        robomimic's protocol (hard `reset()`, then `reset_from_xml_string`) compiled two MuJoCo
-        models only to throw them away (the hard reset's robot and scene), and
-        `reset_from_xml_string` starts with `close()`, whose `MjSim.free` runs a full
-        `gc.collect()` (0.15 s in a process holding torch). In a profile of Lift generation
-        the two took ~0.45 s per demo, more than its 49 physics steps. What remains is what
-        robosuite does: the xml goes through the env's xml processors into a new sim, then a
-        deterministic reset (no placement sampling, no initialization noise) sets up robots,
-        references and observables. The old sim is dropped as robosuite's own hard reset drops
-        it; one holding an offscreen GL context is freed explicitly, so that contexts never
-        wait for the garbage collector.
-        """
-        own = xml == self._own_xml
-        env = self.env
-        env._destroy_viewer()
-        if env.sim is not None and env.sim._render_context_offscreen is not None:
-            env._destroy_sim()
-        env.deterministic_reset = True
-        try:
-            env._initialize_sim(xml_string=xml)
-            env.reset()
-        finally:
-            env.deterministic_reset = False
-        self._task_model = own  # this env's own scene, saved and reloaded: soft resets may follow
-
-    def _reset_same_model(self) -> None:
-        """`_load_model_xml`'s deterministic reset on the sim as it is, with the model's arrays
-        that robosuite's resets edit put back as compiled: MuJoCo's data reset (`mj_resetData`)
-        then leaves nothing of the old episode that a fresh compile of the same text would not
-        (`tests/envs/test_replay.py`)."""
-        env = self.env
-        live, compiled = env.sim.model._model, self._compiled
-        for name in _model_arrays():
-            now, then = getattr(live, name), getattr(compiled, name)
-            if not np.array_equal(now, then):
-                now[...] = then
-        env.deterministic_reset = True
-        try:
-            env.reset()
-        finally:
-            env.deterministic_reset = False
 
     def step(self, action: np.ndarray) -> tuple[Obs, float, bool, dict[str, Any]]:
         action = np.asarray(action, dtype=np.float64)
@@ -397,8 +299,7 @@ class RobosuiteEnv:
             )
         if not np.isfinite(action).all():
             raise SimulationError(f"non-finite action {action.tolist()}")
-        if self._fault is not None and self._fault[1] == self._t:
-            self._inject_fault(self._fault[0])
+        self._fault_at(self._t)
         self._t += 1
         before = self._warnings()
         from robosuite.utils.errors import SimulationError as RobosuiteSimulationError
@@ -436,17 +337,12 @@ class RobosuiteEnv:
         if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
             raise SimulationError(f"the simulator state is not finite at {where}")
 
-    def _inject_fault(self, kind: str) -> None:
-        """The test-only fault of `FAULT_ENV`, once."""
-        self._fault = None
-        if kind == "kill":
-            os.kill(os.getpid(), signal.SIGKILL)
-        elif kind == "segv":
-            ctypes.string_at(0)  # a real invalid read
-        elif kind == "hang":
-            time.sleep(3600)
-        else:
-            self.env.sim.data.qvel[:] = np.nan
+    def _fault_at(self, at: int | None) -> None:
+        """The test-only fault of `FAULT_ENV` (`envs.faults`), once, if it is due `at` this step
+        of the episode (None: the end of a reset)."""
+        if self._fault is not None and self._fault.at == at:
+            fault, self._fault = self._fault, None
+            fault.strike(self.env.sim)
 
     def dense_reward(self) -> float:
         """robosuite's shaped reward for the current state (kept beside MG's sparse reward)."""
@@ -471,29 +367,7 @@ class RobosuiteEnv:
         recorded in the sim replays exactly from the file without the reload robosuite's saved
         xml needed (`mj_saveLastXML` prints a compiled model, whose recompile differs in the
         last digits of masses and inertias; it is also one per process, not per env)."""
-        xml = self._saved_xml
-        if self._task_model:
-            self._own_xml = xml
-        return xml
-
-    def _capture_xml(self, xml: str) -> str:
-        """The last of robosuite's xml processors: keeps the text the sim is compiled from."""
-        self._saved_xml = xml
-        return xml
-
-    def _initialize_sim(self, xml_string: str | None = None) -> None:
-        """robosuite's `_initialize_sim` (every compile of this env's sim goes through it), then
-        a copy of the model as compiled (`_compiled`)."""
-        self._shipped_initialize_sim(xml_string)
-        self._compiled = copy.copy(self.env.sim.model._model)
-
-    def _compiled_text(self) -> str:
-        """The text robosuite compiled the current sim from at construction (its processors
-        over the model's MJCF, as `_initialize_sim` runs them)."""
-        xml = self.env.model.get_xml()
-        for processor in self.env._xml_processors:
-            xml = processor(xml)
-        return str(xml)
+        return self._model.model_xml()
 
     def render(self, camera: str = "agentview", size: int | None = None) -> np.ndarray:
         """An offscreen frame, uint8 HWC, upright."""
@@ -511,6 +385,3 @@ class RobosuiteEnv:
 
     def close(self) -> None:
         self.env.close()
-
-    def serialize(self) -> str:
-        return json.dumps(self.env_args)

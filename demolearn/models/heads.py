@@ -117,15 +117,13 @@ class ActionHead(nn.Module):
         per_mode = _normal_log_prob(actions.unsqueeze(-2), means, std).sum(-1)
         return torch.logsumexp(F.log_softmax(logits, dim=-1) + per_mode, dim=-1)
 
-    def loss(self, features: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    def loss(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Mean negative log-likelihood (L2 for the deterministic head) over all leading dims."""
         if self.cfg.kind is HeadKind.DETERMINISTIC:
             per = ((torch.tanh(self.out(features)) - actions) ** 2).sum(-1)
         else:
             per = -self.log_prob(features, actions)
-        if mask is None:
-            return per.mean()
-        return (per * mask).sum() / mask.sum().clamp_min(1.0)
+        return per.mean()
 
     @torch.no_grad()
     def act(self, features: torch.Tensor, *, sample: bool = True) -> torch.Tensor:

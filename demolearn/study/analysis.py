@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from demolearn.study.plan import RunLabels
 from demolearn.study.spec import Criterion
 from demolearn.study.table import ColKey, RowKey
 
@@ -36,7 +37,7 @@ class RunCurve:
     """One done run's per-epoch signals and its labels."""
 
     run_id: str
-    labels: dict[str, Any]
+    labels: RunLabels
     epochs: tuple[int, ...]
     train_loss: tuple[float | None, ...]
     valid_loss: tuple[float | None, ...]
@@ -44,7 +45,7 @@ class RunCurve:
     """Rollout success rate (fraction) at evaluated epochs, None elsewhere."""
 
     @classmethod
-    def from_log(cls, run_id: str, labels: dict[str, Any], rows: Sequence[dict[str, Any]]) -> RunCurve:
+    def from_log(cls, run_id: str, labels: RunLabels, rows: Sequence[dict[str, Any]]) -> RunCurve:
         """From `log.jsonl` rows (`store.epochs`)."""
 
         def num(value: Any) -> float | None:  # a crafted database may hold text anywhere
@@ -73,7 +74,7 @@ class RunCurve:
     @property
     def group(self) -> tuple[tuple[str, Any], ...]:
         """Labels without the seed: the seeds of one group share a learning-curve plot."""
-        return tuple((k, v) for k, v in self.labels.items() if k != "seed")
+        return tuple((k, v) for k, v in self.labels.as_dict().items() if k != "seed")
 
 
 def rankdata(x: np.ndarray) -> np.ndarray:

@@ -11,11 +11,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from demolearn.algos.presets import ObsSpace
 from demolearn.envs.tasks import DatasetType
 from demolearn.errors import DemolearnError
 from demolearn.study.spec import Criterion, DatasetEntry, StudySpec, Variant
-from demolearn.train.config import ObsSpace
-from demolearn.train.setup import ObsVariant
+from demolearn.train.observations import ObsVariant
 
 ALGOS = ("bc", "bc_rnn", "bcq", "cql", "hbc", "iris")
 """The paper's six algorithms."""

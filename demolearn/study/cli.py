@@ -15,7 +15,7 @@ from typing import Any, TypeVar
 from demolearn.configs import parse_overrides, positive_int
 from demolearn.envs.tasks import DatasetType
 from demolearn.errors import DemolearnError
-from demolearn.study.executor import Executor, InlineExecutor, ProcessExecutor
+from demolearn.study.executor import ExecutorKind, make_executor
 from demolearn.study.spec import Criterion, ScaleOptions, StudySpec, load_spec, scale_spec
 from demolearn.train.config import ObsSpace, Profile
 
@@ -28,32 +28,6 @@ def db_errors(path: Path) -> Iterator[None]:
 
     with store_errors(path):
         yield
-
-
-EXECUTORS = ("ray", "process", "inline")
-"""`study run --executor`: Ray (default), spawned processes, or this process."""
-
-
-def executor_named(kind: str, *, max_parallel: int, address: str | None = None) -> Executor:
-    """The executor `study run --executor KIND` uses; `address` (a Ray cluster's) is for Ray only.
-
-    Ray is imported here, not at the top: it takes a second to import and the local executors
-    do not need it.
-    """
-    if kind == "ray":
-        from demolearn.study.ray_executor import RayExecutor
-
-        return RayExecutor(address)
-    if kind == "process":
-        return ProcessExecutor(max_parallel)
-    if kind == "inline":
-        if max_parallel > 1:
-            raise DemolearnError(
-                f"--max-parallel {max_parallel} with --executor inline",
-                "use --executor process or ray to train runs at once",
-            )
-        return InlineExecutor()
-    raise DemolearnError(f"--executor {kind}", f"use one of {list(EXECUTORS)}")
 
 
 def _csv(text: str | None) -> tuple[str, ...]:
@@ -177,14 +151,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     from demolearn.study.runner import run_study
 
     spec = resolve_spec(args)
-    kind = args.executor
-    if args.address is not None and kind != "ray":
+    kind = ExecutorKind(args.executor)
+    if args.address is not None and kind is not ExecutorKind.RAY:
         raise DemolearnError(f"--address {args.address} with --executor {kind}", "--address needs --executor ray")
     # Ray schedules by each run's declared CPUs / GPUs, so it needs no cap; the local pools do.
     cap = (
         args.max_parallel
-        if args.max_parallel is not None or kind == "ray"
-        else (1 if kind == "inline" else os.cpu_count() or 1)
+        if args.max_parallel is not None or kind is ExecutorKind.RAY
+        else (1 if kind is ExecutorKind.INLINE else os.cpu_count() or 1)
     )
     if any(o == ObsSpace.IMAGE for o in spec.obs_spaces):
         from demolearn.study.runner import plan_for_db
@@ -199,7 +173,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             retry_failed=args.retry_failed,
             show_progress=not args.quiet,
             only=parse_only(args.only),
-            executor=lambda: executor_named(kind, max_parallel=cap or 1, address=args.address),
+            executor=lambda: make_executor(cap or 1, kind, address=args.address),
         )
     return 1 if report.failed or report.skipped_failed else 0
 
@@ -235,7 +209,7 @@ def _fmt_s(seconds: float | None) -> str:
 
 def _other_code(version: str | None, commit: str | None) -> str:
     """'' for a run trained by this code (or by code unknown), else what trained it."""
-    from demolearn.study.executor import code_identity
+    from demolearn.study.worker import code_identity
 
     if version is None and commit is None:
         return ""
@@ -246,13 +220,13 @@ def _other_code(version: str | None, commit: str | None) -> str:
 
 
 def cmd_status(args: argparse.Namespace) -> int:
-    from demolearn.study.plan import RunLabels
+    from demolearn.study.status import RunStatus
     from demolearn.study.store import ResultStore
 
     with db_errors(Path(args.db)), ResultStore(Path(args.db), readonly=True) as store:
         name = store.resolve_study(args.study)
         rows = store.runs(name)
-    counts: dict[str, int] = {}
+    counts: dict[RunStatus, int] = {}
     other = 0
     width = max([22, *(len(r.node or "") for r in rows)])  # a Ray node id must show whole: it names the node
     print(f"{'run':16s}  {'status':7s} {'node':{width}s} {'tries':>5s} {'wall':>7s} {'best':>6s}  run")
@@ -261,14 +235,14 @@ def cmd_status(args: argparse.Namespace) -> int:
         best = "-" if r.best_success_rate is None else f"{100 * r.best_success_rate:.1f}"
         line = (
             f"{r.run_id:16s}  {r.status:7s} {(r.node or '-'):{width}s} {r.attempts:5d} {_fmt_s(r.wall_s):>7s} "
-            f"{best:>6s}  {RunLabels(**r.labels).describe()}"
+            f"{best:>6s}  {r.labels.describe()}"
         )
         code = _other_code(r.version, r.commit)
         other += bool(code)
         print(line + (f"  ({r.error})" if r.error else "") + (f"  [{code}]" if code else ""))
     print(
         f"study {name}: "
-        + ", ".join(f"{counts.get(s, 0)} {s}" for s in ("done", "running", "pending", "failed"))
+        + ", ".join(f"{counts.get(s, 0)} {s}" for s in RunStatus)
         + (f"; {other} trained by another demolearn version or commit (marked [...])" if other else "")
     )
     return 0
@@ -309,8 +283,8 @@ def add_study_command(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--db", required=True, help="results database (SQLite); datasets/ and runs/ go next to it")
     run.add_argument(
         "--executor",
-        choices=list(EXECUTORS),
-        default="ray",
+        choices=[k.value for k in ExecutorKind],
+        default=ExecutorKind.RAY.value,
         help="ray (default: a local Ray, or the cluster at --address), process (spawned "
         "processes) or inline (this process, one run at a time: for debugging)",
     )

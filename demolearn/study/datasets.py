@@ -23,6 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from demolearn.algos.presets import ObsSpace
 from demolearn.demos.mg import MG_MODEL_VERSION
 from demolearn.demos.recipes import Recipe, default_num_demos
 from demolearn.envs.tasks import DatasetType, get_task
@@ -30,7 +31,7 @@ from demolearn.errors import DemolearnError
 from demolearn.fileio import atomic_write_text, sha256_file
 from demolearn.study.locks import hold
 from demolearn.study.spec import DatasetEntry
-from demolearn.train.config import ObsSpace
+from demolearn.train.observations import dataset_facts
 
 RECIPE_VERSION = 2
 """Bump when the generators change what a recipe produces (invalidates cached files and run hashes).
@@ -100,14 +101,12 @@ def dataset_ref(entry: DatasetEntry, obs_space: ObsSpace, cache_dir: Path) -> Da
             )
         task = entry.task
         if not task:
-            from demolearn.train.setup import dataset_facts
-
             task = dataset_facts(path)[0] or ""
             if not task:
                 raise DemolearnError(
                     "the file does not record its task", 'add task = "..." to the entry', path=path, key="datasets.task"
                 )
-        return DatasetRef(path, file_fingerprint(path), get_task(task).name, entry.type)
+        return _checked(DatasetRef(path, file_fingerprint(path), get_task(task).name, entry.type))
     if not entry.task:
         raise DemolearnError(
             "a dataset entry needs a path or a task", 'add task = "lift" (or path = ...)', key="datasets"
@@ -124,9 +123,17 @@ def dataset_ref(entry: DatasetEntry, obs_space: ObsSpace, cache_dir: Path) -> Da
         image_size=spec.image_size if image else None,
     )
     digest = sha256_json(r.to_json())
-    return DatasetRef(
-        Path(cache_dir) / "datasets" / f"{digest[:16]}.hdf5", f"recipe:{digest}", spec.name, entry.type, recipe=r
+    return _checked(
+        DatasetRef(
+            Path(cache_dir) / "datasets" / f"{digest[:16]}.hdf5", f"recipe:{digest}", spec.name, entry.type, recipe=r
+        )
     )
+
+
+def _checked(ref: DatasetRef) -> DatasetRef:
+    """`ref`, refused where the paper has no such dataset of its task (it gives it no rollout horizon)."""
+    get_task(ref.task).horizon(ref.type)
+    return ref
 
 
 def ensure_dataset(
@@ -144,7 +151,7 @@ def ensure_dataset(
         return ref.path
     if ref.recipe is None:
         raise DemolearnError("dataset file not found", "restore it or change the spec", path=ref.path)
-    from demolearn.demos.dataset_build import build_dataset
+    from demolearn.demos.cli import build_dataset
 
     r = ref.recipe
     with hold(ref.path.with_name(ref.path.name + ".lock"), on_wait=on_wait):

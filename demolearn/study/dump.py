@@ -2,7 +2,7 @@
 
 The text is what `sqlite3.Connection.iterdump` writes: `BEGIN`, one `CREATE TABLE` per table of
 the store's schema, `INSERT`s, `COMMIT`. A restore runs that text and nothing else: a dump is a
-file one may have been sent (the committed `benchmarks/studies/results/lessons.sql`, say), so it
+file one may have been sent (the committed `studies/results/lessons.sql`, say), so it
 runs under an authorizer that allows only those statements on the store's own tables, with
 attached databases limited to none. `ATTACH` (which creates a database anywhere), `VACUUM INTO`,
 triggers, views, pragmas and functions are refused with one line naming the statement.

@@ -18,41 +18,22 @@ it differs from the paper is for the reader (and `benchmarks/RESULTS.md`) to exp
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from demolearn.study.analysis import RunCurve
 from demolearn.study.paper import paper_value
 from demolearn.study.spec import Criterion
+from demolearn.study.status import RunStatus
 from demolearn.study.store import ResultStore
+from demolearn.study.table import Stat, algo_title, task_title
 
 MARGIN = 0.05
 SATURATED = 0.95
 HUMAN = (("lift", "ph"), ("can", "ph"), ("lift", "mh"), ("can", "mh"))
 MACHINE = (("lift", "mg"), ("can", "mg"))
-NAMES = {"bc": "BC", "bc_rnn": "BC-RNN", "bcq": "BCQ", "cql": "CQL", "hbc": "HBC", "iris": "IRIS"}
 PAPER_LOW_DIM_STEPS = 2000 * 100
 """The paper's low-dim schedule: 2000 epochs of 100 gradient steps."""
-TASKS = {"lift": "Lift", "can": "Can", "square": "Square", "transport": "Transport", "tool_hang": "Tool Hang"}
-
-
-@dataclass(frozen=True)
-class Cell:
-    """Success (fraction) over a cell's seeds: mean, population std, number of seeds."""
-
-    mean: float
-    std: float
-    n: int
-
-    @classmethod
-    def of(cls, values: Sequence[float]) -> Cell:
-        m = sum(values) / len(values)
-        return cls(m, math.sqrt(sum((v - m) ** 2 for v in values) / len(values)), len(values))
-
-    def text(self) -> str:
-        seeds = "" if self.n == 3 else f" ({self.n})"
-        return f"{100 * self.mean:.1f} ± {100 * self.std:.1f}{seeds}"
 
 
 @dataclass(frozen=True)
@@ -60,8 +41,8 @@ class Side:
     """One side of a comparison in one cell: ours and the paper's (either may be missing)."""
 
     name: str
-    ours: Cell | None
-    paper: Cell | None
+    ours: Stat | None
+    paper: Stat | None
 
 
 @dataclass(frozen=True)
@@ -102,7 +83,7 @@ def _informative(row: Row) -> bool:
     return h is not None and lo is not None and not (h.mean >= SATURATED and lo.mean >= SATURATED)
 
 
-def _mean(cell: Cell | None) -> float:
+def _mean(cell: Stat | None) -> float:
     assert cell is not None, "only cells with a value reach here"
     return cell.mean
 
@@ -135,45 +116,52 @@ CellKey = tuple[str, str, str, str]
 """(algo, task, dataset, subset), low-dim, default variant."""
 
 
-def _cells(store: ResultStore, study: str) -> dict[CellKey, Cell]:
+def _cells(store: ResultStore, study: str) -> dict[CellKey, Stat]:
     if study not in store.studies():
         return {}
     grouped: dict[CellKey, list[float]] = {}
     for labels, rate in store.criterion_values(study, Criterion.BEST):
-        if rate is None or labels["obs_space"] != "low_dim" or labels["variant"] != "default" or labels["grid"]:
+        if rate is None or labels.obs_space != "low_dim" or labels.variant != "default" or labels.grid:
             continue
-        grouped.setdefault((labels["algo"], labels["task"], labels["dataset"], labels["subset"]), []).append(rate)
-    return {k: Cell.of(v) for k, v in grouped.items()}
+        grouped.setdefault((labels.algo, labels.task, labels.dataset, labels.subset), []).append(rate)
+    return {k: Stat.of(v) for k, v in grouped.items()}
 
 
-def _paper(algo: str, task: str, dataset: str, subset: str = "") -> Cell | None:
-    cell = paper_value(algo=algo, task=task, dataset=dataset, subset=subset)
-    return None if cell is None else Cell(cell.mean / 100, cell.std / 100, 3)
+def _paper(
+    algo: str,
+    task: str,
+    dataset: str,
+    subset: str = "",
+    criterion: Criterion = Criterion.BEST,
+) -> Stat | None:
+    """The paper's low-dim cell, default variant."""
+    cell = paper_value(algo=algo, task=task, dataset=dataset, subset=subset, criterion=criterion)
+    return None if cell is None else cell.stat
 
 
 def _best_of(
-    cells: dict[CellKey, Cell],
+    cells: dict[CellKey, Stat],
     algos: Sequence[str],
     task: str,
     dataset: str,
     subset: str = "",
-    source: Callable[..., Cell | None] | None = None,
-) -> tuple[str, Cell | None]:
+    source: Callable[..., Stat | None] | None = None,
+) -> tuple[str, Stat | None]:
     """The algorithm with the highest mean among `algos` in one cell (ours, or the paper's with `source`)."""
     found = [(a, source(a, task, dataset, subset) if source else cells.get((a, task, dataset, subset))) for a in algos]
     present = [(a, c) for a, c in found if c is not None]
     if not present:
-        return "/".join(NAMES[a] for a in algos), None
+        return "/".join(algo_title(a) for a in algos), None
     a, c = max(present, key=lambda ac: ac[1].mean)
-    return NAMES[a], c
+    return algo_title(a), c
 
 
 def _ctx(task: str, dataset: str, subset: str = "") -> str:
-    return f"{TASKS.get(task, task)} ({dataset.upper()}{', ' + subset if subset else ''})"
+    return f"{task_title(task)} ({dataset.upper()}{', ' + subset if subset else ''})"
 
 
 def _pair(
-    cells: dict[CellKey, Cell],
+    cells: dict[CellKey, Stat],
     hi: str,
     lo: str,
     task: str,
@@ -184,23 +172,23 @@ def _pair(
     hs = subset if hi_subset is None else hi_subset
     return Row(
         _ctx(task, dataset, subset if hi_subset is None else f"{hs or '100%'} vs {subset or '100%'}"),
-        Side(NAMES.get(hi, hi), cells.get((hi, task, dataset, hs)), _paper(hi, task, dataset, hs)),
-        Side(NAMES.get(lo, lo), cells.get((lo, task, dataset, subset)), _paper(lo, task, dataset, subset)),
+        Side(algo_title(hi), cells.get((hi, task, dataset, hs)), _paper(hi, task, dataset, hs)),
+        Side(algo_title(lo), cells.get((lo, task, dataset, subset)), _paper(lo, task, dataset, subset)),
     )
 
 
 def _against_best_of(
-    lesson: Lesson, cells: dict[CellKey, Cell], high: str, rivals: tuple[str, str], where: Sequence[tuple[str, str]]
+    lesson: Lesson, cells: dict[CellKey, Stat], high: str, rivals: tuple[str, str], where: Sequence[tuple[str, str]]
 ) -> Lesson:
     """Rows of `high` against the better of `rivals` per cell (ours and the paper's picked separately)."""
-    label = "/".join(NAMES[a] for a in rivals)
+    label = "/".join(algo_title(a) for a in rivals)
     for t, d in where:
         name, ours = _best_of(cells, rivals, t, d)
         pname, paper = _best_of(cells, rivals, t, d, source=_paper)
         lesson.rows.append(
             Row(
                 _ctx(t, d),
-                Side(NAMES[high], cells.get((high, t, d, "")), _paper(high, t, d)),
+                Side(algo_title(high), cells.get((high, t, d, "")), _paper(high, t, d)),
                 Side(f"best of {label} ({name}; paper {pname})", ours, paper),
             )
         )
@@ -282,14 +270,14 @@ def pace_note(store: ResultStore, study: str = "mh-quality") -> str:
     horizons: set[int] = set()
     for run in store.runs(study):
         epoch = crit.get(run.run_id, {}).get(Criterion.BEST, (None, None))[0]
-        if epoch is None or run.labels["obs_space"] != "low_dim":
+        if epoch is None or run.labels.obs_space != "low_dim":
             continue
         pace = next(
             (row.get("eval/success_length") for row in store.epochs(run.run_id) if row.get("epoch") == epoch), None
         )
         if pace is None:
             continue
-        paces.setdefault(run.labels["subset"] or "all", []).append(float(pace))
+        paces.setdefault(run.labels.subset or "all", []).append(float(pace))
         horizons.add(int((store.config_of(run.run_id) or {}).get("eval", {}).get("horizon", 0)))
     if not paces:
         return ""
@@ -314,16 +302,16 @@ def rising_note(store: ResultStore, study: str, algos: Sequence[str] = (), datas
     for run in store.runs(study):
         lab = run.labels
         if (
-            run.status != "done"
-            or lab["obs_space"] != "low_dim"
-            or (algos and lab["algo"] not in algos)
-            or (datasets and lab["dataset"] not in datasets)
+            run.status is not RunStatus.DONE
+            or lab.obs_space != "low_dim"
+            or (algos and lab.algo not in algos)
+            or (datasets and lab.dataset not in datasets)
         ):
             continue
         rising = RunCurve.from_log(run.run_id, lab, store.epochs(run.run_id)).still_rising
         if rising is None:
             continue
-        cell = f"{lab['algo']} {lab['task']} {lab['dataset']}" + (f"/{lab['subset']}" if lab["subset"] else "")
+        cell = f"{lab.algo} {lab.task} {lab.dataset}" + (f"/{lab.subset}" if lab.subset else "")
         count = counts.setdefault(cell, [0, 0])
         count[1] += 1
         count[0] += int(rising)
@@ -348,8 +336,8 @@ def critic_reach_note(store: ResultStore) -> str:
         return ""
     found: dict[tuple[str, str], tuple[float, float]] = {}
     for run in store.runs("core"):
-        algo, dataset = run.labels["algo"], run.labels["dataset"]
-        if run.status != "done" or algo not in ("bcq", "cql") or (algo, dataset) in found:
+        algo, dataset = run.labels.algo, run.labels.dataset
+        if run.status is not RunStatus.DONE or algo not in ("bcq", "cql") or (algo, dataset) in found:
             continue
         cfg = store.config_of(run.run_id) or {}
         try:
@@ -361,7 +349,7 @@ def critic_reach_note(store: ResultStore) -> str:
     if not found:
         return ""
     parts = [
-        f"{NAMES[a]} {d.upper()} {ours:g} (paper's schedule {paper:g})"
+        f"{algo_title(a)} {d.upper()} {ours:g} (paper's schedule {paper:g})"
         for (a, d), (ours, paper) in sorted(found.items())
     ]
     return (
@@ -376,7 +364,7 @@ def _selection_lesson(store: ResultStore) -> Lesson:
     """L3 from core's runs: the success the lowest-validation-loss checkpoint loses against the best."""
     lesson = Lesson("L3", "validation loss is a poor selector: the best checkpoint above the lowest-loss one")
     paper_rows = [
-        (_paper_crit(a, t, "ph", Criterion.BEST), _paper_crit(a, t, "ph", Criterion.LOWEST_VALID_LOSS))
+        (_paper(a, t, "ph"), _paper(a, t, "ph", criterion=Criterion.LOWEST_VALID_LOSS))
         for a in ("bc", "bc_rnn")
         for t in ("square", "transport")
     ]
@@ -390,17 +378,21 @@ def _selection_lesson(store: ResultStore) -> Lesson:
     for run_id, by in crit.items():
         lab = labels[run_id]
         best, low = by.get(Criterion.BEST, (None, None))[1], by.get(Criterion.LOWEST_VALID_LOSS, (None, None))[1]
-        if best is None or low is None or lab["obs_space"] != "low_dim":
+        if best is None or low is None or lab.obs_space != "low_dim":
             continue
-        g = grouped.setdefault((lab["algo"], lab["task"], lab["dataset"]), ([], []))
+        g = grouped.setdefault((lab.algo, lab.task, lab.dataset), ([], []))
         g[0].append(best)
         g[1].append(low)
     for (algo, task, dataset), (bests, lows) in sorted(grouped.items()):
         lesson.rows.append(
             Row(
-                f"{NAMES.get(algo, algo)} {_ctx(task, dataset)}",
-                Side("best", Cell.of(bests), _paper_crit(algo, task, dataset, Criterion.BEST)),
-                Side("lowest valid loss", Cell.of(lows), _paper_crit(algo, task, dataset, Criterion.LOWEST_VALID_LOSS)),
+                f"{algo_title(algo)} {_ctx(task, dataset)}",
+                Side("best", Stat.of(bests), _paper(algo, task, dataset)),
+                Side(
+                    "lowest valid loss",
+                    Stat.of(lows),
+                    _paper(algo, task, dataset, criterion=Criterion.LOWEST_VALID_LOSS),
+                ),
             )
         )
     judge(lesson)
@@ -411,11 +403,6 @@ def _selection_lesson(store: ResultStore) -> Lesson:
             "differ most; ours is over the quick profile's three evaluated checkpoints."
         )
     return lesson
-
-
-def _paper_crit(algo: str, task: str, dataset: str, criterion: Criterion) -> Cell | None:
-    cell = paper_value(algo=algo, task=task, dataset=dataset, criterion=criterion)
-    return None if cell is None else Cell(cell.mean / 100, cell.std / 100, 3)
 
 
 def side_text(s: Side) -> str:

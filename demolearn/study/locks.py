@@ -27,8 +27,9 @@ from types import TracebackType
 from typing import Self
 
 from demolearn.errors import DemolearnError
+from demolearn.train.run_folder import RunFiles
 
-RUN_LOCK = ".lock"
+RUN_LOCK = RunFiles.LOCK
 """A run folder's lock file (the trainer's: `train.run_folder`)."""
 
 

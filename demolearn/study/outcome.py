@@ -7,11 +7,12 @@ may live on another node's disk.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from demolearn.train.run_folder import read_run
 
 
 @dataclass(frozen=True)
@@ -74,16 +75,9 @@ def read_epochs(run_dir: Path, steps_per_epoch: int | None = None) -> list[dict[
     resumed, so a later line replaces an earlier one; a torn last line (killed mid-write) is
     skipped. `train_s` is derived from the logged step rate when the schedule is known.
     """
-    path = Path(run_dir) / "log.jsonl"
-    if not path.is_file():
-        return []
     by_epoch: dict[int, dict[str, Any]] = {}
-    for line in path.read_text().splitlines():
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if isinstance(row, dict) and isinstance(row.get("epoch"), int):
+    for row in read_run(run_dir).epochs():
+        if isinstance(row.get("epoch"), int):
             rate = row.get("train/steps_per_s")
             if steps_per_epoch and rate:
                 row["train_s"] = steps_per_epoch / float(rate)
@@ -92,17 +86,14 @@ def read_epochs(run_dir: Path, steps_per_epoch: int | None = None) -> list[dict[
 
 
 def read_artifacts(run_dir: Path) -> list[Artifact]:
-    run_dir = Path(run_dir)
-    out = [Artifact("run_dir", str(run_dir))]
-    for kind, sub, pattern in (("checkpoint", "checkpoints", "*.pt"), ("video", "videos", "*.mp4")):
-        for p in sorted((run_dir / sub).glob(pattern)):
-            out.append(Artifact(kind, str(p), os.path.getsize(p)))
+    """The run folder, then its checkpoints and videos, each kind in file-name order."""
+    record = read_run(run_dir)
+    out = [Artifact("run_dir", str(record.path))]
+    for kind, paths in (("checkpoint", record.checkpoints().values()), ("video", record.videos().values())):
+        out.extend(Artifact(kind, str(p), os.path.getsize(p)) for p in sorted(paths))
     return out
 
 
 def read_summary(run_dir: Path) -> dict[str, Any] | None:
-    path = Path(run_dir) / "summary.json"
-    if not path.is_file():
-        return None
-    data = json.loads(path.read_text())
-    return data if isinstance(data, dict) else None
+    """`summary.json`, None when the run has not written it."""
+    return read_run(run_dir).summary()

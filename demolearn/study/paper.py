@@ -82,13 +82,18 @@ def paper_value(
     return load_paper_results().get(key)
 
 
-def paper_for_table(row: RowKey, col: ColKey) -> Stat | None:
-    """`table.render`'s `paper` hook: the paper's cell for one of our (row, column) keys."""
+def paper_cell(row: RowKey, col: ColKey) -> PaperCell | None:
+    """The paper's cell for one of our table's (row, column) keys (None for a grid point: the paper has none)."""
     algo, variant, grid = row
     task, dataset, subset, obs_space, criterion = col
     if grid:
         return None
-    cell = paper_value(
+    return paper_value(
         algo=algo, task=task, dataset=dataset, obs_space=obs_space, subset=subset, variant=variant, criterion=criterion
     )
+
+
+def paper_for_table(row: RowKey, col: ColKey) -> Stat | None:
+    """`table.render`'s `paper` hook: `paper_cell` as a `Stat`."""
+    cell = paper_cell(row, col)
     return cell.stat if cell else None

@@ -23,20 +23,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from demolearn.envs.tasks import get_task
+from demolearn.algos.presets import ObsSpace
 from demolearn.errors import DemolearnError
 from demolearn.study.datasets import DatasetRef, dataset_ref, file_fingerprint, sha256_json
 from demolearn.study.spec import StudySpec, Variant
-from demolearn.train.config import ObsSpace, RunConfig, resolve_config
-from demolearn.train.setup import ObsVariant, default_obs
+from demolearn.train.config import RunConfig, resolve_config
 
-IMAGE_ONLY_VARIANTS = (ObsVariant.NO_RAND, ObsVariant.NO_WRIST)
 STUDY_DEFAULTS: tuple[tuple[str, str], ...] = (("train.num_threads", "1"),)
 """Settings of every study run unless the spec or `--set` says otherwise: one torch thread per
 run, so the executor packs one run per core. Networks of this size scale poorly across threads,
 and a two-thread run on a busy machine loses far more than two one-thread runs do: a thread
-descheduled by any other process stalls its partner at every barrier (BC on Lift PH fell to
-3-22 steps/s with two threads on a loaded 2-core machine; `benchmarks/RESULTS.md`)."""
+descheduled by any other process stalls its partner at every barrier (measured on BC, Lift PH:
+see benchmarks/RESULTS.md, "What a study costs on Ray (issue 12)")."""
 
 
 @dataclass(frozen=True)
@@ -119,7 +117,7 @@ def _overridden(ref: DatasetRef, dataset: str, labels: RunLabels) -> DatasetRef:
 def _applies(variant: Variant, obs_space: ObsSpace) -> bool:
     if variant.obs_spaces and obs_space not in variant.obs_spaces:
         return False
-    return not (obs_space is ObsSpace.LOW_DIM and variant.obs_variant in IMAGE_ONLY_VARIANTS)
+    return not (obs_space is ObsSpace.LOW_DIM and variant.obs_variant.image_only)
 
 
 def expand(spec: StudySpec, *, cache_dir: Path, runs_dir: Path) -> list[PlannedRun]:
@@ -131,7 +129,6 @@ def expand(spec: StudySpec, *, cache_dir: Path, runs_dir: Path) -> list[PlannedR
     for entry in spec.datasets:
         for obs_space in spec.obs_spaces:
             ref = dataset_ref(entry, obs_space, cache_dir)
-            horizon = get_task(ref.task).horizon(ref.type)
             for subset, variant, algo, point, seed in itertools.product(
                 entry.subsets, spec.variants, spec.algos, points, spec.seeds
             ):
@@ -165,8 +162,8 @@ def expand(spec: StudySpec, *, cache_dir: Path, runs_dir: Path) -> list[PlannedR
                         preset=ref.type,
                         obs_space=obs_space,
                         profile=spec.profile,
-                        horizon=horizon,
-                        obs=default_obs(ref.task, obs_space, variant.obs_variant),
+                        task=ref.task,
+                        obs_variant=variant.obs_variant,
                         overrides=overrides,
                     )
                 except DemolearnError as exc:

@@ -1,7 +1,7 @@
 """`RayExecutor`: each run is a Ray task, so a study spreads over every node of a Ray cluster.
 
-The fan-out is Ray's own pattern: `execute_run` (the same worker function the local executors
-call) becomes a remote function, `submit` is `.options(num_cpus=, num_gpus=).remote(task)` and
+The fan-out is Ray's own pattern: `study.worker.execute_run` (the same worker function the local
+executors call) becomes a remote function, `submit` is `.options(num_cpus=, num_gpus=).remote(task)` and
 `wait` is `ray.wait(refs, num_returns=1, timeout=...)` followed by `ray.get` on the ready ref.
 
 Resources are declared per run, not per executor: a run asks for `train.num_threads` CPUs and,
@@ -32,8 +32,8 @@ from pathlib import Path
 from typing import Any
 
 from demolearn.errors import DemolearnError
-from demolearn.study.executor import execute_run
 from demolearn.study.outcome import RunOutcome, RunTask, one_line
+from demolearn.study.worker import execute_run
 
 OBJECT_STORE_BYTES = 200 * 1024 * 1024
 """Object store of a local Ray: outcomes are kilobytes, so Ray's default (30% of RAM) is waste."""

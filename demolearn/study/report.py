@@ -38,19 +38,23 @@ from demolearn.study.analysis import (
 )
 from demolearn.study.lessons import MARGIN, SATURATED, Lesson, lessons, side_text
 from demolearn.study.outcome import Artifact
-from demolearn.study.paper import PaperCell, paper_value
+from demolearn.study.paper import PaperCell, paper_cell
 from demolearn.study.plan import RunLabels
 from demolearn.study.plots import learning_curves
 from demolearn.study.spec import Criterion
+from demolearn.study.status import RunStatus
 from demolearn.study.store import ResultStore, RunRow
 from demolearn.study.table import (
     ColKey,
     RowKey,
     StudyTable,
     build_table,
+    col_key,
     col_label,
     footer,
+    row_key,
 )
+from demolearn.train.run_folder import RunFiles
 
 TABLE_CRITERIA = (Criterion.BEST, Criterion.LAST)
 NAMES = {
@@ -96,7 +100,7 @@ def collect(store: ResultStore, study: str) -> ReportData:
     runs = store.runs(study)
     labels = [r.labels for r in runs]
     tables = {c: build_table(labels, {c: store.criterion_values(study, c)}) for c in Criterion}
-    done = [r for r in runs if r.status == "done"]
+    done = [r for r in runs if r.status is RunStatus.DONE]
     curves = [RunCurve.from_log(r.run_id, r.labels, store.epochs(r.run_id)) for r in done]
     return ReportData(
         study,
@@ -114,21 +118,8 @@ def _esc(value: object) -> str:
     return html.escape(str(value))
 
 
-def _keys(labels: dict[str, Any], crit: Criterion) -> tuple[RowKey, ColKey]:
-    return (
-        (labels["algo"], labels["variant"], labels["grid"]),
-        (labels["task"], labels["dataset"], labels["subset"], labels["obs_space"], crit),
-    )
-
-
-def _paper(row: RowKey, col: ColKey) -> PaperCell | None:
-    algo, variant, grid = row
-    task, dataset, subset, obs_space, crit = col
-    if grid:
-        return None
-    return paper_value(
-        algo=algo, task=task, dataset=dataset, obs_space=obs_space, subset=subset, variant=variant, criterion=crit
-    )
+def _keys(labels: RunLabels, crit: Criterion) -> tuple[RowKey, ColKey]:
+    return row_key(labels), col_key(labels, crit)
 
 
 class _Sources:
@@ -157,7 +148,7 @@ def _study_table(table: StudyTable, sources: _Sources) -> str:
         for c in table.cols:
             cell = table.cells.get((r, c))
             text = cell.text() if cell else "-"
-            ref = _paper(r, c)
+            ref = paper_cell(r, c)
             paper = f'<br><span class="paper">paper {_esc(ref.stat.text())}{sources.mark(ref)}</span>' if ref else ""
             tds.append(f'<td><span class="ours">{_esc(text)}</span>{paper}</td>')
         body.append(f'<tr><td class="row">{_esc(table.row_labels[r])}</td>{"".join(tds)}</tr>')
@@ -187,7 +178,7 @@ def _selection(data: ReportData, sources: _Sources) -> str:
     for s in losses:
         col = (*s.col, Criterion.BEST)
         name = f"{any_table.row_labels.get(s.row, s.row[0])} / {col_label(col, show_obs=True, show_criterion=False)}"
-        ref = {c: _paper(s.row, (*s.col, c)) for c in Criterion}
+        ref = {c: paper_cell(s.row, (*s.col, c)) for c in Criterion}
         paper_cells = []
         for crit in (lvl, last):
             best_ref, crit_ref = ref[Criterion.BEST], ref[crit]
@@ -254,7 +245,7 @@ def _ranking(results: list[RankResult]) -> str:
             "runs undefined (under 3 evaluated epochs, or a constant success or loss).</p>"
         )
     rows = "".join(
-        f"<tr><td>{_esc(r.run.run_id)}</td><td class=row>{_esc(RunLabels(**r.run.labels).describe())}"
+        f"<tr><td>{_esc(r.run.run_id)}</td><td class=row>{_esc(r.run.labels.describe())}"
         f"</td><td>{r.n_epochs}</td><td>{'-' if r.rho is None else f'{r.rho:+.2f}'}</td></tr>"
         for r in results
     )
@@ -272,7 +263,7 @@ def _curves(curves: list[RunCurve]) -> str:
         return '<p class="note">No finished run yet.</p>'
     out = []
     for runs in groups.values():
-        title = RunLabels(**runs[0].labels).describe().rsplit(" seed", 1)[0]  # the group: labels less the seed
+        title = runs[0].labels.describe().rsplit(" seed", 1)[0]  # the group: labels less the seed
         out.append(
             f'<figure><img class="curve" alt="{_esc(title)}" src="{learning_curves(runs, title)}">'
             f"<figcaption class=note>{_esc(title)}: {len(runs)} seeds (mean ± std)</figcaption></figure>"
@@ -302,7 +293,7 @@ def _videos(data: ReportData, budget: int = EMBED_VIDEO_TOTAL) -> str:
             if epoch is not None:
                 picked.setdefault(epoch, []).append(f"{NAMES[crit]} ({_pct(rate)}%)")
         for epoch, names in picked.items():
-            art = videos.get(f"epoch_{epoch}.mp4")
+            art = videos.get(RunFiles.video(epoch))
             if art is None:
                 continue
             caption = f"epoch {epoch}: {', '.join(names)}"
@@ -324,7 +315,7 @@ def _videos(data: ReportData, budget: int = EMBED_VIDEO_TOTAL) -> str:
                 items.append(f'<p class=note>{_esc(caption)}: <a href="{_esc(href)}">{_esc(shown)}</a> ({why})</p>')
         if items:
             out.append(
-                f"<h4>{_esc(RunLabels(**run.labels).describe())} <code>{_esc(run.run_id)}</code></h4>"
+                f"<h4>{_esc(run.labels.describe())} <code>{_esc(run.run_id)}</code></h4>"
                 f'<div style="display:flex;flex-wrap:wrap">{"".join(items)}</div>'
             )
     return "".join(out) or '<p class="note">No run recorded rollout videos (eval.video_episodes = 0).</p>'
@@ -359,7 +350,7 @@ def _runs(runs: list[RunRow]) -> str:
         err = f'<span class="bad">{_esc(r.error)}</span>' if r.error else ""
         wall = "-" if r.wall_s is None else f"{r.wall_s:.0f} s"
         rows.append(
-            f"<tr><td>{_esc(r.run_id)}</td><td class=row>{_esc(RunLabels(**r.labels).describe())}</td>"
+            f"<tr><td>{_esc(r.run_id)}</td><td class=row>{_esc(r.labels.describe())}</td>"
             f"<td>{_esc(r.status)}</td><td>{_esc(r.node or '-')}</td><td>{_esc(r.attempts)}</td><td>{wall}</td>"
             f"<td>{_pct(r.best_success_rate)}</td><td>{err}</td></tr>"
         )
@@ -373,7 +364,7 @@ def _runs(runs: list[RunRow]) -> str:
 def render_html(data: ReportData, video_budget: int = EMBED_VIDEO_TOTAL) -> str:
     """The whole page; at most `video_budget` bytes of video embedded (0: every video linked by path)."""
     sources = _Sources()
-    counts = {s: sum(r.status == s for r in data.runs) for s in ("done", "running", "pending", "failed")}
+    counts = {s: sum(r.status is s for r in data.runs) for s in RunStatus}
     tables = "".join(
         f"<h3>Criterion: {_esc(NAMES[c])}</h3>{_study_table(data.tables[c], sources)}" for c in TABLE_CRITERIA
     )

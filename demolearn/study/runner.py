@@ -36,18 +36,15 @@ from demolearn.data.hdf5_io import list_filter_keys, open_dataset
 from demolearn.errors import DemolearnError
 from demolearn.progress import progress
 from demolearn.study.datasets import DatasetRef, ensure_dataset
-from demolearn.study.executor import (
-    FAILURE_FILE,
-    Executor,
-    finished_outcome,
-    make_executor,
-    worker_node,
-)
+from demolearn.study.executor import Executor, make_executor
 from demolearn.study.locks import DriverLock, clear_run_folder, folder_locked, lock_holder
 from demolearn.study.outcome import RunOutcome, RunTask
 from demolearn.study.plan import PlannedRun, expand
 from demolearn.study.spec import StudySpec
+from demolearn.study.status import RunStatus
 from demolearn.study.store import ResultStore, check_db_path
+from demolearn.study.worker import FAILURE_FILE, finished_outcome, worker_node
+from demolearn.train.run_folder import read_run
 
 
 @dataclass
@@ -75,7 +72,7 @@ def plan_for_db(spec: StudySpec, db_path: Path) -> list[PlannedRun]:
 def prepare_datasets(runs: list[PlannedRun], *, workers: int, show_progress: bool, echo: Callable[[str], None]) -> None:
     """Generate missing recipe datasets once each, then check every subset's filter keys exist.
 
-    Training refuses a subset's missing filter key too (`train.loop.split_keys`); checking here
+    Training refuses a subset's missing filter key too (`train.inputs.split_keys`); checking here
     says so once, before any run is handed out, instead of once per failed run.
     """
     refs: dict[Path, DatasetRef] = {r.dataset.path: r.dataset for r in runs}
@@ -105,14 +102,14 @@ def prepare_datasets(runs: list[PlannedRun], *, workers: int, show_progress: boo
 
 def _finished_in_folder(run: PlannedRun) -> bool:
     """The run's folder holds a finished run of exactly this config (`summary.json` is written last)."""
-    run_dir = Path(run.config.out_dir)
-    if not (run_dir / "summary.json").is_file() or (run_dir / FAILURE_FILE).exists():
+    record = read_run(run.config.out_dir)
+    if not record.finished or (record.path / FAILURE_FILE).exists():
         return False
     try:
-        on_disk = json.loads((run_dir / "config.json").read_text())
+        on_disk = record.config()
     except (OSError, ValueError):
         return False
-    return bool(on_disk == json.loads(json.dumps(run.config.to_json())))
+    return on_disk is not None and on_disk == json.loads(json.dumps(run.config.to_json()))
 
 
 def _line(run: PlannedRun, outcome: RunOutcome, done: int, total: int) -> str:
@@ -134,8 +131,8 @@ def selected(run: PlannedRun, only: Mapping[str, frozenset[str]] | None) -> bool
 
 def valid_last(run_dir: Path) -> bool:
     """The run folder holds a `last.pt` a resume can start from (it loads, with its trainer state)."""
-    last = Path(run_dir) / "checkpoints" / "last.pt"
-    if not last.is_file():
+    last = read_run(run_dir).checkpoint("last")
+    if last is None:
         return False
     from demolearn.train.checkpoint import load_checkpoint
 
@@ -171,9 +168,9 @@ def prepare_run(store: ResultStore, run: PlannedRun) -> RunTask | RunOutcome | N
         return finished_outcome(
             run.run_id, run_dir, run.config.train.steps_per_epoch, node=f"{worker_node()} (read back)"
         )
-    if status in ("running", "failed") and valid_last(run_dir):
+    if status in (RunStatus.RUNNING, RunStatus.FAILED) and valid_last(run_dir):
         return RunTask(run.run_id, run.config.to_json(), resume=True)
-    if (run_dir / "summary.json").exists():
+    if read_run(run_dir).summary_path.exists():
         return _refused(
             run,
             "the folder holds a finished run of another config or with failure.txt, which is "
@@ -196,9 +193,9 @@ def _select(
     later = 0
     for run in runs:
         status = store.status_of(run.run_id)
-        if status == "done":
+        if status is RunStatus.DONE:
             report.already_done += 1
-        elif status == "failed" and not retry_failed:
+        elif status is RunStatus.FAILED and not retry_failed:
             report.skipped_failed += 1
         elif not selected(run, only):
             later += 1
@@ -319,7 +316,7 @@ class _Driver:
         )
 
     def train(self, todo: list[PlannedRun], ex: Executor, cap: int) -> None:
-        inflight: dict[object, tuple[PlannedRun, RunTask, tuple[str, int, str | None]]] = {}
+        inflight: dict[object, tuple[PlannedRun, RunTask, tuple[RunStatus, int, str | None]]] = {}
         while todo or inflight:
             while todo and len(inflight) < cap:
                 run = todo.pop(0)

@@ -48,11 +48,11 @@ from enum import Enum
 from pathlib import Path
 from typing import Any
 
+from demolearn.algos.presets import ObsSpace, Profile
 from demolearn.configs import from_dict, to_dict
 from demolearn.envs.tasks import DatasetType
 from demolearn.errors import DemolearnError
-from demolearn.train.config import ObsSpace, Profile
-from demolearn.train.setup import ObsVariant
+from demolearn.train.observations import ObsVariant
 
 
 class Criterion(str, Enum):
@@ -92,7 +92,7 @@ class Variant:
     name: str = "default"
     """Label in tables; the paper's names (`eef_vel`, `no_gmm`, ...) let `study.paper` find its numbers."""
     obs_variant: ObsVariant = ObsVariant.DEFAULT
-    """Observation keys of the paper's observation study (`train.setup.default_obs`)."""
+    """Observation keys of the paper's observation study (`train.observations.default_obs`)."""
     set: dict[str, str] = field(default_factory=dict)
     """`--set` overrides of this variant."""
     obs_spaces: tuple[ObsSpace, ...] = ()

@@ -8,7 +8,7 @@ while a study runs. Schema:
 
 - `studies(id, name, spec_json, created_at, updated_at)`
 - `runs(run_id, config_json, dataset_fingerprint, run_dir, status, node, attempts, started_at,
-  finished_at, wall_s, train_s, error, demolearn_version, git_commit)`; status is pending |
+  finished_at, wall_s, train_s, error, demolearn_version, git_commit)`; status (`RunStatus`) is pending |
   running | done | failed, where running means handed to an executor (it may still be queued
   there); the last two name the code that trained the run (schema 2; NULL when unknown)
 - `study_runs(study_id, run_id, position, algo, task, dataset, subset, obs_space, variant, grid,
@@ -42,8 +42,9 @@ from typing import Any, Self
 
 from demolearn.errors import DemolearnError
 from demolearn.study.outcome import Artifact, RunOutcome
-from demolearn.study.plan import PlannedRun
+from demolearn.study.plan import PlannedRun, RunLabels
 from demolearn.study.spec import LABEL_KEYS, Criterion
+from demolearn.study.status import RunStatus
 
 SCHEMA_VERSION = "2"
 MIGRATIONS = {
@@ -92,8 +93,8 @@ class RunRow:
     """A run as the store holds it, with its labels in one study."""
 
     run_id: str
-    labels: dict[str, Any]
-    status: str
+    labels: RunLabels
+    status: RunStatus
     node: str | None
     attempts: int
     wall_s: float | None
@@ -122,9 +123,22 @@ def _text(value: Any) -> str | None:
     return None if value is None else str(value)
 
 
-def _labels(row: sqlite3.Row) -> dict[str, Any]:
+def _labels(row: sqlite3.Row) -> RunLabels:
     """A row's labels: text, and the seed an int (a crafted database may hold anything)."""
-    return {k: row[k] if k == "seed" and _int(row[k]) is not None else str(row[k]) for k in LABEL_KEYS}
+    values: dict[str, Any] = {
+        k: row[k] if k == "seed" and _int(row[k]) is not None else str(row[k]) for k in LABEL_KEYS
+    }
+    return RunLabels(**values)
+
+
+def _status(value: Any, path: Path) -> RunStatus:
+    """A `runs.status` value (the schema's CHECK allows no other; a crafted database may hold one)."""
+    try:
+        return RunStatus(str(value))
+    except ValueError:
+        raise DemolearnError(
+            f"a run has status {str(value)!r}", "open a database `study run` wrote", path=path
+        ) from None
 
 
 def check_db_path(path: Path, *, must_exist: bool = False) -> None:
@@ -308,18 +322,18 @@ class ResultStore:
             (study_id, run_id, pos, *labels),
         )
 
-    def mark_running(self, run_id: str) -> tuple[str, int, str | None]:
+    def mark_running(self, run_id: str) -> tuple[RunStatus, int, str | None]:
         """Mark the run handed out; returns its (status, attempts, error) before, for `put_back`."""
         with self._tx() as db:
             status, attempts, error = db.execute(
                 "SELECT status, attempts, error FROM runs WHERE run_id=?", (run_id,)
             ).fetchone()
             db.execute(
-                "UPDATE runs SET status='running', attempts=attempts+1, error=NULL, "
+                "UPDATE runs SET status=?, attempts=attempts+1, error=NULL, "
                 "started_at=COALESCE(started_at, ?) WHERE run_id=?",
-                (time.time(), run_id),
+                (RunStatus.RUNNING, time.time(), run_id),
             )
-        return str(status), int(attempts), error
+        return _status(status, self.path), int(attempts), error
 
     def put_back(self, run_id: str, before: tuple[str, int, str | None]) -> None:
         """Undo `mark_running` for a run that did not start (another trainer holds its folder)."""
@@ -360,7 +374,7 @@ class ResultStore:
                 "UPDATE runs SET status=?, node=?, finished_at=?, wall_s=?, train_s=?, error=?, "
                 "demolearn_version=?, git_commit=? WHERE run_id=?",
                 (
-                    "done" if outcome.ok else "failed",
+                    RunStatus.DONE if outcome.ok else RunStatus.FAILED,
                     outcome.node,
                     time.time(),
                     outcome.wall_s,
@@ -413,7 +427,7 @@ class ResultStore:
             RunRow(
                 run_id=str(r["run_id"]),
                 labels=_labels(r),
-                status=str(r["status"]),
+                status=_status(r["status"], self.path),
                 node=_text(r["node"]),
                 attempts=_int(r["attempts"]) or 0,
                 wall_s=_real(r["wall_s"]),
@@ -438,11 +452,11 @@ class ResultStore:
             return None
         return self._config_paths(data, self.abs) if isinstance(data, dict) else None
 
-    def status_of(self, run_id: str) -> str | None:
+    def status_of(self, run_id: str) -> RunStatus | None:
         row = self._db.execute("SELECT status FROM runs WHERE run_id=?", (run_id,)).fetchone()
-        return None if row is None else str(row[0])
+        return None if row is None else _status(row[0], self.path)
 
-    def criterion_values(self, study: str, criterion: Criterion) -> list[tuple[dict[str, Any], float | None]]:
+    def criterion_values(self, study: str, criterion: Criterion) -> list[tuple[RunLabels, float | None]]:
         """(labels, success rate) of the study's done runs under one selection criterion."""
         rows = self._db.execute(
             f"SELECT {', '.join('sr.' + k for k in LABEL_KEYS)}, c.success_rate FROM study_runs sr "

@@ -16,26 +16,15 @@ from __future__ import annotations
 import csv
 import io
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any
 
+from demolearn.algos.titles import ALGO_TITLES
+from demolearn.envs.tasks import TASKS
+from demolearn.study.plan import RunLabels
 from demolearn.study.spec import Criterion
 
-TASK_NAMES = {"lift": "Lift", "can": "Can", "square": "Square", "transport": "Transport", "tool_hang": "Tool Hang"}
-ALGO_NAMES = {
-    "bc": "BC",
-    "bc_rnn": "BC-RNN",
-    "bc_transformer": "BC-Transformer",
-    "bcq": "BCQ",
-    "cql": "CQL",
-    "hbc": "HBC",
-    "iris": "IRIS",
-    "iql": "IQL",
-    "td3_bc": "TD3-BC",
-    "diffusion_policy": "Diffusion Policy",
-}
 CRITERION_NAMES = {Criterion.BEST: "best", Criterion.LOWEST_VALID_LOSS: "valid", Criterion.LAST: "last"}
 EXPECTED_SEEDS = 3
 """The paper's seed count: cells with another count show it."""
@@ -49,43 +38,36 @@ class TableFormat(str, Enum):
 
 @dataclass(frozen=True)
 class Stat:
-    """A cell's summary: mean and std of success rates (fractions) over n seeds."""
+    """A cell's summary: mean and std of success rates (fractions) over n seeds.
+
+    The one statistic of the study layer: our table cells, the lessons' cells and the paper's
+    numbers (`PaperCell.stat`) are all a `Stat`.
+    """
 
     mean: float
     std: float
     n: int
+
+    @classmethod
+    def of(cls, values: Sequence[float]) -> Stat:
+        """Mean and population std (ddof=0, as the paper's) of per-seed success rates."""
+        m = sum(values) / len(values)
+        return cls(m, math.sqrt(sum((v - m) ** 2 for v in values) / len(values)), len(values))
 
     def text(self, pm: str = " ± ") -> str:
         body = f"{100 * self.mean:.1f}{pm}{100 * self.std:.1f}"
         return body if self.n == EXPECTED_SEEDS else f"{body} ({self.n})"
 
 
-@dataclass(frozen=True)
-class Cell:
-    """Success rates (fractions in [0, 1]) of one cell, one per seed."""
+def task_title(task: str) -> str:
+    """A task's display name (`Tool Hang`), or its name when demolearn does not know it."""
+    spec = TASKS.get(task)
+    return spec.title if spec else task
 
-    values: tuple[float, ...]
 
-    @property
-    def n(self) -> int:
-        return len(self.values)
-
-    @property
-    def mean(self) -> float:
-        return sum(self.values) / len(self.values)
-
-    @property
-    def std(self) -> float:
-        """Population std (ddof=0), as the paper's."""
-        m = self.mean
-        return math.sqrt(sum((v - m) ** 2 for v in self.values) / len(self.values))
-
-    @property
-    def stat(self) -> Stat:
-        return Stat(self.mean, self.std, self.n)
-
-    def text(self, pm: str = " ± ") -> str:
-        return self.stat.text(pm)
+def algo_title(algo: str) -> str:
+    """An algorithm's display name (`BC-RNN`), or its name when demolearn does not know it."""
+    return ALGO_TITLES.get(algo, algo)
 
 
 RowKey = tuple[str, str, str]
@@ -100,7 +82,7 @@ class StudyTable:
 
     rows: list[RowKey]
     cols: list[ColKey]
-    cells: dict[tuple[RowKey, ColKey], Cell]
+    cells: dict[tuple[RowKey, ColKey], Stat]
     row_labels: dict[RowKey, str]
     col_labels: dict[ColKey, str]
     criteria: tuple[Criterion, ...]
@@ -114,14 +96,14 @@ def _subset_name(subset: str) -> str:
 
 def col_label(key: ColKey, *, show_obs: bool, show_criterion: bool) -> str:
     task, dataset, subset, obs, crit = key
-    name = TASK_NAMES.get(task, task) + (f"-{_subset_name(subset)}" if subset else "")
+    name = task_title(task) + (f"-{_subset_name(subset)}" if subset else "")
     inner = dataset.upper() + (", " + ("ld" if obs == "low_dim" else "im") if show_obs else "")
     return f"{name} ({inner})" + (f" {CRITERION_NAMES[crit]}" if show_criterion else "")
 
 
 def row_label(key: RowKey, *, show_variant: bool, show_grid: bool) -> str:
     algo, variant, grid = key
-    parts = [ALGO_NAMES.get(algo, algo)]
+    parts = [algo_title(algo)]
     if show_variant:
         parts.append(variant)
     if show_grid and grid:
@@ -129,9 +111,17 @@ def row_label(key: RowKey, *, show_variant: bool, show_grid: bool) -> str:
     return " ".join(parts)
 
 
+def row_key(labels: RunLabels) -> RowKey:
+    return labels.algo, labels.variant, labels.grid
+
+
+def col_key(labels: RunLabels, criterion: Criterion) -> ColKey:
+    return labels.task, labels.dataset, labels.subset, labels.obs_space, criterion
+
+
 def build_table(
-    labels: list[dict[str, Any]],
-    values: dict[Criterion, list[tuple[dict[str, Any], float | None]]],
+    labels: list[RunLabels],
+    values: dict[Criterion, list[tuple[RunLabels, float | None]]],
 ) -> StudyTable:
     """Aggregate per-seed success rates into cells.
 
@@ -143,26 +133,22 @@ def build_table(
     rows: dict[RowKey, None] = {}
     cols: dict[ColKey, None] = {}
     for lab in labels:
-        rows[(lab["algo"], lab["variant"], lab["grid"])] = None
+        rows[row_key(lab)] = None
         for crit in criteria:
-            cols[(lab["task"], lab["dataset"], lab["subset"], lab["obs_space"], crit)] = None
+            cols[col_key(lab, crit)] = None
     collected: dict[tuple[RowKey, ColKey], list[float]] = {}
     for crit, pairs in values.items():
         for lab, rate in pairs:
             if rate is None:
                 continue
-            key = (
-                (lab["algo"], lab["variant"], lab["grid"]),
-                (lab["task"], lab["dataset"], lab["subset"], lab["obs_space"], crit),
-            )
-            collected.setdefault(key, []).append(float(rate))
+            collected.setdefault((row_key(lab), col_key(lab, crit)), []).append(float(rate))
     show_obs = len({c[3] for c in cols}) > 1
     show_variant = len({r[1] for r in rows}) > 1
     show_grid = len({r[2] for r in rows}) > 1
     return StudyTable(
         rows=list(rows),
         cols=list(cols),
-        cells={k: Cell(tuple(v)) for k, v in collected.items()},
+        cells={k: Stat.of(v) for k, v in collected.items()},
         row_labels={r: row_label(r, show_variant=show_variant, show_grid=show_grid) for r in rows},
         col_labels={c: col_label(c, show_obs=show_obs, show_criterion=len(criteria) > 1) for c in cols},
         criteria=criteria,
@@ -205,12 +191,8 @@ def _grid(
     paper: Paper | None,
     cell_text: Callable[[Stat | None, Stat | None], str],
 ) -> list[list[str]]:
-    def ours(r: RowKey, c: ColKey) -> Stat | None:
-        cell = table.cells.get((r, c))
-        return cell.stat if cell else None
-
     return [
-        [table.row_labels[r]] + [cell_text(ours(r, c), paper(r, c) if paper else None) for c in table.cols]
+        [table.row_labels[r]] + [cell_text(table.cells.get((r, c)), paper(r, c) if paper else None) for c in table.cols]
         for r in table.rows
     ]
 

@@ -20,6 +20,7 @@ import torch
 from demolearn.algos.base import Algo
 from demolearn.errors import DemolearnError
 from demolearn.fileio import atomic_save
+from demolearn.train.run_folder import read_run
 
 FORMAT = "demolearn.checkpoint"
 VERSION = 1
@@ -92,9 +93,11 @@ def _torch_save(payload: dict[str, Any], tmp: Path) -> None:
 
 
 def load_checkpoint(path: str | Path) -> Checkpoint:
+    """The checkpoint at `path`, or a run folder's selected one (`best.pt`, else `last.pt`)."""
     p = Path(path)
     if p.is_dir():
-        p = p / "checkpoints" / "best.pt" if (p / "checkpoints" / "best.pt").exists() else p / "checkpoints" / "last.pt"
+        run = read_run(p)
+        p = run.best_or_last() or run.checkpoint_path("last")
     if not p.is_file():
         raise DemolearnError("checkpoint not found", "pass a .pt file or a run folder with checkpoints/", path=p)
     try:

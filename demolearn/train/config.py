@@ -1,8 +1,8 @@
 """The run config: what one training run is, fully resolved and saved in its run folder.
 
-Resolution order (later wins): algorithm defaults, the paper preset for (observation space,
-dataset type), the training profile (`paper` or `quick`, with the algorithm's `quick_train` and
-`quick_config`), then `--set key=value` overrides.
+Resolution order (later wins): the algorithm's and the trainer's defaults, the task's rollout
+horizon and observation keys, the training profile's schedule, the algorithm's preset for
+(observation space, dataset type, profile) (`algos.presets`), then `--set key=value` overrides.
 """
 
 from __future__ import annotations
@@ -14,16 +14,11 @@ from enum import Enum
 from pathlib import Path
 from typing import Any, TypeVar
 
+from demolearn.algos.presets import ObsSpace, Profile, find_preset
 from demolearn.configs import apply_override, from_dict, merge_dict, to_dict
-from demolearn.envs.tasks import DatasetType
+from demolearn.envs.tasks import DatasetType, get_task
 from demolearn.errors import DemolearnError
-
-
-class ObsSpace(str, Enum):
-    """The paper's two observation spaces."""
-
-    LOW_DIM = "low_dim"
-    IMAGE = "image"
+from demolearn.train.observations import ObsConfig, ObsVariant, default_obs
 
 
 class Precision(str, Enum):
@@ -102,17 +97,6 @@ def check_device(train: TrainConfig) -> None:
         raise DemolearnError(
             f"train.device={train.device}: demolearn trains on cpu, cuda or mps", fix, key="train.device"
         )
-
-
-class Profile(str, Enum):
-    """Training length profiles."""
-
-    PAPER = "paper"
-    QUICK = "quick"
-    CONVERGE = "converge"
-    """The paper's hyperparameters, evaluated every 1000 steps (low-dim), stopped once the best
-    success rate has not improved for 5 evaluations or reached 100% (`TrainConfig.patience`),
-    never before 10 evaluations nor past the paper's length."""
 
 
 @dataclass
@@ -199,32 +183,6 @@ class EvalConfig:
             )
         if self.video_skip < 1:
             raise ValueError("eval.video_skip must be >= 1 (1: a frame at every step)")
-
-
-@dataclass
-class ObsConfig:
-    """Which observation keys the policy sees."""
-
-    low_dim: tuple[str, ...] = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")
-    """Low-dim keys (concatenated after normalization)."""
-    rgb: tuple[str, ...] = ()
-    """Image keys (one encoder each)."""
-    normalize: bool = True
-    """Normalize low-dim keys with training-set mean / std."""
-    image_encoder: str = "resnet18"
-    """Per-camera trunk: `resnet18` (from scratch) or `shallow_conv` (Finn et al.)."""
-    num_keypoints: int = 64
-    """Spatial-softmax keypoints per camera."""
-    image_feature_dim: int = 64
-    """Feature size of each camera's encoding."""
-    random_crop: bool = True
-    """Pixel-shift randomization (random crops in training, center crop at test)."""
-
-    def __post_init__(self) -> None:
-        if self.image_encoder not in ("resnet18", "shallow_conv"):
-            raise ValueError(f"obs.image_encoder={self.image_encoder!r}: use resnet18 or shallow_conv")
-        if not self.low_dim and not self.rgb:
-            raise ValueError("obs: give at least one observation key (obs.low_dim or obs.rgb)")
 
 
 @dataclass
@@ -331,10 +289,6 @@ def profile_values(profile: Profile, obs_space: ObsSpace, horizon: int) -> dict[
     }
 
 
-IMAGE_BATCH = 16
-"""Image runs use a smaller batch on CPU."""
-
-
 E = TypeVar("E", bound=Enum)
 
 
@@ -354,35 +308,34 @@ def resolve_config(
     preset: DatasetType | str = DatasetType.PH,
     obs_space: ObsSpace | str = ObsSpace.LOW_DIM,
     profile: Profile | str = Profile.QUICK,
-    horizon: int = 400,
+    task: str | None = None,
+    obs_variant: ObsVariant | str = ObsVariant.DEFAULT,
     obs: ObsConfig | None = None,
     overrides: list[tuple[str, str]] | None = None,
 ) -> RunConfig:
-    """Build a RunConfig: algorithm defaults + paper preset + profile + overrides."""
+    """Build a RunConfig: defaults + the task's + the profile's + the algorithm's preset + overrides.
+
+    `task` (the dataset's; None: unknown) gives the rollout horizon for the dataset type (400 for an
+    unknown task) and the paper's observation keys for `obs_space` and `obs_variant` (Lift's for an
+    unknown task, `default_obs`); `obs` replaces those keys.
+    """
     from demolearn.algos.base import get_algo
 
-    algo_cls = get_algo(algo)
     preset, obs_space, profile = (
         _choice(DatasetType, preset, "preset"),
         _choice(ObsSpace, obs_space, "obs_space"),
         _choice(Profile, profile, "profile"),
     )
-    preset_key = DatasetType.PH if preset is DatasetType.PAIRED else preset
-    algo_data = merge_dict(
-        to_dict(algo_cls.config_cls()), algo_cls.presets.get((obs_space.value, preset_key.value), {})
+    horizon = get_task(task).horizon(preset) if task else 400
+    obs = obs or default_obs(task, obs_space, obs_variant)
+    algo_cls = get_algo(algo)
+    found = find_preset(algo_cls.presets, obs_space, preset, profile)
+    algo_cfg: Any = from_dict(
+        algo_cls.config_cls, merge_dict(to_dict(algo_cls.config_cls()), found.algo), "algo_config."
     )
-    if profile is Profile.QUICK:
-        algo_data = merge_dict(algo_data, algo_cls.quick_config)
-    algo_cfg: Any = from_dict(algo_cls.config_cls, algo_data, "algo_config.")
     values = profile_values(profile, obs_space, horizon)
-    algo_train = algo_cls.train_presets.get((obs_space.value, preset_key.value), {})
-    if profile is Profile.QUICK:
-        algo_train = merge_dict(
-            merge_dict(algo_train, algo_cls.quick_train),
-            algo_cls.quick_train_presets.get((obs_space.value, preset_key.value), {}),
-        )
     train = from_dict(
-        TrainConfig, merge_dict(merge_dict(to_dict(TrainConfig()), values["train"]), algo_train), "train."
+        TrainConfig, merge_dict(merge_dict(to_dict(TrainConfig()), values["train"]), found.train), "train."
     )
     ev = from_dict(EvalConfig, merge_dict(to_dict(EvalConfig()), values["eval"]), "eval.")
     try:
@@ -396,7 +349,7 @@ def resolve_config(
             profile=profile,
             train=train,
             eval=ev,
-            obs=obs or ObsConfig(),
+            obs=obs,
             algo_config=algo_cfg,
         )
     except ValueError as exc:

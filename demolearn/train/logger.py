@@ -11,18 +11,20 @@ import os
 import time
 from pathlib import Path
 
+from demolearn.train.run_folder import read_run
 from demolearn.train.state import strict_json
 
 
 class RunLogger:
     def __init__(self, run_dir: Path, first_epoch: int = 1) -> None:
-        self.path = run_dir / "log.jsonl"
+        record = read_run(run_dir)
+        self.path = record.log_path
         self._file = self.path.open("a")
         self._tb = None
         try:
             from torch.utils.tensorboard import SummaryWriter
 
-            self._tb = SummaryWriter(str(run_dir / "tb"), purge_step=first_epoch if first_epoch > 1 else None)
+            self._tb = SummaryWriter(str(record.tb_dir), purge_step=first_epoch if first_epoch > 1 else None)
         except ImportError:  # tensorboard is a declared dependency; keep JSON logs if it is missing
             self._tb = None
 

@@ -38,7 +38,7 @@ from demolearn.train.checkpoint import load_checkpoint, save_checkpoint
 from demolearn.train.config import RunConfig, check_device, check_precision
 from demolearn.train.inputs import Split, load_split, preflight
 from demolearn.train.logger import RunLogger
-from demolearn.train.run_folder import RunFolder
+from demolearn.train.run_folder import RunFolder, read_run
 from demolearn.train.selection import stop_reason, summarize
 from demolearn.train.state import History, TrainerState, strict_json
 
@@ -70,7 +70,7 @@ class RunResult:
 
     @property
     def best_checkpoint(self) -> Path:
-        return self.run_dir / "checkpoints" / "best.pt"
+        return read_run(self.run_dir).checkpoint_path("best")
 
 
 @dataclass
@@ -116,7 +116,7 @@ def _train(config: RunConfig, split: Split, folder: RunFolder, resume: bool, sho
     torch.manual_seed(config.seed)
     run = _setup(config, split, folder)
     state = _start(run, resume)
-    config.save(folder.path / "config.json")
+    config.save(folder.record.config_path)
     logger = RunLogger(folder.path, first_epoch=state.epoch + 1)
     evaluator = _Evaluator(run, show_progress)
     stop = _stop_reason(config, state.history, state.epoch)  # a resumed run that had already stopped
@@ -355,7 +355,7 @@ def _summarise(run: _Run, history: History, stop: str) -> RunResult:
             "train_steps_per_s": steps / train_s if train_s else None,
         }
     )
-    atomic_write_text(folder.path / "summary.json", strict_json(summary, indent=2))
+    atomic_write_text(folder.record.summary_path, strict_json(summary, indent=2))
     return RunResult(folder.path, summary)
 
 

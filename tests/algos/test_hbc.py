@@ -17,6 +17,7 @@ import torch
 
 from demolearn.algos.base import get_algo
 from demolearn.algos.hbc import HBC, HBCConfig, PlannerConfig, default_actor
+from demolearn.algos.presets import ObsSpace
 from demolearn.data.arrays import DemoArrays, Modality, ObsKeySpec, low_dim_stats
 from demolearn.data.sampler import SequenceSampler
 from demolearn.errors import DemolearnError
@@ -126,7 +127,7 @@ def test_defaults_and_presets_match_the_paper_table() -> None:
     mg = resolve_config(algo="hbc", dataset="", preset="mg").algo_config
     assert (mg.actor.rnn_hidden, mg.actor.actor_layers) == (100, (1024, 1024))
     assert get_algo("hbc") is HBC
-    assert not any(space == "image" for space, _ in HBC.presets)
+    assert not any(key.obs is ObsSpace.IMAGE for key in HBC.presets)
 
 
 def test_image_observations_are_refused() -> None:

@@ -16,9 +16,11 @@ import torch
 
 from demolearn.algos.base import Algo, get_algo
 from demolearn.algos.iql import advantage_weights, expectile_loss
+from demolearn.algos.presets import ObsSpace, PresetKey, Profile
 from demolearn.algos.td3_bc import actor_objective, smoothed_actions
 from demolearn.configs import from_dict, merge_dict, to_dict
 from demolearn.data.sampler import SequenceSampler
+from demolearn.envs.tasks import DatasetType
 from demolearn.errors import DemolearnError
 from demolearn.models.critics import Transition, mix_min_max
 from demolearn.train.config import resolve_config
@@ -190,7 +192,8 @@ def test_td3_bc_actor_and_targets_update_every_second_step() -> None:
 
 # --------------------------------------------------------------------------- presets
 def _preset(cls: type[Algo], key: tuple[str, str]) -> Any:
-    return from_dict(cls.config_cls, merge_dict(to_dict(cls.config_cls()), cls.presets[key]))
+    preset = cls.presets[PresetKey(ObsSpace(key[0]), DatasetType(key[1]), Profile.PAPER)]
+    return from_dict(cls.config_cls, merge_dict(to_dict(cls.config_cls()), preset.algo))
 
 
 @pytest.mark.parametrize("key", [(s, d) for s in ("low_dim", "image") for d in ("ph", "mh", "mg")])

@@ -19,9 +19,11 @@ import pytest
 import torch
 
 from demolearn.algos.base import Algo, Stats, get_algo
+from demolearn.algos.presets import ObsSpace, PresetKey, Profile, find_preset
 from demolearn.configs import from_dict, merge_dict, to_dict
 from demolearn.data.arrays import DemoArrays
 from demolearn.data.sampler import Batch, SequenceSampler
+from demolearn.envs.tasks import DatasetType
 
 SMALL = (32, 32)
 SMALL_VAE = {"latent_dim": 2, "encoder_layers": SMALL, "decoder_layers": SMALL, "prior_layers": SMALL}
@@ -252,7 +254,7 @@ def test_every_preset_builds_a_valid_config(name: str) -> None:
     cls = get_algo(name)
     assert cls.presets, f"{name} has no paper presets"
     for key, preset in cls.presets.items():
-        cfg: Any = from_dict(cls.config_cls, merge_dict(to_dict(cls.config_cls()), preset))
+        cfg: Any = from_dict(cls.config_cls, merge_dict(to_dict(cls.config_cls()), preset.algo))
         assert isinstance(cfg, cls.config_cls), key
 
 
@@ -260,7 +262,8 @@ def test_presets_carry_the_paper_values() -> None:
     bcq, cql, iris = get_algo("bcq"), get_algo("cql"), get_algo("iris")
 
     def cfg(cls: type[Algo], key: tuple[str, str]) -> Any:
-        return from_dict(cls.config_cls, merge_dict(to_dict(cls.config_cls()), cls.presets[key]))
+        preset = cls.presets[PresetKey(ObsSpace(key[0]), DatasetType(key[1]), Profile.PAPER)]
+        return from_dict(cls.config_cls, merge_dict(to_dict(cls.config_cls()), preset.algo))
 
     ph, mh, mg = (cfg(bcq, ("low_dim", d)) for d in ("ph", "mh", "mg"))
     assert (ph.critic_lr, ph.target_tau, ph.vae.kl_weight, ph.vae.latent_dim, ph.use_actor) == (
@@ -277,8 +280,8 @@ def test_presets_carry_the_paper_values() -> None:
     assert (c.critic_lr, c.actor_lr) == (1e-4, 1e-4)
     low = cfg(cql, ("low_dim", "mg"))
     assert (low.critic_lr, low.actor_lr, low.lagrange_threshold, low.deterministic_backup) == (1e-3, 3e-4, 5.0, True)
-    assert cql.train_presets[("low_dim", "ph")] == {"batch_size": 1024}  # type: ignore[attr-defined]
-    assert cql.train_presets[("image", "mh")] == {"batch_size": 8}  # type: ignore[attr-defined]
+    assert find_preset(cql.presets, ObsSpace.LOW_DIM, DatasetType.PH, Profile.PAPER).train == {"batch_size": 1024}
+    assert find_preset(cql.presets, ObsSpace.IMAGE, DatasetType.MH, Profile.PAPER).train == {"batch_size": 8}
     from demolearn.train.config import resolve_config
 
     def sched(**kw: str) -> tuple[int, int]:

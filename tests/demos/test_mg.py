@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from demolearn.data.info import dataset_info
-from demolearn.demos.dataset_build import build_dataset
+from demolearn.demos.cli import build_dataset
 from demolearn.demos.mg import MG_TASKS, ActionSampler, CheckpointPolicy, Ramp
 from demolearn.demos.recipes import make_jobs
 from demolearn.demos.scripted.base import gripper_dims

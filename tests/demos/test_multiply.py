@@ -31,7 +31,7 @@ from demolearn.errors import DemolearnError
 @pytest.fixture(scope="module")
 def lift_source(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """4 scripted proficient Lift demos."""
-    from demolearn.demos.dataset_build import build_dataset
+    from demolearn.demos.cli import build_dataset
 
     out = tmp_path_factory.mktemp("multiply") / "lift_src.hdf5"
     build_dataset(task="lift", recipe="ph", num_demos=4, out=out, seed=5, workers=1, show_progress=False)

@@ -14,7 +14,7 @@ import h5py
 import numpy as np
 import pytest
 
-from demolearn.demos.dataset_build import build_dataset
+from demolearn.demos.cli import build_dataset
 from demolearn.demos.recipes import make_jobs, make_masks
 from demolearn.errors import DemolearnError
 

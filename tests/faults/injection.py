@@ -1,6 +1,6 @@
 """Helpers of the worker and simulation fault tests: real simulator, real worker processes, real faults.
 
-Workers are made to die, crash or hang through `DEMOLEARN_FAULT_SIM` (`envs.robosuite_env`): a
+Workers are made to die, crash or hang through `DEMOLEARN_FAULT_SIM` (`envs.faults`): a
 worker SIGKILLs itself, reads address 0, sleeps, or writes NaN velocities into its MuJoCo state at
 a given step. Every call that could hang runs under `within`, so a regression fails the test
 instead of hanging the suite.
@@ -36,7 +36,7 @@ def within(seconds: float, fn: Callable[..., Any], *args: Any, **kwargs: Any) ->
 
 def build_tiny_lift(out: Path) -> Path:
     """2 scripted Lift demos, written in this process (the source of extraction and evaluation tests)."""
-    from demolearn.demos.dataset_build import build_dataset
+    from demolearn.demos.cli import build_dataset
 
     build_dataset(task="lift", recipe="ph", num_demos=2, out=out, seed=5, workers=1, show_progress=False)
     return out
@@ -46,7 +46,7 @@ def untrained_bc(dataset: Path) -> Any:
     """A real BC policy (untrained) on the low-dim observations of a Lift dataset."""
     from demolearn.algos.base import get_algo
     from demolearn.data.arrays import load_demo_arrays
-    from demolearn.train.setup import default_obs
+    from demolearn.train.observations import default_obs
 
     cls = get_algo("bc")
     data = load_demo_arrays(dataset, default_obs("lift", "low_dim").low_dim)

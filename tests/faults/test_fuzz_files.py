@@ -557,7 +557,7 @@ def _sha(path: Path) -> str | None:
 def base(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """3 generated Lift demos with an 8x8 gzip'd `agentview_image`; the real loader accepts it."""
     from demolearn.data.arrays import load_demo_arrays
-    from demolearn.demos.dataset_build import build_dataset
+    from demolearn.demos.cli import build_dataset
 
     path = tmp_path_factory.mktemp("fuzz") / "base.hdf5"
     build_dataset(task="lift", recipe="ph", num_demos=3, out=path, seed=0, workers=1, show_progress=False)

@@ -82,19 +82,19 @@ CHAINS: dict[str, tuple[str, str, str]] = {
 TIMING = ("time", "train/steps_per_s", "eval/wall_s")
 
 
-def _cli(args: list[str], fault: str | None = None) -> subprocess.CompletedProcess[str]:
+TRAIN = [sys.executable, "-m", "demolearn.cli", "train", "--quiet"]
+
+
+def _env(fault: str | None) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("DEMOLEARN_FAULT")}
     env["DEMOLEARN_NO_PROGRESS"] = "1"
     if fault:
         env["DEMOLEARN_FAULT_KILL_AT"] = fault
-    return subprocess.run(
-        [sys.executable, "-m", "demolearn.cli", "train", "--quiet", *args],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
+    return env
+
+
+def _cli(args: list[str], fault: str | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*TRAIN, *args], env=_env(fault), capture_output=True, text=True, timeout=600, check=False)
 
 
 def _args(case: str, dataset: Path, out: Path) -> list[str]:
@@ -163,7 +163,7 @@ def _summary(run: Path) -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def image_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from demolearn.demos.dataset_build import build_dataset
+    from demolearn.demos.cli import build_dataset
 
     out = tmp_path_factory.mktemp("img") / "lift_img.hdf5"
     build_dataset(
@@ -193,17 +193,25 @@ def test_killed_three_times_then_resumed_matches_uninterrupted(
 ) -> None:
     dataset = image_dataset if case.endswith("-image") else lift_dataset
     full, killed = tmp_path / "full", tmp_path / "killed"
-    r = _cli(_args(case, dataset, full))
-    assert r.returncode == 0, r.stderr
-
-    r = _cli(_args(case, dataset, killed), fault=CHAINS[case][0])
-    assert r.returncode == -signal.SIGKILL, f"not killed at {CHAINS[case][0]}: {r.returncode} {r.stderr[-500:]}"
-    for fault in (*CHAINS[case][1:], None):
-        r = _cli(["--resume", str(killed)], fault=fault)
-        if fault:
-            assert r.returncode == -signal.SIGKILL, f"not killed at {fault}: {r.returncode} {r.stderr[-500:]}"
-        else:
-            assert r.returncode == 0, r.stderr
+    # the uninterrupted run goes on alongside the killed chain: one torch thread each, deterministic
+    err_path = tmp_path / "full.stderr"
+    with err_path.open("w") as err:
+        uninterrupted = subprocess.Popen(
+            [*TRAIN, *_args(case, dataset, full)], env=_env(None), stdout=subprocess.DEVNULL, stderr=err
+        )
+    try:
+        r = _cli(_args(case, dataset, killed), fault=CHAINS[case][0])
+        assert r.returncode == -signal.SIGKILL, f"not killed at {CHAINS[case][0]}: {r.returncode} {r.stderr[-500:]}"
+        for fault in (*CHAINS[case][1:], None):
+            r = _cli(["--resume", str(killed)], fault=fault)
+            if fault:
+                assert r.returncode == -signal.SIGKILL, f"not killed at {fault}: {r.returncode} {r.stderr[-500:]}"
+            else:
+                assert r.returncode == 0, r.stderr
+        assert uninterrupted.wait(timeout=600) == 0, err_path.read_text()
+    finally:
+        uninterrupted.kill()  # only if a check above failed first: a finished process is left alone
+        uninterrupted.wait()
 
     a, b = load_checkpoint(full / "checkpoints" / "last.pt"), load_checkpoint(killed / "checkpoints" / "last.pt")
     assert a.epoch == b.epoch == 4

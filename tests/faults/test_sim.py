@@ -18,15 +18,11 @@ import h5py
 import numpy as np
 import pytest
 
-from demolearn.demos.dataset_build import build_dataset
+from demolearn.demos.cli import build_dataset
+from demolearn.envs.faults import FAULT_ENV
 from demolearn.envs.pool import EnvPool
-from demolearn.envs.robosuite_env import FAULT_ENV, RobosuiteEnv, SimulationError, make_env_args
-from tests.faults.injection import BOUND_S, build_tiny_lift, env_args_of, untrained_bc, within
-
-
-@pytest.fixture(scope="module")
-def tiny_lift(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return build_tiny_lift(tmp_path_factory.mktemp("faults") / "lift_2.hdf5")
+from demolearn.envs.robosuite_env import RobosuiteEnv, SimulationError, make_env_args
+from tests.faults.injection import BOUND_S, env_args_of, untrained_bc, within
 
 
 def _nan_qvel(data: Any) -> None:

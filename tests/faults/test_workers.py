@@ -17,18 +17,14 @@ from typing import Any
 
 import pytest
 
-from demolearn.demos.dataset_build import build_dataset
+from demolearn.demos.cli import build_dataset
+from demolearn.envs.faults import FAULT_ENV
 from demolearn.envs.pool import EnvPool
-from demolearn.envs.robosuite_env import FAULT_ENV, make_env_args
+from demolearn.envs.robosuite_setup import make_env_args
 from demolearn.errors import DemolearnError, WorkerError
-from tests.faults.injection import BOUND_S, build_tiny_lift, env_args_of, untrained_bc, within
+from tests.faults.injection import BOUND_S, env_args_of, untrained_bc, within
 
 DEATHS = [("kill", "was killed by SIGKILL"), ("segv", r"crashed \(SIGSEGV\)")]
-
-
-@pytest.fixture(scope="module")
-def tiny_lift(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return build_tiny_lift(tmp_path_factory.mktemp("faults") / "lift_2.hdf5")
 
 
 def _left_over(out: Path) -> list[Path]:

@@ -9,7 +9,6 @@ import pytest
 
 from demolearn.cli import main
 from demolearn.study.lessons import (
-    Cell,
     Lesson,
     Row,
     Side,
@@ -23,12 +22,13 @@ from demolearn.study.lessons import (
 from demolearn.study.runner import run_study
 from demolearn.study.spec import Criterion, load_spec
 from demolearn.study.store import ResultStore
+from demolearn.study.table import Stat
 from tests.study.conftest import tiny_toml
 
 
 def _row(high: float | None, low: float | None, paper: tuple[float, float] | None = None) -> Row:
-    def cell(x: float | None) -> Cell | None:
-        return None if x is None else Cell(x, 0.0, 3)
+    def cell(x: float | None) -> Stat | None:
+        return None if x is None else Stat(x, 0.0, 3)
 
     ph, pl = paper or (None, None)
     return Row("Can (PH)", Side("A", cell(high), cell(ph)), Side("B", cell(low), cell(pl)))

@@ -163,8 +163,8 @@ def test_sigkilled_driver_resumes_without_rerunning_done_runs(lift_dataset: Path
 
 def test_a_failed_run_keeps_its_traceback_in_its_folder(tmp_path: Path) -> None:
     """The database gets one line; the run folder gets the whole traceback (`failure.txt`)."""
-    from demolearn.study.executor import FAILURE_FILE, execute_run
     from demolearn.study.outcome import RunTask
+    from demolearn.study.worker import FAILURE_FILE, execute_run
     from demolearn.train.config import resolve_config
 
     run_dir = tmp_path / "runs" / "r1"

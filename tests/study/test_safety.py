@@ -188,7 +188,7 @@ def test_fewer_seeds_or_tasks_keep_the_other_runs_in_the_study(lift_dataset: Pat
     with ResultStore(db) as store:
         store.register_study("tiny", {}, three)
         store.register_study("tiny", {}, three[:1])  # `study run --seeds 1`
-        assert sorted(r.labels["seed"] for r in store.runs("tiny")) == [0, 1, 2]
+        assert sorted(r.labels.seed for r in store.runs("tiny")) == [0, 1, 2]
         path.write_text(tiny_toml(lift_dataset, seeds=1, extra={"train.batch_size": "4"}))
         changed = expand(load_spec(path), cache_dir=tmp_path, runs_dir=tmp_path / "runs")
         store.register_study("tiny", {}, changed)  # seed 0's config changed: its new run takes its place

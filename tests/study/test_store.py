@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sqlite3
 from pathlib import Path
 
@@ -11,7 +12,8 @@ from demolearn.errors import DemolearnError
 from demolearn.study.outcome import Artifact, RunOutcome, read_epochs
 from demolearn.study.plan import expand
 from demolearn.study.spec import Criterion, load_spec
-from demolearn.study.store import ResultStore
+from demolearn.study.status import RunStatus
+from demolearn.study.store import SCHEMA, ResultStore
 
 
 def test_round_trip(tiny_spec: Path, tmp_path: Path) -> None:
@@ -67,10 +69,10 @@ def test_round_trip(tiny_spec: Path, tmp_path: Path) -> None:
             1.4,
             0.5,
         )
-        assert done.labels == runs[0].labels.as_dict()
+        assert done.labels == runs[0].labels
         assert (failed.status, failed.error, failed.best_success_rate) == ("failed", "ValueError: boom", None)
         assert store.epochs(runs[0].run_id) == epochs
-        assert store.criterion_values("tiny", Criterion.LAST) == [(runs[0].labels.as_dict(), 0.25)]
+        assert store.criterion_values("tiny", Criterion.LAST) == [(runs[0].labels, 0.25)]
         assert store.artifacts(runs[0].run_id) == [("run_dir", "/r"), ("checkpoint", "/r/last.pt")]
         assert store.study_spec("tiny")["algos"] == ["bc"]
         with pytest.raises(sqlite3.OperationalError):  # readers cannot write: only the driver does
@@ -103,3 +105,16 @@ def test_log_reader_keeps_the_last_line_of_an_epoch_and_skips_a_torn_one(tmp_pat
 def test_missing_database_is_a_one_line_error(tmp_path: Path) -> None:
     with pytest.raises(DemolearnError, match="study database not found"):
         ResultStore(tmp_path / "none.sqlite", readonly=True)
+
+
+def test_run_status_values_are_the_strings_the_schema_stores(tiny_spec: Path, tmp_path: Path) -> None:
+    check = re.search(r"CHECK \(status IN \(([^)]*)\)\)", SCHEMA)
+    assert check is not None and {v.strip(" '") for v in check.group(1).split(",")} == {s.value for s in RunStatus}
+    runs = expand(load_spec(tiny_spec), cache_dir=tmp_path, runs_dir=tmp_path / "runs")
+    with ResultStore(tmp_path / "s.sqlite") as store:
+        store.register_study("tiny", {}, runs)
+        before = store.mark_running(runs[0].run_id)
+        assert before[0] is RunStatus.PENDING and store.status_of(runs[0].run_id) is RunStatus.RUNNING
+        store.put_back(runs[0].run_id, before)
+        assert [r.status for r in store.runs("tiny")] == [RunStatus.PENDING] * len(runs)
+        assert store.status_of("no such run") is None

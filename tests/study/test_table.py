@@ -2,35 +2,27 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import pytest
 
 from demolearn.study.paper import load_paper_results, paper_for_table, paper_value
+from demolearn.study.plan import RunLabels
 from demolearn.study.spec import Criterion
-from demolearn.study.table import Cell, build_table, render
+from demolearn.study.table import Stat, build_table, render
 
 
-def _labels(algo: str, task: str, seed: int, obs: str = "low_dim", dataset: str = "ph") -> dict[str, Any]:
-    return {
-        "algo": algo,
-        "task": task,
-        "dataset": dataset,
-        "subset": "",
-        "obs_space": obs,
-        "variant": "default",
-        "grid": "",
-        "seed": seed,
-    }
+def _labels(algo: str, task: str, seed: int, obs: str = "low_dim", dataset: str = "ph") -> RunLabels:
+    return RunLabels(
+        algo=algo, task=task, dataset=dataset, subset="", obs_space=obs, variant="default", grid="", seed=seed
+    )
 
 
 def test_cell_is_mean_and_population_std_in_percent() -> None:
     # (90, 94, 94): mean 92.67, population std sqrt(((-2.67)^2 + 1.33^2 * 2) / 3) = 1.886 (sample std: 2.31)
-    assert Cell((0.90, 0.94, 0.94)).text() == "92.7 ± 1.9"
+    assert Stat.of((0.90, 0.94, 0.94)).text() == "92.7 ± 1.9"
     # the paper's CQL Square (MH) 0.7 ± 0.9 is (0, 0, 2)%: only the population std gives 0.9
-    assert Cell((0.0, 0.0, 0.02)).text() == "0.7 ± 0.9"
-    assert Cell((1.0, 0.5)).text() == "75.0 ± 25.0 (2)"
-    assert Cell((0.3,)).text() == "30.0 ± 0.0 (1)"
+    assert Stat.of((0.0, 0.0, 0.02)).text() == "0.7 ± 0.9"
+    assert Stat.of((1.0, 0.5)).text() == "75.0 ± 25.0 (2)"
+    assert Stat.of((0.3,)).text() == "30.0 ± 0.0 (1)"
 
 
 def test_table_layout_and_formats() -> None:
@@ -48,10 +40,10 @@ def test_table_layout_and_formats() -> None:
     }
     values = {
         Criterion.BEST: [
-            (lab, rates[(lab["algo"], lab["task"], lab["obs_space"])][lab["seed"]])
+            (lab, rates[(lab.algo, lab.task, lab.obs_space)][lab.seed])
             for lab in runs
-            if (lab["algo"], lab["task"], lab["obs_space"]) in rates
-            and lab["seed"] < len(rates[(lab["algo"], lab["task"], lab["obs_space"])])
+            if (lab.algo, lab.task, lab.obs_space) in rates
+            and lab.seed < len(rates[(lab.algo, lab.task, lab.obs_space)])
         ]
     }
     table = build_table(runs, values)
@@ -97,6 +89,6 @@ def test_paper_numbers_are_found_by_our_labels() -> None:
 
 def test_every_registered_algorithm_has_a_table_name() -> None:
     from demolearn.algos.base import algo_names
-    from demolearn.study.table import ALGO_NAMES
+    from demolearn.algos.titles import ALGO_TITLES
 
-    assert set(algo_names()) <= set(ALGO_NAMES), sorted(set(algo_names()) - set(ALGO_NAMES))
+    assert set(algo_names()) <= set(ALGO_TITLES), sorted(set(algo_names()) - set(ALGO_TITLES))

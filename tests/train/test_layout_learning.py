@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from demolearn.data.layout import convert_layout, dataset_layout
-from demolearn.demos.dataset_build import build_dataset
+from demolearn.demos.cli import build_dataset
 from demolearn.envs.env_args import for_rollouts
 from demolearn.envs.object_layout import LAYOUT_FIELD, ObjectLayout
 from demolearn.envs.pool import EnvPool
@@ -26,7 +26,7 @@ from demolearn.train.config import RunConfig, resolve_config
 from demolearn.train.evaluate import run_rollouts
 from demolearn.train.evaluate_checkpoint import evaluate_checkpoint
 from demolearn.train.loop import train
-from demolearn.train.setup import default_obs
+from demolearn.train.observations import default_obs
 
 SCHEDULE = [  # BC-RNN at a CI-sized schedule: a smaller LSTM and a 10x larger learning rate than the
     # paper's (400, 1e-4); measured on Can (54 demos, hidden 200): 0.95 of 20 rollouts after 1000 steps

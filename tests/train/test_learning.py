@@ -6,11 +6,11 @@ from pathlib import Path
 
 import pytest
 
-from demolearn.demos.dataset_build import build_dataset
+from demolearn.demos.cli import build_dataset
 from demolearn.train.config import resolve_config
 from demolearn.train.evaluate_checkpoint import evaluate_checkpoint
 from demolearn.train.loop import train
-from demolearn.train.setup import default_obs
+from demolearn.train.observations import default_obs
 
 
 def lift_schedule(settings: list[tuple[str, str]], *, epochs: int, eval_every: int) -> list[tuple[str, str]]:

@@ -22,7 +22,7 @@ from demolearn.train.build import algo_from_checkpoint
 from demolearn.train.checkpoint import load_checkpoint
 from demolearn.train.config import Precision, TrainConfig, fast_bf16, resolve_config
 from demolearn.train.loop import train
-from demolearn.train.setup import default_obs
+from demolearn.train.observations import default_obs
 
 SMALL = [
     ("train.num_epochs", "1"),

@@ -12,17 +12,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pytest
 import torch
 
 from demolearn.envs.pool import EnvPool
 from demolearn.train.evaluate import RESET_OVERLAP_STEPS, run_rollouts
-from tests.faults.injection import build_tiny_lift, env_args_of, untrained_bc
-
-
-@pytest.fixture(scope="module")
-def tiny_lift(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return build_tiny_lift(tmp_path_factory.mktemp("schedule") / "lift_2.hdf5")
+from tests.faults.injection import env_args_of, untrained_bc
 
 
 def _commands(dataset: Path, step_delay_s: float) -> tuple[list[tuple[int, str, bytes]], Any]:

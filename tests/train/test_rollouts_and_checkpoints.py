@@ -19,7 +19,7 @@ from demolearn.train.checkpoint import load_checkpoint
 from demolearn.train.config import resolve_config
 from demolearn.train.evaluate import run_rollouts
 from demolearn.train.loop import train
-from demolearn.train.setup import default_obs
+from demolearn.train.observations import default_obs
 
 SMALL = [
     ("train.num_epochs", "2"),

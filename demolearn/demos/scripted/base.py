@@ -10,9 +10,9 @@ never adds noise, lag or pauses itself.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable
-from typing import ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 from robosuite.utils import transform_utils as T
@@ -25,6 +25,11 @@ MAX_POS_STEP = 0.05
 """Metres per action unit of the OSC_POSE delta controller."""
 MAX_ROT_STEP = 0.5
 """Radians per action unit of the OSC_POSE delta controller."""
+
+
+def wrap(angle: float, period: float = 2 * math.pi) -> float:
+    """Wrap an angle into [-period/2, period/2)."""
+    return float((angle + period / 2) % period - period / 2)
 
 
 class ScriptedDemonstrator(ABC):
@@ -64,6 +69,11 @@ class ScriptedDemonstrator(ABC):
 
     # --------------------------------------------------------------- helpers for subclasses
     @property
+    def task_env(self) -> Any:
+        """The robosuite task environment, for a task's own privileged attributes and checks."""
+        return self.env.env
+
+    @property
     def num_arms(self) -> int:
         return len(self.env.env.robots)
 
@@ -72,6 +82,10 @@ class ScriptedDemonstrator(ABC):
 
     def eef_mat(self, obs: Obs, arm: int = 0) -> np.ndarray:
         return T.quat2mat(np.asarray(obs[f"robot{arm}_eef_quat"], dtype=np.float64))
+
+    def base_pos(self, arm: int = 0) -> np.ndarray:
+        """World position of an arm's base."""
+        return self.body_pos(self.env.env.robots[arm].robot_model.root_body)
 
     def base_mat(self, arm: int = 0) -> np.ndarray:
         """World rotation of an arm's base (OSC deltas are expressed in this frame)."""
@@ -85,11 +99,27 @@ class ScriptedDemonstrator(ABC):
     def site_mat(self, name: str) -> np.ndarray:
         return np.array(self.env.sim.data.site_xmat[self.env.sim.model.site_name2id(name)]).reshape(3, 3)
 
+    def geom_pos(self, name: str) -> np.ndarray:
+        return np.array(self.env.sim.data.geom_xpos[self.env.sim.model.geom_name2id(name)])
+
+    def geom_size(self, name: str) -> np.ndarray:
+        return np.array(self.env.sim.model.geom_size[self.env.sim.model.geom_name2id(name)])
+
     def body_pos(self, name: str) -> np.ndarray:
         return np.array(self.env.sim.data.body_xpos[self.env.sim.model.body_name2id(name)])
 
     def body_mat(self, name: str) -> np.ndarray:
         return np.array(self.env.sim.data.body_xmat[self.env.sim.model.body_name2id(name)]).reshape(3, 3)
+
+    def gripper_touches(self, arm: int = 0) -> bool:
+        """Whether an arm's gripper touches anything (privileged contact state)."""
+        return bool(self.env.env.check_contact(self.env.env.robots[arm].gripper["right"]))
+
+    def joint_limits(self, arm: int = 0) -> np.ndarray:
+        """(7, 2) lower and upper limits of an arm's joints (rad)."""
+        robot = self.env.env.robots[arm]
+        ids = [self.env.sim.model.joint_name2id(j) for j in robot.robot_joints]
+        return np.array(self.env.sim.model.jnt_range[ids])
 
     def arm_action(
         self,
@@ -152,6 +182,3 @@ def get_demonstrator(task: str) -> type[ScriptedDemonstrator]:
             f"no scripted demonstrator for task '{task}'", "use one of lift, can, square, transport, tool_hang"
         )
     return DEMONSTRATORS[task]
-
-
-Factory = Callable[[RobosuiteEnv, OperatorProfile, np.random.Generator], ScriptedDemonstrator]

@@ -19,6 +19,7 @@ import numpy as np
 from demolearn.demos.profiles import OperatorProfile
 from demolearn.demos.scripted.base import register_demonstrator
 from demolearn.demos.scripted.lift import GRIP_CLOSE, GRIP_OPEN, GRIP_SITE, PickDemonstrator
+from demolearn.demos.scripted.phases import PhaseFn
 from demolearn.envs.robosuite_env import Obs, RobosuiteEnv
 
 CAN_BODY = "Can_main"
@@ -51,14 +52,13 @@ class CanDemonstrator(PickDemonstrator):
     close_steps = 7
     time_budget = 450
     carry_window = 60
-    first_carry_phase: ClassVar[str] = "transport"
     hesitation_points: ClassVar[tuple[str, ...]] = ("approach", "descend", "transport", "lower")
 
     def __init__(
         self, env: RobosuiteEnv, profile: OperatorProfile, rng: np.random.Generator, variant: str = "success"
     ) -> None:
         super().__init__(env, profile, rng, variant)
-        task_env: Any = self.env.env  # robosuite PickPlaceCan
+        task_env: Any = self.task_env  # robosuite PickPlaceCan
         s = self._spread()
         # place point in the target quarter-bin, near its corner closest to the robot: the
         # region's centre is at the edge of the arm's reach (joint 4 limit)
@@ -102,10 +102,20 @@ class CanDemonstrator(PickDemonstrator):
         return self._grip_to_can() > 0.06
 
     # ------------------------------------------------------------------ carrying
-    def _phase_transport(self, obs: Obs) -> np.ndarray:
+    def carry_phases(self) -> list[tuple[str, PhaseFn]]:
+        """Carry the can over its target region, lower it, let go and rise (or toss it)."""
+        return [
+            ("transport", self._transport),
+            ("lower", self._lower),
+            ("open", self._open),
+            ("retreat", self._retreat),
+            ("toss_release", self._toss_release),
+        ]
+
+    def _transport(self, obs: Obs) -> np.ndarray:
         """Raise to carry height, then move over the place (or toss) point."""
         if self._dropped():
-            self._set_phase("release")
+            self.phases.enter("release")
             return self.goto(obs, self.eef_pos(obs), GRIP_OPEN)[0]
         eef = self.eef_pos(obs)
         goal_xy = self.toss_xy if self.variant == "toss" else self.place_xy
@@ -115,18 +125,18 @@ class CanDemonstrator(PickDemonstrator):
         if self.variant == "toss":
             action, _ = self.goto(obs, target, GRIP_CLOSE, speed=1.5)
             if eef[1] < self.bin_boxes[0][0][1] + 0.03:  # over the edge: let go while swinging
-                self._set_phase("toss_release")
+                self.phases.enter("toss_release")
             return action
         action, _ = self.goto(obs, target, GRIP_CLOSE, speed=self.cruise_speed)
         xy_err = float(np.linalg.norm(goal_xy - eef[:2]))
         if self.reached("transport", obs, xy_err, 0.03):
-            self._set_phase("lower")
+            self.phases.enter("lower")
         return action
 
-    def _phase_lower(self, obs: Obs) -> np.ndarray:
+    def _lower(self, obs: Obs) -> np.ndarray:
         """Lower the can into the target region until it is low enough to let go."""
         if self._dropped():
-            self._set_phase("retreat" if self._in_target() else "release")
+            self.phases.enter("retreat" if self._in_target() else "release")
             return self.goto(obs, self.eef_pos(obs), GRIP_OPEN)[0]
         can = self.object_pos()
         target = np.r_[self.place_xy, self.eef_pos(obs)[2] - (can[2] - RELEASE_CAN_Z) - 0.01]
@@ -134,27 +144,27 @@ class CanDemonstrator(PickDemonstrator):
         over = float(np.linalg.norm(can[:2] - self.place_xy)) < min(self._tol(0.015), 0.025)
         low = can[2] - RELEASE_CAN_Z < self._tol(0.01)
         if self.reached("lower", obs, 0.0 if over and low else 1.0, 0.01):
-            self._set_phase("open")
+            self.phases.enter("open")
         return action
 
-    def _phase_open(self, obs: Obs) -> np.ndarray:
+    def _open(self, obs: Obs) -> np.ndarray:
         """Open the gripper in place."""
         action, _ = self.goto(obs, self.eef_pos(obs), GRIP_OPEN)
-        if self.phase_t >= 4:
+        if self.phases.t >= 4:
             self.holding = False
-            self._set_phase("retreat")
+            self.phases.enter("retreat")
         return action
 
-    def _phase_retreat(self, obs: Obs) -> np.ndarray:
+    def _retreat(self, obs: Obs) -> np.ndarray:
         """Rise away from the released can (success needs the gripper clear of it)."""
         target = np.r_[self.eef_pos(obs)[:2], self.carry_z]
         action, _ = self.goto(obs, target, GRIP_OPEN, speed=self.cruise_speed)
-        if self.phase_t > 25 and not self._in_target():  # it bounced out: pick it up again
+        if self.phases.t > 25 and not self._in_target():  # it bounced out: pick it up again
             self._new_attempt()
-            self._set_phase("approach")
+            self.phases.enter("approach")
         return action
 
-    def _phase_toss_release(self, obs: Obs) -> np.ndarray:
+    def _toss_release(self, obs: Obs) -> np.ndarray:
         """Keep swinging outward with the gripper open so the can flies off the edge."""
         target = np.r_[self.toss_xy + np.array([0.0, -0.1]), self.carry_z + 0.03]
         self.holding = False
@@ -166,7 +176,7 @@ class CanDemonstrator(PickDemonstrator):
         return bool(np.all(pos[:2] > low - margin) and np.all(pos[:2] < high + margin))
 
     def _in_target(self) -> bool:
-        return not self.env.env.not_in_bin(self.object_pos(), self.env.env.object_id)
+        return not self.task_env.not_in_bin(self.object_pos(), self.task_env.object_id)
 
     def out_of_workspace(self) -> bool:
         """The can is off both bins and falling, or already below the bins' floor."""

@@ -1,8 +1,8 @@
 """Scripted Lift demonstrator, and the pick machinery it shares with Can.
 
-`PickDemonstrator` is a small phase machine over privileged object poses: approach a pre-grasp
-pose above the object, descend, close, verify the grasp (finger gap and object height), then
-hand over to the task's carry phases. A miss (deliberate, from the profile's
+`PickDemonstrator`'s plan (`phases.Phases`) runs over privileged object poses: approach a
+pre-grasp pose above the object, descend, close, verify the grasp (finger gap and object height),
+then the task's carry phases. A miss (deliberate, from the profile's
 `miss_grasp_prob`, or accidental) is detected and followed by a re-open and a re-grasp. The
 profile's `grasp_offset` shifts each attempt's aim point by a zero-mean Gaussian error, and its
 `release_prob` makes an attempt let go of the object early (within `carry_window` steps of
@@ -21,7 +21,8 @@ import numpy as np
 from robosuite.utils import transform_utils as T
 
 from demolearn.demos.profiles import OperatorProfile
-from demolearn.demos.scripted.base import ScriptedDemonstrator, register_demonstrator
+from demolearn.demos.scripted.base import ScriptedDemonstrator, register_demonstrator, wrap
+from demolearn.demos.scripted.phases import PhaseFn, Phases
 from demolearn.envs.robosuite_env import Obs, RobosuiteEnv
 
 GRIP_OPEN = -1.0
@@ -39,21 +40,15 @@ def rot_z(angle: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def wrap(angle: float, period: float = 2 * math.pi) -> float:
-    """Wrap an angle into [-period/2, period/2)."""
-    return (angle + period / 2) % period - period / 2
-
-
 class PickDemonstrator(ScriptedDemonstrator):
     """Shared approach / descend / grasp / verify machinery of single-object pick tasks.
 
-    Each phase is a method `_phase_<name>` returning the step's action. Subclasses give the
-    object pose (`object_pos`, `grasp_yaw`), its grasp geometry (class constants) and the
-    phases after a verified grasp, starting with `first_carry_phase`.
+    The plan (`self.phases`) is the pick's phases with the task's `carry_phases` after the
+    grasp check. Subclasses give the object pose (`object_pos`, `grasp_yaw`), its grasp
+    geometry (class constants) and the carry phases, the first of them entered once the grasp
+    is verified.
     """
 
-    first_carry_phase: ClassVar[str] = "carry"
-    """Phase entered once the grasp is verified."""
     hesitation_points: ClassVar[tuple[str, ...]] = ("approach", "descend")
     """Waypoints at which a hesitation (back off, come again) can happen."""
 
@@ -89,7 +84,22 @@ class PickDemonstrator(ScriptedDemonstrator):
     ) -> None:
         super().__init__(env, profile, rng, variant)
         self.t = 0
-        self._set_phase("approach")
+        carry = self.carry_phases()
+        self.first_carry_phase = carry[0][0]
+        """Phase entered once the grasp is verified."""
+        self.phases = Phases(
+            [
+                ("approach", self._approach),
+                ("descend", self._descend),
+                ("close", self._close),
+                ("check", self._check),
+                *carry,
+                ("release", self._release),
+                ("backoff", self._backoff),
+            ],
+            on_enter=self._entered,
+        )
+        self._bumps = 0
         self.attempts = 0
         self.resume_phase = "approach"
         self.backoff_target: np.ndarray | None = None
@@ -111,6 +121,10 @@ class PickDemonstrator(ScriptedDemonstrator):
     def grasp_yaw(self) -> tuple[float, float]:
         """World yaw for the closing axis and its symmetry period (2 pi: any yaw will do)."""
         return 0.0, 2 * math.pi
+
+    def carry_phases(self) -> list[tuple[str, PhaseFn]]:
+        """The task's phases after a verified grasp, in order (the first is entered then)."""
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ planning
     def _spread(self) -> float:
@@ -198,8 +212,7 @@ class PickDemonstrator(ScriptedDemonstrator):
         return point
 
     # ------------------------------------------------------------------ step machinery
-    def _set_phase(self, phase: str) -> None:
-        self.phase, self.phase_t = phase, 0
+    def _entered(self, phase: str) -> None:
         self._bumps = 0
 
     def _tol(self, base: float) -> float:
@@ -241,13 +254,9 @@ class PickDemonstrator(ScriptedDemonstrator):
             lateral *= self.rng.uniform(0.0, 0.02) / max(float(np.linalg.norm(lateral)), 1e-9)
             self.backoff_target = self.eef_pos(obs) + np.r_[lateral, self.rng.uniform(0.02, 0.04)]
             self.resume_phase = phase
-            self._set_phase("backoff")
+            self.phases.enter("backoff")
             return False
         return True
-
-    def fingers_touch(self) -> bool:
-        """Whether the gripper touches anything (privileged contact state)."""
-        return bool(self.env.env.check_contact(self.env.env.robots[0].gripper["right"]))
 
     def finger_gap(self, obs: Obs) -> float:
         q = obs["robot0_gripper_qpos"]
@@ -255,39 +264,39 @@ class PickDemonstrator(ScriptedDemonstrator):
 
     def act(self, obs: Obs) -> np.ndarray:
         self.t += 1
-        self.phase_t += 1
+        self.phases.tick()
         if self.grasp_mat is None:
             self.grasp_mat = self._choose_grasp_mat(obs)
         eef = self.eef_pos(obs)
         self._eef_history.append(eef)
         if len(self._eef_history) > SETTLE_WINDOW:  # net motion per step (noise averages out)
             self.eef_speed = float(np.linalg.norm(eef - self._eef_history[0])) / SETTLE_WINDOW
-        if self.phase == "check" or self.holding:
+        if self.phases.name == "check" or self.holding:
             self.carried += 1
             if self.carried == self.release_after:  # early release: let go, then grasp again
                 self.holding = False
-                self._set_phase("release")
-        return getattr(self, f"_phase_{self.phase}")(obs)
+                self.phases.enter("release")
+        return self.phases.run(obs)
 
-    def _phase_backoff(self, obs: Obs) -> np.ndarray:
+    def _backoff(self, obs: Obs) -> np.ndarray:
         assert self.backoff_target is not None
         grip = GRIP_CLOSE if self.holding else GRIP_OPEN
         action, dist = self.goto(obs, self.backoff_target, grip, speed=0.6)
-        if dist < 0.01 or self.phase_t > 8:
-            self._set_phase(self.resume_phase)
+        if dist < 0.01 or self.phases.t > 8:
+            self.phases.enter(self.resume_phase)
         return action
 
-    def _phase_approach(self, obs: Obs) -> np.ndarray:
+    def _approach(self, obs: Obs) -> np.ndarray:
         target = self.grasp_point() + self.approach_offset
         action, dist = self.goto(obs, target, GRIP_OPEN, speed=self.cruise_speed)
         assert self.grasp_mat is not None
         turn = T.mat2quat(self.grasp_mat @ self.eef_mat(obs).T)
         rot_err = float(np.linalg.norm(T.quat2axisangle(turn)))
         if self.reached("approach", obs, dist, 0.03) and rot_err < self._tol(0.15):
-            self._set_phase("descend")
+            self.phases.enter("descend")
         return action
 
-    def _phase_descend(self, obs: Obs) -> np.ndarray:
+    def _descend(self, obs: Obs) -> np.ndarray:
         """Descend to the grasp point: slanted from the approach offset, vertical at the end.
 
         The gripper stays `clear_height` above the grasp point until it is centred over it
@@ -304,35 +313,35 @@ class PickDemonstrator(ScriptedDemonstrator):
             target = target.copy()
             target[2] = max(target[2], min(eef[2], target[2] + self.clear_height))
         action, dist = self.goto(obs, target, GRIP_OPEN, speed=self.descend_speed, fine=True)
-        bumped = eef[2] > self.grasp_point()[2] + self.top_height - 0.005 and self.fingers_touch()
+        bumped = eef[2] > self.grasp_point()[2] + self.top_height - 0.005 and self.gripper_touches()
         self._bumps = self._bumps + 1 if bumped else 0
         if self._bumps >= 3:
             self.approach_offset = np.array([0.0, 0.0, self.clear_height + 0.01])
-            self._set_phase("approach")
+            self.phases.enter("approach")
             return action
         seen_dist = float(np.linalg.norm(self.grasp_point() - seen))
-        impatient = self.phase_t > 40 and seen_dist < self._tol(0.015)  # close enough: grab
+        impatient = self.phases.t > 40 and seen_dist < self._tol(0.015)  # close enough: grab
         if self.profile.settle_before_grasp:  # at rest, judged over the last steps (history-dependent)
             ready = self.eef_speed < self._tol(0.0012) and self.reached("descend", obs, min(dist, seen_dist), 0.008)
         else:  # at the grasp point now: the current observation decides
             ready = self.reached("descend", obs, float(np.linalg.norm(self.grasp_point() - eef)), 0.008)
         if ready or impatient:
-            self._set_phase("close")
+            self.phases.enter("close")
         return action
 
-    def _phase_close(self, obs: Obs) -> np.ndarray:
+    def _close(self, obs: Obs) -> np.ndarray:
         action, _ = self.goto(obs, self.grasp_point(), GRIP_CLOSE, speed=0.3)
-        if self.phase_t >= self.close_steps:
+        if self.phases.t >= self.close_steps:
             width_dir = np.cross([0.0, 0.0, 1.0], self._closing_axis())
             off_centre = abs(float((self.object_pos() - self.site_pos(GRIP_SITE)) @ width_dir))
             if self.finger_gap(obs) < 0.3 * self.half_width or off_centre > 0.6 * self.half_width:
-                self._set_phase("release")  # closed on nothing, or on the object's edge
+                self.phases.enter("release")  # closed on nothing, or on the object's edge
             else:
                 self.lift_ref = (float(self.eef_pos(obs)[2]), float(self.object_pos()[2]))
-                self._set_phase("check")
+                self.phases.enter("check")
         return action
 
-    def _phase_check(self, obs: Obs) -> np.ndarray:
+    def _check(self, obs: Obs) -> np.ndarray:
         """Raise the object a little and confirm it follows the gripper."""
         target = np.r_[self.eef_pos(obs)[:2], self.lift_ref[0] + 0.06]
         action, _ = self.goto(obs, target, GRIP_CLOSE, speed=0.8)
@@ -340,20 +349,20 @@ class PickDemonstrator(ScriptedDemonstrator):
         followed = float(self.object_pos()[2]) - self.lift_ref[1]
         slipped = raised > 0.03 and followed < 0.5 * raised
         if self.finger_gap(obs) < 0.3 * self.half_width or slipped:
-            self._set_phase("release")
+            self.phases.enter("release")
         elif raised > 0.02 and followed > 0.6 * raised:
             self.holding = True
-            self._set_phase(self.first_carry_phase)
+            self.phases.enter(self.first_carry_phase)
         return action
 
-    def _phase_release(self, obs: Obs) -> np.ndarray:
+    def _release(self, obs: Obs) -> np.ndarray:
         """Re-open after a miss (or a drop), rise, and draw a new attempt."""
         self.holding = False
         target = self.eef_pos(obs) + np.array([0.0, 0.0, 0.02])
         action, _ = self.goto(obs, target, GRIP_OPEN, speed=0.6)
-        if self.phase_t >= 4:
+        if self.phases.t >= 4:
             self._new_attempt()
-            self._set_phase("approach")
+            self.phases.enter("approach")
         return action
 
     # ------------------------------------------------------------------ episode end
@@ -364,7 +373,7 @@ class PickDemonstrator(ScriptedDemonstrator):
 
     def object_lost(self) -> bool:
         """The object fell off the table (override for task geometry)."""
-        return bool(self.object_pos()[2] < self.env.env.table_offset[2] - 0.05)
+        return bool(self.object_pos()[2] < self.task_env.table_offset[2] - 0.05)
 
 
 @register_demonstrator
@@ -375,18 +384,18 @@ class LiftDemonstrator(PickDemonstrator):
     half_width = 0.021
     grasp_z_offset = 0.0
 
-    def _cube_body(self) -> int:
-        return int(self.env.sim.model.body_name2id(self.env.env.cube.root_body))
-
     def object_pos(self) -> np.ndarray:
-        return np.array(self.env.sim.data.body_xpos[self._cube_body()])
+        return self.body_pos(self.task_env.cube.root_body)
 
     def grasp_yaw(self) -> tuple[float, float]:
         """Close across two faces: the cube's yaw, modulo a quarter turn."""
-        mat = np.array(self.env.sim.data.body_xmat[self._cube_body()]).reshape(3, 3)
+        mat = self.body_mat(self.task_env.cube.root_body)
         return math.atan2(mat[1, 0], mat[0, 0]), math.pi / 2
 
-    def _phase_carry(self, obs: Obs) -> np.ndarray:
+    def carry_phases(self) -> list[tuple[str, PhaseFn]]:
+        return [("carry", self._carry)]
+
+    def _carry(self, obs: Obs) -> np.ndarray:
         """Raise the held cube until the task reports success."""
         target = np.r_[self.eef_pos(obs)[:2], self.lift_ref[0] + 0.15]
         action, _ = self.goto(obs, target, GRIP_CLOSE)

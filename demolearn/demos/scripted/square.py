@@ -13,14 +13,13 @@ heading and yaw branch; `hesitation_prob` backs off from the hover or the over-p
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
-from enum import Enum
 
 import numpy as np
 
 from demolearn.demos.profiles import OperatorProfile
-from demolearn.demos.scripted.base import ScriptedDemonstrator, register_demonstrator
+from demolearn.demos.scripted.base import ScriptedDemonstrator, register_demonstrator, wrap
+from demolearn.demos.scripted.phases import Phases
 from demolearn.envs.robosuite_env import Obs, RobosuiteEnv
 
 PACE = 0.55
@@ -48,20 +47,6 @@ JAM_STEPS = 25
 MAX_REPLANS, MAX_GRASPS, MAX_TILTED = 4, 6, 40
 
 
-class Phase(str, Enum):
-    """Stages of the demonstration."""
-
-    APPROACH = "approach"  # hover above the grasp point, wrist turned to the grasp yaw
-    DESCEND = "descend"  # lower the open fingers around the handle
-    CLOSE = "close"  # close, then check that the fingers hold something
-    REOPEN = "reopen"  # missed or dropped: open, rise, re-plan the grasp
-    LIFT = "lift"  # raise the nut off the table
-    TRANSPORT = "transport"  # nut over peg1 at carry height, handle toward the robot
-    INSERT = "insert"  # lower the nut around the peg
-    RELEASE = "release"  # open and rise
-    BACKOFF = "backoff"  # hesitation or re-plan: back off, then resume a phase
-
-
 @dataclass(frozen=True)
 class _Strategy:
     """Per-episode choices, drawn once from the profile's spread."""
@@ -76,10 +61,6 @@ class _Strategy:
     """Handle heading at insertion relative to the peg-to-robot direction (rad)."""
     via: np.ndarray
     """xy offset of an approach via point (zeros: straight approach)."""
-
-
-def _wrap(angle: float) -> float:
-    return float((angle + np.pi) % (2 * np.pi) - np.pi)
 
 
 def _bearing(to: np.ndarray, frm: np.ndarray) -> float:
@@ -114,21 +95,35 @@ class SquareDemonstrator(ScriptedDemonstrator):
             heading_offset=u(-0.6, 0.6),
             via=via,
         )
-        self._table_z, self._peg = float(env.env.table_offset[2]), self.body_pos("peg1")
+        self._table_z, self._peg = float(self.task_env.table_offset[2]), self.body_pos("peg1")
         self._peg_top = float(self._peg[2]) + PEG_HALF_HEIGHT
-        self._base = self.body_pos(env.env.robots[0].robot_model.root_body)
+        self._base = self.base_pos(0)
         self._heading = _bearing(self._base, self._peg)  # peg -> robot base
         self._gain = 1.0 / (1.0 + 0.3 * profile.lag_steps)  # gentler when the operator reacts late
         self._budget = int(240 + 360 / max(profile.speed, 0.2))
-        self._t = self._phase_t = self._replans = self._misses = self._grasps = 0
+        self._t = self._replans = self._misses = self._grasps = 0
         self._tilted_steps = self._ok_steps = self._progress_t = 0
-        self._phase, self._resume = Phase.APPROACH, Phase.APPROACH
+        self.phases = Phases(
+            [
+                ("approach", self._approach),  # hover over the grasp point, wrist at the grasp yaw
+                ("descend", self._descend),  # lower the open fingers around the handle
+                ("close", self._close),  # close, then check that the fingers hold something
+                ("lift", self._lift),  # raise the nut off the table
+                ("transport", self._transport),  # nut over peg1 at carry height, handle to the robot
+                ("insert", self._insert),  # lower the nut around the peg
+                ("release", self._release),  # open and rise
+                ("reopen", self._reopen),  # missed or dropped: open, rise, re-plan the grasp
+                ("backoff", self._backoff),  # hesitation or re-plan: back off, then resume a phase
+            ],
+            on_enter=self._entered,
+        )
+        self._resume = "approach"
         self._need_plan, self._hesitated, self._via_left = True, False, bool(np.any(via))
         self._yaw = self._nut_yaw = self._grasp_yaw = self._insert_nut_yaw = 0.0
         self._raw_yaws: tuple[float, float] | None = None
         self._prev_pos: np.ndarray | None = None
         self._integral, self._kept_integral, self._vel = np.zeros(3), np.zeros(3), np.zeros(3)
-        self._aim, self._backoff = np.zeros(3), np.zeros(3)
+        self._aim, self._backoff_to = np.zeros(3), np.zeros(3)
         self._grasp_x, self._grasp_dz = GRASP_X, GRASP_DZ
         self._best, self._hold_dist, self._nut_z, self._low = np.inf, 0.0, 0.0, (0.0, 0)
 
@@ -142,21 +137,21 @@ class SquareDemonstrator(ScriptedDemonstrator):
         if self._raw_yaws is None:
             self._yaw, self._nut_yaw = raw
         else:
-            self._yaw += _wrap(raw[0] - self._raw_yaws[0])
-            self._nut_yaw += _wrap(raw[1] - self._raw_yaws[1])
+            self._yaw += wrap(raw[0] - self._raw_yaws[0])
+            self._nut_yaw += wrap(raw[1] - self._raw_yaws[1])
         self._raw_yaws = raw
         pos = self.eef_pos(obs)
         self._vel, self._prev_pos = pos - (pos if self._prev_pos is None else self._prev_pos), pos
         lying = n[2, 2] < 0.8 and nut[2] < self._peg_top - 0.02  # on its side, or propped up
         self._tilted_steps = self._tilted_steps + 1 if lying else 0
 
-    def _enter(self, phase: Phase) -> None:
-        self._phase, self._phase_t, self._ok_steps, self._integral = phase, 0, 0, np.zeros(3)
+    def _entered(self, phase: str) -> None:
+        self._ok_steps, self._integral = 0, np.zeros(3)
         self._best, self._progress_t = np.inf, self._t
 
     def _tol(self, base: float, cap: float) -> float:
         """A tolerance widened by `precision` (to `cap`) and by impatience (x2 as a phase drags)."""
-        impatience = 1.0 + min(1.0, self._phase_t / PATIENCE_STEPS)
+        impatience = 1.0 + min(1.0, self.phases.t / PATIENCE_STEPS)
         return min(base * self.profile.precision, cap) * impatience
 
     def _stalled(self) -> bool:
@@ -177,7 +172,7 @@ class SquareDemonstrator(ScriptedDemonstrator):
         """Drive the eef toward `target` (world) with the wrist at unwrapped `yaw`."""
         err = target - self.eef_pos(obs)
         dist = float(np.linalg.norm(err))
-        fresh = self._phase_t > 0  # not the old phase's last command after a transition
+        fresh = self.phases.t > 0  # not the old phase's last command after a transition
         remaining = dist + 0.05 * abs(yaw - self._yaw)  # turning the wrist is progress too
         if fresh and remaining < self._best - 0.002:
             self._best, self._progress_t = remaining, self._t
@@ -209,11 +204,11 @@ class SquareDemonstrator(ScriptedDemonstrator):
         pos, mat = self._nut()
         return pos + mat[:, 0] * self._grasp_x + np.array([0.0, 0.0, self._grasp_dz])
 
-    def _back_off(self, resume: Phase, obs: Obs) -> None:
+    def _back_off(self, resume: str, obs: Obs) -> None:
         """Hesitate: retreat up and aside, then return to `resume`."""
         offset = np.append(self.rng.uniform(-0.03, 0.03, size=2), self.rng.uniform(0.03, 0.07))
-        self._backoff, self._resume = self.eef_pos(obs) + offset, resume
-        self._enter(Phase.BACKOFF)
+        self._backoff_to, self._resume = self.eef_pos(obs) + offset, resume
+        self.phases.enter("backoff")
 
     def _aim_error(self) -> np.ndarray:
         """A sloppy operator's first aim misses by a few mm and needs a correction move."""
@@ -238,12 +233,12 @@ class SquareDemonstrator(ScriptedDemonstrator):
         carry = _bearing(self._peg, self._base) - _bearing(nut, self._base)
         # insertion heading: in the window around the peg-to-robot direction, near the present one
         window = HEADING_WINDOW
-        nearest = float(np.clip(_wrap(self._nut_yaw - self._heading), -window, window))
+        nearest = float(np.clip(wrap(self._nut_yaw - self._heading), -window, window))
         offset = float(np.clip(nearest + self._plan.heading_offset, -window, window))
-        d1 = _wrap(self._nut_yaw + np.pi / 2 - self._yaw)
+        d1 = wrap(self._nut_yaw + np.pi / 2 - self._yaw)
         options = []
         for heading in (self._heading + offset, self._heading):  # the window centre as a fallback
-            c1 = _wrap(heading - self._nut_yaw)
+            c1 = wrap(heading - self._nut_yaw)
             for grasp_turn in (d1 - np.pi, d1, d1 + np.pi):  # the fingers are symmetric
                 for carry_turn in (c1 - 2 * np.pi, c1, c1 + 2 * np.pi):
                     j7_grasp = j7 - grasp_turn + reach
@@ -259,21 +254,20 @@ class SquareDemonstrator(ScriptedDemonstrator):
 
     def act(self, obs: Obs) -> np.ndarray:
         self._t += 1
-        self._phase_t += 1
+        self.phases.tick()
         self._track(obs)
         if self._need_plan:
             self._need_plan = False
             self._plan_grasp(obs)
-        handler: Callable[[Obs], np.ndarray] = getattr(self, f"_do_{self._phase.value}")
-        return handler(obs)
+        return self.phases.run(obs)
 
-    def _replan(self, obs: Obs, resume: Phase) -> None:
+    def _replan(self, obs: Obs, resume: str) -> None:
         """No progress (a joint limit, a collision): back off and plan this stage afresh."""
         self._replans += 1
-        self._need_plan = resume is Phase.APPROACH
+        self._need_plan = resume == "approach"
         self._back_off(resume, obs)
 
-    def _do_approach(self, obs: Obs) -> np.ndarray:
+    def _approach(self, obs: Obs) -> np.ndarray:
         target = self._grasp_point() + self._aim + np.array([0.0, 0.0, self._plan.hover])
         if self._via_left:  # a detour first: approach paths vary
             target = target + np.append(self._plan.via, 0.04)
@@ -286,59 +280,59 @@ class SquareDemonstrator(ScriptedDemonstrator):
                 self._aim = np.zeros(3)  # correction move onto the real target
             elif not self._hesitated and self.rng.random() < self.profile.hesitation_prob:
                 self._hesitated = True
-                self._back_off(Phase.APPROACH, obs)
+                self._back_off("approach", obs)
             else:
-                self._enter(Phase.DESCEND)
+                self.phases.enter("descend")
         elif self._stalled():
-            self._replan(obs, Phase.APPROACH)
+            self._replan(obs, "approach")
         return self._goto(obs, target, self._grasp_yaw, -1.0)
 
-    def _do_descend(self, obs: Obs) -> np.ndarray:
+    def _descend(self, obs: Obs) -> np.ndarray:
         target = self._grasp_point()
         self._kept_integral = self._integral.copy()  # carried into CLOSE
         if self._over_handle(obs, target, 0.006):
-            self._enter(Phase.CLOSE)
+            self.phases.enter("close")
         elif self._stalled():
-            self._enter(Phase.REOPEN)
+            self.phases.enter("reopen")
         elif not self._over_handle(obs, target, 1.0, slack=1.5):
             target = target + np.array([0.0, 0.0, 0.03])  # drifted off: correct above the handle
         speed = 0.6 if self.eef_pos(obs)[2] - target[2] < 0.03 else 1.0  # slow in the last 3 cm
         return self._goto(obs, target, self._grasp_yaw, -1.0, speed=speed, integrate=True)
 
-    def _do_close(self, obs: Obs) -> np.ndarray:
-        if self._phase_t == 1:
+    def _close(self, obs: Obs) -> np.ndarray:
+        if self.phases.t == 1:
             self._integral = self._kept_integral
         # keep servoing on the grasp point while the fingers close (the operator's hand drifts)
         target = self._grasp_point() if self._opening(obs) > 0.045 else self.eef_pos(obs)
         action = self._goto(obs, target, self._grasp_yaw, 1.0, speed=0.6, integrate=True)
         # done once the fingers have moved and stopped (a pause may delay the button press)
         settled = np.all(np.abs(obs["robot0_gripper_qvel"]) < 0.01) and self._opening(obs) < 0.07
-        if self._phase_t > 8 + self.profile.lag_steps and (settled or self._phase_t > 60):
+        if self.phases.t > 8 + self.profile.lag_steps and (settled or self.phases.t > 60):
             if self._opening(obs) < 0.008:  # closed on nothing
-                self._enter(Phase.REOPEN)
+                self.phases.enter("reopen")
             else:
                 self._hold_dist = float(np.linalg.norm(self.eef_pos(obs) - self._nut()[0]))
-                self._enter(Phase.LIFT)
+                self.phases.enter("lift")
         return action
 
-    def _do_reopen(self, obs: Obs) -> np.ndarray:
-        if self._phase_t == 1:
-            self._backoff = self.eef_pos(obs) + np.array([0.0, 0.0, 0.05])
-        if self._opening(obs) > 0.06 and self.eef_pos(obs)[2] > self._backoff[2] - 0.02:
+    def _reopen(self, obs: Obs) -> np.ndarray:
+        if self.phases.t == 1:
+            self._backoff_to = self.eef_pos(obs) + np.array([0.0, 0.0, 0.05])
+        if self._opening(obs) > 0.06 and self.eef_pos(obs)[2] > self._backoff_to[2] - 0.02:
             self._need_plan = True
-            self._enter(Phase.APPROACH)
-        return self._goto(obs, self._backoff, self._yaw, -1.0)
+            self.phases.enter("approach")
+        return self._goto(obs, self._backoff_to, self._yaw, -1.0)
 
-    def _do_lift(self, obs: Obs) -> np.ndarray:
+    def _lift(self, obs: Obs) -> np.ndarray:
         nut = self._nut()[0]
         if not self._held(obs):
-            self._enter(Phase.REOPEN)
+            self.phases.enter("reopen")
         elif nut[2] > self._table_z + 0.05:
-            self._enter(Phase.TRANSPORT)
+            self.phases.enter("transport")
             self._aim, self._hesitated = self._aim_error(), False
         return self._move_nut(obs, np.append(nut[:2], self._table_z + 0.08))
 
-    def _do_transport(self, obs: Obs) -> np.ndarray:
+    def _transport(self, obs: Obs) -> np.ndarray:
         nut = self._nut()[0]
         carry_z = self._peg_top + NUT_HALF_HEIGHT + self._plan.clearance
         goal = np.append(self._peg[:2], carry_z) + self._aim
@@ -350,24 +344,24 @@ class SquareDemonstrator(ScriptedDemonstrator):
         aligned = far < self._tol(0.004, 0.010) and abs(err[2]) < 0.01
         self._ok_steps = self._ok_steps + 1 if aligned and abs(self._carry_turn(obs)) < 0.3 else 0
         if not self._held(obs):
-            self._enter(Phase.REOPEN)
+            self.phases.enter("reopen")
         elif self._ok_steps >= 2:  # settled there, not overshooting through
             if np.any(self._aim):
                 self._aim = np.zeros(3)  # correction move onto the real target
             elif not self._hesitated and self.rng.random() < self.profile.hesitation_prob:
                 self._hesitated = True
-                self._back_off(Phase.TRANSPORT, obs)
+                self._back_off("transport", obs)
             else:
-                self._enter(Phase.INSERT)
+                self.phases.enter("insert")
         elif self._stalled():
-            self._replan(obs, Phase.TRANSPORT)
+            self._replan(obs, "transport")
         return self._move_nut(obs, goal, integrate=True)
 
-    def _do_insert(self, obs: Obs) -> np.ndarray:
+    def _insert(self, obs: Obs) -> np.ndarray:
         nut = self._nut()[0]
         xy_err = float(np.linalg.norm(self._peg[:2] - nut[:2]))
         above = nut[2] - NUT_HALF_HEIGHT > self._peg_top - 0.004
-        if self._phase_t == 1:
+        if self.phases.t == 1:
             self._nut_z, self._low = float(nut[2]), (float(nut[2]), self._t)
         if nut[2] < self._low[0] - 0.002:
             self._low = (float(nut[2]), self._t)
@@ -376,24 +370,24 @@ class SquareDemonstrator(ScriptedDemonstrator):
             # not centred: rest lightly on the peg top and slide until the hole finds the peg
             self._nut_z = max(self._nut_z, self._peg_top + NUT_HALF_HEIGHT - 0.002)
         if nut[2] < self._table_z + 0.045:
-            self._enter(Phase.RELEASE)
+            self.phases.enter("release")
         elif not self._held(obs):
-            self._enter(Phase.REOPEN)
+            self.phases.enter("reopen")
         elif above and self._t - self._low[1] > JAM_STEPS / self.profile.speed:
-            self._enter(Phase.TRANSPORT)  # jammed on the peg top: lift, re-align, retry
+            self.phases.enter("transport")  # jammed on the peg top: lift, re-align, retry
         return self._move_nut(obs, np.append(self._peg[:2], self._nut_z), integrate=True)
 
-    def _do_release(self, obs: Obs) -> np.ndarray:
-        if self._phase_t == 1:
-            self._backoff = self.eef_pos(obs) + np.array([0.0, 0.0, 0.08])
-        target = self._backoff if self._opening(obs) > 0.06 else self.eef_pos(obs)
+    def _release(self, obs: Obs) -> np.ndarray:
+        if self.phases.t == 1:
+            self._backoff_to = self.eef_pos(obs) + np.array([0.0, 0.0, 0.08])
+        target = self._backoff_to if self._opening(obs) > 0.06 else self.eef_pos(obs)
         return self._goto(obs, target, self._yaw, -1.0)
 
-    def _do_backoff(self, obs: Obs) -> np.ndarray:
-        grip = 1.0 if self._resume is Phase.TRANSPORT else -1.0
-        if np.linalg.norm(self._backoff - self.eef_pos(obs)) < self._tol(0.015, 0.03):
-            self._enter(self._resume)
-        return self._goto(obs, self._backoff, self._yaw, grip)
+    def _backoff(self, obs: Obs) -> np.ndarray:
+        grip = 1.0 if self._resume == "transport" else -1.0
+        if np.linalg.norm(self._backoff_to - self.eef_pos(obs)) < self._tol(0.015, 0.03):
+            self.phases.enter(self._resume)
+        return self._goto(obs, self._backoff_to, self._yaw, grip)
 
     def gave_up(self) -> bool:
         """Out of time, too many stalls or grasps, or the nut lies where no re-grasp can help."""

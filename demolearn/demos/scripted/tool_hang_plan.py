@@ -15,7 +15,6 @@ or over the bar the wrist or the elbow runs into its joint limits this close to 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
 from typing import NamedTuple
 
 import numpy as np
@@ -49,48 +48,21 @@ MISS_HEIGHT = 0.035
 """A missed grasp closes the fingers this far above the grip (a misjudged depth)."""
 
 
-class Phase(str, Enum):
-    """Stages of the demonstration."""
-
-    F_APPROACH = "frame_approach"  # hover above the frame's grip
-    F_DESCEND = "frame_descend"  # lower the open fingers around it
-    F_CLOSE = "frame_close"  # close, then check the fingers hold something
-    F_LIFT = "frame_lift"  # raise the frame off the table
-    F_TURN = "frame_turn"  # turn it upright with its tip over the tube
-    F_ALIGN = "frame_align"  # tip just above the tube mouth, centred
-    F_INSERT = "frame_insert"  # lower it to the bottom of the tube
-    F_REGRASP = "frame_regrasp"  # it stands in the tube, out of the fingers: reach for it again
-    F_RECLOSE = "frame_reclose"  # close on it there, then go on lowering
-    F_RELEASE = "frame_release"  # open, back off
-    T_APPROACH = "tool_approach"  # hover above the wrench's grip
-    T_DESCEND = "tool_descend"
-    T_CLOSE = "tool_close"
-    T_LIFT = "tool_lift"  # raise the wrench off the table
-    T_CARRY = "tool_carry"  # to the carry pose (wrist branch for the hook)
-    T_STAGE = "tool_stage"  # ring tilted, beside the hook
-    T_PRE = "tool_pre"  # ring on the hook post's axis, above it
-    T_HOOK = "tool_hook"  # over the post, down it, then upright around the bar
-    T_RELEASE = "tool_release"  # open, back off
-    REOPEN = "reopen"  # empty or lost grasp: open, rise, re-approach
-    BACKOFF = "backoff"  # hesitation or re-plan: back off, then resume a phase
-    DONE = "done"
-
-
 HOLDING = frozenset(
     {
-        Phase.F_LIFT,
-        Phase.F_TURN,
-        Phase.F_ALIGN,
-        Phase.F_INSERT,
-        Phase.T_LIFT,
-        Phase.T_CARRY,
-        Phase.T_STAGE,
-        Phase.T_PRE,
-        Phase.T_HOOK,
+        "frame_lift",
+        "frame_turn",
+        "frame_align",
+        "frame_insert",
+        "tool_lift",
+        "tool_carry",
+        "tool_stage",
+        "tool_pre",
+        "tool_hook",
     }
 )
 """Phases in which the fingers hold the frame or the wrench."""
-SELF_TIMED = frozenset({Phase.F_INSERT, Phase.T_HOOK, Phase.DONE})
+SELF_TIMED = frozenset({"frame_insert", "tool_hook", "done"})
 """Phases with their own stall handling (the generic `PHASE_LIMIT` re-plan skips them)."""
 
 

@@ -61,12 +61,9 @@ class TransportDemonstrator(ScriptedDemonstrator):
         super().__init__(env, profile, rng, variant)
         self.partner_profile = partner or type(self).partner or profile
         self.profiles = (profile, self.partner_profile)
-        sim = env.sim
         neutral = (-self.base_mat(0)[:, 1], -self.base_mat(1)[:, 1])
         self.scene = Scene(
-            head_half=float(sim.model.geom_size[sim.model.geom_name2id("payload_head")][1]),
-            neutral=neutral,
-            home=(self._home(0), self._home(1)),
+            head_half=float(self.geom_size("payload_head")[1]), neutral=neutral, home=(self._home(0), self._home(1))
         )
         cruise = [self._cruise(arm) for arm in range(2)]
         self.strategy = self._choose_strategy()
@@ -74,12 +71,12 @@ class TransportDemonstrator(ScriptedDemonstrator):
         self.skills = ArmSkills(
             self, self.profiles, rng, self.scene, cruise, self.strategy.approach_h, self.strategy.via
         )
-        self.steps = TransportSteps(env, self.skills, self.cues, self.strategy, self.scene)
+        self.steps = TransportSteps(self.task_env.transport, self.skills, self.cues, self.strategy, self.scene)
         self._planned = False
 
     def _home(self, arm: int) -> np.ndarray:
         """0.45 m in front of the arm's base, at z 1.0."""
-        base = self.body_pos(self.env.env.robots[arm].robot_model.root_body)
+        base = self.base_pos(arm)
         return np.r_[(base + 0.45 * self.base_mat(arm)[:, 0])[:2], 1.0]
 
     # ------------------------------------------------------------------ strategy

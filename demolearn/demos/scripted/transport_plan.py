@@ -36,21 +36,6 @@ def horizontal(v: np.ndarray) -> np.ndarray:
     return h / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
 
 
-def rotz(angle: float) -> np.ndarray:
-    """Rotation by `angle` about world z."""
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def wrap(angle: float) -> float:
-    """Angle wrapped into (-pi, pi]."""
-    return float((angle + math.pi) % (2 * math.pi) - math.pi)
-
-
-def yaw_of(v: np.ndarray) -> float:
-    return math.atan2(float(v[1]), float(v[0]))
-
-
 def down_mat(closing: np.ndarray) -> np.ndarray:
     """Eef orientation pointing straight down whose fingers close along `closing`.
 
@@ -149,9 +134,7 @@ class ArmScript:
         self._hold: Pose | None = None
         self._integral = np.zeros(3)
         self._gripper = -1.0
-        robot = demo.env.env.robots[arm]
-        ids = [demo.env.sim.model.joint_name2id(j) for j in robot.robot_joints]
-        self._limits = np.array(demo.env.sim.model.jnt_range[ids])
+        self._limits = demo.joint_limits(arm)
 
     # ------------------------------------------------------------------ queue
     def plan(self, steps: Iterable[Step]) -> None:

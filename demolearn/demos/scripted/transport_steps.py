@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -40,7 +41,7 @@ from demolearn.demos.scripted.transport_geometry import (
 )
 from demolearn.demos.scripted.transport_plan import Pose, PoseFn, Step
 from demolearn.demos.scripted.transport_skills import MAX_RETRIES, ArmSkills
-from demolearn.envs.robosuite_env import Obs, RobosuiteEnv
+from demolearn.envs.robosuite_env import Obs
 
 REACTION_STEPS = (3, 19)
 """Range of the steps an operator takes to react to the partner's cue (e.g. hammer presented)."""
@@ -113,8 +114,10 @@ class Cues:
 class TransportSteps:
     """The sub-tasks' step lists, built from `skills` for the episode's `strategy`."""
 
-    def __init__(self, env: RobosuiteEnv, skills: ArmSkills, cues: Cues, strategy: Strategy, scene: Scene) -> None:
-        self.env = env
+    def __init__(self, bins: Any, skills: ArmSkills, cues: Cues, strategy: Strategy, scene: Scene) -> None:
+        self.bins = bins
+        """The scene's bins (robosuite's `TransportGroup`; heavy but free bodies, so their
+        positions are read when a sub-task's steps are built)."""
         self.skills = skills
         self.cues = cues
         self.strategy = strategy
@@ -234,7 +237,7 @@ class TransportSteps:
         )
         # over the bin's half nearer the partner: further from the base, the arm is freer
         shift = spread_uniform(skills.rng, skills.profiles, -0.05, 0.05, a)
-        drop = np.r_[np.asarray(self.env.env.transport.trash_bin_pos)[:2] + [shift, -0.04], CARRY_Z]
+        drop = np.r_[np.asarray(self.bins.trash_bin_pos)[:2] + [shift, -0.04], CARRY_Z]
         # turn the wrist back to neutral on the way: a free wrist drifts toward joint 7's limit
         neutral_mat = closing_for(neutral, neutral)
         carry = [
@@ -314,7 +317,7 @@ class TransportSteps:
         def enter(o: Obs) -> None:
             keep["m"] = self.eef_mat(o, a)
 
-        bin_xy = np.asarray(self.env.env.transport.target_bin_pos)[:2]
+        bin_xy = np.asarray(self.bins.target_bin_pos)[:2]
 
         def above_bin(z: float | None) -> PoseFn:
             return lambda o: (over_bin(o, self.eef_pos(o, a), bin_xy, head_half, z), keep["m"])

@@ -1,6 +1,6 @@
 """demolearn vs robomimic 0.3.0 training throughput, interleaved on one file, with the roofline beside.
 
-    python benchmarks/compare_robomimic.py --dataset FILE [--algos bc,bc_rnn] [--precision fp32|bf16|fp32,bf16]
+    python benchmarks/peer/compare_robomimic.py --dataset FILE [--algos bc,bc_rnn] [--precision fp32|bf16|fp32,bf16]
         [--repeats N] [--steps N] [--robomimic-epochs N] [--roofline]
 
 For each algorithm, alternates N rounds of `benchmarks/train_throughput.py` (demolearn, the
@@ -27,8 +27,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-PEER = HERE.parent.parent / "shared" / "peer" / "robomimic_bench.sh"
+BENCH = Path(__file__).resolve().parents[1]  # benchmarks/: train_throughput.py, lstm_roofline.py
+PEER = BENCH.parent.parent / "shared" / "peer" / "robomimic_bench.sh"
 
 
 def load() -> str:
@@ -51,7 +51,7 @@ def _steps_per_s(cmd: list[str], pattern: str, env: dict[str, str] | None = None
 
 
 def demolearn_steps_per_s(dataset: str, algo: str, precision: str, steps: int | None) -> float:
-    cmd = [sys.executable, str(HERE / "train_throughput.py"), "--algo", algo, "--dataset", dataset]
+    cmd = [sys.executable, str(BENCH / "train_throughput.py"), "--algo", algo, "--dataset", dataset]
     if precision != "default":
         cmd += ["--precision", precision]
     if steps:
@@ -118,7 +118,7 @@ def main() -> None:
             measured = [f"robomimic_fp32={y_best:.3f}"] + [f"demolearn_{p}={max(v):.3f}" for p, v in ours.items()]
             cmd = [
                 sys.executable,
-                str(HERE / "lstm_roofline.py"),
+                str(BENCH / "lstm_roofline.py"),
                 "--model",
                 algo,
                 "--robomimic-steps-per-s",

@@ -3,10 +3,10 @@
 # rollouts every 1000 steps, stopped once the best success rate has not improved for 5 evaluations
 # or is 100%, at least 10 evaluations, at most the paper's 200k steps), low-dim, 3 seeds.
 #
-#   benchmarks/studies/converge.sh [SEEDS]      # e.g. "0" first, then "1", then "2"; default 0,1,2
+#   studies/converge.sh [SEEDS]      # e.g. "0" first, then "1", then "2"; default 0,1,2
 #
 # ROOT (env, default ~/studies/converge) holds study.sqlite, datasets/ and runs/. After each study
-# the database is dumped as SQL text to benchmarks/studies/results/converge.sql (commit it): on a
+# the database is dumped as SQL text to studies/results/converge.sql (commit it): on a
 # machine whose home was wiped this script restores it first and trains only the runs not yet done.
 # A killed script resumes where it stopped (runs resume from their last.pt).
 #
@@ -14,10 +14,10 @@
 #   core          Can PH, MH x BC, BC-RNN (L1, L2)                                              12 runs
 #   dataset-size  Can PH, MH at 20 / 50 / 100 % x BC-RNN (L5; the 100 % runs are core's)        12 more
 set -euo pipefail
-cd "$(dirname "$0")/../.."
+cd "$(dirname "$0")/.."
 ROOT=${ROOT:-$HOME/studies/converge}
 DB=$ROOT/study.sqlite
-SNAP=benchmarks/studies/results/converge.sql
+SNAP=studies/results/converge.sql
 SEEDS=${1:-0,1,2}
 DL=${DL:-.venv/bin/demolearn}
 RUN=(study run --db "$DB" --executor process --max-parallel "${MAX_PARALLEL:-2}" --obs low_dim --profile converge

@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # Issue 13, part 3: the paper's lesson studies on generated data, quick profile, 3 seeds, low-dim.
 #
-#   benchmarks/studies/lessons.sh [SEEDS]      # e.g. "0" first, then "1", then "2"; default 0,1,2
+#   studies/lessons.sh [SEEDS]      # e.g. "0" first, then "1", then "2"; default 0,1,2
 #
 # ROOT (env, default ~/studies/lessons) holds study.sqlite, datasets/ and runs/. Every study is
 # registered whole (its tables list all its runs); `--only seed=...` decides what trains now, so
 # one seed of every lesson comes before the next seed of any. After each study the database is
-# dumped as SQL text (`demolearn study dump`) to benchmarks/studies/results/lessons.sql (commit it): on a machine whose home
+# dumped as SQL text (`demolearn study dump`) to studies/results/lessons.sql (commit it): on a machine whose home
 # was wiped this script restores it first and trains only the runs not yet done.
 #
 # The studies (run counts at 3 seeds):
@@ -15,10 +15,10 @@
 #   dataset-size Can PH, MH at 20 / 50 / 100 %, BC-RNN                   18 runs, 6 shared with core (L5)
 # Selection (L3) reads core's runs: `demolearn study table DB --study core --criterion ...`.
 set -euo pipefail
-cd "$(dirname "$0")/../.."
+cd "$(dirname "$0")/.."
 ROOT=${ROOT:-$HOME/studies/lessons}
 DB=$ROOT/study.sqlite
-SNAP=benchmarks/studies/results/lessons.sql
+SNAP=studies/results/lessons.sql
 SEEDS=${1:-0,1,2}
 DL=${DL:-.venv/bin/demolearn}
 RUN=(study run --db "$DB" --executor process --max-parallel "${MAX_PARALLEL:-2}" --obs low_dim --profile quick

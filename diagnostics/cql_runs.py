@@ -1,7 +1,7 @@
 """CQL's runs in a study database, one row each: success per evaluated epoch and, at the last
 logged epoch, what says whether the critic has settled (issue 13, part 2).
 
-    python benchmarks/studies/cql_runs.py ~/studies/lessons/study.sqlite [--study core]
+    python -m diagnostics.cql_runs ~/studies/lessons/study.sqlite [--study core]
 
 Columns: success (%) at each evaluated epoch; at the last epoch the policy's entropy, the
 Lagrange multiplier alpha', the CQL gap (logsumexp Q minus Q of the data's action, which alpha'
@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from demolearn.errors import DemolearnError
-from demolearn.study.store import ResultStore
+from demolearn.study.store import ResultStore, RunStatus
 
 DATASET_ORDER = ("mg", "ph", "mh")
 COLUMNS = (
@@ -28,13 +28,13 @@ COLUMNS = (
 
 def cql_rows(store: ResultStore, study: str) -> list[str]:
     """Markdown table lines for the study's finished CQL runs, by dataset type, task, seed."""
-    runs = [r for r in store.runs(study) if r.labels["algo"] == "cql" and r.status == "done"]
+    runs = [r for r in store.runs(study) if r.labels.algo == "cql" and r.status == RunStatus.DONE]
     runs.sort(
         key=lambda r: (
-            DATASET_ORDER.index(r.labels["dataset"]) if r.labels["dataset"] in DATASET_ORDER else len(DATASET_ORDER),
-            r.labels["task"] != "lift",
-            r.labels["task"],
-            r.labels["seed"],
+            DATASET_ORDER.index(r.labels.dataset) if r.labels.dataset in DATASET_ORDER else len(DATASET_ORDER),
+            r.labels.task != "lift",
+            r.labels.task,
+            r.labels.seed,
         )
     )
     lines = [
@@ -47,9 +47,9 @@ def cql_rows(store: ResultStore, study: str) -> list[str]:
         curve = " / ".join(f"{100 * e['eval/success_rate']:.0f}" for e in evals) or "-"
         last = epochs[-1] if epochs else {}
         vals = [f"{last[key]:.{nd}f}" if key in last else "-" for _, key, nd in COLUMNS]
-        name = f"{run.labels['task'].capitalize()} {run.labels['dataset'].upper()}"
+        name = f"{run.labels.task.capitalize()} {run.labels.dataset.upper()}"
         wall = f"{run.wall_s / 60:.1f} min" if run.wall_s else "-"
-        lines.append(f"| {name} | {run.labels['seed']} | {curve} | " + " | ".join(vals) + f" | {wall} |")
+        lines.append(f"| {name} | {run.labels.seed} | {curve} | " + " | ".join(vals) + f" | {wall} |")
     return lines
 
 
