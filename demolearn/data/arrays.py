@@ -116,44 +116,12 @@ def load_demo_arrays(
         for name in names:
             demo = f["data"][name]
             where = f"data/{name}"
-            actions = np.asarray(demo["actions"][()])
-            n = actions.shape[0]
-            if action_dim is not None and actions.shape[1] != action_dim:
-                raise DemolearnError(
-                    f"actions are {actions.shape[1]}-dim but the env takes {action_dim}",
-                    "use a dataset recorded on this task",
-                    path=p,
-                    key=f"{where}/actions",
-                )
-            rewards = demo["rewards"][()].astype(np.float32) if "rewards" in demo else np.zeros(n, np.float32)
-            if done_mode is not None or "dones" not in demo:
-                dones = compute_dones(rewards > 0, 2 if done_mode is None else done_mode)
-            else:
-                dones = demo["dones"][()]
-            for group_name, parts in (("obs", obs_parts), ("next_obs", next_parts)):
-                if not parts:
-                    continue
-                if group_name not in demo:
-                    raise DemolearnError(
-                        "is missing",
-                        "extract observations with `demolearn dataset extract-obs`",
-                        path=p,
-                        key=f"{where}/{group_name}",
-                    )
-                g = demo[group_name]
-                for key in obs_keys:
-                    if key not in g:
-                        raise DemolearnError(
-                            f"observation key missing (has {sorted(g.keys())})",
-                            "choose keys the dataset has, or re-extract with `demolearn dataset extract-obs`",
-                            path=p,
-                            key=f"{where}/{group_name}/{key}",
-                        )
-                    parts[key].append(g[key])
+            actions, rewards, dones = _read_steps(demo, where, p, done_mode=done_mode, action_dim=action_dim)
+            _collect_obs_parts(demo, where, p, obs_keys, obs_parts, next_parts)
             acts.append(actions.astype(np.float32))
             rews.append(rewards)
             dns.append(np.asarray(dones, dtype=np.float32))
-            lengths.append(n)
+            lengths.append(actions.shape[0])
         lengths_arr = np.asarray(lengths, dtype=np.int64)
         starts = np.concatenate([[0], np.cumsum(lengths_arr)[:-1]]).astype(np.int64)
         obs = _fill(obs_parts, starts, lengths_arr, p)
@@ -170,6 +138,58 @@ def load_demo_arrays(
         env_args=env_args,
         next_obs=nxt,
     )
+
+
+def _read_steps(
+    demo: h5py.Group, where: str, p: Path, *, done_mode: int | None, action_dim: int | None
+) -> tuple[np.ndarray, np.ndarray, Any]:
+    """One demo's actions (dimension checked), rewards (zeros if absent) and dones (read or recomputed)."""
+    actions = np.asarray(demo["actions"][()])
+    n = actions.shape[0]
+    if action_dim is not None and actions.shape[1] != action_dim:
+        raise DemolearnError(
+            f"actions are {actions.shape[1]}-dim but the env takes {action_dim}",
+            "use a dataset recorded on this task",
+            path=p,
+            key=f"{where}/actions",
+        )
+    rewards = demo["rewards"][()].astype(np.float32) if "rewards" in demo else np.zeros(n, np.float32)
+    if done_mode is not None or "dones" not in demo:
+        dones = compute_dones(rewards > 0, 2 if done_mode is None else done_mode)
+    else:
+        dones = demo["dones"][()]
+    return actions, rewards, dones
+
+
+def _collect_obs_parts(
+    demo: h5py.Group,
+    where: str,
+    p: Path,
+    obs_keys: tuple[str, ...] | list[str],
+    obs_parts: dict[str, list[h5py.Dataset]],
+    next_parts: dict[str, list[h5py.Dataset]],
+) -> None:
+    """Append one demo's obs (and next_obs) datasets per key; a missing group or key raises."""
+    for group_name, parts in (("obs", obs_parts), ("next_obs", next_parts)):
+        if not parts:
+            continue
+        if group_name not in demo:
+            raise DemolearnError(
+                "is missing",
+                "extract observations with `demolearn dataset extract-obs`",
+                path=p,
+                key=f"{where}/{group_name}",
+            )
+        g = demo[group_name]
+        for key in obs_keys:
+            if key not in g:
+                raise DemolearnError(
+                    f"observation key missing (has {sorted(g.keys())})",
+                    "choose keys the dataset has, or re-extract with `demolearn dataset extract-obs`",
+                    path=p,
+                    key=f"{where}/{group_name}/{key}",
+                )
+            parts[key].append(g[key])
 
 
 def _fill(

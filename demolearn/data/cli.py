@@ -279,6 +279,13 @@ def _add_mask_commands(ds: argparse._SubParsersAction) -> None:
 
 def _add_replay_commands(ds: argparse._SubParsersAction) -> None:
     """`demolearn dataset extract-obs, convert-layout, playback`."""
+    _add_extract_obs_command(ds)
+    _add_convert_layout_command(ds)
+    _add_playback_command(ds)
+
+
+def _add_extract_obs_command(ds: argparse._SubParsersAction) -> None:
+    """`demolearn dataset extract-obs`."""
     p = ds.add_parser(
         "extract-obs",
         help="regenerate obs / rewards / dones by replaying states",
@@ -324,6 +331,9 @@ def _add_replay_commands(ds: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_extract)
 
+
+def _add_convert_layout_command(ds: argparse._SubParsersAction) -> None:
+    """`demolearn dataset convert-layout`."""
     p = ds.add_parser(
         "convert-layout",
         help="rewrite obs/object in another layout (robosuite <= 1.4 or 1.5)",
@@ -345,6 +355,9 @@ def _add_replay_commands(ds: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_convert_layout)
 
+
+def _add_playback_command(ds: argparse._SubParsersAction) -> None:
+    """`demolearn dataset playback`."""
     p = ds.add_parser("playback", help="replay demos by states (or actions) and report drift and success")
     _file(p)
     p.add_argument(

@@ -27,7 +27,7 @@ from demolearn.data.hdf5_io import (
     open_dataset,
     write_masks,
 )
-from demolearn.data.validate import OBS_GROUPS, STANDARD_DATASETS, require_valid
+from demolearn.data.validate import OBS_GROUPS, STANDARD_DATASETS, Scan, require_valid
 from demolearn.errors import DemolearnError
 from demolearn.fileio import check_output
 from demolearn.progress import progress
@@ -206,8 +206,26 @@ def merge(
         if p.resolve() == out.resolve():
             raise DemolearnError("the output is also an input", "write the merge to a new file", path=p)
     check_output(out, force=force)
+    scans = _validated_inputs(paths)
+    _check_compatible(paths, scans)
+    with open_dataset(paths[0]) as f:
+        data_attrs = {k: v for k, v in f["data"].attrs.items() if k not in ("env_args", "total")}
+    data_attrs["merged_from"] = json.dumps([str(p) for p in paths])
+    total_demos = sum(len(sc.demos) for sc in scans)
+    masks, key_files = _write_merged(out, paths, scans, data_attrs, total_demos, show_progress)
+    partial = sorted(k for k, c in key_files.items() if c < len(paths))
+    return {
+        "path": out,
+        "num_demos": total_demos,
+        "filter_keys": {k: len(v) for k, v in sorted(masks.items())},
+        "partial_filter_keys": partial,
+    }
+
+
+def _validated_inputs(paths: list[Path]) -> list[Scan]:
+    """Every input fully validated (and holding observations) before anything is written."""
     scans = []
-    for p in paths:  # every input fully validated before anything is written
+    for p in paths:
         sc = require_valid(p)
         if sc.raw:
             raise DemolearnError(
@@ -217,6 +235,11 @@ def merge(
                 key=f"data/{sc.demos[0].name}/obs",
             )
         scans.append(sc)
+    return scans
+
+
+def _check_compatible(paths: list[Path], scans: list[Scan]) -> None:
+    """Each later input has the first one's env metadata and observation keys (and shapes)."""
     first = scans[0]
     for p, sc in zip(paths[1:], scans[1:]):
         if (first.env_args is None) != (sc.env_args is None):
@@ -247,12 +270,20 @@ def merge(
                 path=p,
                 key=f"data/{sc.demos[0].name}/obs",
             )
-    with open_dataset(paths[0]) as f:
-        data_attrs = {k: v for k, v in f["data"].attrs.items() if k not in ("env_args", "total")}
-    data_attrs["merged_from"] = json.dumps([str(p) for p in paths])
+
+
+def _write_merged(
+    out: Path,
+    paths: list[Path],
+    scans: list[Scan],
+    data_attrs: dict[str, Any],
+    total_demos: int,
+    show_progress: bool,
+) -> tuple[dict[str, list[str]], dict[str, int]]:
+    """Copy every input's demos into `out`, with the filter keys renamed; (masks, files per key)."""
+    first = scans[0]
     masks: dict[str, list[str]] = defaultdict(list)
     key_files: dict[str, int] = defaultdict(int)
-    total_demos = sum(len(sc.demos) for sc in scans)
     with DatasetWriter(out, first.env_args or {}, attrs=data_attrs) as writer:  # aborts on any exception
         if first.env_args is None:
             del writer.data.attrs["env_args"]
@@ -269,13 +300,7 @@ def merge(
             for key, names in masks.items():
                 writer.set_mask(key, names)
             writer.commit()
-    partial = sorted(k for k, c in key_files.items() if c < len(paths))
-    return {
-        "path": out,
-        "num_demos": total_demos,
-        "filter_keys": {k: len(v) for k, v in sorted(masks.items())},
-        "partial_filter_keys": partial,
-    }
+    return masks, key_files
 
 
 def _copy_demo(writer: DatasetWriter, demo: h5py.Group, src: Path) -> str:

@@ -298,6 +298,26 @@ def extract_obs(
         raise DemolearnError("the output is the input", "write the extracted dataset to a new file", path=out)
     check_output(out, force=force)
     require_valid(src, part=Part.REPLAY)  # its obs, rewards and dones are replaced: they are not checked
+    names, env_args, data_attrs, masks = _read_source(src, options)
+    data_attrs["extracted_from"] = str(src)
+    data_attrs["done_mode"] = options.done_mode
+    renamed = _write_extracted(src, out, names, env_args, data_attrs, masks, options, show_progress)
+    first = next(iter(renamed.values()))
+    with open_dataset(out) as f:
+        keys = {k: list(f["data"][first]["obs"][k].shape[1:]) for k in f["data"][first]["obs"]}
+    return {
+        "path": out,
+        "num_demos": len(renamed),
+        "obs": keys,
+        "filter_keys": sorted(k for k, v in masks.items() if v),
+        "env_args": json.loads(json.dumps(env_args)),
+    }
+
+
+def _read_source(
+    src: Path, options: ExtractOptions
+) -> tuple[list[str], dict[str, Any], dict[str, Any], dict[str, list[str]]]:
+    """(demo names, extraction env_args, data attrs, filter keys over those demos) of the source."""
     with open_dataset(src) as f:
         names = list_demos(f, options.filter_key)
         if options.num_demos is not None:
@@ -313,8 +333,20 @@ def extract_obs(
             chosen = set(names)
             for key in f["mask"]:
                 masks[key] = [n for n in (as_text(v) for v in f["mask"][key][()]) if n in chosen]
-    data_attrs["extracted_from"] = str(src)
-    data_attrs["done_mode"] = options.done_mode
+    return names, env_args, data_attrs, masks
+
+
+def _write_extracted(
+    src: Path,
+    out: Path,
+    names: list[str],
+    env_args: dict[str, Any],
+    data_attrs: dict[str, Any],
+    masks: dict[str, list[str]],
+    options: ExtractOptions,
+    show_progress: bool,
+) -> dict[str, str]:
+    """Replay the demos and write them (and the filter keys left) to `out`; source name -> new name."""
     renamed: dict[str, str] = {}
     with (
         DatasetWriter(out, env_args, attrs=data_attrs) as writer,  # aborts on any exception
@@ -334,38 +366,32 @@ def extract_obs(
             for name, result in _results(jobs, env_args, min(options.workers, len(names)), options.timeout_s):
                 if isinstance(result, str):
                     raise DemolearnError(result, path=src, key=f"data/{name}")
-                obs, next_obs, success = result
-                demo = f["data"][name]
-                attrs = {k: v for k, v in demo.attrs.items() if k not in ("num_samples", "model_file")}
-                attrs["source_demo"] = name
-                extra = {
-                    k: demo[k][()]
-                    for k in demo
-                    if k not in STANDARD_DATASETS and k not in OBS_GROUPS and hasattr(demo[k], "shape")
-                }
-                renamed[name] = writer.add(
-                    actions=demo["actions"][()],
-                    states=demo["states"][()],
-                    obs=obs,
-                    next_obs=next_obs,
-                    rewards=success.astype(np.float64),
-                    dones=compute_dones(success, options.done_mode),
-                    model_xml=as_text(demo.attrs["model_file"]),
-                    attrs=attrs,
-                    extra=extra,
-                )
+                renamed[name] = _add_replayed(writer, f, name, result, options.done_mode)
                 bar.update(1)
         for key, members in masks.items():
             if members:  # a key whose demos were all left out (--demos, --filter-key) is dropped
                 writer.set_mask(key, [renamed[n] for n in members])
         writer.commit()
-    first = next(iter(renamed.values()))
-    with open_dataset(out) as f:
-        keys = {k: list(f["data"][first]["obs"][k].shape[1:]) for k in f["data"][first]["obs"]}
-    return {
-        "path": out,
-        "num_demos": len(renamed),
-        "obs": keys,
-        "filter_keys": sorted(k for k, v in masks.items() if v),
-        "env_args": json.loads(json.dumps(env_args)),
+    return renamed
+
+
+def _add_replayed(writer: DatasetWriter, f: Any, name: str, result: Any, done_mode: int) -> str:
+    """Add source demo `name` of the open file `f` with its replayed (obs, next_obs, success); its new name."""
+    obs, next_obs, success = result
+    demo = f["data"][name]
+    attrs = {k: v for k, v in demo.attrs.items() if k not in ("num_samples", "model_file")}
+    attrs["source_demo"] = name
+    extra = {
+        k: demo[k][()] for k in demo if k not in STANDARD_DATASETS and k not in OBS_GROUPS and hasattr(demo[k], "shape")
     }
+    return writer.add(
+        actions=demo["actions"][()],
+        states=demo["states"][()],
+        obs=obs,
+        next_obs=next_obs,
+        rewards=success.astype(np.float64),
+        dones=compute_dones(success, done_mode),
+        model_xml=as_text(demo.attrs["model_file"]),
+        attrs=attrs,
+        extra=extra,
+    )

@@ -214,13 +214,7 @@ def scan(path: str | Path, *, full: bool = True, part: Part = Part.ALL, show_pro
     p = Path(path)
     with open_dataset(p) as f:
         sc = _Scanner(f, p, full)
-        try:
-            env_args = env_metadata(f)
-            if env_args is not None:
-                check_env_name(env_args, p)
-        except DemolearnError as exc:
-            sc.problems.append(exc)
-            env_args = None
+        env_args = _checked_env_args(sc, f, p)
         out = Scan(
             path=p,
             env_args=env_args,
@@ -244,39 +238,12 @@ def scan(path: str | Path, *, full: bool = True, part: Part = Part.ALL, show_pro
                 if not isinstance(demo, h5py.Group):
                     sc.problem("is an array, expected a demo group", "remove it from data/", where)
                     continue
-                actions = sc.read(demo, "actions", f"{where}/actions")
+                actions = _read_actions(sc, demo, where)
                 if actions is None:
-                    continue
-                if actions.ndim != 2:
-                    sc.problem(f"has shape {actions.shape}, expected (T, action_dim)", _REGENERATE, f"{where}/actions")
                     continue
                 n = int(actions.shape[0])
                 total += n
-                if n == 0:
-                    sc.problem("has no steps (0 rows)", _REGENERATE, f"{where}/actions")
-                if want_dim is not None and actions.shape[1] != want_dim:
-                    sc.problem(
-                        f"actions are {actions.shape[1]}-dim but the env '{env_args['env_name']}' "  # type: ignore[index]
-                        f"takes {want_dim}",
-                        "use a dataset recorded on this task, or fix data.attrs['env_args']",
-                        f"{where}/actions",
-                    )
-                if amin and actions.shape[1] != amin[0].shape[0]:
-                    sc.problem(
-                        f"actions are {actions.shape[1]}-dim, earlier demos {amin[0].shape[0]}-dim",
-                        "merge only datasets of one task",
-                        f"{where}/actions",
-                    )
-                elif sc.finite(actions, f"{where}/actions") and n:
-                    amin.append(actions.min(axis=0))
-                    amax.append(actions.max(axis=0))
-                declared = _int_attr(demo.attrs, "num_samples")
-                if declared is not None and declared != n:
-                    sc.problem(
-                        f"num_samples={declared} but actions has {n} rows",
-                        "fix the attribute or regenerate the demo",
-                        f"{where}/num_samples",
-                    )
+                _check_actions(sc, demo, actions, where, env_args, want_dim, amin, amax)
                 ref_state_dim = _scan_states(sc, demo, where, n, ref_state_dim)
                 success = _scan_rewards(sc, demo, where, n) if part is Part.ALL else None
                 obs_here = _scan_obs(sc, demo, where, n) if part is Part.ALL else {}
@@ -284,12 +251,7 @@ def scan(path: str | Path, *, full: bool = True, part: Part = Part.ALL, show_pro
                     ref_obs = obs_here
                 else:
                     _compare_obs(sc, ref_obs, obs_here, where)
-                skill = float(demo.attrs["skill"]) if "skill" in demo.attrs else None
-                out.demos.append(
-                    DemoRecord(
-                        name, n, _opt_attr(demo, "operator_id", "partner_id"), _opt_attr(demo, "tier"), skill, success
-                    )
-                )
+                out.demos.append(_demo_record(demo, name, n, success))
             except (OSError, RuntimeError, KeyError, ValueError) as exc:  # corrupt objects, odd attributes
                 sc.problem(f"cannot be read: the file is corrupt ({exc})", "regenerate or re-download the file", where)
         bar.close()
@@ -297,6 +259,74 @@ def scan(path: str | Path, *, full: bool = True, part: Part = Part.ALL, show_pro
         _scan_masks(sc, f, set(names), out)
         _summarize(out, sc, ref_obs or {}, amin, amax)
     return out
+
+
+def _checked_env_args(sc: _Scanner, f: h5py.File, p: Path) -> dict[str, Any] | None:
+    """The file's env metadata with a known env name, or None (a bad one is recorded as a problem)."""
+    try:
+        env_args = env_metadata(f)
+        if env_args is not None:
+            check_env_name(env_args, p)
+    except DemolearnError as exc:
+        sc.problems.append(exc)
+        env_args = None
+    return env_args
+
+
+def _read_actions(sc: _Scanner, demo: h5py.Group, where: str) -> np.ndarray | None:
+    """A demo's actions if readable and (T, action_dim) (None: a problem was recorded)."""
+    actions = sc.read(demo, "actions", f"{where}/actions")
+    if actions is None:
+        return None
+    if actions.ndim != 2:
+        sc.problem(f"has shape {actions.shape}, expected (T, action_dim)", _REGENERATE, f"{where}/actions")
+        return None
+    return actions
+
+
+def _check_actions(
+    sc: _Scanner,
+    demo: h5py.Group,
+    actions: np.ndarray,
+    where: str,
+    env_args: dict[str, Any] | None,
+    want_dim: int | None,
+    amin: list[np.ndarray],
+    amax: list[np.ndarray],
+) -> None:
+    """Steps, width (the env's, earlier demos'), finiteness and `num_samples`; the range into `amin` / `amax`."""
+    n = int(actions.shape[0])
+    if n == 0:
+        sc.problem("has no steps (0 rows)", _REGENERATE, f"{where}/actions")
+    if want_dim is not None and actions.shape[1] != want_dim:
+        sc.problem(
+            f"actions are {actions.shape[1]}-dim but the env '{env_args['env_name']}' "  # type: ignore[index]
+            f"takes {want_dim}",
+            "use a dataset recorded on this task, or fix data.attrs['env_args']",
+            f"{where}/actions",
+        )
+    if amin and actions.shape[1] != amin[0].shape[0]:
+        sc.problem(
+            f"actions are {actions.shape[1]}-dim, earlier demos {amin[0].shape[0]}-dim",
+            "merge only datasets of one task",
+            f"{where}/actions",
+        )
+    elif sc.finite(actions, f"{where}/actions") and n:
+        amin.append(actions.min(axis=0))
+        amax.append(actions.max(axis=0))
+    declared = _int_attr(demo.attrs, "num_samples")
+    if declared is not None and declared != n:
+        sc.problem(
+            f"num_samples={declared} but actions has {n} rows",
+            "fix the attribute or regenerate the demo",
+            f"{where}/num_samples",
+        )
+
+
+def _demo_record(demo: h5py.Group, name: str, n: int, success: bool | None) -> DemoRecord:
+    """What the scan keeps of one demo: length, operator, tier, skill and success."""
+    skill = float(demo.attrs["skill"]) if "skill" in demo.attrs else None
+    return DemoRecord(name, n, _opt_attr(demo, "operator_id", "partner_id"), _opt_attr(demo, "tier"), skill, success)
 
 
 def _summarize(

@@ -251,6 +251,74 @@ def arm_torques(
 
 
 @numba.njit(cache=True)
+def arm_substep(
+    model: int,
+    data: int,
+    k: int,
+    refs_only: int,
+    sim: tuple[np.ndarray, ...],
+    arms: tuple[np.ndarray, ...],
+    goals: tuple[np.ndarray, ...],
+    jacs: tuple[np.ndarray, ...],
+    outs: tuple[np.ndarray, ...],
+) -> None:  # pragma: no cover - compiled
+    """Arm k's part of a substep: `arm_state`, then `arm_torques` unless `refs_only` (the
+    arrays of `substeps`, grouped as it groups them)."""
+    qpos, qvel, site_xpos, site_xmat, full_m, qfrc_bias, ctrl = sim
+    arms_int, qvel_idx, qpos_idx, act_idx, act_low, act_high = arms
+    kp, kd, goal_pos, goal_ori, initial_joint = goals
+    jacp, jacr, base_jacp, base_jacr = jacs
+    out_ref, out_ori, out_jfull, out_mass, out_torques, out_joint = outs
+    arm_state(
+        model,
+        data,
+        k,
+        qpos,
+        qvel,
+        site_xpos,
+        site_xmat,
+        full_m,
+        arms_int,
+        qvel_idx,
+        qpos_idx,
+        jacp,
+        jacr,
+        out_ref,
+        out_ori,
+        out_jfull,
+        out_mass,
+        out_joint,
+    )
+    if not refs_only:
+        arm_torques(
+            model,
+            data,
+            k,
+            qvel,
+            qfrc_bias,
+            ctrl,
+            arms_int,
+            qvel_idx,
+            act_idx,
+            act_low,
+            act_high,
+            kp,
+            kd,
+            goal_pos,
+            goal_ori,
+            initial_joint,
+            base_jacp,
+            base_jacr,
+            out_ref,
+            out_ori,
+            out_jfull,
+            out_mass,
+            out_joint,
+            out_torques,
+        )
+
+
+@numba.njit(cache=True)
 def substeps(
     model: int,
     data: int,
@@ -296,57 +364,16 @@ def substeps(
     Per arm k, rows of the index / gain / goal arrays; `out_*` keep the last substep's
     controller state for the write-back.
     """
+    sim = (qpos, qvel, site_xpos, site_xmat, full_m, qfrc_bias, ctrl)  # MjData's, this substep's mass matrix
+    arms = (arms_int, qvel_idx, qpos_idx, act_idx, act_low, act_high)  # indices, actuator ranges
+    goals = (kp, kd, goal_pos, goal_ori, initial_joint)  # the controllers' gains and goals
+    jacs = (jacp, jacr, base_jacp, base_jacr)  # Jacobian buffers
+    outs = (out_ref, out_ori, out_jfull, out_mass, out_torques, out_joint)
     for i in range(count):
         if i > 0 or first_step1:
             mj_step1(model, data)
         mj_full_m(model, full_m.ctypes.data, qm.ctypes.data)
         for k in range(arms_int.shape[0]):
-            arm_state(
-                model,
-                data,
-                k,
-                qpos,
-                qvel,
-                site_xpos,
-                site_xmat,
-                full_m,
-                arms_int,
-                qvel_idx,
-                qpos_idx,
-                jacp,
-                jacr,
-                out_ref,
-                out_ori,
-                out_jfull,
-                out_mass,
-                out_joint,
-            )
-            if not refs_only:
-                arm_torques(
-                    model,
-                    data,
-                    k,
-                    qvel,
-                    qfrc_bias,
-                    ctrl,
-                    arms_int,
-                    qvel_idx,
-                    act_idx,
-                    act_low,
-                    act_high,
-                    kp,
-                    kd,
-                    goal_pos,
-                    goal_ori,
-                    initial_joint,
-                    base_jacp,
-                    base_jacr,
-                    out_ref,
-                    out_ori,
-                    out_jfull,
-                    out_mass,
-                    out_joint,
-                    out_torques,
-                )
+            arm_substep(model, data, k, refs_only, sim, arms, goals, jacs, outs)
         if not refs_only and (i < count - 1 or last_step2):
             mj_step2(model, data)

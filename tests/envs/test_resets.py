@@ -1,13 +1,16 @@
 """Soft resets (no model recompile between episodes) start episodes as hard resets do.
 
 `RobosuiteEnv.reset` recompiles the model only where something in it can change. Over 500
-resets each on Can (a fixed scene), the initial object poses and robot joint positions of soft
+resets each on Can (a fixed scene; the hard ones in two processes of 250, seeds 11 and 13), the initial object poses and robot joint positions of soft
 resets and of robosuite's hard resets follow the same distribution: a two-sample
 Kolmogorov-Smirnov test per coordinate. Lift's model load draws the cube's size, so Lift keeps
 recompiling.
 """
 
 from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 from scipy.stats import ks_2samp
@@ -17,19 +20,32 @@ from demolearn.envs.robosuite_env import RobosuiteEnv, make_env_args
 RESETS = 500
 
 
-def _initial_poses(env: RobosuiteEnv, hard: bool, seed: int) -> np.ndarray:
+def _initial_poses(env: RobosuiteEnv, hard: bool, seed: int, resets: int = RESETS) -> np.ndarray:
     env.seed(seed)
     rows = []
-    for _ in range(RESETS):
+    for _ in range(resets):
         obs = env.reset(hard=hard)
         rows.append(np.concatenate([obs["object"][:7], obs["robot0_joint_pos"]]))
     return np.asarray(rows)
 
 
+def _hard_poses(seed: int) -> np.ndarray:
+    """Half of the hard resets, in a process of its own (a hard reset recompiles: 0.25 s each)."""
+    env = RobosuiteEnv(make_env_args("can"))
+    try:
+        return _initial_poses(env, True, seed, RESETS // 2)
+    finally:
+        env.close()
+
+
 def test_soft_resets_follow_the_hard_resets_distribution() -> None:
     env = RobosuiteEnv(make_env_args("can"))
-    hard = _initial_poses(env, True, seed=11)
-    soft = _initial_poses(env, False, seed=12)
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        halves = pool.map(_hard_poses, (11, 13))
+        for _ in range(2):  # two hard resets: the env learns that Can's scene is fixed (`envs.sim_model`)
+            env.reset(hard=True)
+        soft = _initial_poses(env, False, seed=12)
+        hard = np.concatenate(list(halves))
     assert hard.shape == soft.shape == (RESETS, 14)
     assert soft[:, :2].std(axis=0).min() > 0.005, "the can's placement must be resampled"
     sim = env.sim

@@ -15,7 +15,10 @@ from demolearn.train.observations import default_obs
 
 def lift_schedule(settings: list[tuple[str, str]], *, epochs: int, eval_every: int) -> list[tuple[str, str]]:
     """An algorithm's settings, then `epochs` x 100 steps with 10 selection rollouts every `eval_every`
-    epochs (2 workers, no video)."""
+    epochs (2 workers, no video), stopped at the first evaluation at 10/10. Selection keeps the earliest
+    of the best and training does not depend on when the run stops, so a run stopped there selects the
+    checkpoint the whole schedule would; `train.patience` past the run's evaluation count lets only
+    "solved" stop it."""
     return [
         *settings,
         ("train.num_epochs", str(epochs)),
@@ -24,6 +27,7 @@ def lift_schedule(settings: list[tuple[str, str]], *, epochs: int, eval_every: i
         ("eval.episodes", "10"),
         ("eval.workers", "2"),
         ("eval.video_episodes", "0"),
+        ("train.patience", str(epochs)),
     ]
 
 
@@ -101,7 +105,8 @@ DIFFUSION_SCHEDULE = lift_schedule(
         # At 2000 steps (this schedule; one thread, 1.6 steps/s on the AMD CPU): selection 8/10 at
         # epoch 10, 10/10 at 20; fresh, this test's call (seed 5000, 2 workers): 20/20; with one
         # worker (the DDIM noise is drawn per batch, so outcomes move with the worker count):
-        # 22/25 at seed 5000, 25/25 at seed 7000.
+        # 22/25 at seed 5000, 25/25 at seed 7000. Selection picked epoch 20, so the rollouts at
+        # epoch 10 are not run (the same checkpoint, the same fresh result).
         ("algo_config.unet.down_dims", "[32, 64, 128]"),
         ("algo_config.unet.step_embed_dim", "32"),
         ("algo_config.lr", "1e-3"),
@@ -109,7 +114,7 @@ DIFFUSION_SCHEDULE = lift_schedule(
         ("algo_config.lr_decay_steps", "2000"),
     ],
     epochs=20,
-    eval_every=10,
+    eval_every=20,
 )
 
 BC_TRANSFORMER_SCHEDULE = lift_schedule(

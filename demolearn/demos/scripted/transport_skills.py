@@ -26,6 +26,17 @@ MAX_STALLS = 5
 """Stall recoveries per arm before giving up."""
 
 
+def _above(grasp: PoseFn, dz: float, floor: float = 0.0) -> PoseFn:
+    """`dz` back along the approach direction of `grasp` (straight up for a top-down grasp)."""
+
+    def pose(o: Obs) -> Pose:
+        p, m = grasp(o)
+        q = p - dz * (m[:, 2] if m is not None else DOWN)
+        return np.r_[q[:2], max(q[2], floor)], m
+
+    return pose
+
+
 class ArmSkills:
     """Step builders of both arms; owns their `ArmScript`s and the retry and give-up state."""
 
@@ -179,37 +190,41 @@ class ArmSkills:
         `on_held` runs once the grasp (and lift) is verified. The pre-grasp pose is at least at
         `min_z` (above bin walls), so the hand enters a bin from above.
         """
-        steps: list[Step] = []
         own: list[Step] = []  # this attempt's steps, for `_regrasp` to drop
-        retry = (arm, name, grasp, lift_to, lifted, on_held, speed, min_z, own)
-        prof = self.profiles[arm]
+
+        def regrasp() -> None:
+            self._regrasp(arm, name, grasp, lift_to, lifted, on_held, speed, min_z, own)
+
         attempt = self.attempts.get(name, 0)
+        steps = self._pick_approach(arm, name, grasp, attempt, speed, min_z)
+        steps.append(self._pick_descend(arm, name, grasp, attempt, regrasp))
+        steps.append(self._pick_close(arm, name, lift_to, on_held, regrasp))
+        if lift_to is not None:
+            steps.append(self._pick_lift(arm, name, lift_to, lifted, on_held, speed, regrasp))
+        own.extend(steps)
+        return list(steps)
+
+    def _pick_approach(
+        self, arm: int, name: str, grasp: PoseFn, attempt: int, speed: float, min_z: float
+    ) -> list[Step]:
+        """`pick`'s way to the pre-grasp pose: a detour on a first attempt (per `via`), the
+        approach, and the operator's hesitation."""
+        steps: list[Step] = []
+        prof = self.profiles[arm]
         tol = 0.012 * prof.precision
-        slow = 1.0 / max(0.3, prof.speed)  # step budgets grow for slower operators
         h = self.approach_h[arm]
-
-        def above(dz: float, floor: float = 0.0) -> PoseFn:
-            """`dz` back along the approach direction (straight up for a top-down grasp)."""
-
-            def pose(o: Obs) -> Pose:
-                p, m = grasp(o)
-                q = p - dz * (m[:, 2] if m is not None else DOWN)
-                return np.r_[q[:2], max(q[2], floor)], m
-
-            return pose
-
         if self.via[arm] and attempt == 0:
             side = np.array([self.rng.uniform(-0.1, 0.1), 0.0, self.rng.uniform(0.02, 0.06)])
 
             def via(o: Obs) -> Pose:  # a detour: come in from one side, a little higher
-                p, m = above(h, min_z)(o)
+                p, m = _above(grasp, h, min_z)(o)
                 return p + side, m
 
             steps.append(Step(f"{name}_via", via, -1, tol=0.04, speed=speed, max_steps=120, timeout_ok=True))
         steps.append(
             Step(
                 f"{name}_approach",
-                above(h, min_z),
+                _above(grasp, h, min_z),
                 -1,
                 tol=tol,
                 rot_tol=0.15 * prof.precision,
@@ -217,66 +232,87 @@ class ArmSkills:
                 max_steps=250,
             )
         )
-        steps += self._hesitation(arm, name, above(h, min_z), tol)
+        steps += self._hesitation(arm, name, _above(grasp, h, min_z), tol)
+        return steps
+
+    def _pick_descend(self, arm: int, name: str, grasp: PoseFn, attempt: int, regrasp: Callable[[], None]) -> Step:
+        """`pick`'s descent onto the grasp (a first attempt may miss: stop short of it); far off
+        when it ends, `regrasp`."""
+        prof = self.profiles[arm]
+        slow = 1.0 / max(0.3, prof.speed)  # step budgets grow for slower operators
         miss = attempt == 0 and self.rng.random() < prof.miss_grasp_prob
         dz = float(self.rng.uniform(0.03, 0.045)) if miss else 0.0
-        descend = above(dz)
+        descend = _above(grasp, dz)
 
         def check_aligned(obs: Obs) -> None:  # ran out of patience far off: back up, try again
             if np.linalg.norm(descend(obs)[0] - self.eef_pos(obs, arm)) > 0.02 * prof.precision:
-                self._regrasp(*retry)
+                regrasp()
 
-        steps.append(
-            Step(
-                f"{name}_descend",
-                descend,
-                -1,
-                tol=0.006 * prof.precision,
-                rot_tol=0.1 * prof.precision,
-                speed=0.6,
-                max_steps=int(50 * slow),
-                timeout_ok=True,
-                gain=1.0,
-                on_done=check_aligned,
-            )
+        return Step(
+            f"{name}_descend",
+            descend,
+            -1,
+            tol=0.006 * prof.precision,
+            rot_tol=0.1 * prof.precision,
+            speed=0.6,
+            max_steps=int(50 * slow),
+            timeout_ok=True,
+            gain=1.0,
+            on_done=check_aligned,
         )
+
+    def _pick_close(
+        self,
+        arm: int,
+        name: str,
+        lift_to: float | None,
+        on_held: Callable[[Obs], None] | None,
+        regrasp: Callable[[], None],
+    ) -> Step:
+        """`pick`'s closing of the fingers: `regrasp` on a miss; `on_held` if nothing is lifted."""
 
         def check_closed(obs: Obs) -> None:
             if not held(obs, arm):
-                self._regrasp(*retry)
+                regrasp()
             elif lift_to is None and on_held is not None:
                 on_held(obs)
 
+        return self.close(arm, f"{name}_close", check_closed)
+
+    def _pick_lift(
+        self,
+        arm: int,
+        name: str,
+        lift_to: float,
+        lifted: Callable[[Obs], bool],
+        on_held: Callable[[Obs], None] | None,
+        speed: float,
+        regrasp: Callable[[], None],
+    ) -> Step:
+        """`pick`'s lift straight up to `lift_to`: `on_held` once `lifted`, else `regrasp`."""
+
         def check_lifted(obs: Obs) -> None:
             if not (held(obs, arm) and lifted(obs)):
-                self._regrasp(*retry)
+                regrasp()
             elif on_held is not None:
                 on_held(obs)
 
-        steps.append(self.close(arm, f"{name}_close", check_closed))
-        if lift_to is None:
-            own.extend(steps)
-            return list(steps)
         anchor: dict[str, np.ndarray] = {}
 
         def enter(obs: Obs) -> None:
             anchor["p"] = self.eef_pos(obs, arm)
             anchor["m"] = self.eef_mat(obs, arm)
 
-        steps.append(
-            Step(
-                f"{name}_lift",
-                lambda o: (np.r_[anchor["p"][:2], lift_to], anchor["m"]),
-                1.0,
-                tol=0.02,
-                speed=0.6 * speed,
-                on_enter=enter,
-                on_done=check_lifted,
-                abort=lambda o: not held(o, arm),
-            )
+        return Step(
+            f"{name}_lift",
+            lambda o: (np.r_[anchor["p"][:2], lift_to], anchor["m"]),
+            1.0,
+            tol=0.02,
+            speed=0.6 * speed,
+            on_enter=enter,
+            on_done=check_lifted,
+            abort=lambda o: not held(o, arm),
         )
-        own.extend(steps)
-        return list(steps)
 
     def _hesitation(self, arm: int, name: str, approach: PoseFn, tol: float) -> list[Step]:
         """With the operator's hesitation probability: back off a few cm from `approach`, then come again."""
