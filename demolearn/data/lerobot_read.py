@@ -9,13 +9,24 @@ one shape, no nulls), video frames and images, each error one line naming the fi
 
 from __future__ import annotations
 
+import itertools
+import json
 import string
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from demolearn.data.lerobot_format import INFO_PATH, VideoReader, decode_budget, decode_image
+from demolearn.data.lerobot_format import (
+    ACTION,
+    EPISODES_PATH,
+    INFO_FIELDS,
+    INFO_PATH,
+    TASKS_PATH,
+    VideoReader,
+    decode_budget,
+    decode_image,
+)
 from demolearn.errors import DemolearnError
 
 _TEMPLATE_FIELDS = {
@@ -264,3 +275,114 @@ class Frames:
     def close(self) -> None:
         for r in self._videos.values():
             r.close()
+
+
+NOT_LEROBOT = "pass the root folder of a LeRobot v3.0 dataset (the one holding meta/ and data/)"
+
+
+def read_info(root: Path) -> dict[str, Any]:
+    """meta/info.json of a LeRobot v3.0 dataset, checked for the fields the import reads."""
+    if not root.exists():
+        raise DemolearnError("dataset folder not found", "check the path", path=root)
+    if not root.is_dir():
+        raise DemolearnError("is a file, not a LeRobot dataset folder", NOT_LEROBOT, path=root)
+    if not (root / INFO_PATH).is_file():
+        raise DemolearnError(f"has no {INFO_PATH}: not a LeRobot dataset", NOT_LEROBOT, path=root)
+    path = inside(root, INFO_PATH, source=root, key=INFO_PATH)
+    try:
+        info = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DemolearnError(f"is not valid JSON ({exc})", "restore the dataset's meta/info.json", path=path) from exc
+    if not isinstance(info, dict):
+        raise DemolearnError("is not a JSON object", "restore the dataset's meta/info.json", path=path)
+    version = info.get("codebase_version")
+    if not isinstance(version, str) or not version.startswith("v3."):
+        raise DemolearnError(
+            f"is a LeRobot {version} dataset, not v3.0",
+            "convert it first with lerobot's `python -m lerobot.datasets.v30.convert_dataset_v21_to_v30`",
+            path=path,
+            key="codebase_version",
+        )
+    for field in INFO_FIELDS:
+        if field not in info:
+            raise DemolearnError(
+                f"lacks '{field}', a v3.0 field", "restore the dataset's meta/info.json", path=path, key=field
+            )
+    features = info["features"]
+    if not isinstance(features, dict) or not all(isinstance(v, dict) and "dtype" in v for v in features.values()):
+        raise DemolearnError(
+            "is not an object of {name: {dtype, shape, ...}}",
+            "restore the dataset's meta/info.json",
+            path=path,
+            key="features",
+        )
+    for name in (ACTION, "episode_index", "frame_index"):
+        if name not in features:
+            raise DemolearnError(
+                f"has no feature '{name}': demolearn needs one to make demos",
+                "import a dataset with actions",
+                path=path,
+                key=f"features/{name}",
+            )
+    if not isinstance(info["fps"], int | float) or isinstance(info["fps"], bool) or info["fps"] <= 0:
+        raise DemolearnError(f"fps is {info['fps']!r}", "restore the dataset's meta/info.json", path=path, key="fps")
+    return info
+
+
+def read_episodes(root: Path, info: dict[str, Any]) -> list[dict[str, Any]]:
+    import pyarrow as pa
+
+    found = sorted((root / "meta" / "episodes").glob("*/*.parquet"))
+    if not found:
+        raise DemolearnError(
+            f"has no episode metadata ({EPISODES_PATH.format(chunk_index=0, file_index=0)})", NOT_LEROBOT, path=root
+        )
+    files = [inside(root, str(p.relative_to(root)), source=root, key="meta/episodes") for p in found]
+    tables = [read_parquet(p) for p in files]
+    cols = [c for c in tables[0].column_names if not c.startswith("stats/")]
+    try:
+        rows = pa.concat_tables([t.select(cols) for t in tables]).to_pylist()
+    except (pa.ArrowException, KeyError) as exc:
+        raise DemolearnError(
+            f"episode files disagree on their columns ({exc})", "restore meta/episodes/", path=files[0]
+        ) from exc
+    for need in ("episode_index", "length", "data/chunk_index", "data/file_index"):
+        if need not in cols:
+            raise DemolearnError(f"has no column '{need}'", "restore meta/episodes/", path=files[0], key=need)
+        for i, r in enumerate(rows):
+            if not is_index(r[need]) or (need == "length" and r[need] < 1):
+                raise DemolearnError(
+                    f"row {i} has {need}={r[need]!r}, expected an integer >= {1 if need == 'length' else 0}",
+                    "restore meta/episodes/",
+                    path=files[0],
+                    key=need,
+                )
+    rows.sort(key=lambda r: r["episode_index"])
+    for a, b in itertools.pairwise(rows):
+        if a["episode_index"] == b["episode_index"]:
+            raise DemolearnError(
+                f"lists episode_index {a['episode_index']} twice",
+                "restore meta/episodes/",
+                path=files[0],
+                key="episode_index",
+            )
+    if len(rows) != info["total_episodes"]:
+        raise DemolearnError(
+            f"lists {len(rows)} episodes, info.json total_episodes={info['total_episodes']}",
+            "restore the dataset",
+            path=root / "meta" / "episodes",
+        )
+    return rows
+
+
+def read_tasks(root: Path) -> dict[int, str]:
+    table = read_parquet(inside(root, TASKS_PATH, source=root, key=TASKS_PATH))
+    names = table.column_names
+    text = next((c for c in ("task", "__index_level_0__") if c in names), None)
+    if text is None or "task_index" not in names:
+        raise DemolearnError(
+            f"has columns {names}, expected task_index and the task text",
+            "restore meta/tasks.parquet",
+            path=root / TASKS_PATH,
+        )
+    return dict(zip(table["task_index"].to_pylist(), table[text].to_pylist()))
