@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from demolearn.data.env_metadata import check_env_name, env_metadata
 from demolearn.data.hdf5_io import (
     DONE_MODES,
     DatasetWriter,
@@ -36,8 +37,6 @@ from demolearn.data.validate import (
     OBS_GROUPS,
     STANDARD_DATASETS,
     Part,
-    check_env_name,
-    env_metadata,
     require_valid,
 )
 from demolearn.envs.env_args import action_dim

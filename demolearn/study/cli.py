@@ -24,7 +24,7 @@ from demolearn.train.config import ObsSpace, Profile
 def db_errors(path: Path) -> Iterator[None]:
     """`study.store.db_errors`, imported when a command runs: the store's imports reach the
     simulator (study plans, recipes), which `demolearn`'s start-up and `train` do not need."""
-    from demolearn.study.store import db_errors as store_errors
+    from demolearn.study.schema import db_errors as store_errors
 
     with store_errors(path):
         yield

@@ -16,7 +16,8 @@ from pathlib import Path
 
 from demolearn.errors import DemolearnError
 from demolearn.fileio import atomic_save, atomic_write_text, check_output
-from demolearn.study.store import TABLES, ResultStore, check_db_path, readonly_uri
+from demolearn.study.schema import TABLES, check_db_path, readonly_uri
+from demolearn.study.store import ResultStore
 
 _ALLOWED_FUNCTIONS = frozenset({"replace", "char", "unistr"})
 """SQL functions a dump's literals may use (newer SQLite writes newlines as `replace(..., char(10))`)."""

@@ -40,9 +40,10 @@ from demolearn.study.executor import Executor, make_executor
 from demolearn.study.locks import DriverLock, clear_run_folder, folder_locked, lock_holder
 from demolearn.study.outcome import RunOutcome, RunTask
 from demolearn.study.plan import PlannedRun, expand
+from demolearn.study.schema import check_db_path
 from demolearn.study.spec import StudySpec
 from demolearn.study.status import RunStatus
-from demolearn.study.store import ResultStore, check_db_path
+from demolearn.study.store import ResultStore
 from demolearn.study.worker import FAILURE_FILE, finished_outcome, worker_node
 from demolearn.train.run_folder import read_run
 

@@ -43,7 +43,7 @@ from typing import Any, Self
 from demolearn.errors import DemolearnError
 from demolearn.study.outcome import Artifact, RunOutcome
 from demolearn.study.plan import PlannedRun, RunLabels
-from demolearn.study.schema import MIGRATIONS, SCHEMA, SCHEMA_VERSION, TABLES, check_db_path, db_errors, readonly_uri  # noqa: F401 - importers read them here
+from demolearn.study.schema import MIGRATIONS, SCHEMA, SCHEMA_VERSION, check_db_path, db_errors, readonly_uri
 from demolearn.study.spec import LABEL_KEYS, Criterion
 from demolearn.study.status import RunStatus
 

@@ -11,9 +11,10 @@ import pytest
 from demolearn.errors import DemolearnError
 from demolearn.study.outcome import Artifact, RunOutcome, read_epochs
 from demolearn.study.plan import expand
+from demolearn.study.schema import SCHEMA
 from demolearn.study.spec import Criterion, load_spec
 from demolearn.study.status import RunStatus
-from demolearn.study.store import SCHEMA, ResultStore
+from demolearn.study.store import ResultStore
 
 
 def test_round_trip(tiny_spec: Path, tmp_path: Path) -> None:
