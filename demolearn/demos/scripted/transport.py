@@ -15,10 +15,13 @@ The operator profile (arm 0) and an optional `partner` profile (arm 1, for the p
 operators) shape speeds, approach heights, grasp points, the hand-over point, the order of the
 sub-tasks (parallel, lid first or trash first), hesitations and missed grasps.
 
-The plan is built from three modules: `transport_geometry` (scene constants, grasp poses, the
-level hold), `transport_skills` (pick, carry, wait and stall recovery, with re-planning) and
-`transport_steps` (the step lists of the four sub-tasks). This module draws the episode's
-strategy from the two profiles, orders the sub-tasks and runs the two arms' scripts.
+Each arm's plan is a queued `phases.Phases` (the runner of every scripted plan) whose phases
+are declarative `transport_plan.Step`s, run by the arm's `transport_plan.ArmScript`; the plans
+are extended and interrupted while they run. They are built from three modules:
+`transport_geometry` (scene constants, grasp poses, the level hold), `transport_skills` (pick,
+carry, wait and stall recovery, with re-planning) and `transport_steps` (the step lists of the
+four sub-tasks). This module draws the episode's strategy from the two profiles, orders the
+sub-tasks and runs the two arms' scripts.
 """
 
 from __future__ import annotations

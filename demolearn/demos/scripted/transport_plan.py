@@ -1,16 +1,16 @@
 """Motion primitives of the scripted Transport demonstrator: geometry, steps and arm scripts.
 
-An arm is driven by an `ArmScript`, a queue of `Step`s. A step names a world target pose
-(re-evaluated every control step, so it tracks moving objects), a gripper command and a
-completion test. The script detects stalls (no progress toward the target, typically an arm
-held at a joint limit by the delta OSC controller) and hands them to a recovery callback that
-re-plans, e.g. by retreating to a safe height and retrying with the other wrist branch.
+Each arm's plan is a queued `phases.Phases` whose phases are `Step`s; its `ArmScript` turns the
+current step into the arm's action. A step names a world target pose (re-evaluated every
+control step, so it tracks moving objects), a gripper command and a completion test. The script
+detects stalls (no progress toward the target, typically an arm held at a joint limit by the
+delta OSC controller) and hands them to a recovery callback that re-plans, e.g. by retreating
+to a safe height and retrying with the other wrist branch.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from robosuite.utils import transform_utils as T
 
+from demolearn.demos.scripted.phases import Phases
 from demolearn.envs.robosuite_env import Obs
 
 if TYPE_CHECKING:
@@ -69,7 +70,7 @@ def rot_error(target: np.ndarray, current: np.ndarray) -> float:
 # ----------------------------------------------------------------------------------- steps
 @dataclass
 class Step:
-    """One segment of an arm's plan."""
+    """One phase of an arm's plan (declarative: its target, gripper and when it ends)."""
 
     name: str
     pose: PoseFn
@@ -93,6 +94,7 @@ class Step:
     on_abort: Callable[[Obs], None] | None = None
     """Runs instead of `on_done` when `abort` fired (typically re-plans); None: `on_done`."""
     on_enter: Callable[[Obs], None] | None = None
+    """Runs when the step is entered (e.g. to anchor a hold at the pose the arm has then)."""
     on_done: Callable[[Obs], None] | None = None
     """Runs when the step completes; it may re-plan (push steps in front of the queue)."""
     timeout_ok: bool = False
@@ -105,7 +107,7 @@ StallHandler = Callable[["ArmScript", Obs, Step], None]
 
 
 class ArmScript:
-    """Runs one arm's step queue and returns that arm's 7-dim action each control step."""
+    """Runs one arm's plan, a queued `Phases` of `Step`s, and returns that arm's 7-dim action each control step."""
 
     stall_window: int = 40
     """Steps without 4 mm of progress (15 near a joint limit) that count as a stall."""
@@ -125,9 +127,8 @@ class ArmScript:
         self.cruise = cruise
         """Speed passed to `arm_action` for `Step.speed == 1` (already includes the operator)."""
         self.on_stall = on_stall
-        self.queue: deque[Step] = deque()
-        self.step: Step | None = None
-        self.t = 0
+        self.phases: Phases[Step] = Phases(on_enter=self._entered)
+        """The arm's plan: the current step, the control steps spent in it, the steps to come."""
         self.stalls = 0
         self._best = math.inf
         self._best_t = 0
@@ -136,33 +137,24 @@ class ArmScript:
         self._gripper = -1.0
         self._limits = demo.joint_limits(arm)
 
-    # ------------------------------------------------------------------ queue
+    # ------------------------------------------------------------------ plan
     def plan(self, steps: Iterable[Step]) -> None:
         """Append steps to the plan."""
-        self.queue.extend(steps)
+        self.phases.then((step.name, step) for step in steps)
 
     def interrupt(self, steps: Iterable[Step], retry_current: bool = False) -> None:
         """Run `steps` next (then the current step again when `retry_current`)."""
-        current = self.step
-        self.step = None
-        front = list(steps) + ([current] if retry_current and current is not None else [])
-        self.queue.extendleft(reversed(front))
-
-    @property
-    def idle(self) -> bool:
-        return self.step is None and not self.queue
+        self.phases.interrupt(((step.name, step) for step in steps), retry_current)
 
     @property
     def name(self) -> str:
-        return self.step.name if self.step is not None else "idle"
+        return self.phases.name
 
     # ------------------------------------------------------------------ control
-    def _enter(self, step: Step, obs: Obs) -> None:
-        self.step, self.t = step, 0
+    def _entered(self, name: str) -> None:
+        """A new step: its progress toward the target starts again."""
         self._best, self._best_t = math.inf, 0
         self._integral = np.zeros(3)
-        if step.on_enter is not None:
-            step.on_enter(obs)
 
     def _error(self, obs: Obs, pose: Pose) -> tuple[float, float]:
         pos, mat = pose
@@ -171,7 +163,7 @@ class ArmScript:
         return dist, rot
 
     def _complete(self, step: Step, obs: Obs, pose: Pose) -> bool:
-        if self.t < step.min_steps:
+        if self.phases.t < step.min_steps:
             return False
         if step.tol is not None or step.rot_tol is not None:
             dist, rot = self._error(obs, pose)
@@ -187,16 +179,19 @@ class ArmScript:
 
     def act(self, obs: Obs) -> np.ndarray:
         """The arm's action; advances through completed steps first."""
+        plan = self.phases
         pose: Pose | None = None
         for _ in range(6):
-            if self.step is None:
-                if not self.queue:
+            if plan.phase is None:
+                if not plan.advance():
                     break
-                self._enter(self.queue.popleft(), obs)
-            assert self.step is not None
-            step = self.step
+                assert plan.phase is not None
+                if plan.phase.on_enter is not None:
+                    plan.phase.on_enter(obs)
+            step = plan.phase
             if step.abort is not None and step.abort(obs):
-                self.step, pose = None, None
+                plan.end()
+                pose = None
                 handler = step.on_abort or step.on_done
                 if handler is not None:
                     handler(obs)
@@ -204,17 +199,18 @@ class ArmScript:
             pose = step.pose(obs)
             if not self._complete(step, obs, pose):
                 break
-            self.step, pose = None, None
+            plan.end()
+            pose = None
             if step.on_done is not None:
                 step.on_done(obs)
-        if self.step is None or pose is None:
+        if plan.phase is None or pose is None:
             if self._hold is None:
                 self._hold = (self.demo.eef_pos(obs, self.arm), self.demo.eef_mat(obs, self.arm))
             return self.demo.arm_action(obs, self._hold[0], self._hold[1], self._gripper, self.arm)
-        step = self.step
+        step = plan.phase
         self._hold = None
         self._gripper = step.gripper
-        self.t += 1
+        plan.tick()
         self._watch(obs, step, pose)
         eef = self.demo.eef_pos(obs, self.arm)
         err = np.asarray(pose[0]) - eef
@@ -229,18 +225,18 @@ class ArmScript:
 
     def _watch(self, obs: Obs, step: Step, pose: Pose) -> None:
         """Stall detection: no progress for a while, or the step ran out of time."""
-        stalled = self.t > step.max_steps
+        stalled = self.phases.t > step.max_steps
         if step.tol is not None:
             dist, rot = self._error(obs, pose)
             err = dist + 0.05 * rot
             if err < self._best - 0.004:
-                self._best, self._best_t = err, self.t
+                self._best, self._best_t = err, self.phases.t
             window = 15 if self.near_joint_limit(obs) else self.stall_window
-            stalled = stalled or self.t - self._best_t > window
+            stalled = stalled or self.phases.t - self._best_t > window
         if not stalled:
             return
         if step.timeout_ok:
-            self.step = None
+            self.phases.end()
             if step.on_done is not None:
                 step.on_done(obs)
             return

@@ -158,8 +158,7 @@ class ArmSkills:
                 self.failed = True
                 return
             script = self.scripts[arm]
-            while script.queue and script.queue[0].name.startswith(f"{name}_"):
-                script.queue.popleft()
+            script.phases.drop(lambda next_name, _: next_name.startswith(f"{name}_"))
             script.interrupt([self.fixed(arm, -1.0, f"{name}_reopen", 6)] + again())
 
         for step in steps:
@@ -350,8 +349,7 @@ class ArmSkills:
             self.failed = True
             return
         script = self.scripts[arm]
-        while script.queue and any(script.queue[0] is step for step in failed):
-            script.queue.popleft()
+        script.phases.drop(lambda _, queued: any(queued is step for step in failed))
         retry = [self.fixed(arm, -1.0, f"{name}_reopen", 6)]
         script.interrupt(retry + self.pick(arm, name, grasp, lift_to, lifted, on_held, speed, min_z))
 
