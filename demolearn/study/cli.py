@@ -10,7 +10,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from enum import Enum
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from demolearn.configs import parse_overrides, positive_int
 from demolearn.envs.tasks import DatasetType
@@ -18,6 +18,9 @@ from demolearn.errors import DemolearnError
 from demolearn.study.executor import ExecutorKind, make_executor
 from demolearn.study.spec import Criterion, ScaleOptions, StudySpec, load_spec, scale_spec
 from demolearn.train.config import ObsSpace, Profile
+
+if TYPE_CHECKING:
+    from demolearn.study.cost import RunCost
 
 
 @contextmanager
@@ -89,11 +92,25 @@ def cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _estimate(
+    runs: list[Any], args: argparse.Namespace, workers: int | None, *, retry_failed: bool = False
+) -> tuple[list[RunCost], list[str]]:
+    """(each run's cost, the summary lines) from the rates of --db and every --rates DB."""
+    from demolearn.study.cost import measure_rates, plan_costs, summary_lines
+
+    rates = measure_rates([Path(p) for p in args.rates], own=Path(args.db))
+    costs = plan_costs(runs, rates, Path(args.db), retry_failed=retry_failed)
+    return costs, summary_lines(costs, rates, workers)
+
+
 def cmd_show(args: argparse.Namespace) -> int:
+    from demolearn.study.cost import cost_cell, default_workers
     from demolearn.study.runner import plan_for_db
 
     spec = resolve_spec(args)
     runs = plan_for_db(spec, Path(args.db))
+    with db_errors(Path(args.db)):
+        costs, summary = _estimate(runs, args, args.max_parallel or default_workers(runs))
     print(f"study {spec.name}: {len(runs)} runs, profile {spec.profile.value}, seeds {list(spec.seeds)}")
     for ref in {r.dataset.path: r.dataset for r in runs}.values():
         state = "cached" if ref.exists else "to generate"
@@ -104,14 +121,16 @@ def cmd_show(args: argparse.Namespace) -> int:
                 f", cameras {','.join(r.cameras)}" if r.cameras else ""
             )
         print(f"  dataset {ref.task} {ref.type.value}: {ref.path} ({source}, {state})")
-    for run in runs:
+    print(f"  {'run':16s}  {'labels':60s} {'expected':>20s}  schedule")
+    for run, cost in zip(runs, costs, strict=True):
         t = run.config.train
         length = (
             f"{t.min_epochs}-{t.num_epochs} x {t.steps_per_epoch} steps (stops when done)"
             if t.patience
             else f"{t.num_epochs} x {t.steps_per_epoch} steps"
         )
-        print(f"  {run.run_id}  {run.labels.describe():60s} {length}")
+        print(f"  {run.run_id}  {run.labels.describe():60s} {cost_cell(cost):>20s}  {length}")
+    print("\n".join(summary))
     _warn_images_without_gpu(runs)
     return 0
 
@@ -148,7 +167,7 @@ def parse_only(items: list[str]) -> dict[str, frozenset[str]]:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from demolearn.study.runner import run_study
+    from demolearn.study.runner import plan_for_db, run_study
 
     spec = resolve_spec(args)
     kind = ExecutorKind(args.executor)
@@ -160,11 +179,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         if args.max_parallel is not None or kind is ExecutorKind.RAY
         else (1 if kind is ExecutorKind.INLINE else os.cpu_count() or 1)
     )
-    if any(o == ObsSpace.IMAGE for o in spec.obs_spaces):
-        from demolearn.study.runner import plan_for_db
-
-        with db_errors(Path(args.db)):
-            _warn_images_without_gpu(plan_for_db(spec, Path(args.db)))
+    with db_errors(Path(args.db)):
+        runs = plan_for_db(spec, Path(args.db))
+        _print_estimate(runs, args, cap)
+    _warn_images_without_gpu(runs)
     with db_errors(Path(args.db)):
         report = run_study(
             spec,
@@ -176,6 +194,29 @@ def cmd_run(args: argparse.Namespace) -> int:
             executor=lambda: make_executor(cap or 1, kind, address=args.address),
         )
     return 1 if report.failed or report.skipped_failed else 0
+
+
+RUN_LINES = 30
+"""Runs `study run` lists with their expected times before it starts (`study show` lists all)."""
+
+
+def _print_estimate(runs: list[Any], args: argparse.Namespace, cap: int | None) -> None:
+    """The expected time of the runs `study run` trains now, printed once before it starts."""
+    from demolearn.study.cost import TO_TRAIN, cost_cell, default_workers
+    from demolearn.study.runner import selected
+
+    only = parse_only(args.only)
+    runs = [r for r in runs if selected(r, only)]
+    workers = cap if cap is not None else (None if args.address else default_workers(runs))
+    costs, summary = _estimate(runs, args, workers, retry_failed=args.retry_failed)
+    todo = [(r, c) for r, c in zip(runs, costs, strict=True) if c.state in TO_TRAIN or c.state == "no rate"]
+    for run, cost in todo[:RUN_LINES]:
+        print(f"  {run.run_id}  {run.labels.describe():60s} {cost_cell(cost):>20s}")
+    if len(todo) > RUN_LINES:
+        print(f"  ... and {len(todo) - RUN_LINES} more (`demolearn study show` lists every run)")
+    if workers is None:
+        summary[0] += " (the wall time depends on the Ray cluster's size)"
+    print("\n".join(summary), flush=True)
 
 
 def cmd_lessons(args: argparse.Namespace) -> int:
@@ -248,6 +289,15 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compute(args: argparse.Namespace) -> int:
+    from demolearn.study.compute import render_compute, spent_compute
+
+    groups, running = spent_compute(Path(args.db), args.study)
+    what = f"study {args.study} in {args.db}" if args.study else f"every study of {args.db}"
+    print(render_compute(groups, running, what), end="")
+    return 0
+
+
 def cmd_table(args: argparse.Namespace) -> int:
     from demolearn.study.paper import paper_for_table
     from demolearn.study.store import ResultStore
@@ -268,16 +318,7 @@ def cmd_table(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_study_command(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("study", help="the paper's studies: expand, run, resume, tabulate")
-    ssub = p.add_subparsers(dest="study_command", required=True)
-    ssub.add_parser("list", help="the built-in studies").set_defaults(func=cmd_list)
-
-    show = ssub.add_parser("show", help="print a study's expanded runs without running anything")
-    _add_scale_flags(show)
-    show.add_argument("--db", default="study.sqlite", help="where datasets / runs would go (default ./study.sqlite)")
-    show.set_defaults(func=cmd_show)
-
+def _add_run_parser(ssub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     run = ssub.add_parser("run", help="train a study's runs not yet done (resumable)")
     _add_scale_flags(run)
     run.add_argument("--db", required=True, help="results database (SQLite); datasets/ and runs/ go next to it")
@@ -312,11 +353,45 @@ def add_study_command(sub: argparse._SubParsersAction) -> None:
     )
     run.add_argument("--quiet", action="store_true", help="no progress bars")
     run.set_defaults(func=cmd_run)
+    return run
+
+
+def add_study_command(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("study", help="the paper's studies: expand, run, resume, tabulate")
+    ssub = p.add_subparsers(dest="study_command", required=True)
+    ssub.add_parser("list", help="the built-in studies").set_defaults(func=cmd_list)
+
+    show = ssub.add_parser("show", help="print a study's expanded runs without running anything")
+    _add_scale_flags(show)
+    show.add_argument("--db", default="study.sqlite", help="where datasets / runs would go (default ./study.sqlite)")
+    show.add_argument(
+        "--max-parallel",
+        type=positive_int,
+        default=None,
+        help="runs at once, for the wall-time estimate (default: this machine's CPUs / train.num_threads)",
+    )
+    show.set_defaults(func=cmd_show)
+
+    run = _add_run_parser(ssub)
+    for planner in (show, run):
+        planner.add_argument(
+            "--rates",
+            action="append",
+            default=[],
+            metavar="DB",
+            help="time the runs with the rates measured in this study database's done runs too "
+            "(repeatable; --db's own done runs always count)",
+        )
 
     status = ssub.add_parser("status", help="per-run state, node, wall time, best success")
     status.add_argument("db")
     status.add_argument("--study", default=None, help="study name (default: the database's only one)")
     status.set_defaults(func=cmd_status)
+
+    compute = ssub.add_parser("compute", help="run-hours per algorithm and task, train vs rollouts (a markdown table)")
+    compute.add_argument("--db", required=True, help="results database of `demolearn study run`")
+    compute.add_argument("study", nargs="?", default=None, help="one study (default: every run of the database)")
+    compute.set_defaults(func=cmd_compute)
 
     dump = ssub.add_parser("dump", help="write a study database as SQL text (to keep or commit; `restore` reads it)")
     dump.add_argument("db")

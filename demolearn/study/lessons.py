@@ -14,6 +14,10 @@ cells beside ours. A verdict is read off the numbers by one stated rule, never w
 `MARGIN` is 5 points: one rollout in 20 (the quick profile's evaluation) is 5 points, so smaller
 differences are below what an evaluation can resolve. The verdict says what our data shows; why
 it differs from the paper is for the reader (and `benchmarks/RESULTS.md`) to explain.
+
+Each verdict says whether it rests on converged runs (`run_converged`): all the runs of the cells
+it is read from ended converged, or how many of them did ("rests on 12/24 converged runs"). A
+verdict on runs still rising compares points on learning curves, not what the learners reach.
 """
 
 from __future__ import annotations
@@ -25,8 +29,9 @@ from demolearn.study.analysis import RunCurve
 from demolearn.study.paper import paper_value
 from demolearn.study.spec import Criterion
 from demolearn.study.status import RunStatus
-from demolearn.study.store import ResultStore
+from demolearn.study.store import ResultStore, RunRow
 from demolearn.study.table import Stat, algo_title, task_title
+from demolearn.train.selection import early_stop
 
 MARGIN = 0.05
 SATURATED = 0.95
@@ -34,6 +39,47 @@ HUMAN = (("lift", "ph"), ("can", "ph"), ("lift", "mh"), ("can", "mh"))
 MACHINE = (("lift", "mg"), ("can", "mg"))
 PAPER_LOW_DIM_STEPS = 2000 * 100
 """The paper's low-dim schedule: 2000 epochs of 100 gradient steps."""
+EARLY_STOPS = frozenset({"solved", "patience"})
+"""The stop reasons of early stopping (`train.selection.stop_reason`): the run ended converged."""
+LESSON_STUDIES = ("core", "mh-quality", "dataset-size")
+
+
+def run_converged(stop_reason: str | None, curve: RunCurve) -> bool | None:
+    """Whether a run ended converged: the one rule behind the verdicts' marking and `rising_note`.
+
+    Converged when early stopping ended it ("solved": best success 100%; "patience": that many
+    evaluations followed the best without beating it), or when its best evaluation is 100% (nothing
+    left to rise to: what "solved" would have said); otherwise (a fixed schedule's "num_epochs", or
+    no reason recorded) when it is not still rising at its end, i.e. its last evaluation is not its
+    best above the one before (`RunCurve.still_rising`). None: no reason and under two evaluations.
+    """
+    if stop_reason in EARLY_STOPS:
+        return True
+    evals = [s for s in curve.success if s is not None]
+    if evals and max(evals) >= 1.0:
+        return True
+    rising = curve.still_rising
+    return None if rising is None else not rising
+
+
+@dataclass(frozen=True)
+class Basis:
+    """How many of the runs a verdict is read from ended converged."""
+
+    converged: int
+    total: int
+    unknown: int = 0
+    """Runs with no early-stop reason and under two evaluations (counted as not converged)."""
+
+    @property
+    def all_converged(self) -> bool:
+        return self.converged == self.total
+
+    def text(self) -> str:
+        if self.all_converged:
+            return f"rests on converged runs only ({self.total}/{self.total})"
+        few = f", {self.unknown} with too few evaluations to tell" if self.unknown else ""
+        return f"rests on {self.converged}/{self.total} converged runs{few}"
 
 
 @dataclass(frozen=True)
@@ -43,6 +89,8 @@ class Side:
     name: str
     ours: Stat | None
     paper: Stat | None
+    runs: tuple[str, ...] = ()
+    """The run ids behind `ours`."""
 
 
 @dataclass(frozen=True)
@@ -64,6 +112,8 @@ class Lesson:
     paper_gap: float | None = None
     """The paper's: the same over the cells the paper reports."""
     note: str = ""
+    basis: Basis | None = None
+    """How many of the verdict's runs ended converged (None: not measured, or not marked)."""
 
     def sentence(self) -> str:
         if self.mean_gap is None:
@@ -72,7 +122,8 @@ class Lesson:
             ours = f"{100 * self.mean_gap:+.1f} points on average over {self._informative()} informative cell(s)"
         paper = "" if self.paper_gap is None else f" (paper {100 * self.paper_gap:+.1f})"
         note = f" {self.note}" if self.note else ""
-        return f"{self.key} ({self.claim}): {self.verdict}: {ours}{paper}.{note}"
+        basis = f", {self.basis.text()}" if self.basis else ""
+        return f"{self.key} ({self.claim}): {self.verdict}{basis}: {ours}{paper}.{note}"
 
     def _informative(self) -> int:
         return sum(1 for r in self.rows if _informative(r))
@@ -86,6 +137,26 @@ def _informative(row: Row) -> bool:
 def _mean(cell: Stat | None) -> float:
     assert cell is not None, "only cells with a value reach here"
     return cell.mean
+
+
+def verdict_rows(lesson: Lesson) -> list[Row]:
+    """The rows a judged lesson's verdict is read from: its informative ones (all measured ones for
+    "saturated", none for "not measured")."""
+    measured = [r for r in lesson.rows if r.high.ours is not None and r.low.ours is not None]
+    if lesson.verdict == "saturated":
+        return measured
+    return [] if lesson.verdict == "not measured" else [r for r in measured if _informative(r)]
+
+
+def mark(lesson: Lesson, converged: dict[str, bool | None]) -> Lesson:
+    """Fill the lesson's `basis` from its verdict's runs (`converged`: run id -> `run_converged`)."""
+    runs = {run for r in verdict_rows(lesson) for run in (*r.high.runs, *r.low.runs)}
+    if not runs:
+        lesson.basis = None
+        return lesson
+    states = [converged.get(run) for run in runs]
+    lesson.basis = Basis(sum(s is True for s in states), len(states), sum(s is None for s in states))
+    return lesson
 
 
 def judge(lesson: Lesson) -> Lesson:
@@ -116,15 +187,36 @@ CellKey = tuple[str, str, str, str]
 """(algo, task, dataset, subset), low-dim, default variant."""
 
 
-def _cells(store: ResultStore, study: str) -> dict[CellKey, Stat]:
+@dataclass(frozen=True)
+class Cells:
+    """A study's cells: each one's best-checkpoint statistic and the runs behind it."""
+
+    stats: dict[CellKey, Stat] = field(default_factory=dict)
+    runs: dict[CellKey, tuple[str, ...]] = field(default_factory=dict)
+
+    def get(self, key: CellKey) -> Stat | None:
+        return self.stats.get(key)
+
+    def side(self, name: str, key: CellKey, paper: Stat | None) -> Side:
+        return Side(name, self.stats.get(key), paper, self.runs.get(key, ()))
+
+
+def _cells(store: ResultStore, study: str) -> Cells:
+    """The study's done runs' best-checkpoint success per cell (`criterion_values` with run ids)."""
     if study not in store.studies():
-        return {}
-    grouped: dict[CellKey, list[float]] = {}
-    for labels, rate in store.criterion_values(study, Criterion.BEST):
-        if rate is None or labels.obs_space != "low_dim" or labels.variant != "default" or labels.grid:
+        return Cells()
+    grouped: dict[CellKey, list[tuple[str, float]]] = {}
+    for run in store.runs(study):
+        lab, rate = run.labels, run.best_success_rate
+        if run.status is not RunStatus.DONE or rate is None:
             continue
-        grouped.setdefault((labels.algo, labels.task, labels.dataset, labels.subset), []).append(rate)
-    return {k: Stat.of(v) for k, v in grouped.items()}
+        if lab.obs_space != "low_dim" or lab.variant != "default" or lab.grid:
+            continue
+        grouped.setdefault((lab.algo, lab.task, lab.dataset, lab.subset), []).append((run.run_id, rate))
+    return Cells(
+        {k: Stat.of([rate for _, rate in v]) for k, v in grouped.items()},
+        {k: tuple(run for run, _ in v) for k, v in grouped.items()},
+    )
 
 
 def _paper(
@@ -140,20 +232,21 @@ def _paper(
 
 
 def _best_of(
-    cells: dict[CellKey, Stat],
+    cells: Cells,
     algos: Sequence[str],
     task: str,
     dataset: str,
     subset: str = "",
     source: Callable[..., Stat | None] | None = None,
-) -> tuple[str, Stat | None]:
-    """The algorithm with the highest mean among `algos` in one cell (ours, or the paper's with `source`)."""
+) -> tuple[str, Stat | None, tuple[str, ...]]:
+    """The algorithm with the highest mean among `algos` in one cell (ours, or the paper's with `source`),
+    its cell, and the runs behind it (none for the paper's)."""
     found = [(a, source(a, task, dataset, subset) if source else cells.get((a, task, dataset, subset))) for a in algos]
     present = [(a, c) for a, c in found if c is not None]
     if not present:
-        return "/".join(algo_title(a) for a in algos), None
+        return "/".join(algo_title(a) for a in algos), None, ()
     a, c = max(present, key=lambda ac: ac[1].mean)
-    return algo_title(a), c
+    return algo_title(a), c, () if source else cells.runs.get((a, task, dataset, subset), ())
 
 
 def _ctx(task: str, dataset: str, subset: str = "") -> str:
@@ -161,7 +254,7 @@ def _ctx(task: str, dataset: str, subset: str = "") -> str:
 
 
 def _pair(
-    cells: dict[CellKey, Stat],
+    cells: Cells,
     hi: str,
     lo: str,
     task: str,
@@ -172,24 +265,24 @@ def _pair(
     hs = subset if hi_subset is None else hi_subset
     return Row(
         _ctx(task, dataset, subset if hi_subset is None else f"{hs or '100%'} vs {subset or '100%'}"),
-        Side(algo_title(hi), cells.get((hi, task, dataset, hs)), _paper(hi, task, dataset, hs)),
-        Side(algo_title(lo), cells.get((lo, task, dataset, subset)), _paper(lo, task, dataset, subset)),
+        cells.side(algo_title(hi), (hi, task, dataset, hs), _paper(hi, task, dataset, hs)),
+        cells.side(algo_title(lo), (lo, task, dataset, subset), _paper(lo, task, dataset, subset)),
     )
 
 
 def _against_best_of(
-    lesson: Lesson, cells: dict[CellKey, Stat], high: str, rivals: tuple[str, str], where: Sequence[tuple[str, str]]
+    lesson: Lesson, cells: Cells, high: str, rivals: tuple[str, str], where: Sequence[tuple[str, str]]
 ) -> Lesson:
     """Rows of `high` against the better of `rivals` per cell (ours and the paper's picked separately)."""
     label = "/".join(algo_title(a) for a in rivals)
     for t, d in where:
-        name, ours = _best_of(cells, rivals, t, d)
-        pname, paper = _best_of(cells, rivals, t, d, source=_paper)
+        name, ours, runs = _best_of(cells, rivals, t, d)
+        pname, paper, _ = _best_of(cells, rivals, t, d, source=_paper)
         lesson.rows.append(
             Row(
                 _ctx(t, d),
-                Side(algo_title(high), cells.get((high, t, d, "")), _paper(high, t, d)),
-                Side(f"best of {label} ({name}; paper {pname})", ours, paper),
+                cells.side(algo_title(high), (high, t, d, ""), _paper(high, t, d)),
+                Side(f"best of {label} ({name}; paper {pname})", ours, paper, runs),
             )
         )
     return lesson
@@ -253,7 +346,8 @@ def lessons(store: ResultStore) -> list[Lesson]:
     ]
     mw.note = " ".join(x for x in (pace, rising_note(store, "mh-quality")) if x)
     out.append(judge(mw))
-    return out
+    converged = {run: c for study in LESSON_STUDIES for run, (_, c) in run_convergence(store, study).items()}
+    return [mark(lesson, converged) for lesson in out]
 
 
 def pace_note(store: ResultStore, study: str = "mh-quality") -> str:
@@ -289,28 +383,48 @@ def pace_note(store: ResultStore, study: str = "mh-quality") -> str:
     )
 
 
+def stop_reason_of(store: ResultStore, run: RunRow, curve: RunCurve) -> str | None:
+    """Why the run's training ended: as recorded (schema 3), else early stopping's rule re-applied to its
+    logged evaluations under its registered `train.patience` (a row older than the column: the rule is a
+    function of the evaluations alone, so it finds where the run stopped). None: unknown or no early stopping.
+    """
+    if run.stop_reason is not None:
+        return run.stop_reason
+    train = (store.config_of(run.run_id) or {}).get("train")
+    patience, min_epochs = (train.get("patience"), train.get("min_epochs", 0)) if isinstance(train, dict) else (0, 0)
+    if not isinstance(patience, int) or not isinstance(min_epochs, int) or patience <= 0 or not curve.epochs:
+        return None
+    success = {e: s for e, s in zip(curve.epochs, curve.success, strict=True) if s is not None}
+    return early_stop(patience, min_epochs, success, curve.epochs[-1])
+
+
+def run_convergence(store: ResultStore, study: str) -> dict[str, tuple[RunRow, bool | None]]:
+    """run id -> (run, `run_converged`) for the study's done low-dim runs (none when it has no such study)."""
+    if study not in store.studies():
+        return {}
+    out: dict[str, tuple[RunRow, bool | None]] = {}
+    for run in store.runs(study):
+        if run.status is not RunStatus.DONE or run.labels.obs_space != "low_dim":
+            continue
+        curve = RunCurve.from_log(run.run_id, run.labels, store.epochs(run.run_id))
+        out[run.run_id] = (run, run_converged(stop_reason_of(store, run, curve), curve))
+    return out
+
+
 def rising_note(store: ResultStore, study: str, algos: Sequence[str] = (), datasets: Sequence[str] = ()) -> str:
-    """Runs still learning when their schedule ended: the last evaluation is their best and beats the one before.
+    """Runs still learning when their schedule ended: not converged by `run_converged`, i.e. not stopped
+    early and the last evaluation is their best (below 100%) and beats the one before.
 
     A lesson judged on such runs compares points on rising curves, not what the learners reach;
     the count per cell says where a longer schedule could change the verdict. Read from the
     logged evaluations; runs with fewer than two are skipped.
     """
-    if study not in store.studies():
-        return ""
     counts: dict[str, list[int]] = {}
-    for run in store.runs(study):
+    for run, converged in run_convergence(store, study).values():
         lab = run.labels
-        if (
-            run.status is not RunStatus.DONE
-            or lab.obs_space != "low_dim"
-            or (algos and lab.algo not in algos)
-            or (datasets and lab.dataset not in datasets)
-        ):
+        if (algos and lab.algo not in algos) or (datasets and lab.dataset not in datasets) or converged is None:
             continue
-        rising = RunCurve.from_log(run.run_id, lab, store.epochs(run.run_id)).still_rising
-        if rising is None:
-            continue
+        rising = not converged
         cell = f"{lab.algo} {lab.task} {lab.dataset}" + (f"/{lab.subset}" if lab.subset else "")
         count = counts.setdefault(cell, [0, 0])
         count[1] += 1
@@ -374,24 +488,26 @@ def _selection_lesson(store: ResultStore) -> Lesson:
         return lesson
     crit = store.criteria("core")
     labels = {r.run_id: r.labels for r in store.runs("core")}
-    grouped: dict[tuple[str, str, str], tuple[list[float], list[float]]] = {}
+    grouped: dict[tuple[str, str, str], tuple[list[float], list[float], list[str]]] = {}
     for run_id, by in crit.items():
         lab = labels[run_id]
         best, low = by.get(Criterion.BEST, (None, None))[1], by.get(Criterion.LOWEST_VALID_LOSS, (None, None))[1]
         if best is None or low is None or lab.obs_space != "low_dim":
             continue
-        g = grouped.setdefault((lab.algo, lab.task, lab.dataset), ([], []))
+        g = grouped.setdefault((lab.algo, lab.task, lab.dataset), ([], [], []))
         g[0].append(best)
         g[1].append(low)
-    for (algo, task, dataset), (bests, lows) in sorted(grouped.items()):
+        g[2].append(run_id)
+    for (algo, task, dataset), (bests, lows, ids) in sorted(grouped.items()):
         lesson.rows.append(
             Row(
                 f"{algo_title(algo)} {_ctx(task, dataset)}",
-                Side("best", Stat.of(bests), _paper(algo, task, dataset)),
+                Side("best", Stat.of(bests), _paper(algo, task, dataset), tuple(ids)),
                 Side(
                     "lowest valid loss",
                     Stat.of(lows),
                     _paper(algo, task, dataset, criterion=Criterion.LOWEST_VALID_LOSS),
+                    tuple(ids),
                 ),
             )
         )
@@ -403,6 +519,12 @@ def _selection_lesson(store: ResultStore) -> Lesson:
             "differ most; ours is over the quick profile's three evaluated checkpoints."
         )
     return lesson
+
+
+CONVERGED_RULE = (
+    "'Rests on converged runs' = every run of the verdict's cells ended converged: stopped early "
+    "(solved or patience), reached 100%, or not still rising (its last evaluation is not its best above the one before)."
+)
 
 
 def side_text(s: Side) -> str:
@@ -422,6 +544,6 @@ def render_markdown(items: Sequence[Lesson]) -> str:
     rule = (
         f"\nVerdicts: low-dim runs, best checkpoint; 'reproduced' = the lesson's side is >= "
         f"{100 * MARGIN:.0f} points higher on average over cells not saturated (both >= {100 * SATURATED:.0f}%) "
-        f"and never {100 * MARGIN:.0f} points lower; (n) = seeds when not 3."
+        f"and never {100 * MARGIN:.0f} points lower; (n) = seeds when not 3. {CONVERGED_RULE}"
     )
     return "\n".join(lines) + "\n" + rule + "\n"

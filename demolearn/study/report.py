@@ -36,7 +36,7 @@ from demolearn.study.analysis import (
     selection_losses,
     summarize_ranks,
 )
-from demolearn.study.lessons import MARGIN, SATURATED, Lesson, lessons, side_text
+from demolearn.study.lessons import CONVERGED_RULE, MARGIN, SATURATED, Lesson, lessons, side_text
 from demolearn.study.outcome import Artifact
 from demolearn.study.paper import PaperCell, paper_cell
 from demolearn.study.plan import RunLabels
@@ -339,7 +339,7 @@ def _lessons(items: list[Lesson]) -> str:
         f'<p class="note">Verdicts are read off the numbers: low-dim runs, best checkpoint; '
         f"reproduced = at least {100 * MARGIN:.0f} points higher on average over the cells where not both "
         f"sides reach {100 * SATURATED:.0f}%, and never {100 * MARGIN:.0f} points lower "
-        "(<code>demolearn/study/lessons.py</code>).</p>"
+        f"(<code>demolearn/study/lessons.py</code>). {_esc(CONVERGED_RULE)}</p>"
     )
     return "".join(parts) + rule
 

@@ -10,9 +10,10 @@ from pathlib import Path
 
 from demolearn.errors import DemolearnError
 
-SCHEMA_VERSION = "2"
+SCHEMA_VERSION = "3"
 MIGRATIONS = {
-    "1": ("ALTER TABLE runs ADD COLUMN demolearn_version TEXT", "ALTER TABLE runs ADD COLUMN git_commit TEXT")
+    "1": ("ALTER TABLE runs ADD COLUMN demolearn_version TEXT", "ALTER TABLE runs ADD COLUMN git_commit TEXT"),
+    "2": ("ALTER TABLE runs ADD COLUMN stop_reason TEXT",),
 }
 """Statements that bring a database of schema version K to K + 1 (added columns: old rows read as NULL)."""
 TABLES = frozenset({"meta", "studies", "runs", "study_runs", "epochs", "criteria", "artifacts"})
@@ -26,7 +27,7 @@ CREATE TABLE IF NOT EXISTS runs (
   run_dir TEXT NOT NULL,
   status TEXT NOT NULL CHECK (status IN ('pending', 'running', 'done', 'failed')),
   node TEXT, attempts INTEGER NOT NULL DEFAULT 0, started_at REAL, finished_at REAL,
-  wall_s REAL, train_s REAL, error TEXT, demolearn_version TEXT, git_commit TEXT);
+  wall_s REAL, train_s REAL, error TEXT, demolearn_version TEXT, git_commit TEXT, stop_reason TEXT);
 CREATE TABLE IF NOT EXISTS study_runs (
   study_id INTEGER NOT NULL REFERENCES studies(id), run_id TEXT NOT NULL REFERENCES runs(run_id),
   position INTEGER NOT NULL, algo TEXT NOT NULL, task TEXT NOT NULL, dataset TEXT NOT NULL,

@@ -8,9 +8,11 @@ while a study runs. Schema:
 
 - `studies(id, name, spec_json, created_at, updated_at)`
 - `runs(run_id, config_json, dataset_fingerprint, run_dir, status, node, attempts, started_at,
-  finished_at, wall_s, train_s, error, demolearn_version, git_commit)`; status (`RunStatus`) is pending |
-  running | done | failed, where running means handed to an executor (it may still be queued
-  there); the last two name the code that trained the run (schema 2; NULL when unknown)
+  finished_at, wall_s, train_s, error, demolearn_version, git_commit, stop_reason)`; status (`RunStatus`)
+  is pending | running | done | failed, where running means handed to an executor (it may still be
+  queued there); `demolearn_version` and `git_commit` name the code that trained the run (schema 2;
+  NULL when unknown); `stop_reason` is why training ended, `summary.json`'s `stopped.reason`
+  ("num_epochs", or early stopping's "solved" / "patience"; schema 3; NULL for older rows)
 - `study_runs(study_id, run_id, position, algo, task, dataset, subset, obs_space, variant, grid,
   seed)`: a study's membership and each run's labels (one run can belong to several studies)
 - `epochs(run_id, epoch, train_loss, valid_loss, success_rate, train_s, eval_s, logged_at,
@@ -73,6 +75,8 @@ class RunRow:
     """demolearn's version that trained the run (None: unknown, e.g. a database older than schema 2)."""
     commit: str | None = None
     """The git commit that trained it."""
+    stop_reason: str | None = None
+    """Why training ended: "num_epochs", "solved" or "patience" (None: not recorded, e.g. before schema 3)."""
 
 
 def _real(value: Any) -> float | None:
@@ -271,8 +275,10 @@ class ResultStore:
             db.execute("UPDATE runs SET status=?, attempts=?, error=? WHERE run_id=?", (*before, run_id))
 
     def record(self, outcome: RunOutcome) -> None:
-        """Store an attempt's outcome (done or failed) with its epochs, criteria and artifacts."""
+        """Store an attempt's outcome (done or failed) with its epochs, criteria, artifacts and stop reason."""
         summary = outcome.summary or {}
+        stopped = summary.get("stopped")
+        reason = stopped.get("reason") if isinstance(stopped, dict) else None
         with self._tx() as db:
             rid = outcome.run_id
             for table in ("epochs", "criteria", "artifacts"):
@@ -302,7 +308,7 @@ class ResultStore:
                 db.execute("INSERT INTO artifacts VALUES (?, ?, ?, ?)", (rid, art.kind, self.rel(art.path), art.bytes))
             db.execute(
                 "UPDATE runs SET status=?, node=?, finished_at=?, wall_s=?, train_s=?, error=?, "
-                "demolearn_version=?, git_commit=? WHERE run_id=?",
+                "demolearn_version=?, git_commit=?, stop_reason=? WHERE run_id=?",
                 (
                     RunStatus.DONE if outcome.ok else RunStatus.FAILED,
                     outcome.node,
@@ -312,6 +318,7 @@ class ResultStore:
                     outcome.error,
                     outcome.version,
                     outcome.commit,
+                    reason if isinstance(reason, str) and outcome.ok else None,
                     rid,
                 ),
             )
@@ -353,6 +360,7 @@ class ResultStore:
             (study,),
         ).fetchall()
         has_code = "git_commit" in self._columns  # schema 1 (read-only: not migrated) has no such columns
+        has_stop = "stop_reason" in self._columns  # nor has schema 2 this one
         return [
             RunRow(
                 run_id=str(r["run_id"]),
@@ -367,6 +375,7 @@ class ResultStore:
                 best_success_rate=_real(r["best"]),
                 version=_text(r["demolearn_version"]) if has_code else None,
                 commit=_text(r["git_commit"]) if has_code else None,
+                stop_reason=_text(r["stop_reason"]) if has_stop else None,
             )
             for r in rows
         ]

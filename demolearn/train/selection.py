@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
-from typing import Any
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
 
-from demolearn.train.state import History
+if TYPE_CHECKING:  # annotations only: the study layer reads `early_stop` without importing torch
+    from demolearn.train.state import History
 
 
 def summarize(history: History, *, rollouts: bool) -> dict[str, Any]:
@@ -56,9 +58,14 @@ def stop_reason(patience: int, min_epochs: int, history: History, epoch: int) ->
     100%, "patience" once `patience` evaluations have followed the best one (the earliest of the
     highest) without beating it. A function of the history alone, so a resumed run stops where
     an uninterrupted one would."""
-    if patience <= 0 or epoch < min_epochs or epoch not in history.success:
+    return early_stop(patience, min_epochs, history.success, epoch)
+
+
+def early_stop(patience: int, min_epochs: int, success_by_epoch: Mapping[int, float], epoch: int) -> str | None:
+    """`stop_reason` on the evaluated epochs' success rates alone (a run's log read back, say)."""
+    if patience <= 0 or epoch < min_epochs or epoch not in success_by_epoch:
         return None
-    success = {e: v for e, v in history.success.items() if e <= epoch}
+    success = {e: v for e, v in success_by_epoch.items() if e <= epoch}
     best = max(success, key=lambda e: (success[e], -e))
     if success[best] >= 1.0:
         return "solved"

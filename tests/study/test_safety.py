@@ -202,15 +202,16 @@ def test_status_flags_runs_of_another_version_and_old_databases_migrate(
     assert main(["study", "status", str(study_db)]) == 0
     out = capsys.readouterr().out
     assert "[trained by demolearn 0.0.1 at 0123abcd" in out and "1 trained by another demolearn version" in out
-    # a schema-1 database (no version columns) reads as it is and migrates when a driver opens it
+    # a schema-1 database (no version columns, nor schema 3's stop reason) reads as it is and migrates
+    # when a driver opens it
     old = tmp_path / "old.sqlite"
     con = sqlite3.connect(old)
     for line in sqlite3.connect(study_db).iterdump():
-        if line.startswith('INSERT INTO "runs"'):  # the schema-1 row: the last two values go
-            line = line.rsplit(",", 2)[0] + ");"
-        line = line.replace(", demolearn_version TEXT, git_commit TEXT", "")
+        if line.startswith('INSERT INTO "runs"'):  # the schema-1 row: the last three values go
+            line = line.rsplit(",", 3)[0] + ");"
+        line = line.replace(", demolearn_version TEXT, git_commit TEXT, stop_reason TEXT", "")
         if line not in ("BEGIN TRANSACTION;", "COMMIT;"):
-            con.execute(line.replace("'schema_version','2'", "'schema_version','1'"))
+            con.execute(line.replace("'schema_version','3'", "'schema_version','1'"))
     con.commit()
     con.close()
     assert "git_commit" not in {r[1] for r in sqlite3.connect(old).execute("PRAGMA table_info(runs)")}
@@ -218,4 +219,4 @@ def test_status_flags_runs_of_another_version_and_old_databases_migrate(
     assert "study tiny: 1 done, 0 running, 1 pending, 0 failed\n" in capsys.readouterr().out
     with ResultStore(old) as store:
         assert [r.version for r in store.runs("tiny")] == [None, None]
-    assert "git_commit" in {r[1] for r in sqlite3.connect(old).execute("PRAGMA table_info(runs)")}
+    assert {"git_commit", "stop_reason"} <= {r[1] for r in sqlite3.connect(old).execute("PRAGMA table_info(runs)")}
