@@ -28,4 +28,7 @@ if [ ! -f "$DB" ] && [ -f "$SNAP" ]; then
 fi
 snapshot() { [ ! -f "$DB" ] || "$DL" study dump "$DB" "$SNAP" --force; }
 trap snapshot EXIT
-"$DL" study run studies/multiply_bc_rnn.toml --db "$DB" --profile "$PROFILE" --executor process --max-parallel "${MAX_PARALLEL:-2}"
+RATES=()  # the quick runs' measured rates give the converge runs' expected times
+[ "$DB" = "$ROOT/study.sqlite" ] || [ ! -f "$ROOT/study.sqlite" ] || RATES=(--rates "$ROOT/study.sqlite")
+"$DL" study run studies/multiply_bc_rnn.toml --db "$DB" --profile "$PROFILE" --executor process \
+  --max-parallel "${MAX_PARALLEL:-2}" "${RATES[@]}"
