@@ -15,6 +15,8 @@
 #   dataset-size  Can PH, MH at 20 / 50 / 100 % x BC-RNN (L5; the 100 % runs are core's)        12 more
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# With sched_autogroup on, `nice` does not lower a setsid session against other sessions: carry it over.
+echo "$(nice)" > /proc/self/autogroup 2>/dev/null || true
 ROOT=${ROOT:-$HOME/studies/converge}
 DB=$ROOT/study.sqlite
 SNAP=studies/results/converge.sql

@@ -11,6 +11,8 @@
 # that dump first. A killed script resumes where it stopped.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# With sched_autogroup on, `nice` does not lower a setsid session against other sessions: carry it over.
+echo "$(nice)" > /proc/self/autogroup 2>/dev/null || true
 PROFILE=${1:-quick}
 ROOT=${ROOT:-$HOME/studies/multiply}
 DL=${DL:-.venv/bin/demolearn}
