@@ -36,7 +36,8 @@ from demolearn.study.analysis import (
     selection_losses,
     summarize_ranks,
 )
-from demolearn.study.lessons import CONVERGED_RULE, MARGIN, SATURATED, Lesson, lessons, side_text
+from demolearn.study.convergence import CONVERGED_RULE
+from demolearn.study.lessons import MARGIN, SATURATED, Lesson, lessons, side_text
 from demolearn.study.outcome import Artifact
 from demolearn.study.paper import PaperCell, paper_cell
 from demolearn.study.plan import RunLabels

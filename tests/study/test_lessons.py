@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from demolearn.cli import main
+from demolearn.study.convergence import rising_note
 from demolearn.study.lessons import (
     Lesson,
     Row,
@@ -17,7 +18,6 @@ from demolearn.study.lessons import (
     lessons,
     pace_note,
     render_markdown,
-    rising_note,
 )
 from demolearn.study.runner import run_study
 from demolearn.study.spec import Criterion, load_spec

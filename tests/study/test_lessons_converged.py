@@ -10,16 +10,9 @@ import pytest
 
 from demolearn.cli import main
 from demolearn.study.analysis import RunCurve
+from demolearn.study.convergence import EARLY_STOPS, rising_note, run_converged, run_convergence, stop_reason_of
 from demolearn.study.dump import restore_sql
-from demolearn.study.lessons import (
-    EARLY_STOPS,
-    Lesson,
-    lessons,
-    rising_note,
-    run_converged,
-    run_convergence,
-    stop_reason_of,
-)
+from demolearn.study.lessons import Lesson, lessons
 from demolearn.study.outcome import RunOutcome
 from demolearn.study.plan import PlannedRun, RunLabels, expand
 from demolearn.study.report import collect, render_html
