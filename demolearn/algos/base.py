@@ -16,6 +16,7 @@ from typing import Any, ClassVar, TypeVar
 import torch
 from torch import nn
 
+from demolearn.algos.optim import Adam
 from demolearn.algos.presets import PresetTable
 from demolearn.algos.titles import ALGO_TITLES
 from demolearn.data.arrays import ObsKeySpec
@@ -86,13 +87,19 @@ class Algo(ABC):
 
     def train_step(self, batch: Batch) -> dict[str, float]:
         """One gradient step (single-optimizer default; multi-network algos override)."""
-        self.nets.train()
+        self.train_mode()
         losses = self.compute_losses(batch)
         opt = next(iter(self.optimizers.values()))
         opt.zero_grad(set_to_none=True)
         losses["loss"].backward()
         opt.step()
         return {k: float(v.detach()) for k, v in losses.items()}
+
+    def train_mode(self) -> None:
+        """The networks in train mode, walking the modules only when `eval_mode` or a validation
+        pass left eval mode on (the counterpart of `eval_mode`)."""
+        if not self.nets.training:
+            self.nets.train()
 
     def eval_mode(self) -> None:
         """The networks in eval mode, for acting: `nets.eval()` walks every module, a tenth of
@@ -166,12 +173,13 @@ def get_algo(name: str) -> type[Algo]:
 
 
 def adam(params: Iterable[nn.Parameter], lr: float, weight_decay: float = 0.0) -> torch.optim.Adam:
-    """Adam with the fused update (one kernel over all tensors instead of ~10 passes per tensor).
+    """Adam with the fused update (one kernel over all tensors instead of ~10 passes per tensor),
+    through `algos.optim.Adam`, whose `step` skips torch's per-step Python (the same update).
 
     Same update rule as `torch.optim.Adam`'s default; the per-tensor loop was a large share of a
     BC-RNN step (see benchmarks/RESULTS.md, "Training throughput against robomimic 0.3.0").
     """
-    return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, fused=True)
+    return Adam(params, lr=lr, weight_decay=weight_decay)
 
 
 def optimizer_step(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:

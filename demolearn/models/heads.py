@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from torch import distributions as D
 from torch import nn
 
+from demolearn.models.gmm_nll import gmm_nll
 from demolearn.models.linear import Linear
 
 
@@ -118,9 +119,13 @@ class ActionHead(nn.Module):
         return torch.logsumexp(F.log_softmax(logits, dim=-1) + per_mode, dim=-1)
 
     def loss(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Mean negative log-likelihood (L2 for the deterministic head) over all leading dims."""
+        """Mean negative log-likelihood (L2 for the deterministic head) over all leading dims.
+        The GMM's is one autograd node with its gradient written out (`models.gmm_nll`), for
+        dataset actions (no gradient to them); actions that need one go through `log_prob`."""
         if self.cfg.kind is HeadKind.DETERMINISTIC:
             per = ((torch.tanh(self.out(features)) - actions) ** 2).sum(-1)
+        elif self.cfg.kind is HeadKind.GMM and not actions.requires_grad:
+            return gmm_nll(self.out(features), actions, self.k, self.cfg.min_std)
         else:
             per = -self.log_prob(features, actions)
         return per.mean()

@@ -36,27 +36,35 @@ same CPU, oneDNN took 83 / 174 us against MKL's 71 / 130 us for 1 / 2 rows at wi
 1.2 against 2.6 ms for 100 rows."""
 
 
-def _mm_t(a: torch.Tensor, b: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
-    """a @ b^T (+ bias) on oneDNN, for 2-D fp32 a (M, K) and b (N, K), either of them a transposed
-    view (oneDNN reads the strides; measured faster than copying them contiguous first)."""
-    return torch.ops.mkldnn._linear_pointwise(a, b, bias, "none", [], "")
+def _mm_t(a: torch.Tensor, b: torch.Tensor, bias: torch.Tensor | None = None, post: str = "none") -> torch.Tensor:
+    """a @ b^T (+ bias), then `post` ("none" or "relu", oneDNN's fused post-op), on oneDNN, for
+    2-D fp32 a (M, K) and b (N, K), either of them a transposed view (oneDNN reads the strides;
+    measured faster than copying them contiguous first)."""
+    return torch.ops.mkldnn._linear_pointwise(a, b, bias, post, [], "")
 
 
 class _OneDNNLinear(torch.autograd.Function):
-    """y = x W^T + b with all three products (forward, d input, d weight) on oneDNN."""
+    """y = x W^T + b, or relu(x W^T + b) with the ReLU fused into the product, with all three
+    products (forward, d input, d weight) on oneDNN. The fused ReLU's backward masks the gradient
+    where the output is 0, as `threshold_backward` does for `nn.ReLU`."""
 
     @staticmethod
-    def forward(ctx: Any, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+    def forward(
+        ctx: Any, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, relu: bool = False
+    ) -> torch.Tensor:
         x2 = x.reshape(-1, x.shape[-1]).contiguous()
-        ctx.save_for_backward(x2, weight)
+        y = _mm_t(x2, weight, bias, "relu" if relu else "none")
+        ctx.save_for_backward(x2, weight, y if relu else None)
         ctx.in_shape = x.shape
         ctx.has_bias = bias is not None
-        return _mm_t(x2, weight, bias).reshape(*x.shape[:-1], weight.shape[0])
+        return y.reshape(*x.shape[:-1], weight.shape[0])
 
     @staticmethod
     def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
-        x2, weight = ctx.saved_tensors
+        x2, weight, y = ctx.saved_tensors
         g2 = grad.reshape(-1, grad.shape[-1]).contiguous()
+        if y is not None:
+            g2 = torch.ops.aten.threshold_backward(g2, y, 0)
         dx = dw = db = None
         if ctx.needs_input_grad[0]:
             dx = _mm_t(g2, weight.t()).reshape(ctx.in_shape)  # g W
@@ -64,11 +72,14 @@ class _OneDNNLinear(torch.autograd.Function):
             dw = _mm_t(g2.t(), x2.t())  # g^T x
         if ctx.has_bias and ctx.needs_input_grad[2]:
             db = g2.sum(0)
-        return dx, dw, db
+        return dx, dw, db, None
 
 
-def onednn_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
-    """`F.linear(x, weight, bias)`, on oneDNN where that is the faster fp32 path (see the module doc)."""
+def onednn_linear(
+    x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, *, relu: bool = False
+) -> torch.Tensor:
+    """`F.linear(x, weight, bias)` (then `F.relu` with `relu=True`), on oneDNN where that is the
+    faster fp32 path (see the module doc)."""
     if (
         ONEDNN
         and x.device.type == "cpu"
@@ -78,8 +89,9 @@ def onednn_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | No
         and x.numel() >= MIN_ROWS * x.shape[-1]
         and not torch.is_autocast_enabled("cpu")
     ):
-        return _OneDNNLinear.apply(x, weight, bias)
-    return F.linear(x, weight, bias)
+        return _OneDNNLinear.apply(x, weight, bias, relu)
+    y = F.linear(x, weight, bias)
+    return F.relu(y) if relu else y
 
 
 class Linear(nn.Linear):

@@ -59,3 +59,33 @@ def test_mlp_state_dict_is_unchanged() -> None:
     net = mlp(19, (1024, 1024), 75)
     assert all(isinstance(m, nn.Linear) for m in net if not isinstance(m, nn.ReLU))
     assert list(net.state_dict()) == ["0.weight", "0.bias", "2.weight", "2.bias", "4.weight", "4.bias"]
+
+
+@pytest.mark.parametrize("shape", [(100, 19), (4, 10, 19), (3, 19)])
+def test_mlp_fused_relu_equals_linear_then_relu(shape: tuple[int, ...]) -> None:
+    """Each Linear-ReLU pair runs as one oneDNN product with the ReLU fused (`MLP.forward`): the
+    same values and gradients as the modules run one after another (`nn.Sequential.forward`),
+    for batches (the fused path) and for a rollout's few rows (F.linear then F.relu)."""
+    torch.manual_seed(0)
+    net = mlp(19, (64, 64), 7)
+    x = torch.randn(*shape)
+    results = []
+    for forward in (net.forward, lambda t: nn.Sequential.forward(net, t)):
+        xi = x.clone().requires_grad_(True)
+        net.zero_grad()
+        y = forward(xi)
+        (y * torch.linspace(-1, 1, y.numel()).view_as(y)).sum().backward()
+        results.append((y.detach(), xi.grad, *(p.grad.clone() for p in net.parameters())))
+    for a, b in zip(*results, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    if shape[0] >= L.MIN_ROWS:
+        y = net(torch.randn(*shape, requires_grad=True))
+        assert type(y.grad_fn).__name__ == "_OneDNNLinearBackward"  # the head; its input came fused
+        assert type(y.grad_fn.next_functions[0][0]).__name__ == "_OneDNNLinearBackward"  # no ReluBackward between
+
+
+def test_mlp_slices_keep_the_fused_forward() -> None:
+    net = mlp(19, (64, 64), 1)
+    assert type(net[:-1]).__name__ == "MLP"
+    x = torch.randn(32, 19)
+    torch.testing.assert_close(net[:-1](x), torch.relu(net[2](torch.relu(net[0](x)))), rtol=1e-5, atol=1e-6)
