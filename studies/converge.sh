@@ -10,9 +10,9 @@
 # machine whose home was wiped this script restores it first and trains only the runs not yet done.
 # A killed script resumes where it stopped (runs resume from their last.pt).
 #
-#   selection     Square, Transport PH x BC, BC-RNN: best vs lowest validation loss vs last   12 runs
 #   core          Can PH, MH x BC, BC-RNN (L1, L2)                                              12 runs
 #   dataset-size  Can PH, MH at 20 / 50 / 100 % x BC-RNN (L5; the 100 % runs are core's)        12 more
+#   selection     Square, Transport PH x BC, BC-RNN: best vs lowest validation loss vs last   12 runs
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # With sched_autogroup on, `nice` does not lower a setsid session against other sessions: carry it over.
@@ -32,8 +32,15 @@ fi
 snapshot() { [ ! -f "$DB" ] || "$DL" study dump "$DB" "$SNAP" --force; }
 trap snapshot EXIT
 
-"$DL" "${RUN[@]}" selection --tasks square,transport --datasets ph --algos bc,bc_rnn
-snapshot
-"$DL" "${RUN[@]}" core --tasks can --datasets ph,mh --algos bc,bc_rnn
-snapshot
-"$DL" "${RUN[@]}" dataset-size --tasks can --datasets ph,mh --algos bc_rnn
+# Can's studies first: they stop soonest (a run at 100% stops at its 10th evaluation) and give
+# L1 and L5 at convergence; Square and Transport (selection) take the longest. STUDIES picks and
+# orders them (default below); a run part-done when the order changed resumes from its last.pt.
+for study in ${STUDIES:-core dataset-size selection}; do
+  case $study in
+    core) "$DL" "${RUN[@]}" core --tasks can --datasets ph,mh --algos bc,bc_rnn ;;
+    dataset-size) "$DL" "${RUN[@]}" dataset-size --tasks can --datasets ph,mh --algos bc_rnn ;;
+    selection) "$DL" "${RUN[@]}" selection --tasks square,transport --datasets ph --algos bc,bc_rnn ;;
+    *) echo "converge.sh: unknown study '$study' in STUDIES (core, dataset-size, selection)" >&2; exit 2 ;;
+  esac
+  snapshot
+done
