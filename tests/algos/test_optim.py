@@ -84,7 +84,7 @@ def test_closures_and_first_steps_go_to_torch(monkeypatch: pytest.MonkeyPatch) -
         opt.zero_grad()
         loss = net(x).square().mean()
         loss.backward()
-        return float(loss)
+        return float(loss.detach())
 
     opt.step(closure)
     assert calls == [False, True]
