@@ -22,7 +22,8 @@ while a study runs. Schema:
 
 Paths (`runs.run_dir`, `artifacts.path`, and `out_dir` / `dataset` in `config_json`) are written
 relative to the database's folder when they lie inside it, so a database (or its dump) moved
-with its `runs/` and `datasets/` keeps working and names no home folder; reads give absolute
+with its `runs/` and `datasets/` keeps working and names no home folder; a config's paths
+outside it but under a common folder are stored relative with `..` too; reads give absolute
 paths, from relative and absolute (older) rows alike.
 
 Any SQLite error opening or reading the file (not a database, a folder, locked for longer than
@@ -183,8 +184,25 @@ class ResultStore:
         p = Path(stored)
         return str(p if p.is_absolute() else self.root / p)
 
+    def rel_config_path(self, path: str) -> str:
+        """A config's `out_dir` / `dataset` as stored: `rel`, and a path outside the database's
+        folder that shares a folder with it (a repository's `data/` beside the studies' home)
+        relative to it too, with `..` (`../code/data/x.hdf5`), so a dump names no home folder.
+        Only configs get the `..` form: they are read back for analysis (runs train from the
+        planned config, and run ids leave these paths out), never to find folders to keep."""
+        p = Path(path)
+        if not p.is_absolute():
+            return str(p)
+        stored = self.rel(p)
+        if Path(stored).is_absolute() and os.path.commonpath([p, self.root]) != p.anchor:
+            return Path(os.path.relpath(p, self.root)).as_posix()
+        return stored
+
     def _config_paths(self, config: dict[str, Any], to: Any) -> dict[str, Any]:
         return {**config, **{k: to(config[k]) for k in ("out_dir", "dataset") if isinstance(config.get(k), str)}}
+
+    def _abs_config_path(self, stored: str) -> str:
+        return os.path.normpath(self.abs(stored))
 
     def close(self) -> None:
         self._db.close()
@@ -238,7 +256,7 @@ class ResultStore:
                     "VALUES (?, ?, ?, ?, 'pending') ON CONFLICT(run_id) DO NOTHING",
                     (
                         run.run_id,
-                        json.dumps(self._config_paths(run.config.to_json(), self.rel)),
+                        json.dumps(self._config_paths(run.config.to_json(), self.rel_config_path)),
                         run.dataset.fingerprint,
                         self.rel(run.config.out_dir),
                     ),
@@ -389,7 +407,7 @@ class ResultStore:
             data = json.loads(row[0])
         except (TypeError, ValueError):
             return None
-        return self._config_paths(data, self.abs) if isinstance(data, dict) else None
+        return self._config_paths(data, self._abs_config_path) if isinstance(data, dict) else None
 
     def status_of(self, run_id: str) -> RunStatus | None:
         row = self._db.execute("SELECT status FROM runs WHERE run_id=?", (run_id,)).fetchone()

@@ -5,6 +5,7 @@ Each bad input is one line on stderr and exit 2; hostile values end up as text i
 
 from __future__ import annotations
 
+import json
 import shutil
 import sqlite3
 from pathlib import Path
@@ -220,3 +221,30 @@ def test_status_flags_runs_of_another_version_and_old_databases_migrate(
     with ResultStore(old) as store:
         assert [r.version for r in store.runs("tiny")] == [None, None]
     assert {"git_commit", "stop_reason"} <= {r[1] for r in sqlite3.connect(old).execute("PRAGMA table_info(runs)")}
+
+
+def test_a_dataset_beside_the_database_folder_is_stored_relative_and_the_run_ids_do_not_change(
+    tiny_spec: Path, tmp_path: Path
+) -> None:
+    """Datasets made outside the database's folder (a repository's data/ beside the studies' home)
+    are stored with `..`, so the dump names no home folder; reads give the file's absolute path,
+    and the run ids are those of the same runs with the dataset inside the folder."""
+    spec = load_spec(tiny_spec)
+    db = tmp_path / "home" / "studies" / "s.sqlite"
+    inside = expand(spec, cache_dir=db.parent / "datasets", runs_dir=db.parent / "runs")
+    beside = expand(spec, cache_dir=tmp_path / "home" / "repo" / "data", runs_dir=db.parent / "runs")
+    assert [r.run_id for r in beside] == [r.run_id for r in inside]
+    with ResultStore(db) as store:
+        store.register_study(spec.name, spec.to_json(), beside)
+    con = sqlite3.connect(db)
+    stored = [json.loads(c)["dataset"] for (c,) in con.execute("SELECT config_json FROM runs")]
+    con.close()
+    assert stored and all(d.startswith("../") for d in stored), stored  # the spec's file, beside the home
+    sql = tmp_path / "s.sql"
+    assert main(["study", "dump", str(db), str(sql)]) == 0
+    text = sql.read_text()
+    assert '"dataset": "/' not in text and '"dataset": "../' in text
+    with ResultStore(db, readonly=True) as store:
+        read = store.config_of(beside[0].run_id)
+    assert read is not None and read["dataset"] == str(beside[0].config.dataset)
+    assert Path(read["dataset"]).is_file()
