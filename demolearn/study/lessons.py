@@ -397,8 +397,17 @@ def critic_reach_note(store: ResultStore) -> str:
     )
 
 
+SELECTION_STUDIES = ("selection", "core")
+"""Where L3's runs come from: the paper's selection study (Square, Transport) first, then core."""
+
+
+def _evaluations(store: ResultStore, run_id: str) -> int:
+    return sum(1 for e in store.epochs(run_id) if e.get("eval/success_rate") is not None)
+
+
 def _selection_lesson(store: ResultStore) -> Lesson:
-    """L3 from core's runs: the success the lowest-validation-loss checkpoint loses against the best."""
+    """L3 from the selection and core studies' runs: the success the lowest-validation-loss
+    checkpoint loses against the best (a run in both counts once)."""
     lesson = Lesson("L3", "validation loss is a poor selector: the best checkpoint above the lowest-loss one")
     paper_rows = [
         (_paper(a, t, "ph"), _paper(a, t, "ph", criterion=Criterion.LOWEST_VALID_LOSS))
@@ -406,21 +415,22 @@ def _selection_lesson(store: ResultStore) -> Lesson:
         for t in ("square", "transport")
     ]
     paper_gaps = [b.mean - lo.mean for b, lo in paper_rows if b is not None and lo is not None]
-    if "core" not in store.studies():
-        lesson.paper_gap = sum(paper_gaps) / len(paper_gaps)
-        return lesson
-    crit = store.criteria("core")
-    labels = {r.run_id: r.labels for r in store.runs("core")}
+    lesson.paper_gap = sum(paper_gaps) / len(paper_gaps)
+    studies = [name for name in SELECTION_STUDIES if name in store.studies()]
     grouped: dict[tuple[str, str, str], tuple[list[float], list[float], list[str]]] = {}
-    for run_id, by in crit.items():
-        lab = labels[run_id]
-        best, low = by.get(Criterion.BEST, (None, None))[1], by.get(Criterion.LOWEST_VALID_LOSS, (None, None))[1]
-        if best is None or low is None or lab.obs_space != "low_dim":
-            continue
-        g = grouped.setdefault((lab.algo, lab.task, lab.dataset), ([], [], []))
-        g[0].append(best)
-        g[1].append(low)
-        g[2].append(run_id)
+    seen: set[str] = set()
+    for study in studies:
+        labels = {r.run_id: r.labels for r in store.runs(study)}
+        for run_id, by in store.criteria(study).items():
+            lab = labels[run_id]
+            best, low = by.get(Criterion.BEST, (None, None))[1], by.get(Criterion.LOWEST_VALID_LOSS, (None, None))[1]
+            if run_id in seen or best is None or low is None or lab.obs_space != "low_dim":
+                continue
+            seen.add(run_id)
+            g = grouped.setdefault((lab.algo, lab.task, lab.dataset), ([], [], []))
+            g[0].append(best)
+            g[1].append(low)
+            g[2].append(run_id)
     for (algo, task, dataset), (bests, lows, ids) in sorted(grouped.items()):
         lesson.rows.append(
             Row(
@@ -434,13 +444,18 @@ def _selection_lesson(store: ResultStore) -> Lesson:
                 ),
             )
         )
+    if not studies:
+        return lesson
     judge(lesson)
-    lesson.paper_gap = sum(paper_gaps) / len(paper_gaps)  # the paper's cells are not ours (Lift, Can)
-    if lesson.rows:
-        lesson.note = (
-            "The paper's gap is over Square and Transport PH (table valid-full), where checkpoints "
-            "differ most; ours is over the quick profile's three evaluated checkpoints."
-        )
+    if not lesson.rows:
+        return lesson
+    counts = sorted(_evaluations(store, run_id) for run_id in seen)
+    tasks = sorted({task_title(t) for _, t, _ in grouped})
+    lesson.note = (
+        f"The paper's gap is over Square and Transport PH (table valid-full), where checkpoints differ most; "
+        f"ours is over {', '.join(tasks)}, each run choosing among {counts[0]}-{counts[-1]} evaluated "
+        f"checkpoints (median {counts[len(counts) // 2]})."
+    )
     return lesson
 
 

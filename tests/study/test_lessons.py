@@ -137,3 +137,19 @@ def test_mh_lessons_note_the_pace_of_successful_rollouts(lift_dataset: Path, tmp
         "Runs still rising at their last evaluation (best = last, above the one before): 1 of 1 (bc lift ph 1 of 1)."
     )
     assert items["MH-b"].note == f"{note} {rising}" and items["MH-a"].note.endswith(note)
+
+
+def test_l3_reads_the_selection_study_and_core_and_counts_a_shared_run_once(lift_dataset: Path, tmp_path: Path) -> None:
+    """L3 takes its cells from the paper's selection study (Square, Transport in `converge.sh`) and
+    from core; the note says how many evaluated checkpoints each run chose among."""
+    db = tmp_path / "s.sqlite"
+    for name in ("selection", "core"):  # the same tiny runs: both studies hold them
+        spec = tmp_path / f"{name}.toml"
+        spec.write_text(tiny_toml(lift_dataset, name=name, seeds=1))
+        run_study(load_spec(spec), db, show_progress=False, out=io.StringIO())
+    with ResultStore(db, readonly=True) as store:
+        both = set(store.criteria("selection")) & set(store.criteria("core"))
+        l3 = next(x for x in lessons(store) if x.key == "L3")
+    assert both, "the two studies share their runs"
+    assert len(l3.rows) == 1 and l3.rows[0].high.runs == tuple(sorted(both)), l3.rows
+    assert l3.verdict != "" and "evaluated checkpoints" in l3.note and "Lift" in l3.note
