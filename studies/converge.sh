@@ -31,6 +31,11 @@ if [ ! -f "$DB" ] && [ -f "$SNAP" ]; then
 fi
 snapshot() { [ ! -f "$DB" ] || "$DL" study dump "$DB" "$SNAP" --force; }
 trap snapshot EXIT
+# Expected times for runs with no done run here yet (BC-RNN, Transport): the lesson studies'
+# measured rates (quick profile, studies/results/lessons.sql), restored once beside the database.
+RATES_DB=$ROOT/lessons-rates.sqlite
+[ -f "$RATES_DB" ] || "$DL" study restore studies/results/lessons.sql "$RATES_DB"
+RUN+=(--rates "$RATES_DB")
 
 # Can's studies first: they stop soonest (a run at 100% stops at its 10th evaluation) and give
 # L1 and L5 at convergence; Square and Transport (selection) take the longest. STUDIES picks and
