@@ -180,9 +180,10 @@ class ResultStore:
         return str(p)
 
     def abs(self, stored: str) -> str:
-        """A stored path as an absolute one (a relative one is relative to the database's folder)."""
+        """A stored path as an absolute one (a relative one is relative to the database's folder,
+        `..` steps folded: `rel_config_path` writes them)."""
         p = Path(stored)
-        return str(p if p.is_absolute() else self.root / p)
+        return str(p) if p.is_absolute() else os.path.normpath(self.root / p)
 
     def rel_config_path(self, path: str) -> str:
         """A config's `out_dir` / `dataset` as stored: `rel`, and a path outside the database's
@@ -191,8 +192,6 @@ class ResultStore:
         Only configs get the `..` form: they are read back for analysis (runs train from the
         planned config, and run ids leave these paths out), never to find folders to keep."""
         p = Path(path)
-        if not p.is_absolute():
-            return str(p)
         stored = self.rel(p)
         if Path(stored).is_absolute() and os.path.commonpath([p, self.root]) != p.anchor:
             return Path(os.path.relpath(p, self.root)).as_posix()
@@ -200,9 +199,6 @@ class ResultStore:
 
     def _config_paths(self, config: dict[str, Any], to: Any) -> dict[str, Any]:
         return {**config, **{k: to(config[k]) for k in ("out_dir", "dataset") if isinstance(config.get(k), str)}}
-
-    def _abs_config_path(self, stored: str) -> str:
-        return os.path.normpath(self.abs(stored))
 
     def close(self) -> None:
         self._db.close()
@@ -407,7 +403,7 @@ class ResultStore:
             data = json.loads(row[0])
         except (TypeError, ValueError):
             return None
-        return self._config_paths(data, self._abs_config_path) if isinstance(data, dict) else None
+        return self._config_paths(data, self.abs) if isinstance(data, dict) else None
 
     def status_of(self, run_id: str) -> RunStatus | None:
         row = self._db.execute("SELECT status FROM runs WHERE run_id=?", (run_id,)).fetchone()
